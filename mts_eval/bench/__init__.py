@@ -1,0 +1,1 @@
+"""Benchmarks that ``make bench`` runs; each returns figures for reports/bench.json."""

@@ -1,0 +1,191 @@
+"""Camera-array geometries: offsets v_i of every camera in the reference-camera frame.
+
+Frame: metres, +z forward along the (parallel) optical axes. Presets are looked up by a
+spec (``name:key=value,...``) or read from a TOML file; see ``GEOMETRIES``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.method.gradient import directions
+from mts_eval.registry import float_params, parse_spec
+
+# A direction set with a condition number above this is treated as not spanning 3-D.
+MAX_CONDITION = 1e8
+
+
+@dataclass(frozen=True)
+class ArrayGeometry:
+    """Offsets (n x 3, metres), the reference camera's index, image size and FOV."""
+
+    name: str
+    offsets: NDArray[np.float64]
+    ref_index: int
+    image_size: tuple[int, int] = (224, 224)
+    fov_deg: tuple[float, float] = (62.2, 48.8)
+    params: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        v = np.array(self.offsets, dtype=np.float64)
+        where = f"geometry {self.name!r}"
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
+            raise MtsError(f"{where}: offsets must be n x 3 with n >= 4, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise MtsError(f"{where}: offsets contain NaN or inf")
+        if not 0 <= self.ref_index < v.shape[0]:
+            raise MtsError(f"{where}: reference index {self.ref_index} is not a camera")
+        if np.any(v[self.ref_index] != 0):
+            raise MtsError(f"{where}: the reference camera's offset must be (0, 0, 0)")
+        norms = np.linalg.norm(v, axis=1)
+        coincident = [i for i in range(len(v)) if i != self.ref_index and norms[i] == 0]
+        if coincident:
+            raise MtsError(f"{where}: camera(s) {coincident} sit on the reference camera")
+        v.setflags(write=False)
+        object.__setattr__(self, "offsets", v)
+        sv = np.linalg.svd(self.U, compute_uv=False)
+        if sv[-1] <= sv[0] / MAX_CONDITION:
+            rank = int(np.sum(sv > sv[0] / MAX_CONDITION))
+            raise MtsError(f"{where}: camera directions span only {rank}-D; the gradient needs 3-D")
+
+    @property
+    def n_cameras(self) -> int:
+        return int(self.offsets.shape[0])
+
+    @property
+    def U(self) -> NDArray[np.float64]:
+        """Unit directions of the non-reference cameras (rows), eq. 7."""
+        return directions(self.offsets, self.ref_index)[0]
+
+    @property
+    def h(self) -> NDArray[np.float64]:
+        """Finite-difference steps ``h_i = |v_i|`` of the non-reference cameras."""
+        return directions(self.offsets, self.ref_index)[1]
+
+    @property
+    def others(self) -> NDArray[np.intp]:
+        """Indices of the non-reference cameras, in the order of ``U`` and ``h``."""
+        return directions(self.offsets, self.ref_index)[2]
+
+    @property
+    def condition_number(self) -> float:
+        """cond(U): how well the directions pin down a 3-D gradient (1 is ideal)."""
+        return float(np.linalg.cond(self.U))
+
+    def scaled(self, factor: float) -> ArrayGeometry:
+        """The same layout with every offset multiplied by ``factor``."""
+        return ArrayGeometry(
+            f"{self.name}*{factor:g}",
+            self.offsets * factor,
+            self.ref_index,
+            self.image_size,
+            self.fov_deg,
+            dict(self.params),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything ``geometry show --json`` prints."""
+        U, _, others = directions(self.offsets, self.ref_index)
+        unit = np.zeros_like(self.offsets)
+        unit[others] = U
+        return {
+            "name": self.name,
+            "params": self.params,
+            "reference_index": self.ref_index,
+            "image_size": list(self.image_size),
+            "fov_deg": list(self.fov_deg),
+            "cameras": [
+                {
+                    "index": i,
+                    "offset": self.offsets[i].tolist(),
+                    "unit": unit[i].tolist(),
+                    "norm": float(np.linalg.norm(self.offsets[i])),
+                }
+                for i in range(self.n_cameras)
+            ],
+            "condition_number": self.condition_number,
+        }
+
+
+def _grid_signs() -> list[tuple[int, int]]:
+    """Row-major 3x3 grid signs (row, col) in -1..1 for indices 0..8."""
+    return [(r, c) for r in (-1, 0, 1) for c in (-1, 0, 1)]
+
+
+def harvey_2019() -> ArrayGeometry:
+    """The real rig (rig-harvey-2019.md): 0.027 m grid, edges at z 0.015, corners 0.030."""
+    a, z = 0.027, 0.030
+    offsets = [(-r * a, -c * a, z * (abs(r) + abs(c)) / 2) for r, c in _grid_signs()]
+    return ArrayGeometry("harvey-2019", np.array(offsets), 4, (224, 224), (62.2, 48.8))
+
+
+def pyrep_grid(a: float = 0.03, z: float = 0.03) -> ArrayGeometry:
+    """PyRep's numbering: 0 = (-a,+a,z), 2 = (+a,+a,z), 6 = (-a,-a,z), 8 = (+a,-a,z);
+    edge cameras at z/2."""
+    offsets = [(c * a, -r * a, z * (abs(r) + abs(c)) / 2) for r, c in _grid_signs()]
+    return ArrayGeometry(
+        "pyrep-grid", np.array(offsets), 4, (224, 224), (60.0, 60.0), {"a": a, "z": z}
+    )
+
+
+def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
+    """The paper's simulated arrays (V-REP): 8 cameras at distance r from the reference,
+    elevated ``polar`` degrees out of the array plane toward +z, at azimuths 45 degrees
+    apart in harvey-2019's index order (our reading of the layout; r in {0.06, 0.09, 0.12})."""
+    el = math.radians(polar)
+    offsets = []
+    for row, col in _grid_signs():
+        if row == col == 0:
+            offsets.append((0.0, 0.0, 0.0))
+            continue
+        az = math.atan2(-col, -row)
+        offsets.append(
+            (r * math.cos(el) * math.cos(az), r * math.cos(el) * math.sin(az), r * math.sin(el))
+        )
+    return ArrayGeometry(
+        "sphere", np.array(offsets), 4, (224, 224), (60.0, 60.0), {"r": r, "polar": polar}
+    )
+
+
+# name -> (factory, default parameters, one-line description)
+GEOMETRIES: dict[str, tuple[Callable[..., ArrayGeometry], dict[str, float], str]] = {
+    "harvey-2019": (harvey_2019, {}, "the real Harvey rig, 2019 (reference 4)"),
+    "pyrep-grid": (pyrep_grid, {"a": 0.03, "z": 0.03}, "PyRep simulation grid"),
+    "sphere": (sphere, {"r": 0.09, "polar": 30.0}, "V-REP simulation sphere of radius r"),
+}
+
+
+def from_toml(path: Path) -> ArrayGeometry:
+    """Read a geometry file: ``offsets`` (n x 3), ``reference_index``, optional
+    ``name``, ``image_size`` [w, h] and ``fov_deg`` [x, y]."""
+    try:
+        doc = tomllib.loads(path.read_text())
+        return ArrayGeometry(
+            name=str(doc.get("name", path.stem)),
+            offsets=np.array(doc["offsets"], dtype=np.float64),
+            ref_index=int(doc["reference_index"]),
+            image_size=tuple(int(x) for x in doc.get("image_size", (224, 224))),  # type: ignore[arg-type]
+            fov_deg=tuple(float(x) for x in doc.get("fov_deg", (62.2, 48.8))),  # type: ignore[arg-type]
+        )
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as err:
+        raise MtsError(f"geometry file {path}: {type(err).__name__}: {err}") from None
+
+
+def get_geometry(spec: str) -> ArrayGeometry:
+    """A preset by spec (``sphere:r=0.06``) or a ``.toml`` geometry file."""
+    if spec.endswith(".toml"):
+        return from_toml(Path(spec))
+    name, params = parse_spec(spec)
+    if name not in GEOMETRIES:
+        raise MtsError(f"unknown geometry {name!r}; known: {', '.join(GEOMETRIES)} or a .toml file")
+    factory, defaults, _ = GEOMETRIES[name]
+    return factory(**float_params(spec, params, defaults))

@@ -1,0 +1,157 @@
+"""Robot kinematics with Pinocchio: manipulability m(q) (paper eq. 2) and damped
+least-squares IK that places the array's frame at each camera offset (Algorithm 1, line 5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.method.objective import manipulability_index
+
+DEFAULT_FRAME = "camera_link"
+
+# A normal working pose of the default robot: lift 0.40 m, camera_link at about
+# (0.55, 0.15, 0.90) m in the base frame looking along base +x (found by IK, rounded).
+HOME_Q = np.array([0.3975, 0.0963, -1.3421, 1.8948, -0.5527, 1.6671, 3.1416])
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """Outcome of one IK solve: joints, whether it met the tolerance, and the final error."""
+
+    q: NDArray[np.float64]
+    converged: bool
+    iterations: int
+    position_error: float
+    rotation_error: float
+
+
+class Robot:
+    """A URDF robot and one named frame (the end effector / reference camera)."""
+
+    def __init__(self, urdf: str | Path, frame: str = DEFAULT_FRAME) -> None:
+        try:
+            self.model = pin.buildModelFromUrdf(str(urdf))
+        except (RuntimeError, ValueError) as err:
+            raise MtsError(f"URDF {urdf}: cannot be loaded: {err}") from None
+        if self.model.nq != self.model.nv:
+            raise MtsError(f"URDF {urdf}: continuous or spherical joints are not supported")
+        if not self.model.existFrame(frame):
+            raise MtsError(f"URDF {urdf}: no frame named {frame!r}")
+        self.urdf = str(urdf)
+        self.frame = frame
+        self.frame_id = self.model.getFrameId(frame)
+        self.data = self.model.createData()
+        self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
+        self.lower = np.array(self.model.lowerPositionLimit)
+        self.upper = np.array(self.model.upperPositionLimit)
+
+    @property
+    def nq(self) -> int:
+        return int(self.model.nq)
+
+    def _check_q(self, q: ArrayLike) -> NDArray[np.float64]:
+        qa = np.asarray(q, dtype=np.float64)
+        if qa.shape != (self.nq,) or not np.all(np.isfinite(qa)):
+            raise MtsError(f"joint vector must hold {self.nq} finite values, got {qa.shape}")
+        return qa
+
+    def joint_vector(self, names: tuple[str, ...], positions: ArrayLike) -> NDArray[np.float64]:
+        """Order recorded joint positions as this model's q; MtsError naming a missing one."""
+        by_name = dict(zip(names, np.asarray(positions, dtype=np.float64), strict=True))
+        missing = [n for n in self.joint_names if n not in by_name]
+        if missing:
+            raise MtsError(f"joint state lacks joint(s) {missing} of {Path(self.urdf).name}")
+        return np.array([by_name[n] for n in self.joint_names])
+
+    def frame_pose(self, q: ArrayLike) -> NDArray[np.float64]:
+        """4x4 pose of the frame in the base frame."""
+        qa = self._check_q(q)
+        pin.framesForwardKinematics(self.model, self.data, qa)
+        return np.array(self.data.oMf[self.frame_id].homogeneous)
+
+    def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
+        """6 x nq geometric Jacobian of the frame, linear rows first, world-aligned axes."""
+        return pin.computeFrameJacobian(
+            self.model, self.data, self._check_q(q), self.frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+
+    def manipulability(self, q: ArrayLike) -> float:
+        """Eq. 2: ``m(q) = sqrt(det(J J^T))`` of the frame."""
+        return manipulability_index(self.jacobian(q))
+
+    def ik(
+        self,
+        target: NDArray[np.float64],
+        q0: ArrayLike,
+        tol: float = 1e-9,
+        max_iter: int = 200,
+        damping: float = 1e-10,
+    ) -> IkResult:
+        """Damped least-squares IK for the frame's full 6-D pose, seeded at ``q0``.
+
+        The seed fixes which of the redundant solutions is found; each iterate is clipped
+        to the joint limits. ``converged`` is False when the tolerance (metres, radians)
+        was not met within ``max_iter``: callers must not use such a q silently.
+        """
+        q = self._check_q(q0).copy()
+        goal = pin.SE3(np.asarray(target, dtype=np.float64))
+        for it in range(max_iter + 1):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            err_se3 = self.data.oMf[self.frame_id].actInv(goal)
+            err = pin.log6(err_se3).vector
+            pos_err, rot_err = (
+                float(np.linalg.norm(err_se3.translation)),
+                float(np.linalg.norm(err[3:])),
+            )
+            if pos_err < tol and rot_err < tol:
+                return IkResult(q, True, it, pos_err, rot_err)
+            if it == max_iter:
+                break
+            J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
+            J = pin.Jlog6(err_se3.inverse()) @ J
+            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+            q = np.clip(pin.integrate(self.model, q, dq), self.lower, self.upper)
+        return IkResult(q, False, max_iter, pos_err, rot_err)
+
+    def camera_configurations(
+        self, q: ArrayLike, offsets: ArrayLike, **ik_options: float
+    ) -> list[IkResult]:
+        """IK of the frame translated by each camera offset (reference-camera frame,
+        orientation kept), each seeded at ``q``: the q at which camera i's view is taken."""
+        pose = self.frame_pose(q)
+        results = []
+        for v in np.asarray(offsets, dtype=np.float64):
+            target = pose.copy()
+            target[:3, 3] = pose[:3, 3] + pose[:3, :3] @ v
+            results.append(self.ik(target, q, **ik_options))  # type: ignore[arg-type]
+        return results
+
+    def camera_manipulabilities(self, q: ArrayLike, offsets: ArrayLike) -> NDArray[np.float64]:
+        """m(q_i) for every camera offset (Algorithm 1, lines 5-6); MtsError if an IK fails."""
+        ms = []
+        for i, res in enumerate(self.camera_configurations(q, offsets)):
+            if not res.converged:
+                raise MtsError(
+                    f"IK for camera {i} did not converge (error {res.position_error:.2e} m, "
+                    f"{res.rotation_error:.2e} rad)"
+                )
+            ms.append(self.manipulability(res.q))
+        return np.array(ms)
+
+
+def default_urdf() -> Path:
+    """Path of the shipped UR5-on-lift URDF."""
+    return Path(str(resources.files("mts_eval") / "robots" / "ur5_lift.urdf"))
+
+
+def default_robot() -> Robot:
+    """The shipped UR5-on-lift robot with the array at ``camera_link``."""
+    return Robot(default_urdf(), DEFAULT_FRAME)

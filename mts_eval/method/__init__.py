@@ -1,0 +1,36 @@
+"""The 3DMTS method as pure functions on numpy arrays (paper section III, eqs. 1-9).
+
+No I/O, no ROS types, no CLI: everything here takes and returns arrays and numbers.
+"""
+
+from mts_eval.method.ascent import ascent_step
+from mts_eval.method.filtering import MovingAverage, moving_average
+from mts_eval.method.gradient import (
+    GradientEstimate,
+    directions,
+    estimate_gradient,
+    forward_differences,
+    least_squares_gradient,
+    relative_differences,
+)
+from mts_eval.method.objective import manipulability_index, objective
+from mts_eval.method.orientation import centring_angles
+from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop
+
+__all__ = [
+    "GradientEstimate",
+    "MovingAverage",
+    "StopDecision",
+    "StoppingRule",
+    "ascent_step",
+    "centring_angles",
+    "directions",
+    "estimate_gradient",
+    "first_stop",
+    "forward_differences",
+    "least_squares_gradient",
+    "manipulability_index",
+    "moving_average",
+    "objective",
+    "relative_differences",
+]

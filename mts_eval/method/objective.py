@@ -1,0 +1,23 @@
+"""The objective f = w1 p + w2 m(q) (paper eq. 1) and manipulability (eq. 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def objective(p: ArrayLike, m: ArrayLike, w1: float, w2: float) -> NDArray[np.float64]:
+    """Eq. 1: ``f = w1 * p + w2 * m``, elementwise (the paper asks w1 + w2 = 1).
+
+    >>> float(objective(0.2, 0.1, 0.8, 0.2))
+    0.18
+    """
+    return w1 * np.asarray(p, dtype=np.float64) + w2 * np.asarray(m, dtype=np.float64)
+
+
+def manipulability_index(J: NDArray[np.float64]) -> float:
+    """Eq. 2: Yoshikawa manipulability ``m = sqrt(det(J J^T))`` of a 6xN Jacobian.
+
+    det is clipped at 0 so a singular J (det rounding to -1e-20) gives 0, not NaN.
+    """
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))

@@ -1,0 +1,35 @@
+"""Name-with-parameters specs shared by every registry: ``name:key=value,key=value``."""
+
+from __future__ import annotations
+
+from mts_eval.errors import MtsError
+
+
+def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
+    """Split ``"sphere:r=0.09,polar=30"`` into ``("sphere", {"r": "0.09", "polar": "30"})``."""
+    name, _, rest = spec.partition(":")
+    params: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise MtsError(f"spec {spec!r}: parameter {item!r} is not key=value")
+        params[key.strip()] = value.strip()
+    if not name.strip():
+        raise MtsError(f"spec {spec!r}: no name before ':'")
+    return name.strip(), params
+
+
+def float_params(spec: str, params: dict[str, str], allowed: dict[str, float]) -> dict[str, float]:
+    """``allowed`` defaults overridden by ``params``, every value parsed as float."""
+    unknown = set(params) - set(allowed)
+    if unknown:
+        raise MtsError(
+            f"spec {spec!r}: unknown parameter(s) {sorted(unknown)}; known: {sorted(allowed)}"
+        )
+    out = dict(allowed)
+    for key, value in params.items():
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise MtsError(f"spec {spec!r}: {key}={value!r} is not a number") from None
+    return out

@@ -1,0 +1,74 @@
+"""Stopping rule, moving-average filter, centring and the ascent step."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mts_eval.method import (
+    MovingAverage,
+    StoppingRule,
+    ascent_step,
+    centring_angles,
+    first_stop,
+    moving_average,
+    objective,
+)
+
+NORMS = [3.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5]
+P_LOW = [0.1] * len(NORMS)
+
+
+def test_paper_window_hand_worked():
+    rule = StoppingRule(eps=1.5, p_max=0.4, window=5)
+    # means: 3, 2.5, 2, 1.75, 1.6, then (2+1+1+1+1)/5 = 1.2 <= 1.5
+    means = [rule.decide(NORMS[: k + 1], 0.1).window_mean for k in range(6)]
+    assert means == pytest.approx([3.0, 2.5, 2.0, 1.75, 1.6, 1.2])
+    assert first_stop(rule, NORMS, P_LOW) == (5, "gradient")
+
+
+@pytest.mark.parametrize("init", [50.0, 1e5])
+def test_authors_queue_hand_worked(init):
+    rule = StoppingRule(eps=1.5, p_max=0.4, window=5, queue_init=init)
+    # mean before pushing: k=5 sees (3,2,1,1,1) = 1.6 > 1.5; k=6 sees (2,1,1,1,1) = 1.2
+    assert rule.decide(NORMS[:1], 0.1).window_mean == pytest.approx(init)
+    assert rule.decide(NORMS[:4], 0.1).window_mean == pytest.approx((2 * init + 6) / 5)
+    assert rule.decide(NORMS[:6], 0.1).window_mean == pytest.approx(1.6)
+    assert first_stop(rule, NORMS, P_LOW) == (6, "gradient")
+
+
+def test_p_max_k_max_and_zero_differences():
+    rule = StoppingRule(eps=1.5, p_max=0.4, window=5, k_max=3, queue_init=50.0)
+    assert first_stop(rule, [9.0] * 6, [0.1, 0.2, 0.45, 0.5, 0.5, 0.5]) == (2, "p_max")
+    assert first_stop(rule, [9.0] * 6, [0.1] * 6) == (3, "k_max")
+    zero_rule = StoppingRule(queue_init=50.0, stop_on_zero_differences=True)
+    assert first_stop(zero_rule, [9.0, 0.0], [0.1, 0.0], [False, True]) == (1, "no_target")
+
+
+def test_never_stopping_is_none():
+    assert first_stop(StoppingRule(eps=0.1, k_max=100), [5.0] * 10, [0.1] * 10) is None
+
+
+def test_moving_average_starts_from_zero_and_holds_on_miss():
+    hist = np.array([[0.5, 0.2], [0.5, 0.0], [0.5, 0.2]])
+    out = moving_average(hist, window=5)
+    assert out[:, 0] == pytest.approx([0.1, 0.2, 0.3])
+    assert out[:, 1] == pytest.approx([0.04, 0.04, 0.08])  # the miss keeps 0.04
+    state = MovingAverage.start(1, 5)
+    for _ in range(7):
+        state, filt = state.push([0.25])
+    assert filt[0] == pytest.approx(0.25)
+
+
+def test_centring_angles():
+    assert centring_angles(None, (224, 224), (60, 60)) == (0.0, 0.0)
+    roll, pitch = centring_angles((112.0, 56.0), (224, 224), (62.2, 48.8))
+    assert roll == 0.0 and pitch == pytest.approx(math.radians(-48.8 / 4))
+    assert centring_angles((113.0, 112.0), (224, 224), (60, 60), dead_band=0.01) == (0.0, 0.0)
+
+
+def test_objective_and_ascent():
+    assert objective([0.2, 0.4], [0.1, 0.0], 0.8, 0.2) == pytest.approx([0.18, 0.32])
+    assert ascent_step([1.0, 2.0, 3.0], [10.0, 0.0, -10.0], 0.001) == pytest.approx(
+        [1.01, 2.0, 2.99]
+    )
