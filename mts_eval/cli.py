@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import click
@@ -11,7 +12,15 @@ import numpy as np
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
+from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
+from mts_eval.model import LABEL_TARGET
+from mts_eval.registry import parse_grid
+from mts_eval.report.plots import precision_recall_plot
+from mts_eval.segment import fit, get_segmenter, segmenter_names
+from mts_eval.segment.evaluate import evaluate_tau_grid
+from mts_eval.segment.gaussian import RotatedHsvGaussian
+from mts_eval.segment.pngs import image_mask_pairs
 
 
 class _Group(click.Group):
@@ -68,3 +77,66 @@ def geometry_show(spec: str, as_json: bool) -> None:
             f"{u[0]:7.3f} {u[1]:7.3f} {u[2]:7.3f}  {c['norm']:7.4f}"
         )
     click.echo(f"condition number of U: {d['condition_number']:.3f}")
+
+
+@main.group(cls=_Group)
+def segment() -> None:
+    """Segmenters: list them, fit the Gaussian, evaluate against ground truth."""
+
+
+@segment.command("list")
+def segment_list() -> None:
+    """List the registered segmenters (built-ins and plugins)."""
+    for name in segmenter_names():
+        click.echo(name)
+
+
+def _paths(images: str, masks: str) -> tuple[Path, Path]:
+    return Path(images), Path(masks)
+
+
+@segment.command("fit")
+@click.option("--images", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option(
+    "--masks",
+    required=True,
+    type=click.Path(exists=True, file_okay=False),
+    help="PNG masks named as the images; non-zero = target.",
+)
+@click.option("--out", required=True, type=click.Path(dir_okay=False))
+@click.option("--force", is_flag=True, help="Overwrite --out.")
+def segment_fit(images: str, masks: str, out: str, force: bool) -> None:
+    """Estimate mu and sigma^2 of the rotated-HSV Gaussian from labelled pixels."""
+    pairs = list(image_mask_pairs(*_paths(images, masks)))
+    model = fit([rgb for rgb, _ in pairs], [lab == LABEL_TARGET for _, lab in pairs])
+    model.save(Path(out), force)
+    click.echo(
+        f"fitted on {model.n_pixels} pixels of {len(pairs)} images: "
+        f"mu = {np.round(model.mu, 2).tolist()}, var = {np.round(model.var, 2).tolist()}"
+    )
+    click.echo(f"wrote {out}")
+
+
+@segment.command("eval")
+@click.option("--images", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--masks", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--segmenter", "spec", default="rotated-hsv-gaussian", show_default=True)
+@click.option(
+    "--tau-grid",
+    default="-40:-5:36",
+    show_default=True,
+    help="log-tau grid START:STOP:COUNT (inclusive), or comma-separated values.",
+)
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+@click.option("--force", is_flag=True, help="Overwrite files in --out.")
+def segment_eval(images: str, masks: str, spec: str, tau_grid: str, out: str, force: bool) -> None:
+    """IoU, precision, recall and p error per tau, a table and a precision-recall PNG."""
+    seg = get_segmenter(spec)
+    if not isinstance(seg, RotatedHsvGaussian):
+        raise MtsError(f"segment eval sweeps tau of rotated-hsv-gaussian, not {seg.name!r}")
+    table = evaluate_tau_grid(seg, parse_grid(tau_grid), image_mask_pairs(*_paths(images, masks)))
+    out_dir = Path(out)
+    atomic_write_text(out_dir / "segment_eval.csv", table.to_csv(index=False), force)
+    precision_recall_plot(table, out_dir / "precision_recall.png", spec, force)
+    click.echo(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    click.echo(f"wrote {out_dir / 'segment_eval.csv'} and {out_dir / 'precision_recall.png'}")

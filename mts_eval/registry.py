@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+from numpy.typing import NDArray
+
 from mts_eval.errors import MtsError
 
 
@@ -33,3 +36,16 @@ def float_params(spec: str, params: dict[str, str], allowed: dict[str, float]) -
         except ValueError:
             raise MtsError(f"spec {spec!r}: {key}={value!r} is not a number") from None
     return out
+
+
+def parse_grid(text: str) -> NDArray[np.float64]:
+    """``"a:b:n"`` (n values from a to b inclusive) or ``"x,y,z"`` as a float array."""
+    try:
+        if ":" in text:
+            start, stop, count = text.split(":")
+            return np.linspace(float(start), float(stop), int(count))
+        return np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise MtsError(
+            f"grid {text!r}: expected START:STOP:COUNT or comma-separated numbers"
+        ) from None

@@ -1,0 +1,45 @@
+"""Segmentation figures: the fast Gaussian path, its speed-up over float, tau sweeps."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from mts_eval.bench.common import Figures, best_of, figure
+from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, log_likelihood, rotated_hsv
+
+
+def _scene(w: int, h: int, seed: int = 0) -> np.ndarray:
+    """A noisy green image with a red ellipse: realistic colour statistics for the tables."""
+    rng = np.random.default_rng(seed)
+    img = np.empty((h, w, 3), np.float64)
+    img[:] = (40, 110, 35)
+    mask = np.zeros((h, w), np.uint8)
+    cv2.ellipse(mask, (w // 2, h // 2), (w // 5, h // 4), 20, 0, 360, 1, -1)
+    img[mask > 0] = (190, 25, 30)
+    img += rng.normal(0, 15, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def run() -> Figures:
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # one core, as the goals are stated
+    try:
+        model = GaussianModel()
+        seg = RotatedHsvGaussian(model)
+        seg.segment(_scene(8, 8))  # build the colour table outside the timing
+        img224, img640 = _scene(224, 224), _scene(640, 480)
+        fast224 = best_of(lambda: seg.segment(img224), 5, 300)
+        fast640 = best_of(lambda: seg.segment(img640), 5, 50)
+        ref224 = best_of(lambda: log_likelihood(model, rotated_hsv(img224)) > seg.log_tau, 5, 30)
+        taus = np.linspace(model.log_tau_at_mahalanobis(6), model.log_tau_at_mahalanobis(0.5), 64)
+        seg.sweep(img224, taus)  # build the level table outside the timing
+        sweep224 = best_of(lambda: seg.sweep(img224, taus), 5, 300)
+    finally:
+        cv2.setNumThreads(threads)
+    return {
+        "seg_fast_fps_224": figure(1 / fast224, "frames/s", ">= 3000"),
+        "seg_fast_speedup_224": figure(ref224 / fast224, "x", ">= 10"),
+        "seg_fast_fps_640": figure(1 / fast640, "frames/s", "none set"),
+        "tau_sweep64_cost_ratio": figure(sweep224 / fast224, "x", "<= 1.5"),
+    }

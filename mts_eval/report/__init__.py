@@ -1,0 +1,1 @@
+"""Reporting: tables, plots and Rerun recordings built from replay results."""

@@ -1,0 +1,84 @@
+"""Segmenters: an RGB image in; a mask, p, centroid and blob statistics out.
+
+A registry maps a name to a class; ``get_segmenter("rotated-hsv-gaussian:tau=1e-6")``
+builds one. Third-party segmenters register through the entry-point group
+``mts_eval.segmenters`` (``name = "package.module:Class"``); the class is called with the
+spec's parameters as keyword strings converted like the built-ins' (numbers, booleans).
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from mts_eval.errors import MtsError
+from mts_eval.registry import parse_spec
+from mts_eval.segment.base import Blob, Segmentation, Segmenter, segment_batch
+from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, fit
+from mts_eval.segment.ground_truth import GroundTruthSegmenter
+from mts_eval.segment.hsv_threshold import HsvThreshold
+
+SEGMENTERS: dict[str, type] = {
+    "rotated-hsv-gaussian": RotatedHsvGaussian,
+    "hsv-threshold": HsvThreshold,
+    "ground-truth": GroundTruthSegmenter,
+}
+ENTRY_POINT_GROUP = "mts_eval.segmenters"
+
+__all__ = [
+    "SEGMENTERS",
+    "Blob",
+    "GaussianModel",
+    "Segmentation",
+    "Segmenter",
+    "fit",
+    "get_segmenter",
+    "segment_batch",
+    "segmenter_names",
+]
+
+
+def _value(text: str) -> Any:
+    low = text.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _plugins() -> dict[str, Any]:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def segmenter_names() -> list[str]:
+    """Built-in names, then installed plugins."""
+    return list(SEGMENTERS) + sorted(set(_plugins()) - set(SEGMENTERS))
+
+
+def get_segmenter(spec: str) -> Segmenter:
+    """Build a segmenter from ``name:key=value,...``. For ``rotated-hsv-gaussian`` the
+    parameter ``model`` names a TOML model file written by ``segment fit``."""
+    name, raw = parse_spec(spec)
+    params = {k: _value(v) for k, v in raw.items()}
+    if name in SEGMENTERS:
+        cls = SEGMENTERS[name]
+    elif name in _plugins():
+        cls = _plugins()[name].load()
+    else:
+        raise MtsError(f"unknown segmenter {name!r}; known: {', '.join(segmenter_names())}")
+    if name == "rotated-hsv-gaussian" and "model" in params:
+        params["model"] = GaussianModel.load(Path(str(raw["model"])))
+    try:
+        seg = cls(spec=spec, **params)
+    except TypeError as err:
+        raise MtsError(f"segmenter {spec!r}: {err}") from None
+    if not isinstance(seg, Segmenter):
+        raise MtsError(f"segmenter {name!r} does not implement the Segmenter protocol")
+    return seg

@@ -1,0 +1,102 @@
+"""The Segmenter protocol and what every segmenter returns."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+
+
+@dataclass(frozen=True)
+class Blob:
+    """The largest connected target region: area (pixels), bounding box, and how many
+    separate regions the mask had."""
+
+    area: int
+    bbox: tuple[int, int, int, int]  # x, y, width, height
+    n_components: int
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """One image's result: ``mask8`` (uint8 HxW, 255 = target), ``p`` = target share of
+    the image area, ``centroid`` (x, y) in pixels or None when nothing was found."""
+
+    mask8: NDArray[np.uint8]
+    p: float
+    centroid: tuple[float, float] | None
+
+    @property
+    def mask(self) -> NDArray[np.bool_]:
+        """The target mask as booleans."""
+        return self.mask8 > 0
+
+    def largest_blob(self) -> Blob | None:
+        """Statistics of the largest 8-connected component (None on an empty mask)."""
+        n, _, stats, _ = cv2.connectedComponentsWithStats(self.mask8, connectivity=8)
+        if n <= 1:
+            return None
+        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        x, y, w, h, area = (int(v) for v in stats[k])
+        return Blob(area, (x, y, w, h), n - 1)
+
+
+@runtime_checkable
+class Segmenter(Protocol):
+    """Anything that turns an RGB image (and, if it needs them, ground-truth labels) into
+    a Segmentation. ``name`` is the registry name, ``spec`` the full spec it was made from."""
+
+    name: str
+    spec: str
+
+    def segment(
+        self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
+    ) -> Segmentation: ...
+
+
+def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
+    """Refuse anything but an RGB uint8 HxWx3 image, with one clear line."""
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        kind = "mono" if rgb.ndim == 2 else f"{rgb.ndim}-D"
+        raise MtsError(f"{who} needs an RGB uint8 HxWx3 image, got {kind} {rgb.dtype} {rgb.shape}")
+    return np.ascontiguousarray(rgb)  # type: ignore[return-value]
+
+
+def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:
+    """Segmentation of a 0/255 uint8 mask: p = pixel share, centroid = mean pixel position
+    (the binary image moments m10/m00, m01/m00, from row and column counts)."""
+    count = cv2.countNonZero(mask8)
+    centroid = None
+    if count:
+        cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() // 255
+        rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() // 255
+        centroid = (
+            float(np.dot(cols, np.arange(cols.size))) / count,
+            float(np.dot(rows, np.arange(rows.size))) / count,
+        )
+    return Segmentation(mask8, count / mask8.size, centroid)
+
+
+def segment_batch(
+    segmenter: Segmenter,
+    images: Sequence[NDArray[np.uint8]],
+    labels: Sequence[NDArray[np.uint8] | None] | None = None,
+) -> list[Segmentation]:
+    """The n images of one capture, in camera order."""
+    labs = labels if labels is not None else [None] * len(images)
+    return [segmenter.segment(im, lab) for im, lab in zip(images, labs, strict=True)]
+
+
+def keep_largest(mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """Only the largest 8-connected component of a 0/255 mask."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask8, connectivity=8)
+    if n <= 2:
+        return mask8
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return np.where(lab == k, np.uint8(255), np.uint8(0))

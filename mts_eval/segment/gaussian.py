@@ -1,0 +1,225 @@
+"""The paper's rotated-HSV Gaussian segmenter (section III-C, eq. 10), exact and fast.
+
+Features: OpenCV's full-range 8-bit HSV (H, S, V in 0..255, 256 hue steps per turn), the
+hue rotated by 90 degrees (+64 steps, mod 256) so red (about 315..45 degrees) becomes one
+contiguous band. A pixel is target where the diagonal-covariance Gaussian log-likelihood
+
+    log N(x | mu, diag(var)) = sum_c [-(x_c - mu_c)^2 / (2 var_c) - log(2 pi var_c) / 2]
+
+exceeds ``log tau`` (eq. 10 thresholded at tau). The decision depends only on the pixel's
+(R, G, B), so it is tabulated once for all 2^24 colours with exactly the float expression a
+per-pixel implementation uses; at run time a pixel costs one table lookup. For a tau
+sweep the table holds, per colour, how many of the K thresholds it passes, and one
+histogram of that level gives p for all K thresholds at once.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.fileio import atomic_write_text
+from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
+
+HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
+
+
+@dataclass(frozen=True)
+class GaussianModel:
+    """mu and var of the rotated-HSV features (H_rot, S, V), each in 0..255 units."""
+
+    mu: tuple[float, float, float] = (64.0, 190.0, 150.0)
+    var: tuple[float, float, float] = (64.0, 1600.0, 3600.0)
+    n_pixels: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.mu) != 3 or len(self.var) != 3 or min(self.var) <= 0:
+            raise MtsError(f"Gaussian model needs 3 means and 3 positive variances: {self}")
+
+    def channel_terms(self, c: int, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Channel c's additive term of the log-likelihood at feature values ``x``."""
+        mu, var = self.mu[c], self.var[c]
+        return -((x - mu) ** 2) / (2.0 * var) - 0.5 * math.log(2.0 * math.pi * var)
+
+    def log_tau_at_mahalanobis(self, d: float) -> float:
+        """The log-likelihood of a point at Mahalanobis distance d from mu."""
+        return -0.5 * d * d - 0.5 * sum(math.log(2.0 * math.pi * v) for v in self.var)
+
+    def save(self, path: Path, force: bool = False) -> None:
+        """Write the model as a small TOML file."""
+        text = (
+            "# rotated-HSV Gaussian (mts-eval): OpenCV full-range HSV, hue rotated +90 deg\n"
+            "[rotated_hsv_gaussian]\n"
+            f"mu = [{', '.join(repr(float(m)) for m in self.mu)}]\n"
+            f"var = [{', '.join(repr(float(v)) for v in self.var)}]\n"
+            f"n_pixels = {self.n_pixels}\n"
+        )
+        atomic_write_text(path, text, force)
+
+    @classmethod
+    def load(cls, path: Path) -> GaussianModel:
+        try:
+            doc = tomllib.loads(Path(path).read_text())["rotated_hsv_gaussian"]
+            return cls(tuple(doc["mu"]), tuple(doc["var"]), int(doc.get("n_pixels", 0)))
+        except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as err:
+            raise MtsError(f"Gaussian model {path}: {type(err).__name__}: {err}") from None
+
+
+def rotated_hsv(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """HxWx3 uint8 features (H rotated by 90 degrees, S, V)."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
+    hsv[..., 0] += np.uint8(HUE_ROTATION_STEPS)  # uint8 arithmetic wraps: mod 256
+    return hsv
+
+
+def log_likelihood(model: GaussianModel, features: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """Eq. 10 in log form, evaluated in float64 per element (the reference computation)."""
+    x = features.astype(np.float64)
+    return (
+        model.channel_terms(0, x[..., 0])
+        + model.channel_terms(1, x[..., 1])
+        + model.channel_terms(2, x[..., 2])
+    )
+
+
+@lru_cache(maxsize=1)
+def _all_colours_features() -> NDArray[np.uint8]:
+    """Rotated-HSV features of every 24-bit colour, indexed by r | g << 8 | b << 16."""
+    ramp = np.arange(256, dtype=np.uint8)
+    rgb = np.empty((256, 256, 256, 3), np.uint8)  # [b, g, r]
+    rgb[..., 0] = ramp[None, None, :]
+    rgb[..., 1] = ramp[None, :, None]
+    rgb[..., 2] = ramp[:, None, None]
+    return rotated_hsv(rgb.reshape(4096, 4096, 3)).reshape(-1, 3)
+
+
+@lru_cache(maxsize=8)
+def colour_log_likelihood(model: GaussianModel) -> NDArray[np.float64]:
+    """Log-likelihood of every 24-bit colour (same float expression as the reference)."""
+    feats = _all_colours_features()
+    terms = [model.channel_terms(c, np.arange(256, dtype=np.float64)) for c in range(3)]
+    return terms[0][feats[:, 0]] + terms[1][feats[:, 1]] + terms[2][feats[:, 2]]
+
+
+@lru_cache(maxsize=8)
+def decision_table(model: GaussianModel, log_tau: float) -> NDArray[np.uint8]:
+    """255 where a colour is target (log-likelihood > log_tau), else 0."""
+    return np.where(colour_log_likelihood(model) > log_tau, np.uint8(255), np.uint8(0))
+
+
+def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
+    """Per colour, how many of the (ascending) thresholds its log-likelihood exceeds."""
+    if len(log_taus) > 255 or list(log_taus) != sorted(log_taus):
+        raise MtsError("a tau sweep takes at most 255 thresholds in ascending order")
+    ll = colour_log_likelihood(model)
+    return np.searchsorted(np.asarray(log_taus), ll, side="left").astype(np.uint8)
+
+
+def colour_index(rgb: NDArray[np.uint8]) -> NDArray[np.intp]:
+    """``r | g << 8 | b << 16`` per pixel, via a 4-channel view (alpha masked off)."""
+    rgba = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA)
+    return (rgba.view(np.uint32)[..., 0] & np.uint32(0xFFFFFF)).astype(np.intp)
+
+
+class RotatedHsvGaussian:
+    """``rotated-hsv-gaussian``: threshold tau on eq. 10, optional morphology
+    (``morph`` = opening kernel size in pixels, 0 = none) and largest-component filter."""
+
+    name = "rotated-hsv-gaussian"
+
+    def __init__(
+        self,
+        model: GaussianModel | None = None,
+        tau: float | None = None,
+        log_tau: float | None = None,
+        morph: int = 0,
+        largest: bool = False,
+        spec: str = "rotated-hsv-gaussian",
+    ) -> None:
+        self.model = model or GaussianModel()
+        if tau is not None and log_tau is not None:
+            raise MtsError(f"{spec}: give tau or log_tau, not both")
+        if tau is not None and tau <= 0:
+            raise MtsError(f"{spec}: tau must be > 0, got {tau}")
+        # default: accept colours within Mahalanobis distance 3 of mu
+        self.log_tau = (
+            math.log(tau)
+            if tau is not None
+            else log_tau
+            if log_tau is not None
+            else self.model.log_tau_at_mahalanobis(3.0)
+        )
+        self.morph, self.largest, self.spec = int(morph), bool(largest), spec
+
+    @property
+    def table(self) -> NDArray[np.uint8]:
+        return decision_table(self.model, self.log_tau)
+
+    def postprocess(self, mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Morphological opening and the largest-component filter, if enabled."""
+        if self.morph > 1:
+            kernel = np.ones((self.morph, self.morph), np.uint8)
+            mask8 = cv2.morphologyEx(mask8, cv2.MORPH_OPEN, kernel)
+        return keep_largest(mask8) if self.largest else mask8
+
+    def segment(
+        self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
+    ) -> Segmentation:
+        rgb = check_rgb(rgb, self.name)
+        mask8 = np.take(self.table, colour_index(rgb))
+        return from_mask(self.postprocess(mask8))
+
+    def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
+        """p for every threshold in ``log_taus`` (ascending) from one lookup and one
+        histogram. Exact for the raw mask; with morphology or the largest-component filter
+        each threshold's mask is post-processed from the same level image."""
+        taus = tuple(float(t) for t in np.asarray(log_taus, dtype=np.float64))
+        levels = np.take(_cached_levels(self.model, taus), colour_index(check_rgb(rgb, self.name)))
+        if self.morph > 1 or self.largest:
+            return (
+                np.array(
+                    [
+                        cv2.countNonZero(
+                            self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0)))
+                        )
+                        for k in range(len(taus))
+                    ]
+                )
+                / levels.size
+            )
+        return counts_above(levels, len(taus)) / levels.size
+
+
+def counts_above(levels: NDArray[np.uint8], k: int) -> NDArray[np.int64]:
+    """For each threshold j < k, how many of ``levels`` exceed j (one 256-bin histogram).
+
+    Level-0 pixels (most of an image) are masked out of the histogram: they count for no
+    threshold, and skipping them avoids the slow same-bin increments."""
+    if levels.size == 0:
+        return np.zeros(k, np.int64)
+    lev = levels.reshape(1, -1) if levels.ndim == 1 else levels
+    hist = cv2.calcHist([lev], [0], lev, [256], [0, 256]).ravel()
+    return hist[::-1].cumsum()[::-1][1 : k + 1].astype(np.int64)
+
+
+@lru_cache(maxsize=4)
+def _cached_levels(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
+    return level_table(model, log_taus)
+
+
+def fit(images: list[NDArray[np.uint8]], masks: list[NDArray[np.bool_]]) -> GaussianModel:
+    """Maximum-likelihood mu and var (diagonal) of the target pixels' rotated-HSV features."""
+    feats = [rotated_hsv(check_rgb(im, "fit"))[m] for im, m in zip(images, masks, strict=True)]
+    x = np.concatenate(feats).astype(np.float64) if feats else np.zeros((0, 3))
+    if len(x) < 2:
+        raise MtsError("fit: fewer than 2 labelled target pixels")
+    var = np.maximum(x.var(axis=0), 1e-6)
+    return GaussianModel(tuple(x.mean(axis=0).tolist()), tuple(var.tolist()), len(x))

@@ -1,0 +1,237 @@
+"""Segmenters: the fast Gaussian path equals a float reference, hsv-threshold equals the
+authors' OpenCV calls, fit recovers a known Gaussian, sweeps equal per-tau runs."""
+
+import math
+import warnings
+from importlib.metadata import EntryPoint
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import mts_eval.segment as segment_pkg
+from mts_eval.cli import main
+from mts_eval.errors import MtsError
+from mts_eval.model import LABEL_TARGET
+from mts_eval.segment import GaussianModel, fit, get_segmenter, segment_batch
+from mts_eval.segment.evaluate import evaluate_tau_grid
+from mts_eval.segment.gaussian import RotatedHsvGaussian
+from tests.synthetic import pepper_image
+
+MODELS = [
+    GaussianModel(),
+    GaussianModel((60.0, 210.0, 120.0), (30.0, 900.0, 2500.0)),
+    GaussianModel((200.0, 40.0, 90.0), (400.0, 100.0, 50.0)),
+]
+
+
+def reference_mask(rgb, mu, var, log_tau):
+    """Eq. 10 evaluated per pixel in float64, written out independently of the package."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float64)
+    hsv[..., 0] = (hsv[..., 0] + 64) % 256  # rotate hue by 90 degrees
+    ll = np.zeros(rgb.shape[:2])
+    for c in range(3):
+        ll = ll + (
+            -((hsv[..., c] - mu[c]) ** 2) / (2.0 * var[c]) - 0.5 * math.log(2.0 * math.pi * var[c])
+        )
+    return ll > log_tau
+
+
+images = st.integers(1, 24).flatmap(
+    lambda h: st.integers(1, 24).flatmap(
+        lambda w: st.binary(min_size=h * w * 3, max_size=h * w * 3).map(
+            lambda b: np.frombuffer(b, np.uint8).reshape(h, w, 3)
+        )
+    )
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rgb=images, m=st.sampled_from(MODELS), d=st.floats(0.5, 6.0))
+def test_fast_path_equals_float_reference_on_random_images(rgb, m, d):
+    log_tau = m.log_tau_at_mahalanobis(d)
+    seg = RotatedHsvGaussian(m, log_tau=log_tau)
+    assert np.array_equal(seg.segment(rgb).mask, reference_mask(rgb, m.mu, m.var, log_tau))
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), d=st.floats(1.0, 5.0))
+def test_fast_path_equals_float_reference_on_synthetic_scenes(seed, d):
+    rgb, _ = pepper_image(seed, size=(96, 80))
+    m = MODELS[0]
+    seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(d))
+    ref = reference_mask(rgb, m.mu, m.var, seg.log_tau)
+    assert np.array_equal(seg.segment(rgb).mask, ref)
+
+
+def test_tau_and_log_tau_agree():
+    rgb, _ = pepper_image(3)
+    a = get_segmenter("rotated-hsv-gaussian:tau=1e-9").segment(rgb)
+    b = get_segmenter(f"rotated-hsv-gaussian:log_tau={math.log(1e-9)}").segment(rgb)
+    assert np.array_equal(a.mask, b.mask) and a.p > 0
+    with pytest.raises(MtsError, match="not both"):
+        get_segmenter("rotated-hsv-gaussian:tau=1e-9,log_tau=-3")
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 1000), morph=st.sampled_from([0, 3]), largest=st.booleans())
+def test_sweep_equals_one_segmentation_per_tau(seed, morph, largest):
+    rgb, _ = pepper_image(seed, size=(64, 64))
+    m = MODELS[0]
+    taus = np.linspace(m.log_tau_at_mahalanobis(6), m.log_tau_at_mahalanobis(0.5), 9)
+    seg = RotatedHsvGaussian(m, morph=morph, largest=largest)
+    swept = seg.sweep(rgb, taus)
+    each = [
+        RotatedHsvGaussian(m, log_tau=t, morph=morph, largest=largest).segment(rgb).p for t in taus
+    ]
+    assert swept.tolist() == pytest.approx(each, abs=0)
+
+
+def test_all_black_image_is_empty_without_warning():
+    black = np.zeros((224, 224, 3), np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for spec in ("rotated-hsv-gaussian", "hsv-threshold"):
+            res = get_segmenter(spec).segment(black)
+            assert res.p == 0.0 and res.centroid is None and not res.mask.any()
+            assert res.largest_blob() is None
+        gt = get_segmenter("ground-truth").segment(black, np.zeros((224, 224), np.uint8))
+        assert gt.p == 0.0 and gt.centroid is None
+
+
+@pytest.mark.parametrize("spec", ["rotated-hsv-gaussian", "hsv-threshold"])
+@pytest.mark.parametrize(
+    "bad",
+    [np.zeros((8, 8), np.uint8), np.zeros((8, 8, 3), np.uint16), np.zeros((8, 8, 4), np.uint8)],
+)
+def test_non_rgb_images_are_refused(spec, bad):
+    with pytest.raises(MtsError, match="needs an RGB uint8 HxWx3 image"):
+        get_segmenter(spec).segment(bad)
+
+
+def authors_pipeline(rgb):
+    """The authors' detect_objects, call for call (BGR input there; RGB2HSV here)."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    hsv = cv2.GaussianBlur(hsv, (5, 5), 0)
+    mask1 = cv2.inRange(hsv, np.array([0, 120, 50]), np.array([12, 255, 255]))
+    mask2 = cv2.inRange(hsv, np.array([168, 120, 50]), np.array([180, 255, 255]))
+    mask = cv2.bitwise_or(mask1, mask2)
+    erode = cv2.erode(mask, np.ones((5, 5)))
+    mask = cv2.dilate(erode, np.ones((5, 5)))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return 0.0, None
+    cnt = max(contours, key=cv2.contourArea)
+    size = cv2.contourArea(cnt)
+    if size <= 500:
+        return 0.0, None
+    M = cv2.moments(cnt)
+    return size / (rgb.shape[0] * rgb.shape[1]), (M["m10"] / M["m00"], M["m01"] / M["m00"])
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_hsv_threshold_equals_authors_opencv_calls(seed):
+    rgb, _ = pepper_image(seed)
+    res = get_segmenter("hsv-threshold").segment(rgb)
+    p, centroid = authors_pipeline(rgb)
+    assert res.p == p and res.centroid == centroid
+    assert (res.p > 0) == (centroid is not None)
+
+
+def test_fit_recovers_known_gaussian():
+    rng = np.random.default_rng(7)
+    mu, sd = np.array([64.0, 200.0, 170.0]), np.array([5.0, 12.0, 15.0])
+    feats = np.clip(np.rint(rng.normal(mu, sd, (40_000, 3))), 0, 255).astype(np.uint8)
+    hsv = feats.copy()
+    hsv[:, 0] -= np.uint8(64)  # undo the rotation, then to RGB
+    rgb = cv2.cvtColor(hsv.reshape(200, 200, 3), cv2.COLOR_HSV2RGB_FULL)
+    model = fit([rgb], [np.ones((200, 200), bool)])
+    assert model.n_pixels == 40_000
+    assert np.allclose(model.mu, mu, atol=1.0)
+    assert np.allclose(np.sqrt(model.var), sd, rtol=0.1)
+
+
+def test_model_roundtrip_and_spec(tmp_path):
+    path = tmp_path / "m.toml"
+    MODELS[1].save(path)
+    with pytest.raises(MtsError, match="exists"):
+        MODELS[1].save(path)
+    seg = get_segmenter(f"rotated-hsv-gaussian:model={path},morph=3,largest=true")
+    assert seg.model == MODELS[1] and seg.morph == 3 and seg.largest
+
+
+def test_ground_truth_segmenter_and_batch():
+    rgb, labels = pepper_image(1)
+    seg = get_segmenter("ground-truth")
+    res = segment_batch(seg, [rgb, rgb], [labels, labels])
+    assert res[0].p == pytest.approx(np.count_nonzero(labels == LABEL_TARGET) / labels.size)
+    with pytest.raises(MtsError, match="no ground-truth labels"):
+        seg.segment(rgb)
+
+
+def test_unknown_segmenter_and_plugin(monkeypatch):
+    with pytest.raises(MtsError, match="unknown segmenter 'cnn'"):
+        get_segmenter("cnn")
+    ep = EntryPoint(
+        "always-gt",
+        "mts_eval.segment.ground_truth:GroundTruthSegmenter",
+        segment_pkg.ENTRY_POINT_GROUP,
+    )
+    monkeypatch.setattr(segment_pkg, "_plugins", lambda: {"always-gt": ep})
+    assert "always-gt" in segment_pkg.segmenter_names()
+    assert get_segmenter("always-gt").spec == "always-gt"
+
+
+def test_evaluate_grid_matches_direct_counts():
+    pairs = [pepper_image(s, size=(80, 80)) for s in range(4)]
+    m = MODELS[0]
+    taus = np.linspace(m.log_tau_at_mahalanobis(5), m.log_tau_at_mahalanobis(1), 5)
+    table = evaluate_tau_grid(RotatedHsvGaussian(m), taus, pairs)
+    for j, t in enumerate(taus):
+        seg = RotatedHsvGaussian(m, log_tau=t)
+        tp = fp = fn = 0
+        for rgb, lab in pairs:
+            mask, gt = seg.segment(rgb).mask, lab == LABEL_TARGET
+            tp += np.sum(mask & gt)
+            fp += np.sum(mask & ~gt)
+            fn += np.sum(~mask & gt)
+        assert table["iou"][j] == pytest.approx(tp / (tp + fp + fn))
+        assert table["precision"][j] == pytest.approx(tp / (tp + fp))
+
+
+def test_cli_fit_and_eval(tmp_path):
+    (tmp_path / "img").mkdir()
+    (tmp_path / "mask").mkdir()
+    for s in range(3):
+        rgb, lab = pepper_image(s, size=(64, 64))
+        cv2.imwrite(str(tmp_path / "img" / f"{s}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(tmp_path / "mask" / f"{s}.png"), lab * 255)
+    runner = CliRunner()
+    args = ["--images", str(tmp_path / "img"), "--masks", str(tmp_path / "mask")]
+    res = runner.invoke(main, ["segment", "fit", *args, "--out", str(tmp_path / "m.toml")])
+    assert res.exit_code == 0, res.output
+    model = GaussianModel.load(tmp_path / "m.toml")
+    assert 40 < model.mu[0] < 90  # red, rotated to around 64
+    res = runner.invoke(
+        main,
+        [
+            "segment",
+            "eval",
+            *args,
+            "--segmenter",
+            f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'}",
+            "--tau-grid",
+            "-30:-10:5",
+            "--out",
+            str(tmp_path / "ev"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "ev" / "precision_recall.png").stat().st_size > 1000
+    csv = (tmp_path / "ev" / "segment_eval.csv").read_text().splitlines()
+    assert csv[0].startswith("tau,log_tau,iou,precision,recall") and len(csv) == 6
+    res = runner.invoke(main, ["segment", "eval", *args, "--out", str(tmp_path / "ev")])
+    assert res.exit_code == 2 and "exists; use --force" in res.output
