@@ -1,0 +1,65 @@
+"""What every container reader provides: topics, metadata and a time-ordered message stream.
+
+Nothing past the importers sees these types: they end in ``build.py`` as model Steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a recording: message type (``pkg/msg/Type``) and message count."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass(frozen=True)
+class Message:
+    """One deserialised message with its log (receive) time in ns."""
+
+    topic: str
+    msgtype: str
+    log_ns: int
+    msg: Any
+
+
+@dataclass
+class RecordingInfo:
+    """Container facts for ``info``: kind, storage, compression, time span, topics."""
+
+    path: Path
+    container: str
+    storage: str
+    compression: str
+    start_ns: int
+    end_ns: int
+    topics: dict[str, TopicInfo]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+    @property
+    def duration_s(self) -> float:
+        return max(self.end_ns - self.start_ns, 0) / 1e9 if self.message_count else 0.0
+
+
+class Recording(Protocol):
+    """A readable recording. ``messages`` yields in log-time order and must not hold the
+    recording in memory; ``times`` yields (topic, log_ns) without deserialising."""
+
+    info: RecordingInfo
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]: ...
+
+    def times(self) -> Iterator[tuple[str, int]]: ...
+
+    def close(self) -> None: ...

@@ -1,0 +1,351 @@
+"""Recording + rig profile -> streamed model Steps (and a Trial when asked).
+
+Only a few captures are held at a time: images are decoded as they arrive, grouped by the
+synchroniser, and a capture becomes a Step once the pose and joint streams have passed its
+time (so both can be interpolated) and the next capture has formed (so the controller's
+logged values for it have arrived).
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.geometry import get_geometry
+from mts_eval.importers.base import Message, Recording
+from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
+from mts_eval.importers.open import open_recording
+from mts_eval.importers.rig import RigProfile, msg_texts
+from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
+from mts_eval.importers.tf import TfBuffer, quat_to_matrix
+from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, Trial
+
+NEVER = 2**63 - 1
+
+
+def stamp_ns(msg: Any, fallback: int) -> int:
+    """The header stamp in ns, or ``fallback`` (log time) when the message has none or 0."""
+    header = getattr(msg, "header", None)
+    if header is None:
+        return fallback
+    t = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return t or fallback
+
+
+@dataclass
+class ImportReport:
+    """What the import did, for ``doctor`` and for every output that cites a trial."""
+
+    camera_topics: list[str] = field(default_factory=list)
+    sync: SyncStats | None = None
+    pose_method: set[str] = field(default_factory=set)
+    pose_gap_ns: int = 0
+    joint_method: set[str] = field(default_factory=set)
+    joint_gap_ns: int = 0
+    steps: int = 0
+
+
+@dataclass
+class _Stream:
+    kind: str  # "camera", "label" or "depth"
+    camera: int
+
+
+class _JointHistory:
+    def __init__(self) -> None:
+        self.times: list[int] = []
+        self.samples: list[tuple[tuple[str, ...], NDArray[np.float64]]] = []
+
+    def add(self, t: int, names: tuple[str, ...], pos: NDArray[np.float64]) -> None:
+        i = bisect.bisect_right(self.times, t)
+        self.times.insert(i, t)
+        self.samples.insert(i, (names, pos))
+        if len(self.times) > 4096:
+            del self.times[0], self.samples[0]
+
+    def at(self, t: int) -> tuple[tuple[str, ...], NDArray[np.float64], str, int]:
+        i = bisect.bisect_left(self.times, t)
+        if 0 < i < len(self.times) and self.samples[i - 1][0] == self.samples[i][0]:
+            t0, t1 = self.times[i - 1], self.times[i]
+            s = (t - t0) / (t1 - t0)
+            (names, a), (_, b) = self.samples[i - 1], self.samples[i]
+            return names, a + s * (b - a), "interpolated", max(t - t0, t1 - t)
+        j = min(max(i, 0), len(self.times) - 1)
+        if i > 0 and (i == len(self.times) or t - self.times[i - 1] < self.times[i] - t):
+            j = i - 1
+        names, pos = self.samples[j]
+        return names, pos, "nearest", abs(self.times[j] - t)
+
+
+class RecordingTrial:
+    """A recording read against a rig profile: trial header now, Steps streamed."""
+
+    def __init__(
+        self, path: str | Path, rig: RigProfile, overrides: dict[str, Any] | None = None
+    ) -> None:
+        self.path, self.rig = Path(path), rig
+        self.geometry = get_geometry(rig.geometry)
+        self.recording: Recording = open_recording(self.path, msg_texts(rig))
+        self.meta = self._metadata(overrides or {})
+        self.trial_id = str(self.meta.get("trial_id") or self.path.stem)
+        self.method = str(self.meta.get("method", "3dmts"))
+        if self.method not in METHODS:
+            raise MtsError(f"{self.path}: trial method {self.method!r} is not one of {METHODS}")
+        self.condition = dict(self.meta.get("condition", {}))
+        self.report = ImportReport()
+
+    def _metadata(self, overrides: dict[str, Any]) -> dict[str, Any]:
+        meta = dict(self.recording.info.metadata)
+        topic = self.rig.trial_topic
+        if topic and topic in self.recording.info.topics:
+            for m in self.recording.messages([topic]):
+                try:
+                    doc = json.loads(m.msg.data)
+                except (json.JSONDecodeError, AttributeError) as err:
+                    raise MtsError(
+                        f"{self.path}: {topic}: trial metadata is not JSON: {err}"
+                    ) from None
+                meta.update(doc if isinstance(doc, dict) else {})
+                break
+        meta.update({k: v for k, v in overrides.items() if k != "condition"})
+        if "condition" in overrides:
+            meta["condition"] = {**meta.get("condition", {}), **overrides["condition"]}
+        return meta
+
+    def camera_topics(self) -> list[str]:
+        """The topic carrying each camera (first candidate present); MtsError if missing."""
+        topics, chosen, missing = self.recording.info.topics, [], []
+        for i in range(self.rig.n_cameras):
+            found = [t for t in self.rig.camera_candidates(i) if t in topics]
+            if found:
+                chosen.append(found[0])
+            else:
+                missing.append(i)
+        if missing:
+            cands = " or ".join(self.rig.camera_candidates(missing[0]))
+            raise MtsError(
+                f"{self.path}: camera(s) {missing} missing: no {cands} (rig {self.rig.name})"
+            )
+        return chosen
+
+    def _streams(self) -> dict[str, _Stream]:
+        streams = {t: _Stream("camera", i) for i, t in enumerate(self.camera_topics())}
+        topics = self.recording.info.topics
+        labels = [self.rig.topic("label_topic", i) for i in range(self.rig.n_cameras)]
+        if labels[0] and all(t in topics for t in labels):
+            streams.update({t: _Stream("label", i) for i, t in enumerate(labels) if t})
+        depth = self.rig.depth_topic
+        if depth and depth in topics:
+            streams[depth] = _Stream("depth", self.geometry.ref_index)
+        return streams
+
+    def _decode(self, s: _Stream, m: Message) -> Any:
+        where = f"{self.path}: {m.topic} at t={m.log_ns / 1e9:.3f} s"
+        if s.kind == "label":
+            return rotate(label_image(m.msg, where), self.rig.rotate)
+        if s.kind == "depth":
+            return rotate(depth_m(m.msg, where), self.rig.rotate)
+        if m.msgtype.endswith("CompressedImage"):
+            rgb, data, fmt = compressed_rgb(m.msg, where)
+            keep = self.rig.rotate == 0  # encoded bytes only when they show what we show
+            return rotate(rgb, self.rig.rotate), data if keep else None, fmt if keep else None
+        return rotate(raw_rgb(m.msg, self.rig.bgr_encodings, where), self.rig.rotate), None, None
+
+    def steps(self) -> Iterator[Step]:
+        """Stream the trial's Steps in time order."""
+        streams = self._streams()
+        order = list(streams)
+        self.report = ImportReport(camera_topics=[t for t in order if streams[t].kind == "camera"])
+        sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))
+        tf, joints = TfBuffer(), _JointHistory()
+        logged: list[tuple[int, str, Any]] = []
+        pending: list[Capture] = []
+        pose = self.rig.pose
+        watch = (
+            set(order)
+            | {"/tf", "/tf_static"}
+            | {
+                t
+                for t in (
+                    self.rig.joint_states,
+                    self.rig.logged_topic,
+                    self.rig.controller_topic,
+                    pose.get("topic"),
+                )
+                if t
+            }
+        )
+        k = 0
+        for m in self.recording.messages(watch):
+            if m.topic in streams:
+                t = stamp_ns(m.msg, m.log_ns)
+                pending += sync.push(order.index(m.topic), t, self._decode(streams[m.topic], m))
+            elif m.topic in ("/tf", "/tf_static"):
+                tf.add_message(m.msg, static=m.topic == "/tf_static")
+            elif m.topic == pose.get("topic"):
+                p = m.msg.pose
+                tf.add_transform(
+                    "pose_parent",
+                    "pose_child",
+                    stamp_ns(m.msg, m.log_ns),
+                    p.position,
+                    p.orientation,
+                    static=False,
+                )
+            elif m.topic == self.rig.joint_states:
+                joints.add(
+                    stamp_ns(m.msg, m.log_ns),
+                    tuple(m.msg.name),
+                    np.asarray(m.msg.position, dtype=np.float64),
+                )
+            else:
+                logged.append((stamp_ns(m.msg, m.log_ns), m.topic, m.msg))
+            while len(pending) > 1 and self._ready(pending[0], tf, joints):
+                step = self._step(
+                    k, pending.pop(0), pending[0].t_ns, order, streams, tf, joints, logged
+                )
+                if step is not None:
+                    k += 1
+                    yield step
+        self.report.sync = sync.finish()
+        while pending:
+            cap = pending.pop(0)
+            t_next = pending[0].t_ns if pending else NEVER
+            step = self._step(k, cap, t_next, order, streams, tf, joints, logged)
+            if step is not None:
+                k += 1
+                yield step
+        self.report.steps = k
+        if k == 0:
+            raise MtsError(
+                f"{self.path}: no complete array capture (rig {self.rig.name}, "
+                f"tolerance {self.rig.sync_tolerance} s)"
+            )
+
+    def _pose_frames(self) -> tuple[str, str]:
+        if self.rig.pose.get("source") == "topic":
+            return "pose_parent", "pose_child"
+        return self.rig.pose["parent"], self.rig.pose["child"]
+
+    def _ready(self, cap: Capture, tf: TfBuffer, joints: _JointHistory) -> bool:
+        latest = tf.latest_ns(*self._pose_frames())
+        pose_ok = latest is not None and latest >= cap.t_ns
+        joints_ok = not self.rig.joint_states or (
+            bool(joints.times) and joints.times[-1] >= cap.t_ns
+        )
+        return pose_ok and joints_ok
+
+    def _step(
+        self,
+        k: int,
+        cap: Capture,
+        t_next: int,
+        order: list[str],
+        streams: dict[str, _Stream],
+        tf: TfBuffer,
+        joints: _JointHistory,
+        logged: list[tuple[int, str, Any]],
+    ) -> Step | None:
+        t = cap.t_ns
+        tol = int(self.rig.sync_tolerance * 1e9)
+        mine = [(tl, topic, msg) for tl, topic, msg in logged if t - tol <= tl < t_next - tol]
+        logged[:] = [x for x in logged if x[0] >= t_next - tol]
+        if self.rig.steps == "logged" and not any(x[1] == self.rig.logged_topic for x in mine):
+            return None
+        parent, child = self._pose_frames()
+        lk = tf.lookup(parent, child, t)
+        where = f"{self.path}: capture at t={t / 1e9:.3f} s"
+        if lk is None:
+            raise MtsError(
+                f"{where}: no transform {parent} -> {child} "
+                f"({'pose topic' if parent == 'pose_parent' else '/tf'})"
+            )
+        if not np.all(np.isfinite(lk.T)):
+            src = self.rig.pose.get("topic", "/tf")
+            raise MtsError(f"{where}: {src}: pose {parent} -> {child} contains NaN")
+        self.report.pose_method.add(lk.method)
+        self.report.pose_gap_ns = max(self.report.pose_gap_ns, lk.gap_ns)
+        names: tuple[str, ...] = ()
+        q = np.zeros(0)
+        if joints.times:
+            names, q, method, gap = joints.at(t)
+            if not np.all(np.isfinite(q)):
+                raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
+            self.report.joint_method.add(method)
+            self.report.joint_gap_ns = max(self.report.joint_gap_ns, gap)
+        return self._assemble(k, cap, order, streams, lk.T, names, q, mine)
+
+    def _assemble(
+        self,
+        k: int,
+        cap: Capture,
+        order: list[str],
+        streams: dict[str, _Stream],
+        pose: NDArray[np.float64],
+        names: tuple[str, ...],
+        q: NDArray[np.float64],
+        mine: list[tuple[int, str, Any]],
+    ) -> Step:
+        depth, labels, images = None, {}, {}
+        for topic, (ti, payload) in zip(order, cap.items, strict=True):
+            s = streams[topic]
+            if s.kind == "depth":
+                depth = payload
+            elif s.kind == "label":
+                labels[s.camera] = payload
+            else:
+                images[s.camera] = (ti, payload)
+        cams = []
+        for i, (ti, (rgb, data, fmt)) in sorted(images.items()):
+            d = depth if i == self.geometry.ref_index else None
+            cams.append(CameraImage(i, rgb, ti, d, data, fmt))
+        gt = GroundTruth(labels, self.meta.get("scene")) if labels else None
+        return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(mine), gt)
+
+    def _logged(self, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
+        values: dict[str, Any] = {}
+        for _, topic, msg in mine:
+            if topic == self.rig.logged_topic:
+                values.update(
+                    pixel_sizes=msg.pixel_sizes,
+                    p_ref=float(msg.ref_pixel_size),
+                    pixel_sizes_unfiltered=msg.pixel_sizes_unfiltered,
+                    centre_x=msg.centre_x,
+                    centre_y=msg.centre_y,
+                )
+            elif topic == self.rig.controller_topic:
+                doc = json.loads(msg.data)
+                values.update(
+                    {k: doc[k] for k in ("gradient", "pose_delta", "manipulability") if k in doc}
+                )
+        return LoggedValues(**values) if values else None
+
+    def load(self) -> Trial:
+        """All steps in memory as a Trial (for small trials and tests)."""
+        return Trial(
+            self.trial_id,
+            self.method,
+            tuple(self.steps()),  # type: ignore[arg-type]
+            self.condition,
+            str(self.path),
+            self.rig.name,
+        )
+
+    def close(self) -> None:
+        self.recording.close()
+
+
+def pose_from_xyz_quat(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """4x4 from (x, y, z, qx, qy, qz, qw)."""
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(*v[3:7])
+    T[:3, 3] = v[:3]
+    return T

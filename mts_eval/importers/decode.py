@@ -1,0 +1,93 @@
+"""sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, float32 metres).
+
+Raw images become numpy views of the message buffer where the encoding allows (rgb8;
+bgr8 and 8UC3-as-BGR by a reversed channel stride; mono8 by a broadcast), and the rig's
+rotation is a view too. Each failure names the topic and the time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+
+COLOUR = {
+    "rgb8": (3, False),
+    "bgr8": (3, True),
+    "rgba8": (4, False),
+    "bgra8": (4, True),
+    "8UC3": (3, False),
+}
+MONO = ("mono8", "8UC1")
+DEPTH = {"16UC1": (np.uint16, 1e-3), "mono16": (np.uint16, 1e-3), "32FC1": (np.float32, 1.0)}
+
+
+def _rows(msg: Any, channels: int, itemsize: int, where: str) -> NDArray[np.uint8]:
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if h <= 0 or w <= 0:
+        raise MtsError(f"{where}: image has size {w}x{h}")
+    if step < w * channels * itemsize or data.size != h * step:
+        raise MtsError(
+            f"{where}: image data length {data.size} does not match height x step "
+            f"= {h} x {step} (width {w}, {msg.encoding})"
+        )
+    return data.reshape(h, step)[:, : w * channels * itemsize]
+
+
+def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
+    """Rotate by 0/90/180/270 degrees counter-clockwise (a view, no copy)."""
+    return np.rot90(img, degrees // 90) if degrees else img
+
+
+def raw_rgb(msg: Any, bgr_encodings: tuple[str, ...], where: str) -> NDArray[np.uint8]:
+    """A raw sensor_msgs/Image as an RGB HxWx3 view."""
+    enc = str(msg.encoding)
+    h, w = int(msg.height), int(msg.width)
+    if enc in MONO:
+        gray = _rows(msg, 1, 1, where).reshape(h, w, 1)
+        return np.broadcast_to(gray, (h, w, 3))
+    if enc not in COLOUR:
+        if enc in DEPTH:
+            raise MtsError(f"{where}: encoding {enc} is depth, not a colour image")
+        raise MtsError(f"{where}: unknown image encoding {enc!r}")
+    channels, bgr = COLOUR[enc]
+    img = _rows(msg, channels, 1, where).reshape(h, w, channels)
+    if enc in bgr_encodings:
+        bgr = True
+    return img[..., 2::-1] if bgr else img[..., :3]
+
+
+def compressed_rgb(msg: Any, where: str) -> tuple[NDArray[np.uint8], bytes, str]:
+    """A sensor_msgs/CompressedImage decoded to RGB, with its bytes and format kept."""
+    data = np.asarray(msg.data, dtype=np.uint8)
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if bgr is None:
+        raise MtsError(
+            f"{where}: CompressedImage ({msg.format!r}, {data.size} bytes) is not a decodable image"
+        )
+    fmt = "png" if "png" in str(msg.format).lower() else "jpeg"
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), data.tobytes(), fmt
+
+
+def depth_m(msg: Any, where: str) -> NDArray[np.float32]:
+    """A depth image (16UC1 millimetres or 32FC1 metres) in float32 metres."""
+    enc = str(msg.encoding)
+    if enc not in DEPTH:
+        raise MtsError(f"{where}: depth encoding must be 16UC1 or 32FC1, got {enc!r}")
+    dtype, scale = DEPTH[enc]
+    rows = _rows(msg, 1, np.dtype(dtype).itemsize, where)
+    order = ">" if int(msg.is_bigendian) else "<"
+    d = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(order))
+    return d.reshape(int(msg.height), int(msg.width)).astype(np.float32) * np.float32(scale)
+
+
+def label_image(msg: Any, where: str) -> NDArray[np.uint8]:
+    """A ground-truth label image (mono8 / 8UC1) as uint8 HxW."""
+    if str(msg.encoding) not in MONO:
+        raise MtsError(f"{where}: label image must be mono8, got {msg.encoding!r}")
+    return _rows(msg, 1, 1, where).reshape(int(msg.height), int(msg.width))

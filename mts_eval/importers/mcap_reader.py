@@ -1,0 +1,114 @@
+"""MCAP files through the mcap package: trial metadata records of any MCAP file, and the
+messages of ROS 1-profile MCAP files (which rosbags does not read)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection, Iterator
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from mts_eval.errors import MtsError
+from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
+
+METADATA_NAME = "mts_trial"
+
+
+def mcap_profile(path: Path) -> str:
+    """The MCAP header's profile ('ros1', 'ros2', ...); MtsError if not an MCAP file."""
+    try:
+        with path.open("rb") as fh:
+            return make_reader(fh).get_header().profile
+    except (McapError, OSError, ValueError, EOFError) as err:
+        raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
+
+
+def mcap_trial_metadata(path: Path) -> dict[str, Any]:
+    """The ``mts_trial`` metadata record (``{"json": "..."}``) of an MCAP file, if any."""
+    try:
+        with path.open("rb") as fh:
+            for record in make_reader(fh).iter_metadata():
+                if record.name == METADATA_NAME and "json" in record.metadata:
+                    doc = json.loads(record.metadata["json"])
+                    if isinstance(doc, dict):
+                        return doc
+    except json.JSONDecodeError as err:
+        raise MtsError(f"{path}: metadata {METADATA_NAME!r} is not JSON: {err}") from None
+    except (McapError, OSError, ValueError, EOFError, KeyError):
+        return {}  # no summary / metadata index: nothing embedded that we can find cheaply
+    return {}
+
+
+def _ros2_name(name: str) -> str:
+    pkg, _, typ = name.rpartition("/")
+    return name if "/msg/" in name else f"{pkg}/msg/{typ}"
+
+
+class McapRos1Recording:
+    """A ROS 1-profile MCAP file; types come from the schemas it embeds (ros1msg)."""
+
+    def __init__(self, path: Path, metadata: dict[str, Any]) -> None:
+        self.path = path
+        self.store = get_typestore(Stores.EMPTY)
+        try:
+            with path.open("rb") as fh:
+                reader = make_reader(fh)
+                summary = reader.get_summary()
+                if summary is None:
+                    raise MtsError(f"{path}: MCAP file has no summary (truncated?)")
+                stats = summary.statistics
+                types: dict[str, Any] = {}
+                for schema in summary.schemas.values():
+                    types.update(get_types_from_msg(schema.data.decode(), _ros2_name(schema.name)))
+                self.store.register(types)
+                self.channels = {
+                    cid: (ch.topic, _ros2_name(summary.schemas[ch.schema_id].name))
+                    for cid, ch in summary.channels.items()
+                }
+        except (McapError, OSError, ValueError, EOFError) as err:
+            raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
+        counts = stats.channel_message_counts if stats else {}
+        topics: dict[str, TopicInfo] = {}
+        for cid, (topic, msgtype) in self.channels.items():
+            old = topics.get(topic)
+            topics[topic] = TopicInfo(
+                topic, msgtype, counts.get(cid, 0) + (old.count if old else 0)
+            )
+        start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+        self.info = RecordingInfo(
+            path, "mcap", "mcap (ros1 profile)", "per chunk", start, end, topics, metadata
+        )
+
+    def _iter(self, topics: Collection[str] | None) -> Iterator[tuple[Any, Any, Any]]:
+        with self.path.open("rb") as fh:
+            try:
+                yield from make_reader(fh).iter_messages(
+                    topics=list(topics) if topics else None, log_time_order=True
+                )
+            except (McapError, OSError, ValueError, EOFError) as err:
+                raise MtsError(f"{self.path}: truncated or corrupt MCAP: {err}") from None
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        if not topics:
+            return
+        for _, channel, message in self._iter(topics):
+            _, msgtype = self.channels[channel.id]
+            try:
+                msg = self.store.deserialize_ros1(message.data, msgtype)
+            except Exception as err:  # noqa: BLE001 - malformed bytes are one clear line
+                raise MtsError(
+                    f"{self.path}: {channel.topic} at log time "
+                    f"{message.log_time / 1e9:.3f} s: cannot be decoded: {err}"
+                ) from None
+            yield Message(channel.topic, msgtype, message.log_time, msg)
+
+    def times(self) -> Iterator[tuple[str, int]]:
+        for _, channel, message in self._iter(None):
+            yield channel.topic, message.log_time
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,3 @@
+Header header
+uint8 nCameras
+piCamObject[] piCamObjects

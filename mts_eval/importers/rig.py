@@ -1,0 +1,110 @@
+"""Rig profiles: where a recording keeps each camera, the pose, joints and logged values.
+
+A profile is a TOML file (built-ins in ``importers/rigs/``); ``get_rig`` takes a built-in
+name or a path. Every topic field may use ``{i}`` for the camera index.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mts_eval.errors import MtsError
+
+RIG_DIR = "importers/rigs"
+
+
+@dataclass(frozen=True)
+class RigProfile:
+    """One rig's recording layout (see ``rigs/harvey-2019.toml`` for every field)."""
+
+    name: str
+    geometry: str
+    n_cameras: int
+    camera_topics: tuple[str, ...]
+    about: str = ""
+    bgr_encodings: tuple[str, ...] = ("8UC3",)
+    rotate: int = 0
+    sync_tolerance: float = 0.025
+    steps: str = "captures"
+    joint_states: str | None = None
+    logged_topic: str | None = None
+    controller_topic: str | None = None
+    trial_topic: str | None = None
+    label_topic: str | None = None
+    depth_topic: str | None = None
+    msg_packages: tuple[str, ...] = ()
+    msg_files: tuple[str, ...] = ()
+    pose: dict[str, str] = field(default_factory=dict)
+    source_file: str = ""
+
+    def __post_init__(self) -> None:
+        where = f"rig {self.name!r}"
+        if self.rotate not in (0, 90, 180, 270):
+            raise MtsError(f"{where}: rotate must be 0, 90, 180 or 270, got {self.rotate}")
+        if self.steps not in ("captures", "logged"):
+            raise MtsError(f"{where}: steps must be 'captures' or 'logged', got {self.steps!r}")
+        src = self.pose.get("source")
+        if src == "tf" and not {"parent", "child"} <= set(self.pose):
+            raise MtsError(f"{where}: a tf pose source needs parent and child frames")
+        if src == "topic" and "topic" not in self.pose:
+            raise MtsError(f"{where}: a topic pose source needs topic")
+        if src not in ("tf", "topic"):
+            raise MtsError(f"{where}: pose source must be 'tf' or 'topic', got {src!r}")
+
+    def camera_candidates(self, i: int) -> list[str]:
+        """Topics that may carry camera i, in order of preference."""
+        return [t.format(i=i) for t in self.camera_topics]
+
+    def topic(self, field_name: str, i: int | None = None) -> str | None:
+        """A topic field, with ``{i}`` filled in when given."""
+        t = getattr(self, field_name)
+        return None if t is None else t.format(i=i) if i is not None else t
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+def _builtin_paths() -> dict[str, Path]:
+    folder = resources.files("mts_eval") / RIG_DIR
+    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
+
+
+def rig_names() -> list[str]:
+    return sorted(_builtin_paths())
+
+
+def load_rig(path: Path) -> RigProfile:
+    """Read a rig profile TOML file."""
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+        for key in ("camera_topics", "bgr_encodings", "msg_packages", "msg_files"):
+            if key in doc:
+                doc[key] = tuple(doc[key])
+        return RigProfile(**doc, source_file=str(path))
+    except (OSError, tomllib.TOMLDecodeError, TypeError, ValueError) as err:
+        raise MtsError(f"rig profile {path}: {type(err).__name__}: {err}") from None
+
+
+def get_rig(name_or_path: str) -> RigProfile:
+    """A built-in profile by name, or a profile file."""
+    builtin = _builtin_paths()
+    if name_or_path in builtin:
+        return load_rig(builtin[name_or_path])
+    if name_or_path.endswith(".toml"):
+        return load_rig(Path(name_or_path))
+    raise MtsError(f"unknown rig {name_or_path!r}; known: {', '.join(builtin)} or a .toml file")
+
+
+def msg_texts(rig: RigProfile) -> dict[str, str]:
+    """The rig's custom message definitions, under every package name it lists."""
+    folder = resources.files("mts_eval") / "importers" / "msg"
+    texts = {}
+    for fname in rig.msg_files:
+        text = (folder / fname).read_text()
+        for pkg in rig.msg_packages:
+            texts[f"{pkg}/msg/{Path(fname).stem}"] = text
+    return texts

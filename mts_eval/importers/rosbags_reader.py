@@ -1,0 +1,128 @@
+"""ROS 1 bags (any chunk compression), ROS 2 bag folders (sqlite3 or mcap storage, split
+bags) and plain ROS 2 MCAP files, through rosbags' AnyReader."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection, Iterator
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from mts_eval.errors import MtsError
+from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
+
+
+def typestore_with(msg_texts: dict[str, str]) -> Any:
+    """ROS 2 Humble's standard types plus the given custom definitions: the fallback for
+    recordings that embed no message definitions (older ROS 2 sqlite3 bags)."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, Any] = {}
+    for name, text in msg_texts.items():
+        types.update(
+            get_types_from_msg(text.replace("Header header", "std_msgs/Header header"), name)
+        )
+    store.register(types)
+    return store
+
+
+def _rosbag2_metadata(path: Path) -> dict[str, Any]:
+    from ruamel.yaml import YAML
+
+    meta_file = path / "metadata.yaml"
+    if not meta_file.exists():
+        return {}
+    try:
+        return YAML(typ="safe").load(meta_file.read_text())["rosbag2_bagfile_information"]
+    except Exception as err:  # noqa: BLE001 - any YAML problem is one clear line
+        raise MtsError(f"{meta_file}: unreadable metadata: {err}") from None
+
+
+def _compression_ros1(reader: Any) -> str:
+    kinds = {
+        c.decompressor.__module__.split(".")[0] for c in getattr(reader, "chunks", {}).values()
+    }
+    names = {"bz2": "bz2", "lz4": "lz4"}
+    found = sorted(names.get(k, "none") for k in kinds) or ["none"]
+    return ",".join(sorted(set(found)))
+
+
+class RosbagsRecording:
+    """A recording opened with AnyReader."""
+
+    def __init__(self, path: Path, msg_texts: dict[str, str], metadata: dict[str, Any]) -> None:
+        self.path = path
+        try:
+            self.reader = AnyReader([path], default_typestore=typestore_with(msg_texts))
+            self.reader.open()
+        except (AnyReaderError, OSError, ValueError, KeyError, IndexError) as err:
+            raise MtsError(f"{path}: cannot be read as a ROS bag: {err}") from None
+        self.info = self._info(metadata)
+
+    def _info(self, metadata: dict[str, Any]) -> RecordingInfo:
+        r = self.reader
+        topics: dict[str, TopicInfo] = {}
+        for c in r.connections:
+            old = topics.get(c.topic)
+            topics[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount + (old.count if old else 0))
+        sub = r.readers[0]
+        if self.path.is_dir():
+            meta = _rosbag2_metadata(self.path)
+            container, storage = "ros2 bag", str(meta.get("storage_identifier", "?"))
+            comp = f"{meta.get('compression_format') or 'none'}"
+            if meta.get("compression_mode"):
+                comp += f" ({meta['compression_mode'].lower()})"
+            custom = meta.get("custom_data") or {}
+            if "mts_trial" in custom:
+                metadata = {
+                    **_parse_json(custom["mts_trial"], self.path, "custom_data"),
+                    **metadata,
+                }
+        elif self.path.suffix == ".mcap":
+            container, storage, comp = "mcap", "mcap (ros2 profile)", "per chunk"
+        else:
+            container, storage, comp = "ros1 bag", "rosbag v2.0", _compression_ros1(sub)
+        start, end = (r.start_time, r.end_time) if r.message_count else (0, 0)
+        return RecordingInfo(self.path, container, storage, comp, start, end, topics, metadata)
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        conns = [c for c in self.reader.connections if c.topic in topics]
+        if not conns:
+            return
+        current = "?"
+        try:
+            for conn, t, raw in self.reader.messages(connections=conns):
+                current = f"{conn.topic} at log time {t / 1e9:.3f} s"
+                yield Message(
+                    conn.topic, conn.msgtype, t, self.reader.deserialize(raw, conn.msgtype)
+                )
+        except MtsError:
+            raise
+        except Exception as err:  # noqa: BLE001 - corrupt data of any kind is one clear line
+            raise MtsError(
+                f"{self.path}: {current}: cannot be decoded: {type(err).__name__}: {err}"
+            ) from None
+
+    def times(self) -> Iterator[tuple[str, int]]:
+        try:
+            for conn, t, _ in self.reader.messages():
+                yield conn.topic, t
+        except Exception as err:  # noqa: BLE001
+            raise MtsError(
+                f"{self.path}: truncated or corrupt: {type(err).__name__}: {err}"
+            ) from None
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+def _parse_json(text: str, path: Path, where: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise MtsError(f"{path}: {where}: trial metadata is not JSON: {err}") from None
+    if not isinstance(doc, dict):
+        raise MtsError(f"{path}: {where}: trial metadata must be a JSON object")
+    return doc

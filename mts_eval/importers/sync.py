@@ -1,0 +1,95 @@
+"""Group n time-stamped streams into captures: one message per stream, spread <= tolerance.
+
+Like ROS message_filters' ApproximateTime, each message is used at most once and a set is
+emitted only when every stream contributes. Matching is greedy and earliest first: the
+oldest waiting message is dropped as soon as some other stream can no longer supply a
+partner within the tolerance (its next message is already later than oldest + tolerance).
+Streams are assumed to be ordered in time, as recorded.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One matched set: per stream (time ns, payload); ``t_ns`` = the earliest time."""
+
+    items: tuple[tuple[int, Any], ...]
+
+    @property
+    def t_ns(self) -> int:
+        return min(t for t, _ in self.items)
+
+    @property
+    def spread_ns(self) -> int:
+        times = [t for t, _ in self.items]
+        return max(times) - min(times)
+
+
+@dataclass
+class SyncStats:
+    """How the grouping went: captures formed, messages dropped per stream, spreads."""
+
+    captures: int = 0
+    dropped: list[int] = field(default_factory=list)
+    spreads_ns: list[int] = field(default_factory=list)
+
+    @property
+    def max_spread_ns(self) -> int:
+        return max(self.spreads_ns, default=0)
+
+
+class ApproximateSync:
+    """Streaming grouping; ``push`` returns the captures completed by that message."""
+
+    def __init__(self, n_streams: int, tolerance_ns: int) -> None:
+        self.queues: list[deque[tuple[int, Any]]] = [deque() for _ in range(n_streams)]
+        self.last_seen: list[int | None] = [None] * n_streams
+        self.tol = int(tolerance_ns)
+        self.stats = SyncStats(dropped=[0] * n_streams)
+
+    def push(self, stream: int, t_ns: int, payload: Any) -> list[Capture]:
+        self.queues[stream].append((t_ns, payload))
+        self.last_seen[stream] = t_ns
+        out = []
+        while (cap := self._next()) is not None:
+            out.append(cap)
+        return out
+
+    def _next(self) -> Capture | None:
+        while True:
+            heads = [q[0][0] if q else None for q in self.queues]
+            waiting = [(t, i) for i, t in enumerate(heads) if t is not None]
+            if not waiting:
+                return None
+            t_min, j = min(waiting)
+            if all(t is not None for t in heads) and max(heads) - t_min <= self.tol:  # type: ignore[type-var]
+                cap = Capture(tuple(q.popleft() for q in self.queues))
+                self.stats.captures += 1
+                self.stats.spreads_ns.append(cap.spread_ns)
+                return cap
+            if not self._unmatchable(t_min, j, heads):
+                return None
+            self.queues[j].popleft()
+            self.stats.dropped[j] += 1
+
+    def _unmatchable(self, t_min: int, j: int, heads: list[int | None]) -> bool:
+        """True when some stream can no longer supply a partner for stream j's head."""
+        for i, t in enumerate(heads):
+            if i == j:
+                continue
+            latest = t if t is not None else self.last_seen[i]
+            if latest is not None and latest > t_min + self.tol:
+                return True
+        return False
+
+    def finish(self) -> SyncStats:
+        """End of stream: whatever still waits is unmatched."""
+        for i, q in enumerate(self.queues):
+            self.stats.dropped[i] += len(q)
+            q.clear()
+        return self.stats

@@ -1,0 +1,1 @@
+"""The simulator: scenes, a CPU ray-casting renderer, both controllers, and a recorder."""
