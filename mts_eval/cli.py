@@ -14,6 +14,9 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
+from mts_eval.importers import get_rig, rig_names
+from mts_eval.importers.inspect import checks_json, recording_info
+from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
 from mts_eval.report.plots import precision_recall_plot
@@ -140,3 +143,83 @@ def segment_eval(images: str, masks: str, spec: str, tau_grid: str, out: str, fo
     precision_recall_plot(table, out_dir / "precision_recall.png", spec, force)
     click.echo(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     click.echo(f"wrote {out_dir / 'segment_eval.csv'} and {out_dir / 'precision_recall.png'}")
+
+
+@main.group(cls=_Group)
+def rig() -> None:
+    """Rig profiles: where a recording keeps cameras, pose, joints and logged values."""
+
+
+@rig.command("list")
+def rig_list() -> None:
+    """List the built-in rig profiles."""
+    for name in rig_names():
+        click.echo(f"{name:16s} {get_rig(name).about}")
+
+
+@rig.command("show")
+@click.argument("name")
+@click.option("--json", "as_json", is_flag=True)
+def rig_show(name: str, as_json: bool) -> None:
+    """Show a rig profile (a built-in name or a .toml file)."""
+    d = get_rig(name).to_dict()
+    if as_json:
+        click.echo(json.dumps(d, indent=2))
+        return
+    for key, value in d.items():
+        click.echo(f"{key:18s} {value}")
+
+
+def _fmt_rate(rate: float | None) -> str:
+    return f"{rate:8.2f} Hz" if rate is not None else "       - Hz"
+
+
+@main.command()
+@click.argument("recordings", nargs=-1, required=True)
+@click.option("--json", "as_json", is_flag=True)
+def info(recordings: tuple[str, ...], as_json: bool) -> None:
+    """Container, storage, compression, duration; per topic its type, count and rate."""
+    results, failed = [], []
+    for path in recordings:
+        try:
+            results.append(recording_info(path))
+        except MtsError as err:
+            failed.append(str(err))
+            click.echo(f"error: {err}", err=True)
+    if as_json:
+        click.echo(json.dumps(results, indent=2))
+    else:
+        for d in results:
+            click.echo(
+                f"{d['path']}: {d['container']}, {d['storage']}, compression "
+                f"{d['compression']}, {d['messages']} messages, {d['duration_s']:.3f} s"
+            )
+            for t in d["topics"]:
+                click.echo(
+                    f"  {t['topic']:40s} {t['type']:40s} {t['count']:7d} {_fmt_rate(t['rate_hz'])}"
+                )
+    if failed:
+        sys.exit(2)
+
+
+@main.command()
+@click.argument("recordings", nargs=-1, required=True)
+@click.option("--rig", "rig_name", default="harvey-2019", show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
+    """Check that each recording can be replayed as a trial of the rig; exit 1 if not."""
+    profile = get_rig(rig_name)
+    report, bad = {}, 0
+    for path in recordings:
+        checks = run_doctor(path, profile)
+        report[path] = checks_json(checks)
+        bad += any(c.status == "FAIL" for c in checks)
+        if not as_json:
+            click.echo(f"{path} (rig {profile.name}):")
+            for c in checks:
+                click.echo(f"  {c.line()}")
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    if bad:
+        click.echo(f"{bad} of {len(recordings)} recording(s) cannot be replayed", err=True)
+        sys.exit(1)

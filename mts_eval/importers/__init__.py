@@ -1,0 +1,40 @@
+"""Importers: any recording + a rig profile -> the model (Trial, Step).
+
+``open_trial`` picks the reader by the file's kind; nothing past this package knows what a
+bag is.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from mts_eval.importers.authors import AuthorsTrial
+from mts_eval.importers.build import RecordingTrial
+from mts_eval.importers.manifest import TrialInput, expand_inputs, read_manifest
+from mts_eval.importers.rig import RigProfile, get_rig, rig_names
+
+__all__ = [
+    "AuthorsTrial",
+    "RecordingTrial",
+    "RigProfile",
+    "TrialInput",
+    "expand_inputs",
+    "get_rig",
+    "open_trial",
+    "read_manifest",
+    "rig_names",
+]
+
+
+def open_trial(
+    path: str | Path,
+    rig: RigProfile,
+    overrides: dict[str, Any] | None = None,
+    trust_pickle: bool = False,
+) -> RecordingTrial | AuthorsTrial:
+    """A trial source for any supported file: bag, bag folder, MCAP, .mat or .pickle."""
+    p = Path(path)
+    if p.suffix in (".mat", ".pickle", ".pkl"):
+        return AuthorsTrial(p, rig, overrides, trust_pickle)
+    return RecordingTrial(p, rig, overrides)

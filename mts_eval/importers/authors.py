@@ -1,0 +1,167 @@
+"""The authors' own trial files (2018-2019): MATLAB ``.mat`` and Python 2 ``.pickle``.
+
+Fields read (rig-harvey-2019.md): ``count``, ``ref_pixel_size`` (per step, measured before
+the move), ``gradient``, ``pose_deltas``, ``ee_pose`` (xyz + quaternion x,y,z,w, or xyz +
+Euler angles a,b,c applied as Rx(a) Ry(b) Rz(c) in simulation), ``images`` (9 x steps,
+BGR), ``end_image`` (the reference view after the last move), ``weights`` and the
+condition fields ``angle``, ``radius``, ``capsicum_position``, ``occlusion_position``,
+``occlusion_angle``. The files carry no times: step k is stamped k seconds.
+Unpickling runs code, so ``.pickle`` files are read only when the caller trusts them.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.geometry import get_geometry
+from mts_eval.importers.rig import RigProfile
+from mts_eval.importers.tf import quat_to_matrix
+from mts_eval.model import CameraImage, LoggedValues, Step, Trial
+
+CONDITION_FIELDS = (
+    "angle",
+    "radius",
+    "occlusion_angle",
+    "capsicum_position",
+    "occlusion_position",
+    "trial",
+)
+
+
+def _load(path: Path, trust_pickle: bool) -> dict[str, Any]:
+    if path.suffix == ".mat":
+        from scipy.io import loadmat
+
+        try:
+            return {
+                k: v
+                for k, v in loadmat(str(path), squeeze_me=True).items()
+                if not k.startswith("__")
+            }
+        except (OSError, ValueError, NotImplementedError, TypeError) as err:
+            raise MtsError(f"{path}: not a readable .mat file: {err}") from None
+    if not trust_pickle:
+        raise MtsError(
+            f"{path}: .pickle files run code when loaded; pass --trust-pickle "
+            "if you trust this file"
+        )
+    try:
+        with path.open("rb") as fh:
+            doc = pickle.load(fh, encoding="latin1")
+    except Exception as err:  # noqa: BLE001 - any unpickling failure is one clear line
+        raise MtsError(f"{path}: not a readable pickle: {type(err).__name__}: {err}") from None
+    if not isinstance(doc, dict):
+        raise MtsError(f"{path}: expected a dict of trial fields, got {type(doc).__name__}")
+    return doc
+
+
+def _pose(row: NDArray[np.float64]) -> NDArray[np.float64]:
+    T = np.eye(4)
+    T[:3, 3] = row[:3]
+    if row.size >= 7:
+        T[:3, :3] = quat_to_matrix(*row[3:7])
+    elif row.size == 6:
+        a, b, c = row[3:6]
+        rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+        ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+        rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+        T[:3, :3] = rx @ ry @ rz
+    else:
+        raise MtsError(f"ee_pose rows must hold 6 or 7 values, got {row.size}")
+    return T
+
+
+def _bgr_to_rgb(img: Any, where: str) -> NDArray[np.uint8]:
+    a = np.asarray(img)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
+        raise MtsError(f"{where}: image must be uint8 HxWx3, got {a.dtype} {a.shape}")
+    return a[..., ::-1]
+
+
+class AuthorsTrial:
+    """An authors' trial file with the same face as RecordingTrial."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        rig: RigProfile,
+        overrides: dict[str, Any] | None = None,
+        trust_pickle: bool = False,
+    ) -> None:
+        self.path, self.rig = Path(path), rig
+        self.doc = _load(self.path, trust_pickle)
+        over = overrides or {}
+        self.geometry = get_geometry(rig.geometry)
+        self.trial_id = str(over.get("trial_id") or self.path.stem)
+        self.method = str(over.get("method", "3dmts"))
+        cond = {k: _plain(self.doc[k]) for k in CONDITION_FIELDS if k in self.doc}
+        if "weights" in self.doc:
+            w = np.atleast_1d(np.asarray(self.doc["weights"], float))
+            cond.update(w1=float(w[0]), w2=float(w[1]) if w.size > 1 else 0.0)
+        self.condition = {**cond, **over.get("condition", {})}
+        self.meta = {"trial_id": self.trial_id, "method": self.method, "condition": self.condition}
+        self.report = None
+
+    def _field(self, name: str) -> NDArray[np.float64]:
+        if name not in self.doc:
+            raise MtsError(f"{self.path}: field {name!r} missing")
+        return np.atleast_1d(np.asarray(self.doc[name], dtype=np.float64))
+
+    def steps(self) -> Iterator[Step]:
+        p_ref = self._field("ref_pixel_size")
+        n = p_ref.size
+        poses = np.atleast_2d(self._field("ee_pose"))
+        grads = np.atleast_2d(self.doc.get("gradient", np.full((n, 3), np.nan)))
+        deltas = np.atleast_2d(self.doc.get("pose_deltas", np.full((n, 3), np.nan)))
+        images = self.doc.get("images")
+        if poses.shape[0] < n:
+            raise MtsError(f"{self.path}: ee_pose has {poses.shape[0]} rows for {n} steps")
+        for k in range(n):
+            where = f"{self.path}: step {k}"
+            if not np.all(np.isfinite(poses[k])):
+                raise MtsError(f"{where}: ee_pose contains NaN")
+            cams = ()
+            if images is not None:
+                cams = tuple(
+                    CameraImage(i, _bgr_to_rgb(images[i][k], where), k * 10**9)
+                    for i in range(len(images))
+                )
+            lv = LoggedValues(
+                p_ref=float(p_ref[k]),
+                gradient=grads[k][:3] if k < len(grads) else None,
+                pose_delta=deltas[k][:3] if k < len(deltas) else None,
+            )
+            yield Step(k, k * 10**9, cams, _pose(poses[k]), logged=lv)
+        if "end_image" in self.doc:
+            last = poses[n] if poses.shape[0] > n else poses[n - 1]
+            ref = CameraImage(
+                self.geometry.ref_index,
+                _bgr_to_rgb(self.doc["end_image"], f"{self.path}: end_image"),
+                n * 10**9,
+            )
+            yield Step(n, n * 10**9, (ref,), _pose(last))
+
+    def load(self) -> Trial:
+        return Trial(
+            self.trial_id,
+            self.method,
+            tuple(self.steps()),  # type: ignore[arg-type]
+            self.condition,
+            str(self.path),
+            self.rig.name,
+        )
+
+    def close(self) -> None:
+        pass
+
+
+def _plain(v: Any) -> Any:
+    a = np.asarray(v)
+    return a.item() if a.size == 1 else a.tolist()

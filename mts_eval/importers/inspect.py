@@ -1,0 +1,245 @@
+"""``info`` (what a recording holds) and ``doctor`` (can it be replayed as a rig trial)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mts_eval.errors import MtsError
+from mts_eval.importers.build import RecordingTrial
+from mts_eval.importers.decode import compressed_rgb, raw_rgb
+from mts_eval.importers.open import open_recording
+from mts_eval.importers.rig import RigProfile, msg_texts
+from mts_eval.importers.tf import TfBuffer
+
+
+def recording_info(path: str | Path, rig: RigProfile | None = None) -> dict[str, Any]:
+    """Container, storage, compression, duration and per topic: type, count, rate (Hz)."""
+    rec = open_recording(path, msg_texts(rig) if rig else None)
+    try:
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        for topic, t in rec.times():
+            first.setdefault(topic, t)
+            last[topic] = t
+        i = rec.info
+        topics = []
+        for name, ti in sorted(i.topics.items()):
+            span = (last.get(name, 0) - first.get(name, 0)) / 1e9
+            rate = (ti.count - 1) / span if ti.count > 1 and span > 0 else None
+            topics.append({"topic": name, "type": ti.msgtype, "count": ti.count, "rate_hz": rate})
+        return {
+            "path": str(i.path),
+            "container": i.container,
+            "storage": i.storage,
+            "compression": i.compression,
+            "messages": i.message_count,
+            "start_ns": i.start_ns,
+            "end_ns": i.end_ns,
+            "duration_s": i.duration_s,
+            "metadata": i.metadata,
+            "topics": topics,
+        }
+    finally:
+        rec.close()
+
+
+@dataclass
+class Check:
+    """One verdict line of ``doctor``: PASS, WARN or FAIL."""
+
+    name: str
+    status: str
+    detail: str
+
+    def line(self) -> str:
+        return f"{self.status:4s} {self.name}: {self.detail}"
+
+
+def _first(rec: Any, topic: str) -> Any:
+    for m in rec.messages([topic]):
+        return m
+    return None
+
+
+def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
+    topics = rec.info.topics
+    chosen, missing = {}, []
+    for i in range(rig.n_cameras):
+        found = [t for t in rig.camera_candidates(i) if t in topics]
+        if found:
+            chosen[i] = found[0]
+        else:
+            missing.append(i)
+    checks = []
+    if missing:
+        cands = " or ".join(rig.camera_candidates(missing[0]))
+        what = "this is not a camera-array trial" if not chosen else "the array is incomplete"
+        checks.append(
+            Check(
+                "cameras",
+                "FAIL",
+                f"{len(chosen)} of {rig.n_cameras} camera topics "
+                f"present; missing camera(s) {missing} (e.g. {cands}): {what}",
+            )
+        )
+    else:
+        counts = sorted({topics[t].count for t in chosen.values()})
+        checks.append(
+            Check(
+                "cameras",
+                "PASS",
+                f"{rig.n_cameras} of {rig.n_cameras} camera "
+                f"topics present ({counts[0]}-{counts[-1]} images each)",
+            )
+        )
+    sizes, problems = set(), []
+    for t in chosen.values():
+        m = _first(rec, t)
+        where = f"{t} at t={m.log_ns / 1e9:.3f} s" if m else t
+        try:
+            if m is None:
+                raise MtsError(f"{t}: no messages")
+            if m.msgtype.endswith("CompressedImage"):
+                rgb = compressed_rgb(m.msg, where)[0]
+                sizes.add((rgb.shape[1], rgb.shape[0], "jpeg"))
+            else:
+                rgb = raw_rgb(m.msg, rig.bgr_encodings, where)
+                sizes.add((rgb.shape[1], rgb.shape[0], str(m.msg.encoding)))
+        except MtsError as err:
+            problems.append(str(err))
+    if chosen:
+        if problems:
+            checks.append(Check("images", "FAIL", "; ".join(problems)))
+        elif len(sizes) > 1:
+            checks.append(
+                Check("images", "FAIL", f"cameras differ in size or encoding: {sorted(sizes)}")
+            )
+        else:
+            w, h, enc = next(iter(sizes))
+            checks.append(Check("images", "PASS", f"all {w}x{h}, {enc}"))
+    return checks, not missing
+
+
+def _pose_check(rec: Any, rig: RigProfile) -> Check:
+    topics = rec.info.topics
+    if rig.pose["source"] == "topic":
+        t = rig.pose["topic"]
+        ok = t in topics
+        return Check(
+            "pose",
+            "PASS" if ok else "FAIL",
+            f"{t} ({topics[t].count} poses)" if ok else f"pose topic {t} missing",
+        )
+    tf_topics = [t for t in ("/tf", "/tf_static") if t in topics]
+    if not tf_topics:
+        return Check("pose", "FAIL", "no /tf or /tf_static topic")
+    buf = TfBuffer()
+    for m in rec.messages(tf_topics):
+        if hasattr(m.msg, "transforms"):
+            buf.add_message(m.msg, static=m.topic == "/tf_static")
+    parent, child = rig.pose["parent"], rig.pose["child"]
+    if buf.chain(parent, child) is None:
+        frames = sorted(set(buf.dynamic) | set(buf.static))
+        shown = ", ".join(frames[:8]) + (" ..." if len(frames) > 8 else "")
+        return Check(
+            "pose",
+            "FAIL",
+            f"tf has no chain {parent} -> {child} (child frames present: {shown or 'none'})",
+        )
+    return Check("pose", "PASS", f"tf chain {parent} -> {child}")
+
+
+def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
+    """Every check that applies; FAIL in any means the trial cannot be replayed."""
+    try:
+        rec = open_recording(path, msg_texts(rig))
+    except MtsError as err:
+        return [Check("open", "FAIL", str(err))]
+    checks = [
+        Check(
+            "open",
+            "PASS",
+            f"{rec.info.container}, {rec.info.storage}, "
+            f"compression {rec.info.compression}, {rec.info.message_count} messages, "
+            f"{rec.info.duration_s:.2f} s",
+        )
+    ]
+    try:
+        if rec.info.message_count == 0:
+            return [*checks, Check("messages", "FAIL", "the recording holds no messages")]
+        cam_checks, cams_ok = _camera_checks(rec, rig)
+        checks += cam_checks
+        checks.append(_pose_check(rec, rig))
+        js = rig.joint_states
+        checks.append(
+            Check("joints", "PASS", f"{js} ({rec.info.topics[js].count} states)")
+            if js and js in rec.info.topics
+            else Check("joints", "WARN", f"no {js}: m(q) cannot be recomputed")
+        )
+        if cams_ok and all(c.status != "FAIL" for c in checks):
+            checks += _import_checks(path, rig)
+    except MtsError as err:
+        checks.append(Check("read", "FAIL", str(err)))
+    finally:
+        rec.close()
+    return checks
+
+
+def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
+    """Import the whole trial: sync statistics, gaps, and any decode or pose error."""
+    src = RecordingTrial(path, rig)
+    times: list[int] = []
+    try:
+        for step in src.steps():
+            times.append(step.t_ns)
+    except MtsError as err:
+        return [Check("import", "FAIL", str(err))]
+    finally:
+        src.close()
+    rep = src.report
+    sync = rep.sync
+    assert sync is not None
+    dropped = sum(sync.dropped)
+    out = [
+        Check(
+            "sync",
+            "WARN" if dropped else "PASS",
+            f"{sync.captures} captures, {dropped} unmatched images, max spread "
+            f"{sync.max_spread_ns / 1e6:.1f} ms (tolerance {rig.sync_tolerance * 1e3:.0f} ms)",
+        )
+    ]
+    gaps = np.diff(times) if len(times) > 1 else np.zeros(0)
+    if gaps.size:
+        med, worst = float(np.median(gaps)), float(gaps.max())
+        out.append(
+            Check(
+                "gaps",
+                "WARN" if worst > 3 * med else "PASS",
+                f"capture period median {med / 1e6:.1f} ms, longest {worst / 1e6:.1f} ms",
+            )
+        )
+    out.append(
+        Check(
+            "pose-sync",
+            "PASS",
+            f"pose {'/'.join(sorted(rep.pose_method))}, largest gap {rep.pose_gap_ns / 1e6:.1f} ms",
+        )
+    )
+    if rep.joint_method:
+        out.append(
+            Check(
+                "joint-sync",
+                "PASS",
+                f"joints {'/'.join(sorted(rep.joint_method))}, "
+                f"largest gap {rep.joint_gap_ns / 1e6:.1f} ms",
+            )
+        )
+    return out
+
+
+def checks_json(checks: list[Check]) -> list[dict[str, str]]:
+    return [asdict(c) for c in checks]

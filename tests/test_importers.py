@@ -1,0 +1,306 @@
+"""Importers: every format round-trips bit-exact; real fixtures are read or refused cleanly."""
+
+import json
+import pickle
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from rosbags.highlevel import AnyReader
+
+from mts_eval.cli import main
+from mts_eval.errors import MtsError
+from mts_eval.geometry import get_geometry
+from mts_eval.importers import expand_inputs, get_rig, open_trial
+from mts_eval.importers.inspect import doctor, recording_info
+from mts_eval.importers.manifest import write_manifest
+from mts_eval.sim.recorder import FORMATS, write_trial
+from tests.trials import make_trial
+
+FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+needs_fixtures = pytest.mark.skipif(not FIXTURES.exists(), reason="../shared/fixtures absent")
+RIG = get_rig("harvey-2019")
+GEOM = get_geometry("harvey-2019")
+META = {"trial_id": "embedded-id", "method": "3dmts", "condition": {"theta": 45.0, "r": 0.048}}
+SUFFIX = {
+    "ros1": ".bag",
+    "ros2-mcap": "",
+    "ros2-sqlite3": "",
+    "mcap": ".mcap",
+    "mcap-ros1": ".mcap",
+}
+
+
+def write(tmp_path, fmt, trial, compressed=False, name="t"):
+    return write_trial(
+        tmp_path / f"{name}-{fmt}{SUFFIX[fmt]}", fmt, trial, RIG, GEOM, META, compressed
+    )
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_roundtrip_every_format(tmp_path, fmt):
+    trial = make_trial(n_steps=3, depth=True)
+    src = open_trial(write(tmp_path, fmt, trial), RIG)
+    back = src.load()
+    assert (back.trial_id, back.method, back.condition) == (
+        "embedded-id",
+        "3dmts",
+        META["condition"],
+    )
+    assert len(back) == len(trial)
+    for a, b in zip(trial.steps, back.steps, strict=True):
+        assert a.t_ns == b.t_ns
+        for i in range(9):
+            assert b.image(i).t_ns == a.t_ns
+            assert np.array_equal(a.image(i).rgb, b.image(i).rgb)
+            assert np.array_equal(a.ground_truth.labels[i], b.ground_truth.labels[i])
+        assert np.array_equal(a.image(4).depth, b.image(4).depth)
+        assert np.allclose(a.ee_pose, b.ee_pose, atol=1e-12)
+        assert b.joint_names == a.joint_names
+        assert np.array_equal(a.joint_positions, b.joint_positions)
+        for field in ("pixel_sizes", "centre_x", "gradient", "pose_delta"):
+            assert np.array_equal(getattr(a.logged, field), getattr(b.logged, field))
+        assert b.logged.p_ref == a.logged.p_ref
+    assert src.report.sync.dropped == [0] * 19 and src.report.pose_method == {"interpolated"}
+
+
+def test_compressed_images_decode_close_and_keep_bytes(tmp_path):
+    trial = make_trial(n_steps=2, size=(64, 48), labels=False)
+    smooth = [np.clip(np.indices((48, 64)).sum(0)[..., None] * [2, 1, 3], 0, 255).astype(np.uint8)]
+    steps = [
+        s.__class__(
+            s.index,
+            s.t_ns,
+            tuple(im.__class__(im.index, smooth[0], im.t_ns) for im in s.images),
+            s.ee_pose,
+        )
+        for s in trial.steps
+    ]
+    trial = trial.__class__(trial.trial_id, "3dmts", tuple(steps))
+    back = open_trial(write(tmp_path, "ros1", trial, compressed=True), RIG).load()
+    img = back.steps[0].image(4)
+    assert img.encoded is None  # harvey-2019 rotates, so the JPEG bytes are not what we show
+    assert np.abs(img.rgb.astype(int) - smooth[0]).mean() < 3
+
+
+def test_same_input_gives_byte_identical_files(tmp_path):
+    trial = make_trial(n_steps=2)
+    for fmt in ("ros1", "mcap"):
+        a = write(tmp_path, fmt, trial, name="a").read_bytes()
+        b = write(tmp_path, fmt, trial, name="b").read_bytes()
+        assert a == b
+
+
+def test_streaming_holds_a_few_captures(tmp_path):
+    trial = make_trial(n_steps=40, size=(224, 224), labels=False)
+    path = write(tmp_path, "ros1", trial)
+    del trial
+    src = open_trial(path, RIG)
+    tracemalloc.start()
+    n = sum(1 for _ in src.steps())
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    whole = 40 * 9 * 224 * 224 * 3
+    assert n == 40 and peak < whole / 5, f"peak {peak / 1e6:.1f} MB for {whole / 1e6:.1f} MB"
+
+
+def test_raw_rgb8_is_a_view_of_the_buffer(tmp_path):
+    trial = make_trial(n_steps=1, labels=False)
+    step = next(open_trial(write(tmp_path, "ros2-mcap", trial), RIG).steps())
+    assert step.image(0).rgb.base is not None and not step.image(0).rgb.flags.owndata
+
+
+def test_manifest_overrides_embedded_metadata(tmp_path):
+    path = write(tmp_path, "mcap", make_trial(n_steps=1))
+    write_manifest(
+        tmp_path / "manifest.toml",
+        {"name": "x", "rig": "harvey-2019"},
+        [
+            {
+                "recording": path.name,
+                "trial_id": "m1",
+                "method": "naive",
+                "condition": {"theta": -45.0},
+            }
+        ],
+    )
+    (inp,) = expand_inputs([str(tmp_path)])
+    src = open_trial(inp.path, RIG, inp.overrides)
+    assert (src.trial_id, src.method, src.condition["theta"], src.condition["r"]) == (
+        "m1",
+        "naive",
+        -45.0,
+        0.048,
+    )
+
+
+def _break(tmp_path, mutate):
+    trial = make_trial(n_steps=2, labels=False)
+    return write_trial(tmp_path / "bad.bag", "ros1", mutate(trial), RIG, GEOM, META)
+
+
+def test_nan_pose_is_one_clear_error(tmp_path):
+    def nan_pose(trial):
+        s = trial.steps[1]
+        pose = np.array(s.ee_pose)
+        object.__setattr__(s, "ee_pose", np.where(np.eye(4) > 0, np.nan, pose))
+        return trial
+
+    path = _break(tmp_path, nan_pose)
+    with pytest.raises(
+        MtsError,
+        match=r"bad\.bag: capture at t=\d+\.\d+ s: /tf: pose "
+        r"harvey_base_link -> pi_camera_link contains NaN",
+    ):
+        open_trial(path, RIG).load()
+
+
+def test_missing_camera_is_one_clear_error(tmp_path):
+    def drop_cam(trial):
+        steps = tuple(s.__class__(s.index, s.t_ns, s.images[:8], s.ee_pose) for s in trial.steps)
+        return trial.__class__(trial.trial_id, "3dmts", steps)
+
+    path = _break(tmp_path, drop_cam)
+    with pytest.raises(MtsError, match=r"camera\(s\) \[8\] missing: no /pi_camera_8/rgb_image"):
+        open_trial(path, RIG).load()
+    res = CliRunner().invoke(main, ["doctor", str(path)])
+    assert res.exit_code == 1 and "FAIL cameras: 8 of 9" in res.output
+
+
+def test_truncated_and_corrupt_files(tmp_path):
+    path = write(tmp_path, "ros1", make_trial(n_steps=3, labels=False))
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: len(data) // 2])
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 100)
+    runner = CliRunner()
+    for bad in (cut, junk):
+        for cmd in (["info", str(bad)], ["doctor", str(bad)]):
+            res = runner.invoke(main, cmd)
+            assert res.exit_code != 0
+            assert "Traceback" not in res.output and str(bad) in res.output
+
+
+def test_custom_rig_hits_malformed_images(tmp_path):
+    if not FIXTURES.exists():
+        pytest.skip("../shared/fixtures absent")
+    bag = FIXTURES / "ros2" / "all_types_malformed_mcap"
+    for topic, message in [
+        ("/test/sensor_msgs/image", "does not match height x step"),
+        ("/test/sensor_msgs/compressed_image", "is not a decodable image"),
+    ]:
+        rig_file = tmp_path / "mal.toml"
+        rig_file.write_text(
+            f'name = "mal"\ngeometry = "harvey-2019"\nn_cameras = 9\n'
+            f'camera_topics = ["{topic}"]\n[pose]\nsource = "tf"\n'
+            'parent = "a"\nchild = "b"\n'
+        )
+        checks = doctor(bag, get_rig(str(rig_file)))
+        images = next(c for c in checks if c.name == "images")
+        assert images.status == "FAIL" and message in images.detail and topic in images.detail
+
+
+@needs_fixtures
+@pytest.mark.parametrize(
+    "rel",
+    [
+        "ros1/tiny_images.bag",
+        "ros1/tf_example.bag",
+        "ros1/turtlesim-lz4.bag",
+        "ros1/no-messages.bag",
+        "ros2/tf_example",
+        "ros2/nav2_turtlebot.mcap",
+        "ros2/talker_mcap",
+        "ros2/all_types_malformed_mcap",
+    ],
+)
+def test_fixture_info_counts_match_rosbags_and_doctor_explains(rel):
+    path = FIXTURES / rel
+    with AnyReader([path]) as reader:
+        expected = {}
+        for c in reader.connections:
+            expected[c.topic] = expected.get(c.topic, 0) + c.msgcount
+    info = recording_info(path)
+    assert {t["topic"]: t["count"] for t in info["topics"]} == expected
+    checks = doctor(path, RIG)
+    assert any(c.status == "FAIL" for c in checks)
+    reasons = " ".join(c.detail for c in checks if c.status == "FAIL")
+    assert "not a camera-array trial" in reasons or "no messages" in reasons
+
+
+@needs_fixtures
+def test_fixture_details():
+    info = recording_info(FIXTURES / "ros1" / "turtlesim-lz4.bag")
+    assert info["compression"] == "lz4" and info["container"] == "ros1 bag"
+    assert recording_info(FIXTURES / "ros2" / "tf_example")["storage"] == "sqlite3"
+    tf = {t["topic"]: t for t in recording_info(FIXTURES / "ros1" / "tf_example.bag")["topics"]}
+    assert tf["/tf"]["count"] == 517 and tf["/tf"]["rate_hz"] > 1
+    res = CliRunner().invoke(main, ["info", str(FIXTURES / "ros1" / "empty-file.bag")])
+    assert res.exit_code == 2
+    assert res.output.strip().endswith("empty-file.bag: file is empty (0 bytes)")
+    res = CliRunner().invoke(main, ["doctor", "--json", str(FIXTURES / "ros1" / "tf_example.bag")])
+    doc = json.loads(res.output.split("\n1 of 1")[0])
+    pose = next(c for c in next(iter(doc.values())) if c["name"] == "pose")
+    assert pose["status"] == "FAIL" and "harvey_base_link -> pi_camera_link" in pose["detail"]
+
+
+def test_doctor_passes_on_written_trials(tmp_path):
+    for fmt in FORMATS:
+        checks = doctor(write(tmp_path, fmt, make_trial(n_steps=3)), RIG)
+        assert [c.status for c in checks if c.status != "PASS"] == [], checks
+
+
+def test_cli_rig_list_show_and_info(tmp_path):
+    runner = CliRunner()
+    assert "harvey-2019" in runner.invoke(main, ["rig", "list"]).output
+    doc = json.loads(runner.invoke(main, ["rig", "show", "harvey-2019", "--json"]).output)
+    assert doc["rotate"] == 180 and doc["pose"]["child"] == "pi_camera_link"
+    path = write(tmp_path, "ros2-sqlite3", make_trial(n_steps=3))
+    res = runner.invoke(main, ["info", "--json", str(path)])
+    (info,) = json.loads(res.output)
+    topics = {t["topic"]: t for t in info["topics"]}
+    assert topics["/pi_camera_3/rgb_image"]["count"] == 3
+    assert topics["/pi_camera_3/rgb_image"]["rate_hz"] == pytest.approx(20.0)
+    assert info["storage"] == "sqlite3" and info["metadata"]["trial_id"] == "embedded-id"
+
+
+def _authors_fields(trial):
+    n = len(trial.steps)
+    poses = np.array([np.r_[s.ee_pose[:3, 3], 0, 0, 0, 1] for s in trial.steps])
+    imgs = np.empty((9, n), dtype=object)
+    for k, s in enumerate(trial.steps):
+        for i in range(9):
+            imgs[i, k] = s.image(i).rgb[..., ::-1].copy()
+    return {
+        "count": n,
+        "ref_pixel_size": np.linspace(0.1, 0.2, n),
+        "ee_pose": poses,
+        "gradient": np.ones((n, 3)),
+        "pose_deltas": np.zeros((n, 3)),
+        "images": imgs,
+        "end_image": imgs[4, -1],
+        "weights": np.array([0.8, 0.2]),
+        "occlusion_angle": 45.0,
+    }
+
+
+def test_authors_mat_and_pickle(tmp_path):
+    from scipy.io import savemat
+
+    trial = make_trial(n_steps=3, labels=False)
+    fields = _authors_fields(trial)
+    savemat(tmp_path / "trial.mat", fields)
+    back = open_trial(tmp_path / "trial.mat", RIG).load()
+    assert len(back) == 4  # 3 measured steps + the end image
+    assert np.array_equal(back.steps[1].image(7).rgb, trial.steps[1].image(7).rgb)
+    assert back.steps[2].logged.p_ref == pytest.approx(0.2)
+    assert back.condition["w2"] == pytest.approx(0.2) and back.condition["occlusion_angle"] == 45
+    with (tmp_path / "trial.pickle").open("wb") as fh:
+        pickle.dump(fields, fh, protocol=2)
+    with pytest.raises(MtsError, match="--trust-pickle"):
+        open_trial(tmp_path / "trial.pickle", RIG)
+    back = open_trial(tmp_path / "trial.pickle", RIG, trust_pickle=True).load()
+    assert np.array_equal(back.steps[0].image(0).rgb, trial.steps[0].image(0).rgb)

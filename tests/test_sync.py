@@ -1,0 +1,67 @@
+"""Approximate-time grouping with jittered and dropped frames."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mts_eval.importers.sync import ApproximateSync
+
+MS = 1_000_000
+
+
+def run(streams, tol_ms):
+    """streams: per stream a list of times (ms); pushed in global time order."""
+    events = sorted((t, s) for s, ts in enumerate(streams) for t in ts)
+    sync = ApproximateSync(len(streams), tol_ms * MS)
+    caps = []
+    for t, s in events:
+        caps += sync.push(s, int(t * MS), (s, t))
+    return caps, sync.finish()
+
+
+def test_jittered_frames_group_exactly():
+    rng = np.random.default_rng(0)
+    base = np.arange(20) * 50.0
+    streams = [base + rng.uniform(-5, 5, 20) for _ in range(9)]
+    caps, stats = run(streams, 12)
+    assert stats.captures == 20 and stats.dropped == [0] * 9
+    for k, cap in enumerate(caps):
+        assert [p[1] for _, p in cap.items] == [s[k] for s in streams]
+    assert stats.max_spread_ns <= 10 * MS
+
+
+def test_dropped_frames_are_counted():
+    base = np.arange(10) * 50.0
+    streams = [base.copy() for _ in range(4)]
+    streams[2] = np.delete(base, [3, 7])  # camera 2 missed two triggers
+    caps, stats = run(streams, 10)
+    assert stats.captures == 8
+    assert stats.dropped == [2, 2, 0, 2]
+    assert [c.t_ns // MS for c in caps] == [0, 50, 100, 200, 250, 300, 400, 450]
+
+
+def test_a_stream_that_stops_releases_the_others():
+    base = np.arange(10) * 50.0
+    caps, stats = run([base, base[:4]], 10)
+    assert stats.captures == 4 and stats.dropped == [6, 0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 6),
+    frames=st.integers(1, 30),
+    seed=st.integers(0, 10**6),
+    p_drop=st.floats(0, 0.4),
+)
+def test_each_message_used_once_and_spread_within_tolerance(n, frames, seed, p_drop):
+    rng = np.random.default_rng(seed)
+    streams = []
+    for _ in range(n):
+        t = np.arange(frames) * 50.0 + rng.uniform(-8, 8, frames)
+        streams.append(np.sort(t[rng.uniform(size=frames) >= p_drop]))
+    caps, stats = run(streams, 20)
+    used = sum(len(c.items) for c in caps)
+    assert used + sum(stats.dropped) == sum(len(s) for s in streams)
+    assert all(c.spread_ns <= 20 * MS for c in caps)
+    complete = sum(1 for k in range(frames) if all(np.any(np.abs(s - k * 50) < 9) for s in streams))
+    assert stats.captures >= complete
