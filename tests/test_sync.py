@@ -42,7 +42,7 @@ def test_dropped_frames_are_counted():
 
 def test_a_stream_that_stops_releases_the_others():
     base = np.arange(10) * 50.0
-    caps, stats = run([base, base[:4]], 10)
+    _, stats = run([base, base[:4]], 10)
     assert stats.captures == 4 and stats.dropped == [6, 0]
 
 

@@ -41,6 +41,8 @@ def _rows(msg: Any, channels: int, itemsize: int, where: str) -> NDArray[np.uint
 
 def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
     """Rotate by 0/90/180/270 degrees counter-clockwise (a view, no copy)."""
+    if degrees == 180:
+        return img[::-1, ::-1]
     return np.rot90(img, degrees // 90) if degrees else img
 
 

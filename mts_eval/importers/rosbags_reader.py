@@ -4,6 +4,7 @@ bags) and plain ROS 2 MCAP files, through rosbags' AnyReader."""
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
@@ -18,9 +19,14 @@ from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
 def typestore_with(msg_texts: dict[str, str]) -> Any:
     """ROS 2 Humble's standard types plus the given custom definitions: the fallback for
     recordings that embed no message definitions (older ROS 2 sqlite3 bags)."""
+    return _typestore(tuple(sorted(msg_texts.items())))
+
+
+@lru_cache(maxsize=8)
+def _typestore(msg_texts: tuple[tuple[str, str], ...]) -> Any:
     store = get_typestore(Stores.ROS2_HUMBLE)
     types: dict[str, Any] = {}
-    for name, text in msg_texts.items():
+    for name, text in msg_texts:
         types.update(
             get_types_from_msg(text.replace("Header header", "std_msgs/Header header"), name)
         )

@@ -1,0 +1,77 @@
+"""Import figures: trial import throughput against reading the raw bytes with rosbags."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from mts_eval.bench.common import Figures, figure
+from mts_eval.geometry import get_geometry
+from mts_eval.importers import get_rig, open_trial
+from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.model import CameraImage, Step, Trial
+from mts_eval.sim.recorder import write_trial
+
+N_STEPS = 120  # 1080 images, 163 MB of pixels
+
+
+def bench_trial(n_steps: int = N_STEPS, size: int = 224) -> Trial:
+    """A 9-camera trial of random 224x224 images on a straight path."""
+    rng = np.random.default_rng(0)
+    robot = default_robot()
+    pose0 = robot.frame_pose(HOME_Q)
+    steps = []
+    for k in range(n_steps):
+        t = 1_700_000_000_000_000_000 + k * 50_000_000
+        pose = pose0.copy()
+        pose[:3, 3] += 0.001 * k
+        imgs = tuple(
+            CameraImage(i, rng.integers(0, 256, (size, size, 3), dtype=np.uint8), t)
+            for i in range(9)
+        )
+        steps.append(Step(k, t, imgs, pose, robot.joint_names, HOME_Q))
+    return Trial("bench", "3dmts", tuple(steps))
+
+
+def _best(fn, repeats: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _raw_read(path: Path) -> None:
+    with AnyReader([path]) as reader:
+        for _ in reader.messages():
+            pass
+
+
+def _import(path: Path) -> None:
+    src = open_trial(path, get_rig("harvey-2019"))
+    for _ in src.steps():
+        pass
+    src.close()
+
+
+def run() -> Figures:
+    rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
+    trial = bench_trial()
+    out: Figures = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for key, fmt, name in (
+            ("import_ros1_vs_raw", "ros1", "t.bag"),
+            ("import_mcap_vs_raw", "ros2-mcap", "t2"),
+        ):
+            path = write_trial(Path(tmp) / name, fmt, trial, rig, geom, {})
+            raw, imp = _best(lambda p=path: _raw_read(p)), _best(lambda p=path: _import(p))
+            out[key] = figure(raw / imp, "ratio", ">= 0.7")
+            out[key.replace("_vs_raw", "_captures_per_s")] = figure(
+                N_STEPS / imp, "captures/s", "none set"
+            )
+    return out
