@@ -4,8 +4,8 @@ bags) and plain ROS 2 MCAP files, through rosbags' AnyReader."""
 from __future__ import annotations
 
 import json
-from functools import lru_cache
 from collections.abc import Collection, Iterator
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
