@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 import numpy as np
+import pandas as pd
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
@@ -24,6 +25,7 @@ from mts_eval.segment import fit, get_segmenter, segmenter_names
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 from mts_eval.segment.pngs import image_mask_pairs
+from mts_eval.sim.run import simulate_dataset
 
 
 class _Group(click.Group):
@@ -223,3 +225,75 @@ def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     if bad:
         click.echo(f"{bad} of {len(recordings)} recording(s) cannot be replayed", err=True)
         sys.exit(1)
+
+
+@main.command()
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option(
+    "--grid",
+    default="table2",
+    show_default=True,
+    help="table2, real, random (datasets/grids.toml) or a grid .toml file.",
+)
+@click.option("--trials", type=int, default=None, help="Scenes to simulate (default: the grid's).")
+@click.option(
+    "--format",
+    "fmt",
+    default="ros1",
+    show_default=True,
+    type=click.Choice(["ros1", "ros2-mcap", "ros2-sqlite3", "mcap"]),
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--jobs", type=int, default=1, show_default=True)
+@click.option(
+    "--segmenter",
+    "seg_spec",
+    default="ground-truth",
+    show_default=True,
+    help="What the simulated controllers segment with.",
+)
+@click.option("--compressed", is_flag=True, help="JPEG image_raw/compressed topics.")
+@click.option(
+    "--method",
+    "methods",
+    multiple=True,
+    type=click.Choice(["3dmts", "naive"]),
+    help="Run only these methods (default both, on the same scenes).",
+)
+def simulate(
+    out: str,
+    grid: str,
+    trials: int | None,
+    fmt: str,
+    seed: int,
+    jobs: int,
+    seg_spec: str,
+    compressed: bool,
+    methods: tuple[str, ...],
+) -> None:
+    """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
+    out_dir = Path(out)
+    bar = click.progressbar(length=1, label="simulating", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.length = total
+        bar.update(1)
+
+    with bar:
+        rows = simulate_dataset(
+            out_dir,
+            grid,
+            trials,
+            fmt,
+            seed,
+            jobs,
+            seg_spec,
+            compressed,
+            methods or ("3dmts", "naive"),
+            progress,
+        )
+    table = pd.DataFrame(rows)
+    atomic_write_text(out_dir / "summary.csv", table.to_csv(index=False))
+    means = table.groupby("method")[["delta_area_pct", "f_N", "steps"]].mean()
+    click.echo(f"{len(rows)} trials in {out_dir}/recordings, manifest {out_dir / 'manifest.toml'}")
+    click.echo(means.to_string(float_format=lambda v: f"{v:.3f}"))

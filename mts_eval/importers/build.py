@@ -73,6 +73,8 @@ class _JointHistory:
 
     def at(self, t: int) -> tuple[tuple[str, ...], NDArray[np.float64], str, int]:
         i = bisect.bisect_left(self.times, t)
+        if i < len(self.times) and self.times[i] == t:
+            return (*self.samples[i], "interpolated", 0)
         if 0 < i < len(self.times) and self.samples[i - 1][0] == self.samples[i][0]:
             t0, t1 = self.times[i - 1], self.times[i]
             s = (t - t0) / (t1 - t0)

@@ -1,0 +1,235 @@
+"""Closed-loop 3DMTS (Algorithm 1) and the naive RGB-D baseline, on the simulated rig.
+
+Each controller measures at the current pose, decides, moves (IK on the default robot,
+refusing poses outside the reachable workspace) and returns the model Steps it saw, with
+the values it used logged exactly as the real controller published them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.geometry import ArrayGeometry
+from mts_eval.kinematics import Robot
+from mts_eval.method import (
+    MovingAverage,
+    StoppingRule,
+    ascent_step,
+    centring_angles,
+    estimate_gradient,
+    objective,
+)
+from mts_eval.model import CameraImage, GroundTruth, LoggedValues, Step
+from mts_eval.segment import Segmenter
+from mts_eval.sim.render import render
+
+STEP_NS = 500_000_000  # simulated time between captures
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything a 3DMTS or naive run depends on (stored with the trial)."""
+
+    w1: float = 1.0
+    w2: float = 0.0
+    alpha: float = 0.001
+    sigma: float = 0.0  # Gaussian noise added to each measured p (the authors' sim)
+    gradient: str = "relative"
+    eps: float = 1.5
+    p_max: float = 0.4
+    k_max: int = 125
+    queue_init: float | None = 50.0
+    moving_average: bool = False
+    dead_band: float = 0.01
+    standoff: float = 0.15  # naive: stop short of the target point (code: 0.10-0.15 m)
+
+    def rule(self) -> StoppingRule:
+        return StoppingRule(
+            self.eps, self.p_max, self.k_max, 5, self.queue_init, stop_on_zero_differences=True
+        )
+
+
+def _rot(axis: int, angle: float) -> NDArray[np.float64]:
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.eye(3)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+class SimRig:
+    """The simulated array on the robot: renders all cameras at a pose."""
+
+    def __init__(
+        self,
+        scene: dict[str, Any],
+        geometry: ArrayGeometry,
+        robot: Robot,
+        segmenter: Segmenter,
+        seed: int,
+    ) -> None:
+        self.scene, self.geometry, self.robot, self.segmenter = scene, geometry, robot, segmenter
+        self.rng = np.random.default_rng(seed)
+
+    def capture(
+        self,
+        k: int,
+        t_ns: int,
+        pose: NDArray[np.float64],
+        q: NDArray[np.float64],
+        depth: bool = False,
+    ) -> tuple[Step, list[Any]]:
+        """Step k: nine renders at ``pose``; returns the Step (no logged values yet) and
+        each camera's segmentation."""
+        w, h = self.geometry.image_size
+        images, labels, segs = [], {}, []
+        for i, v in enumerate(self.geometry.offsets):
+            cam = pose.copy()
+            cam[:3, 3] = pose[:3, 3] + pose[:3, :3] @ v
+            rgb, lab, dep = render(self.scene, cam, w, h, self.geometry.fov_deg, self.rng)
+            ref = i == self.geometry.ref_index
+            images.append(CameraImage(i, rgb, t_ns, dep if depth and ref else None))
+            labels[i] = lab
+            segs.append(self.segmenter.segment(rgb, lab))
+        step = Step(
+            k,
+            t_ns,
+            tuple(images),
+            pose,
+            self.robot.joint_names,
+            q,
+            None,
+            GroundTruth(labels, self.scene),
+        )
+        return step, segs
+
+
+def _with_logged(step: Step, logged: LoggedValues) -> Step:
+    return Step(
+        step.index,
+        step.t_ns,
+        step.images,
+        step.ee_pose,
+        step.joint_names,
+        step.joint_positions,
+        logged,
+        step.ground_truth,
+    )
+
+
+def _move(robot: Robot, q: NDArray[np.float64], target: NDArray[np.float64]):
+    """IK to ``target``; None when the pose is outside the reachable workspace."""
+    res = robot.ik(target, q, tol=1e-7, max_iter=100)
+    return res.q if res.converged else None
+
+
+def run_3dmts(
+    rig: SimRig,
+    pose: NDArray[np.float64],
+    q: NDArray[np.float64],
+    t0: int,
+    params: ControllerParams,
+) -> tuple[list[Step], str]:
+    """Algorithm 1 closed loop; returns the steps and the stop reason."""
+    g, rule = rig.geometry, params.rule()
+    filt = MovingAverage.start(g.n_cameras)
+    norms: list[float] = []
+    steps: list[Step] = []
+    for k in range(params.k_max + 1):
+        step, segs = rig.capture(k, t0 + k * STEP_NS, pose, q)
+        p_true = np.array([s.p for s in segs])
+        p = (
+            np.clip(p_true + rig.rng.normal(0, params.sigma, p_true.shape), 0, 1)
+            if params.sigma > 0
+            else p_true
+        )
+        if params.moving_average:
+            filt, p = filt.push(p)
+        m = rig.robot.camera_manipulabilities(q, g.offsets) if params.w2 else np.zeros(len(p))
+        est = estimate_gradient(g.offsets, g.ref_index, p, m, params.w1, params.w2, params.gradient)  # type: ignore[arg-type]
+        norms.append(est.norm)
+        p_ref = float(p[g.ref_index])
+        decision = rule.decide(norms, p_ref, bool(np.all(est.differences == 0)))
+        centroid = segs[g.ref_index].centroid
+        d_roll, d_pitch = centring_angles(centroid, g.image_size, g.fov_deg, params.dead_band)
+        delta = ascent_step(np.zeros(3), est.grad_f, params.alpha)
+        centres = [s.centroid or (math.nan, math.nan) for s in segs]
+        logged = LoggedValues(
+            pixel_sizes=p,
+            pixel_sizes_unfiltered=p_true,
+            p_ref=p_ref,
+            centre_x=[c[0] for c in centres],
+            centre_y=[c[1] for c in centres],
+            gradient=est.grad_f,
+            pose_delta=np.zeros(3) if decision.stop else delta,
+            manipulability=m,
+        )
+        steps.append(_with_logged(step, logged))
+        if decision.stop:
+            return steps, str(decision.reason)
+        new = pose.copy()
+        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
+        new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
+        q_new = _move(rig.robot, q, new)
+        if q_new is None:
+            return steps, "unreachable"
+        pose, q = rig.robot.frame_pose(q_new), q_new
+    return steps, "k_max"
+
+
+def run_naive(
+    rig: SimRig,
+    pose: NDArray[np.float64],
+    q: NDArray[np.float64],
+    t0: int,
+    params: ControllerParams,
+) -> tuple[list[Step], str]:
+    """Segment the reference view, take the depth at the target centre, move straight
+    toward it, stopping ``standoff`` short, with no rotation; measure again."""
+    g = rig.geometry
+    start, segs = rig.capture(0, t0, pose, q, depth=True)
+    ref = segs[g.ref_index]
+    steps = [_with_logged(start, LoggedValues(p_ref=ref.p, pixel_sizes=[s.p for s in segs]))]
+    if ref.centroid is None:
+        return steps, "no_target"
+    w, h = g.image_size
+    cx, cy = ref.centroid
+    z = float(start.image(g.ref_index).depth[min(int(cy), h - 1), min(int(cx), w - 1)])
+    fx = (w / 2) / math.tan(math.radians(g.fov_deg[0]) / 2)
+    fy = (h / 2) / math.tan(math.radians(g.fov_deg[1]) / 2)
+    point = np.array([(cx - w / 2) / fx * z, (cy - h / 2) / fy * z, z])
+    dist = float(np.linalg.norm(point))
+    travel = max(dist - params.standoff, 0.0)
+    for frac in (1.0, 0.75, 0.5, 0.25, 0.0):  # stay inside the reachable workspace
+        new = pose.copy()
+        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ (point / dist * travel * frac)
+        q_new = _move(rig.robot, q, new) if frac else q
+        if q_new is not None:
+            break
+    end, segs = rig.capture(1, t0 + STEP_NS, rig.robot.frame_pose(q_new), q_new, depth=True)
+    p_end = segs[g.ref_index].p
+    steps.append(
+        _with_logged(
+            end,
+            LoggedValues(
+                p_ref=p_end,
+                pixel_sizes=[s.p for s in segs],
+                pose_delta=point / dist * travel * frac,
+            ),
+        )
+    )
+    return steps, "moved" if frac == 1.0 else f"moved {frac:.0%} (workspace)"
+
+
+def final_objective(steps: list[Step], params: ControllerParams, ref_index: int) -> float:
+    """f_N = w1 p_N + w2 m_N at the last step (eq. 1)."""
+    lv = steps[-1].logged
+    p_n = float(lv.p_ref) if lv and lv.p_ref is not None else 0.0
+    m = lv.manipulability if lv is not None else None
+    m_n = float(m[ref_index]) if m is not None and m.size > ref_index else 0.0
+    return float(objective(p_n, m_n, params.w1, params.w2))

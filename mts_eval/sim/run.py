@@ -1,0 +1,273 @@
+"""Simulated experiments: grid -> trial specs -> closed-loop runs -> recordings + manifest.
+
+Trial j of a grid gets its own seed (base seed + j), so the same seed gives the same
+scenes, runs and bytes. Both methods run on the same scene (a paired comparison).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import tomllib
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mts_eval import __version__
+from mts_eval.errors import MtsError
+from mts_eval.geometry import get_geometry
+from mts_eval.importers.manifest import MANIFEST, write_manifest
+from mts_eval.importers.rig import get_rig
+from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.model import Trial
+from mts_eval.segment import get_segmenter
+from mts_eval.sim.controllers import (
+    STEP_NS,
+    ControllerParams,
+    SimRig,
+    final_objective,
+    run_3dmts,
+    run_naive,
+)
+from mts_eval.sim.recorder import write_trial
+from mts_eval.sim.scene import make_scene
+
+GRIDS_FILE = Path(__file__).resolve().parents[2] / "datasets" / "grids.toml"
+T0_NS = 1_546_300_800_000_000_000  # 2019-01-01, the rig's year
+EXT = {"ros1": ".bag", "ros2-mcap": "", "ros2-sqlite3": "", "mcap": ".mcap", "mcap-ros1": ".mcap"}
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One simulated condition: scene parameters, array, weights, noise, seed."""
+
+    index: int
+    target_yz: tuple[float, float]
+    occluder_yz: tuple[float, float] | None
+    theta: float
+    w1: float
+    w2: float
+    r: float
+    sigma: float
+    seed: int
+    geometry: str
+    alpha: float = 0.001
+    eps: float = 1.5
+    p_max: float = 0.4
+
+    def condition(self) -> dict[str, Any]:
+        return {
+            "theta": self.theta,
+            "w1": self.w1,
+            "w2": self.w2,
+            "w": f"[{self.w1:g},{self.w2:g}]",
+            "r": self.r,
+            "sigma": self.sigma,
+            "target_y": self.target_yz[0],
+            "target_z": self.target_yz[1],
+            "occluder_y": None if self.occluder_yz is None else self.occluder_yz[0],
+            "occluder_z": None if self.occluder_yz is None else self.occluder_yz[1],
+        }
+
+
+def load_grid(name_or_path: str) -> dict[str, Any]:
+    """A grid by name from datasets/grids.toml, or a TOML file holding one grid."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return tomllib.loads(p.read_text())
+    if not GRIDS_FILE.exists():
+        raise MtsError(f"grid definitions {GRIDS_FILE} not found; pass a grid .toml file")
+    grids = tomllib.loads(GRIDS_FILE.read_text())
+    if name_or_path not in grids:
+        raise MtsError(f"unknown grid {name_or_path!r}; known: {', '.join(grids)}")
+    return grids[name_or_path]
+
+
+def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[TrialSpec]:
+    """The trial specs of a grid: conditions cycled, positions drawn without replacement."""
+    n = int(n_trials or grid.get("trials", 10))
+    rng = np.random.default_rng(seed)
+    conds = list(itertools.product(grid["theta"], grid["w"], grid["r"], grid["sigma"]))
+    positions = list(
+        itertools.product(
+            grid["target_y"], grid["target_z"], grid["occluder_y"], grid["occluder_z"]
+        )
+    )
+    order = rng.permutation(len(positions))
+    specs = []
+    for j in range(n):
+        theta, (w1, w2), r, sigma = conds[j % len(conds)]
+        if grid.get("random"):
+            ty, tz, oy, oz = (
+                rng.uniform(*grid[k]) for k in ("target_y", "target_z", "occluder_y", "occluder_z")
+            )
+            theta = float(rng.uniform(*grid["theta"]))
+        else:
+            ty, tz, oy, oz = positions[order[j % len(positions)]]
+            jit = grid.get("jitter", 0.0)
+            if jit:
+                ty, tz, oy, oz = (v + rng.uniform(-jit, jit) for v in (ty, tz, oy, oz))
+        specs.append(
+            TrialSpec(
+                j,
+                (float(ty), float(tz)),
+                (float(oy), float(oz)),
+                float(theta),
+                float(w1),
+                float(w2),
+                float(r),
+                float(sigma),
+                seed + j,
+                grid["geometry"].format(r=r),
+                grid.get("alpha", 0.001),
+                grid.get("eps", 1.5),
+                grid.get("p_max", 0.4),
+            )
+        )
+    return specs
+
+
+def simulate_trial(
+    spec: TrialSpec,
+    method: str,
+    segmenter: str = "ground-truth",
+    base: ControllerParams | None = None,
+) -> tuple[Trial, dict[str, Any]]:
+    """Run one method on one spec; returns the Trial and its metadata (with a summary)."""
+    params = replace(
+        base or ControllerParams(),
+        w1=spec.w1,
+        w2=spec.w2,
+        alpha=spec.alpha,
+        sigma=spec.sigma,
+        eps=spec.eps,
+        p_max=spec.p_max,
+    )
+    scene = make_scene(spec.target_yz, spec.occluder_yz, spec.theta, seed=spec.seed)
+    geometry = get_geometry(spec.geometry)
+    robot = default_robot()
+    rig = SimRig(scene, geometry, robot, get_segmenter(segmenter), seed=spec.seed)
+    pose, t0 = robot.frame_pose(HOME_Q), T0_NS + spec.index * 1000 * STEP_NS
+    run = run_3dmts if method == "3dmts" else run_naive
+    steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
+    trial_id = f"t{spec.index:04d}-{method}"
+    p0 = float(steps[0].logged.p_ref)  # type: ignore[union-attr]
+    pn = float(steps[-1].logged.p_ref)  # type: ignore[union-attr]
+    summary = {
+        "trial": trial_id,
+        "method": method,
+        "steps": len(steps) - 1,
+        "p_0": p0,
+        "p_N": pn,
+        "delta_area_pct": 100 * (pn - p0),
+        "f_N": final_objective(steps, params, geometry.ref_index),
+        "stop_reason": reason,
+        **spec.condition(),
+    }
+    meta = {
+        "trial_id": trial_id,
+        "method": method,
+        "condition": spec.condition(),
+        "scene": scene,
+        "seed": spec.seed,
+        "geometry": spec.geometry,
+        "segmenter": segmenter,
+        "params": asdict(params),
+        "stop_reason": reason,
+        "simulator": f"mts-eval {__version__}",
+        "summary": summary,
+    }
+    trial = Trial(trial_id, method, tuple(steps), spec.condition(), "simulated", "harvey-2019")  # type: ignore[arg-type]
+    return trial, meta
+
+
+def _job(args: tuple[TrialSpec, str, str, Path, str, bool]) -> dict[str, Any]:
+    spec, method, segmenter, out, fmt, compressed = args
+    trial, meta = simulate_trial(spec, method, segmenter)
+    path = out / "recordings" / f"{trial.trial_id}{EXT[fmt]}"
+    write_trial(
+        path, fmt, trial, get_rig("harvey-2019"), get_geometry(spec.geometry), meta, compressed
+    )
+    return {**meta["summary"], "recording": str(path.relative_to(out))}
+
+
+def simulate_dataset(
+    out: Path,
+    grid_name: str,
+    n_trials: int | None,
+    fmt: str,
+    seed: int,
+    jobs: int = 1,
+    segmenter: str = "ground-truth",
+    compressed: bool = False,
+    methods: tuple[str, ...] = ("3dmts", "naive"),
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Simulate a grid into ``out``: recordings/, manifest.toml and summary.csv."""
+    if fmt not in EXT:
+        raise MtsError(f"unknown format {fmt!r}; known: {', '.join(EXT)}")
+    if (out / MANIFEST).exists():
+        raise MtsError(f"{out / MANIFEST} exists; choose a new folder or remove it")
+    grid = load_grid(grid_name)
+    specs = grid_specs(grid, n_trials, seed)
+    (out / "recordings").mkdir(parents=True, exist_ok=True)
+    tasks = [(s, m, segmenter, out, fmt, compressed) for s in specs for m in methods]
+    rows = list(_map(tasks, jobs, progress))
+    write_manifest(
+        out / MANIFEST,
+        {"name": out.name, "rig": "harvey-2019", "grid": grid_name, "seed": seed, "format": fmt},
+        [
+            {
+                "recording": r["recording"],
+                "trial_id": r["trial"],
+                "method": r["method"],
+                "condition": {k: v for k, v in _condition(r).items() if v is not None},
+            }
+            for r in rows
+        ],
+    )
+    return rows
+
+
+def _condition(row: dict[str, Any]) -> dict[str, Any]:
+    keys = (
+        "theta",
+        "w1",
+        "w2",
+        "w",
+        "r",
+        "sigma",
+        "target_y",
+        "target_z",
+        "occluder_y",
+        "occluder_z",
+    )
+    return {k: row[k] for k in keys}
+
+
+def _map(
+    tasks: list[Any], jobs: int, progress: Callable[[int, int], None] | None
+) -> Iterator[dict[str, Any]]:
+    done = 0
+    if jobs <= 1:
+        results: Iterator[dict[str, Any]] = map(_job, tasks)
+        for r in results:
+            done += 1
+            if progress:
+                progress(done, len(tasks))
+            yield r
+        return
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        for r in pool.map(_job, tasks, chunksize=1):
+            done += 1
+            if progress:
+                progress(done, len(tasks))
+            yield r
+
+
+def summary_json(rows: list[dict[str, Any]]) -> str:
+    return json.dumps(rows, indent=1)

@@ -1,0 +1,95 @@
+"""Simulator: deterministic recordings in the rig layout, and closed-loop behaviour."""
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from rosbags.highlevel import AnyReader
+
+from mts_eval.cli import main
+from mts_eval.importers import expand_inputs, get_rig, open_trial
+from mts_eval.importers.inspect import doctor
+from mts_eval.model import LABEL_OCCLUDER, LABEL_TARGET
+from mts_eval.sim.render import render
+from mts_eval.sim.run import TrialSpec, simulate_trial
+from mts_eval.sim.scene import make_scene
+
+
+def spec(
+    index=0,
+    occluder=(0.0, 0.0),
+    theta=0.0,
+    seed=0,
+    geometry="sphere:r=0.06,polar=30",
+    r=0.06,
+    sigma=0.0,
+    p_max=0.4,
+):
+    return TrialSpec(
+        index, (0.0, 0.0), occluder, theta, 1.0, 0.0, r, sigma, seed, geometry, p_max=p_max
+    )
+
+
+def test_renderer_labels_depth_and_determinism():
+    from mts_eval.kinematics import HOME_Q, default_robot
+
+    pose = default_robot().frame_pose(HOME_Q)
+    scene = make_scene((0.0, 0.0), (0.0, 0.03), 45.0, seed=3)
+    a = render(scene, pose, 224, 224, (60.0, 60.0), np.random.default_rng(1))
+    b = render(scene, pose, 224, 224, (60.0, 60.0), np.random.default_rng(1))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    rgb, labels, depth = a
+    target, leaf = labels == LABEL_TARGET, labels == LABEL_OCCLUDER
+    assert target.any() and leaf.any()
+    # the target is about 0.35 m away, the leaf 0.08 m nearer; red is red, the leaf green
+    assert np.median(depth[target]) == pytest.approx(0.35 - 0.04, abs=0.03)
+    assert np.median(depth[leaf]) == pytest.approx(0.27, abs=0.02)
+    assert rgb[target][:, 0].mean() > 2 * rgb[target][:, 1].mean()
+    assert rgb[leaf][:, 1].mean() > rgb[leaf][:, 0].mean()
+
+
+def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():
+    trial, meta = simulate_trial(spec(occluder=None, geometry="harvey-2019"), "3dmts")
+    p = [s.logged.p_ref for s in trial.steps]
+    assert meta["stop_reason"] == "p_max" and p[-1] >= 0.4 > p[0]
+    assert p[-1] > 5 * p[0]
+
+
+def test_half_covering_leaf_3dmts_beats_naive_on_most_seeds():
+    wins = 0
+    for seed in range(5):
+        # a leaf over the target's upper half: its centre 3 cm above the target's
+        s = spec(occluder=(0.0, 0.03), seed=seed)
+        t3, _ = simulate_trial(s, "3dmts")
+        tn, _ = simulate_trial(s, "naive")
+        scene = make_scene(s.target_yz, s.occluder_yz, s.theta, seed=seed)
+        assert scene["occluders"]
+        wins += t3.steps[-1].logged.p_ref > tn.steps[-1].logged.p_ref
+    assert wins >= 4
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap", "ros2-sqlite3", "mcap"])
+def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
+    runner = CliRunner()
+    args = ["--grid", "real", "--trials", "1", "--format", fmt, "--seed", "7"]
+    for name in ("a", "b"):
+        res = runner.invoke(main, ["simulate", str(tmp_path / name), *args])
+        assert res.exit_code == 0, res.output
+    inputs = expand_inputs([str(tmp_path / "a")])
+    assert sorted(i.overrides["method"] for i in inputs) == ["3dmts", "naive"]
+    for inp in inputs:
+        rel = inp.path.relative_to(tmp_path / "a")
+        twin = tmp_path / "b" / rel
+        files = sorted(inp.path.rglob("*")) if inp.path.is_dir() else [inp.path]
+        for f in files:
+            g = twin / f.relative_to(inp.path) if inp.path.is_dir() else twin
+            assert f.read_bytes() == g.read_bytes(), f
+        with AnyReader([inp.path]) as reader:  # plain rosbags reads it
+            topics = {c.topic for c in reader.connections}
+        assert {f"/pi_camera_{i}/rgb_image" for i in range(9)} <= topics
+        assert {"/tf", "/tf_static", "/joint_states", "/move_to_see_data"} <= topics
+        checks = doctor(inp.path, get_rig("harvey-2019"))
+        assert all(c.status == "PASS" for c in checks), checks
+        trial = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides).load()
+        assert trial.steps[0].ground_truth.scene["target"]
+    again = runner.invoke(main, ["simulate", str(tmp_path / "a"), *args])
+    assert again.exit_code == 2 and "exists" in again.output
