@@ -15,17 +15,21 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import get_rig, rig_names
+from mts_eval.importers import expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
+from mts_eval.replay import ReplayConfig, config_dict, replay_batch
+from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import precision_recall_plot
+from mts_eval.report.tables import paper_table, to_html, to_latex, to_markdown
 from mts_eval.segment import fit, get_segmenter, segmenter_names
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 from mts_eval.segment.pngs import image_mask_pairs
 from mts_eval.sim.run import simulate_dataset
+from mts_eval.sweep import best_setting, parse_sweep_grid, run_sweep, summarise
 
 
 class _Group(click.Group):
@@ -297,3 +301,220 @@ def simulate(
     means = table.groupby("method")[["delta_area_pct", "f_N", "steps"]].mean()
     click.echo(f"{len(rows)} trials in {out_dir}/recordings, manifest {out_dir / 'manifest.toml'}")
     click.echo(means.to_string(float_format=lambda v: f"{v:.3f}"))
+
+
+def _replay_options(fn: Any) -> Any:
+    """The settings replay recomputes with (shared by replay and report)."""
+    opts = [
+        click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
+        click.option("--segmenter", "seg_spec", default="hsv-threshold", show_default=True),
+        click.option(
+            "--geometry",
+            "geom_spec",
+            default=None,
+            help="Array geometry (default: the trial's recorded one, else the rig's).",
+        ),
+        click.option(
+            "--gradient",
+            type=click.Choice(["paper", "relative"]),
+            default=None,
+            help="Gradient form [recorded, else relative].",
+        ),
+        click.option("--w1", type=float, default=None, help="Weight of p [recorded, else 1]."),
+        click.option("--w2", type=float, default=None, help="Weight of m [recorded, else 0]."),
+        click.option(
+            "--eps",
+            type=float,
+            default=None,
+            help="Stop when the mean |grad f| falls to this [recorded, else 1.5].",
+        ),
+        click.option(
+            "--p-max",
+            "p_max",
+            type=float,
+            default=None,
+            help="Stop at this p_ref [recorded, else 0.4].",
+        ),
+        click.option(
+            "--k-max",
+            "k_max",
+            type=int,
+            default=None,
+            help="Stop after this many steps [recorded, else 125].",
+        ),
+        click.option(
+            "--queue-init",
+            type=float,
+            default=None,
+            help="Authors' stopping-queue start value, 0 = the paper's window [recorded, else 50].",
+        ),
+        click.option("--jobs", type=int, default=1, show_default=True),
+        click.option("--trust-pickle", is_flag=True, help="Allow .pickle trial files."),
+        click.option("--force", is_flag=True, help="Replace an existing --out."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def _config(kw: dict[str, Any]) -> ReplayConfig:
+    return ReplayConfig(
+        segmenter=kw["seg_spec"],
+        geometry=kw["geom_spec"],
+        gradient=kw["gradient"],
+        w1=kw["w1"],
+        w2=kw["w2"],
+        eps=kw["eps"],
+        p_max=kw["p_max"],
+        k_max=kw["k_max"],
+        queue_init=kw["queue_init"],
+    )
+
+
+def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, list[Path]]:
+    trial_inputs = expand_inputs(list(inputs))
+    if not trial_inputs:
+        raise MtsError("no trials given")
+    config = _config(kw)
+    result = replay_batch(
+        trial_inputs, get_rig(kw["rig_name"]), config, kw["jobs"], kw["trust_pickle"]
+    )
+    for f in result.failed:
+        click.echo(f"failed: {f['error']}", err=True)
+    return config, result, [i.path for i in trial_inputs]
+
+
+def _summary(trials: pd.DataFrame) -> str:
+    used = trials[~trials["censored"].astype(bool)]
+    lines = [
+        f"{len(trials)} trials replayed, {int(trials['censored'].sum())} censored "
+        "(excluded from means)"
+    ]
+    for method, g in used.groupby("method"):
+        lines.append(
+            f"  {method:6s} n={len(g):3d}  mean delta-A {g['delta_area_pct'].mean():7.2f} %"
+            f"  mean f_N {g['f_N'].mean():.3f}  mean steps {g['steps'].mean():.1f}"
+        )
+    return "\n".join(lines)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
+@_replay_options
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
+    """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
+    config, result, paths = _run_replay(inputs, kw)
+    trials = pd.DataFrame(result.trials)
+    steps = pd.DataFrame(result.steps)
+
+    def fill(tmp: Path) -> None:
+        if len(steps):
+            steps.to_parquet(tmp / "steps.parquet", index=False)
+        trials.to_csv(tmp / "trials.csv", index=False)
+        write_json(
+            tmp / "run.json", {**provenance(config_dict(config), paths), "failed": result.failed}
+        )
+
+    write_dir(Path(out), kw["force"], fill)
+    if len(trials):
+        click.echo(_summary(trials))
+    click.echo(f"wrote {out}/steps.parquet, trials.csv, run.json")
+    if result.failed:
+        click.echo(f"{len(result.failed)} trial(s) failed", err=True)
+        sys.exit(1)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
+@click.option("--by", "by", type=click.Choice(["theta", "w", "r", "sigma"]), required=True)
+@_replay_options
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+def report(inputs: tuple[str, ...], by: str, out: str, **kw: Any) -> None:
+    """The paper-style table (mean f_N and delta-A per method, by condition)."""
+    config, result, paths = _run_replay(inputs, kw)
+    trials = pd.DataFrame(result.trials)
+    if trials.empty:
+        raise MtsError("no trial could be replayed")
+    table = paper_table(trials, by)
+    md = to_markdown(table, by)
+    title = f"3DMTS vs naive by {by}"
+
+    def fill(tmp: Path) -> None:
+        (tmp / "table.md").write_text(md)
+        table.to_csv(tmp / "table.csv", index=False)
+        (tmp / "table.tex").write_text(to_latex(table, by))
+        (tmp / "table.html").write_text(to_html(table, by, title))
+        trials.to_csv(tmp / "trials.csv", index=False)
+        write_json(
+            tmp / "run.json",
+            {**provenance({**config_dict(config), "by": by}, paths), "failed": result.failed},
+        )
+
+    write_dir(Path(out), kw["force"], fill)
+    click.echo(md)
+    click.echo(_summary(trials))
+    click.echo(f"wrote {out}/table.md, table.csv, table.tex, table.html, trials.csv, run.json")
+    if result.failed:
+        click.echo(f"{len(result.failed)} trial(s) failed", err=True)
+        sys.exit(1)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
+@click.option(
+    "--grid",
+    "grid_items",
+    multiple=True,
+    required=True,
+    help="NAME=VALUES, e.g. 'tau=1e-9,1e-8' or 'w1=0.8,1.0' (repeatable).",
+)
+@click.option(
+    "--best-by",
+    type=click.Choice(["delta_area_pct", "f_N"]),
+    default="delta_area_pct",
+    show_default=True,
+)
+@_replay_options
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+def sweep(
+    inputs: tuple[str, ...], grid_items: tuple[str, ...], best_by: str, out: str, **kw: Any
+) -> None:
+    """Metrics for every combination of the grid's parameters, and the best setting."""
+    grid = parse_sweep_grid(list(grid_items))
+    trial_inputs = expand_inputs(list(inputs))
+    rows, failed = run_sweep(trial_inputs, get_rig(kw["rig_name"]), grid, _config(kw), kw["jobs"])
+    for f in failed:
+        click.echo(f"failed: {f['error']}", err=True)
+    if rows.empty:
+        raise MtsError("no trial could be swept")
+    summary = summarise(rows, grid)
+    best = best_setting(summary, best_by)
+
+    def fill(tmp: Path) -> None:
+        rows.to_csv(tmp / "sweep_trials.csv", index=False)
+        summary.to_csv(tmp / "sweep.csv", index=False)
+        write_json(
+            tmp / "run.json",
+            {
+                **provenance(
+                    {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))},
+                    [i.path for i in trial_inputs],
+                ),
+                "failed": failed,
+                "best": None if best is None else best.to_dict(),
+            },
+        )
+
+    write_dir(Path(out), kw["force"], fill)
+    click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if best is not None:
+        click.echo(
+            f"best by mean 3DMTS {best_by}: "
+            + ", ".join(
+                f"{k}={v}" for k, v in best.items() if not str(k).startswith(("3dmts_", "naive_"))
+            )
+        )
+    click.echo(f"wrote {out}/sweep.csv, sweep_trials.csv, run.json")
+    if failed:
+        sys.exit(1)

@@ -134,16 +134,23 @@ class Robot:
             results.append(self.ik(target, q, **ik_options))  # type: ignore[arg-type]
         return results
 
-    def camera_manipulabilities(self, q: ArrayLike, offsets: ArrayLike) -> NDArray[np.float64]:
-        """m(q_i) for every camera offset (Algorithm 1, lines 5-6); MtsError if an IK fails."""
+    def camera_manipulabilities(
+        self, q: ArrayLike, offsets: ArrayLike, unreachable: str = "raise"
+    ) -> NDArray[np.float64]:
+        """m(q_i) for every camera offset (Algorithm 1, lines 5-6). A camera pose the IK
+        cannot reach raises MtsError, or with ``unreachable="zero"`` scores m = 0 (the arm
+        cannot be there: no manipulability)."""
         ms = []
         for i, res in enumerate(self.camera_configurations(q, offsets)):
-            if not res.converged:
+            if res.converged:
+                ms.append(self.manipulability(res.q))
+            elif unreachable == "zero":
+                ms.append(0.0)
+            else:
                 raise MtsError(
                     f"IK for camera {i} did not converge (error {res.position_error:.2e} m, "
                     f"{res.rotation_error:.2e} rad)"
                 )
-            ms.append(self.manipulability(res.q))
         return np.array(ms)
 
 

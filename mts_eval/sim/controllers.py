@@ -150,7 +150,11 @@ def run_3dmts(
         )
         if params.moving_average:
             filt, p = filt.push(p)
-        m = rig.robot.camera_manipulabilities(q, g.offsets) if params.w2 else np.zeros(len(p))
+        m = (
+            rig.robot.camera_manipulabilities(q, g.offsets, unreachable="zero")
+            if params.w2
+            else np.zeros(len(p))
+        )
         est = estimate_gradient(g.offsets, g.ref_index, p, m, params.w1, params.w2, params.gradient)  # type: ignore[arg-type]
         norms.append(est.norm)
         p_ref = float(p[g.ref_index])

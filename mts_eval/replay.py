@@ -1,0 +1,373 @@
+"""Replay logged trials offline: recompute p, m, f, the gradient, centring and stopping
+under chosen parameters, compare with what the controller logged, and measure the trial.
+
+One trial is read once (streamed); per step, each camera's p is computed for every
+threshold of the sweep at once and m for every camera, so any (tau, w1, w2, gradient form,
+stopping rule) setting is then pure arithmetic on small arrays (see ``evaluate``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.geometry import ArrayGeometry, get_geometry
+from mts_eval.importers import RigProfile, TrialInput, open_trial
+from mts_eval.kinematics import Robot, default_robot
+from mts_eval.method import StoppingRule, centring_angles, first_stop, moving_average
+from mts_eval.method.gradient import (
+    forward_differences,
+    least_squares_gradient,
+    relative_differences,
+)
+from mts_eval.segment import get_segmenter
+from mts_eval.segment.gaussian import RotatedHsvGaussian
+
+DEFAULTS: dict[str, Any] = {
+    "gradient": "relative",
+    "w1": 1.0,
+    "w2": 0.0,
+    "eps": 1.5,
+    "p_max": 0.4,
+    "k_max": 125,
+    "queue_init": 50.0,
+}
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """One setting of everything replay recomputes. Fields left None take the value the
+    trial recorded (simulator metadata: its parameters and condition), else DEFAULTS (the
+    paper's simulation values with the authors' gradient form and stopping queue).
+    ``geometry=None`` takes the trial's recorded geometry, else the rig's.
+    ``queue_init=0`` means the paper's plain window mean."""
+
+    segmenter: str = "hsv-threshold"
+    geometry: str | None = None
+    gradient: str | None = None
+    w1: float | None = None
+    w2: float | None = None
+    eps: float | None = None
+    p_max: float | None = None
+    k_max: int | None = None
+    queue_init: float | None = None
+    window: int = 5
+    stop_on_zero: bool = True
+    moving_average: bool = False
+    dead_band: float = 0.01
+
+    def resolve(self, recorded: dict[str, Any]) -> ReplayConfig:
+        """Fill unset fields from what the trial recorded, then from DEFAULTS."""
+        unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(self, k) is None}
+        return replace(self, **unset)
+
+    def rule(self) -> StoppingRule:
+        return StoppingRule(
+            float(self.eps),  # type: ignore[arg-type]
+            float(self.p_max),  # type: ignore[arg-type]
+            int(self.k_max),  # type: ignore[arg-type]
+            self.window,
+            self.queue_init or None,
+            self.stop_on_zero,
+        )
+
+
+@dataclass
+class TrialData:
+    """What replay extracts from one trial, once: per step and camera p (for each tau of
+    a sweep), m, the reference centroid, positions and the logged values."""
+
+    trial_id: str
+    method: str
+    condition: dict[str, Any]
+    source: str
+    geometry: ArrayGeometry
+    t_ns: NDArray[np.int64]
+    p: NDArray[np.float64]  # (steps, cameras, taus)
+    m: NDArray[np.float64] | None  # (steps, cameras) or None without joints
+    centroid: NDArray[np.float64]  # (steps, 2) of the reference camera (NaN if none)
+    position: NDArray[np.float64]  # (steps, 3) end effector in the base frame
+    rotation: NDArray[np.float64]  # (steps, 3, 3)
+    logged_p_ref: NDArray[np.float64]
+    logged_grad: NDArray[np.float64]  # (steps, 3), NaN where not logged
+    logged_delta: NDArray[np.float64]
+    taus: tuple[float, ...] = ()
+    notes: list[str] = field(default_factory=list)
+    recorded: dict[str, Any] = field(default_factory=dict)
+
+
+def _camera_p(seg: Any, step: Any, taus: tuple[float, ...], n: int) -> tuple[NDArray, Any]:
+    """(cameras, taus) p of one step, and the reference camera's centroid per tau 0."""
+    out = np.zeros((n, max(len(taus), 1)))
+    cents = []
+    for im in step.images:
+        labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
+        if taus and isinstance(seg, RotatedHsvGaussian):
+            out[im.index] = seg.sweep(im.rgb, taus)
+            cents.append((im.index, None))
+        else:
+            s = seg.segment(im.rgb, labels)
+            out[im.index] = s.p
+            cents.append((im.index, s.centroid))
+    return out, dict(cents)
+
+
+def extract(
+    inp: TrialInput,
+    rig: RigProfile,
+    segmenter: str,
+    geometry_spec: str | None,
+    taus: tuple[float, ...] = (),
+    need_m: bool | None = None,
+    robot: Robot | None = None,
+    trust_pickle: bool = False,
+) -> TrialData:
+    """Read one trial and compute its per-step, per-camera quantities (see TrialData).
+
+    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter; m is
+    computed only when ``need_m`` (some setting has w2 != 0)."""
+    src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
+    recorded = recorded_params(src.meta)
+    if need_m is None:
+        need_m = float(recorded.get("w2", 0.0)) != 0.0
+    geometry = get_geometry(geometry_spec or src.meta.get("geometry") or rig.geometry)
+    seg = get_segmenter(segmenter)
+    n = geometry.n_cameras
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "m", "c", "x", "R", "lp", "lg", "ld")}
+    notes: list[str] = []
+    try:
+        for step in src.steps():
+            p, cents = _camera_p(seg, step, taus, n)
+            ref_c = cents.get(geometry.ref_index)
+            if taus and ref_c is None and isinstance(seg, RotatedHsvGaussian):
+                ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
+            m = None
+            if need_m and len(step.joint_names):
+                robot = robot or default_robot()
+                q = robot.joint_vector(step.joint_names, step.joint_positions)
+                m = robot.camera_manipulabilities(q, geometry.offsets)
+            lv = step.logged
+            rows["t"].append(step.t_ns)
+            rows["p"].append(p)
+            rows["m"].append(m)
+            rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
+            rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
+            rows["R"].append(np.asarray(step.ee_pose[:3, :3]))
+            rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
+            rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
+            rows["ld"].append(
+                lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan)
+            )
+    finally:
+        src.close()
+    if need_m and any(m is None for m in rows["m"]):
+        notes.append("no joint states: m = 0")
+    ms = None if not need_m or any(m is None for m in rows["m"]) else np.array(rows["m"])
+    return TrialData(
+        src.trial_id,
+        src.method,
+        dict(src.condition),
+        str(inp.path),
+        geometry,
+        np.array(rows["t"], np.int64),
+        np.array(rows["p"]),
+        ms,
+        np.array(rows["c"]),
+        np.array(rows["x"]),
+        np.array(rows["R"]),
+        np.array(rows["lp"], float),
+        np.array(rows["lg"], float),
+        np.array(rows["ld"], float),
+        taus,
+        notes,
+        recorded,
+    )
+
+
+def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:
+    """The replay parameters a trial recorded: simulator params, then its condition."""
+    params = {k: v for k, v in dict(meta.get("params") or {}).items() if k in DEFAULTS}
+    cond = dict(meta.get("condition") or {})
+    params.update({k: cond[k] for k in ("w1", "w2") if cond.get(k) is not None})
+    return params
+
+
+def _angle_deg(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.einsum("ij,ij->i", a, b) / (na * nb)
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+@dataclass
+class Evaluation:
+    """One setting applied to one trial: per-step arrays and the trial's metrics."""
+
+    steps: dict[str, NDArray[Any]]
+    metrics: dict[str, Any]
+
+
+def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evaluation:
+    """Recompute f, the gradient, centring and stopping for one setting (no I/O)."""
+    config = config.resolve(data.recorded)
+    g = data.geometry
+    p = data.p[:, :, tau_index]
+    if config.moving_average:
+        p = moving_average(p, config.window)
+    m = data.m if data.m is not None else np.zeros_like(p)
+    w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
+    f = w1 * p + w2 * m
+    U, h, others = g.U, g.h, g.others
+    if config.gradient == "paper":
+        diffs = forward_differences(f, g.ref_index, h, others)
+    elif config.gradient == "relative":
+        diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
+    else:
+        raise MtsError(f"gradient form must be 'paper' or 'relative', got {config.gradient!r}")
+    est = least_squares_gradient(U, diffs)
+    grad = np.atleast_2d(est.grad_f)
+    norms = np.linalg.norm(grad, axis=1)
+    p_ref, f_ref = p[:, g.ref_index], f[:, g.ref_index]
+    rule = config.rule()
+    zero = np.all(diffs == 0, axis=1)
+    windows = np.array(
+        [
+            rule.decide(list(norms[: k + 1]), p_ref[k], bool(zero[k])).window_mean
+            for k in range(len(norms))
+        ]
+    )
+    method = data.method
+    if method == "naive":
+        stop_at, reason = (len(p_ref) - 1, "recorded end")
+    else:
+        found = first_stop(rule, list(norms), list(p_ref), list(zero))
+        stop_at, reason = found if found else (len(p_ref) - 1, "censored")
+    angles = [
+        centring_angles(
+            None if np.isnan(c[0]) else tuple(c), g.image_size, g.fov_deg, config.dead_band
+        )
+        for c in data.centroid
+    ]
+    logged_dir = np.where(np.isnan(data.logged_grad), data.logged_delta, data.logged_grad)
+    moved = np.linalg.norm(np.diff(data.position[: stop_at + 1], axis=0), axis=1).sum()
+    stop = np.zeros(len(p_ref), bool)
+    stop[stop_at] = reason != "censored"
+    steps = {
+        "t_ns": data.t_ns,
+        "p_ref": p_ref,
+        "f_ref": f_ref,
+        "m_ref": m[:, g.ref_index],
+        "grad_x": grad[:, 0],
+        "grad_y": grad[:, 1],
+        "grad_z": grad[:, 2],
+        "grad_norm": norms,
+        "residual": np.atleast_1d(est.residual),
+        "window_mean": windows,
+        "stop": stop,
+        "d_roll": np.array([a[0] for a in angles]),
+        "d_pitch": np.array([a[1] for a in angles]),
+        "logged_p_ref": data.logged_p_ref,
+        "angle_to_logged_deg": _angle_deg(grad, logged_dir),
+        "x": data.position[:, 0],
+        "y": data.position[:, 1],
+        "z": data.position[:, 2],
+        **{f"p_{i}": p[:, i] for i in range(p.shape[1])},
+    }
+    p0, pn = float(p_ref[0]), float(p_ref[stop_at])
+    metrics = {
+        "trial": data.trial_id,
+        "method": method,
+        "steps": int(stop_at),
+        "recorded_steps": len(p_ref) - 1,
+        "p_0": p0,
+        "p_N": pn,
+        "delta_area_pct": 100.0 * (pn - p0),
+        "area_ratio": pn / p0 if p0 > 0 else math.nan,
+        "f_N": float(f_ref[stop_at]),
+        "path_length": float(moved),
+        "stop_reason": reason,
+        "censored": reason == "censored",
+        "notes": "; ".join(data.notes),
+        **{k: v for k, v in data.condition.items()},
+    }
+    return Evaluation(steps, metrics)
+
+
+def config_dict(config: ReplayConfig) -> dict[str, Any]:
+    return asdict(config)
+
+
+def with_params(config: ReplayConfig, **params: Any) -> ReplayConfig:
+    """A copy of ``config`` with some fields changed (unknown names refused)."""
+    known = set(asdict(config))
+    unknown = set(params) - known
+    if unknown:
+        raise MtsError(f"unknown replay parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+    return replace(config, **params)
+
+
+@dataclass
+class BatchResult:
+    """Replay of many trials: per-trial metrics, per-step rows, and the failures."""
+
+    trials: list[dict[str, Any]]
+    steps: list[dict[str, Any]]
+    failed: list[dict[str, str]]
+
+
+def _replay_one(args: tuple[TrialInput, RigProfile, ReplayConfig, bool]) -> Any:
+    inp, rig, config, trust = args
+    try:
+        need_m = None if config.w2 is None else config.w2 != 0.0
+        data = extract(inp, rig, config.segmenter, config.geometry, (), need_m, trust_pickle=trust)
+        ev = evaluate(data, config)
+    except MtsError as err:
+        return {"recording": str(inp.path), "error": str(err)}
+    n = len(ev.steps["t_ns"])
+    rows = [
+        {
+            "trial": data.trial_id,
+            "method": data.method,
+            "step": k,
+            **{key: _scalar(v[k]) for key, v in ev.steps.items()},
+        }
+        for k in range(n)
+    ]
+    return ev.metrics, rows
+
+
+def _scalar(v: Any) -> Any:
+    return v.item() if hasattr(v, "item") else v
+
+
+def parallel_map(fn: Any, tasks: list[Any], jobs: int) -> list[Any]:
+    """``fn`` over ``tasks`` in processes, results in task order."""
+    if jobs <= 1 or len(tasks) <= 1:
+        return [fn(t) for t in tasks]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(fn, tasks, chunksize=1))
+
+
+def replay_batch(
+    inputs: list[TrialInput],
+    rig: RigProfile,
+    config: ReplayConfig,
+    jobs: int = 1,
+    trust_pickle: bool = False,
+) -> BatchResult:
+    """Replay every input; a failing trial is listed and the others go on."""
+    out = BatchResult([], [], [])
+    for res in parallel_map(_replay_one, [(i, rig, config, trust_pickle) for i in inputs], jobs):
+        if isinstance(res, dict):
+            out.failed.append(res)
+        else:
+            out.trials.append(res[0])
+            out.steps += res[1]
+    return out

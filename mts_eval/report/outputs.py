@@ -1,0 +1,97 @@
+"""Output folders: written whole into a temporary folder, then renamed into place, with a
+``run.json`` that records how to regenerate everything in it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+from mts_eval.errors import MtsError
+
+PACKAGES = (
+    "mts-eval",
+    "numpy",
+    "pandas",
+    "opencv-python-headless",
+    "rosbags",
+    "mcap",
+    "pin",
+    "rerun-sdk",
+    "click",
+    "pyarrow",
+    "matplotlib",
+    "scipy",
+)
+
+
+def _hash_path(path: Path) -> tuple[int, str]:
+    h, size = hashlib.sha256(), 0
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        if path.is_dir():
+            h.update(str(f.relative_to(path)).encode())
+        with f.open("rb") as fh:
+            while chunk := fh.read(1 << 20):
+                h.update(chunk)
+                size += len(chunk)
+    return size, h.hexdigest()
+
+
+def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
+    """The command, parameters, versions, and each input's path, size and sha256."""
+    versions = {}
+    for pkg in PACKAGES:
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = None
+    files = []
+    for p in inputs:
+        if p.exists():
+            size, digest = _hash_path(p)
+            files.append({"path": str(p), "size": size, "sha256": digest})
+        else:
+            files.append({"path": str(p), "size": None, "sha256": None})
+    return {
+        "command": ["mts-eval", *sys.argv[1:]],
+        "parameters": params,
+        "versions": versions,
+        "python": platform.python_version(),
+        "inputs": files,
+    }
+
+
+def write_dir(out: Path, force: bool, fill: Callable[[Path], None]) -> None:
+    """Create ``out`` atomically: ``fill`` writes into a temporary sibling folder, which
+    then replaces ``out``. An existing ``out`` is refused without ``force``."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise MtsError(f"{out} exists; use --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        fill(tmp)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_json(path: Path, doc: Any) -> None:
+    path.write_text(json.dumps(doc, indent=2, default=str) + "\n")

@@ -1,0 +1,187 @@
+"""Replay, report and sweep end to end through the CLI on simulated recordings."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from mts_eval.cli import main
+from mts_eval.importers import expand_inputs, get_rig, open_trial
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """Four 'real'-grid scenes, both methods, sigma = 0 (ROS 1 bags written by simulate)."""
+    out = tmp_path_factory.mktemp("sim") / "real"
+    res = CliRunner().invoke(
+        main,
+        ["simulate", str(out), "--grid", "real", "--trials", "4", "--seed", "3", "--jobs", "2"],
+    )
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_ground_truth_replay_reproduces_logged_values(dataset, tmp_path):
+    res = run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
+    assert {
+        "trial",
+        "step",
+        "t_ns",
+        "p_ref",
+        "f_ref",
+        "grad_x",
+        "grad_y",
+        "grad_z",
+        "grad_norm",
+        "stop",
+        *(f"p_{i}" for i in range(9)),
+    } <= set(steps.columns)
+    rig = get_rig("harvey-2019")
+    for inp in expand_inputs([str(dataset)]):
+        trial = open_trial(inp.path, rig, inp.overrides).load()
+        rows = steps[steps["trial"] == trial.trial_id].sort_values("step")
+        assert len(rows) == len(trial)
+        for step, (_, row) in zip(trial.steps, rows.iterrows(), strict=True):
+            lv = step.logged
+            assert row["p_ref"] == lv.p_ref  # exactly
+            assert [row[f"p_{i}"] for i in range(9)] == list(lv.pixel_sizes)
+            if trial.method == "3dmts":
+                grad = np.array([row["grad_x"], row["grad_y"], row["grad_z"]])
+                assert np.abs(grad - lv.gradient).max() < 1e-9
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    assert {
+        "trial",
+        "method",
+        "steps",
+        "p_0",
+        "p_N",
+        "delta_area_pct",
+        "area_ratio",
+        "f_N",
+        "stop_reason",
+        "censored",
+    } <= set(trials.columns)
+    t3 = trials[trials["method"] == "3dmts"]
+    assert not t3["censored"].any()
+    doc = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert doc["parameters"]["segmenter"] == "ground-truth"
+    assert len(doc["inputs"]) == 8 and all(len(i["sha256"]) == 64 for i in doc["inputs"])
+    again = run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / "r")
+    assert again.exit_code == 2 and "use --force" in again.output
+
+
+def _trial_rows(dataset, tmp_path, name, *extra):
+    res = run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / name, *extra)
+    assert res.exit_code == 0, res.output
+    trials = pd.read_csv(tmp_path / name / "trials.csv").set_index("trial")
+    steps = pd.read_parquet(tmp_path / name / "steps.parquet")
+    return trials, steps
+
+
+def test_counterfactual_stopping(dataset, tmp_path):
+    base, steps = _trial_rows(dataset, tmp_path, "base")
+    tid = next(t for t in base.index if t.endswith("3dmts") and base.loc[t, "steps"] > 8)
+    rows = steps[steps["trial"] == tid].sort_values("step")
+    wm, p_ref = rows["window_mean"].to_numpy(), rows["p_ref"].to_numpy()
+    # a stricter eps: stop at the first step whose window mean is a new minimum below all
+    # earlier ones (from step 5 on, once the authors' queue holds only real norms)
+    k = next(k for k in range(5, len(wm) - 1) if wm[k] < wm[:k].min())
+    strict, _ = _trial_rows(dataset, tmp_path, "strict", "--eps", repr(float(wm[k])))
+    row = strict.loc[tid]
+    assert row["steps"] == k and row["stop_reason"] == "gradient" and not row["censored"]
+    assert row["delta_area_pct"] == pytest.approx(100 * (p_ref[k] - p_ref[0]))
+    loose, _ = _trial_rows(dataset, tmp_path, "loose", "--eps", "0", "--p-max", "0.99")
+    assert loose.loc[tid, "censored"] and loose.loc[tid, "stop_reason"] == "censored"
+    res = run(
+        "report",
+        dataset,
+        "--by",
+        "theta",
+        "--segmenter",
+        "ground-truth",
+        "--eps",
+        "0",
+        "--p-max",
+        "0.99",
+        "--out",
+        tmp_path / "rep-loose",
+    )
+    assert (
+        "censored" in res.output and "censored" in (tmp_path / "rep-loose" / "table.md").read_text()
+    )
+
+
+def test_report_tables(dataset, tmp_path):
+    res = run(
+        "report", dataset, "--by", "theta", "--segmenter", "ground-truth", "--out", tmp_path / "rep"
+    )
+    assert res.exit_code == 0, res.output
+    for name in ("table.md", "table.csv", "table.tex", "table.html", "trials.csv", "run.json"):
+        assert (tmp_path / "rep" / name).stat().st_size > 0
+    table = pd.read_csv(tmp_path / "rep" / "table.csv")
+    trials = pd.read_csv(tmp_path / "rep" / "trials.csv")
+    for _, row in table.iterrows():
+        g = trials[(trials["theta"] == row["theta"]) & (trials["method"] == "3dmts")]
+        assert row["3dmts_delta_area_pct"] == pytest.approx(g["delta_area_pct"].mean())
+    md = (tmp_path / "rep" / "table.md").read_text()
+    assert (
+        md in res.output
+        and "**" in md
+        and r"\textbf" in (tmp_path / "rep" / "table.tex").read_text()
+    )
+
+
+def test_batch_with_a_corrupt_recording(dataset, tmp_path):
+    good = sorted((dataset / "recordings").glob("*.bag"))[0]
+    bad = tmp_path / "broken.bag"
+    bad.write_bytes(good.read_bytes()[:5000])
+    res = run("replay", good, bad, "--segmenter", "ground-truth", "--out", tmp_path / "b")
+    assert res.exit_code == 1
+    assert "failed:" in res.output and "broken.bag" in res.output and "Traceback" not in res.output
+    trials = pd.read_csv(tmp_path / "b" / "trials.csv")
+    assert len(trials) == 1
+    doc = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert "broken.bag" in doc["failed"][0]["error"]
+
+
+def test_sweep_recombines_and_names_the_best(dataset, tmp_path):
+    res = run(
+        "sweep",
+        dataset,
+        "--segmenter",
+        "rotated-hsv-gaussian",
+        "--grid",
+        "log_tau=-24:-12:4",
+        "--grid",
+        "w1=1.0,0.8",
+        "--out",
+        tmp_path / "s",
+    )
+    assert res.exit_code == 0, res.output
+    summary = pd.read_csv(tmp_path / "s" / "sweep.csv")
+    assert len(summary) == 8 and set(summary["w1"]) == {1.0, 0.8}
+    assert "best by mean 3DMTS delta_area_pct" in res.output
+    rows = pd.read_csv(tmp_path / "s" / "sweep_trials.csv")
+    # one sweep setting equals a plain replay with the same parameters
+    one = rows[(rows["log_tau"] == -16.0) & (rows["w1"] == 1.0)].set_index("trial")
+    seg = "rotated-hsv-gaussian:log_tau=-16"
+    replayed, _ = _trial_rows_seg(dataset, tmp_path, seg)
+    for tid, row in replayed.iterrows():
+        assert one.loc[tid, "delta_area_pct"] == pytest.approx(row["delta_area_pct"], abs=1e-12)
+        assert one.loc[tid, "steps"] == row["steps"]
+
+
+def _trial_rows_seg(dataset, tmp_path, seg):
+    res = run(
+        "replay", dataset, "--segmenter", seg, "--w1", "1", "--w2", "0", "--out", tmp_path / "seg"
+    )
+    assert res.exit_code == 0, res.output
+    return pd.read_csv(tmp_path / "seg" / "trials.csv").set_index("trial"), None
