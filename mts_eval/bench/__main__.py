@@ -6,11 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from mts_eval.bench import imports, kinematics, segment
+from mts_eval.bench import imports, kinematics, pipeline, segment
 from mts_eval.bench.common import Figures
 from mts_eval.fileio import atomic_write_text
 
-BENCHMARKS = [kinematics.run, segment.run, imports.run]
+BENCHMARKS = [kinematics.run, segment.run, imports.run, pipeline.run]
 
 
 def main() -> None:

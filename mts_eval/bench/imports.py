@@ -15,24 +15,31 @@ from mts_eval.importers import get_rig, open_trial
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import CameraImage, Step, Trial
 from mts_eval.sim.recorder import write_trial
+from mts_eval.sim.render import render
+from mts_eval.sim.scene import make_scene
 
 N_STEPS = 120  # 1080 images, 163 MB of pixels
 
 
 def bench_trial(n_steps: int = N_STEPS, size: int = 224) -> Trial:
-    """A 9-camera trial of random 224x224 images on a straight path."""
-    rng = np.random.default_rng(0)
+    """A 9-camera trial on a straight path; each step holds the nine simulated views of a
+    pepper behind a leaf (rendered once, so the colour statistics are those of real use)."""
     robot = default_robot()
     pose0 = robot.frame_pose(HOME_Q)
+    geom = get_geometry("harvey-2019")
+    scene = make_scene((0.0, 0.0), (0.0, 0.03), 30.0, seed=5)
+    rng = np.random.default_rng(0)
+    views = []
+    for v in geom.offsets:
+        cam = pose0.copy()
+        cam[:3, 3] += pose0[:3, :3] @ v
+        views.append(render(scene, cam, size, size, geom.fov_deg, rng)[0])
     steps = []
     for k in range(n_steps):
         t = 1_700_000_000_000_000_000 + k * 50_000_000
         pose = pose0.copy()
         pose[:3, 3] += 0.001 * k
-        imgs = tuple(
-            CameraImage(i, rng.integers(0, 256, (size, size, 3), dtype=np.uint8), t)
-            for i in range(9)
-        )
+        imgs = tuple(CameraImage(i, views[i], t) for i in range(9))
         steps.append(Step(k, t, imgs, pose, robot.joint_names, HOME_Q))
     return Trial("bench", "3dmts", tuple(steps))
 

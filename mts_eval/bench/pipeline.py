@@ -1,0 +1,68 @@
+"""Simulator, replay and sweep figures, each against a reference measured in the same run."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mts_eval.bench.common import Figures, best_of, figure
+from mts_eval.bench.imports import _raw_read, bench_trial
+from mts_eval.geometry import get_geometry
+from mts_eval.importers import TrialInput, get_rig
+from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.replay import ReplayConfig, replay_batch
+from mts_eval.sim.recorder import write_trial
+from mts_eval.sim.render import render
+from mts_eval.sim.run import grid_specs, load_grid, simulate_trial
+from mts_eval.sim.scene import make_scene
+from mts_eval.sweep import parse_sweep_grid, run_sweep
+
+SEG = "rotated-hsv-gaussian"
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def sim_figures() -> Figures:
+    pose = default_robot().frame_pose(HOME_Q)
+    scene = make_scene((0.0, 0.0), (0.0, 0.03), 45.0, seed=1)
+    rng = np.random.default_rng(0)
+    view = best_of(lambda: render(scene, pose, 224, 224, (60.0, 60.0), rng), 3, 30)
+    grid = load_grid("table2")
+    sample = grid_specs(grid, 8, seed=123)  # 8 scenes across the conditions, both methods
+    spent = sum(
+        _timed(lambda s=s, m=m: simulate_trial(s, m)) for s in sample for m in ("3dmts", "naive")
+    )
+    minutes = spent / len(sample) * grid["trials"] / 2 / 60  # --jobs 2, ideal split
+    return {
+        "sim_views_per_s": figure(1 / view, "views/s", "none set"),
+        "sim_table2_minutes": figure(minutes, "min", "<= 20"),
+    }
+
+
+def replay_figures() -> Figures:
+    rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
+    trial = bench_trial(40)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_trial(Path(tmp) / "t.bag", "ros1", trial, rig, geom, {})
+        inputs = [TrialInput(path)]
+        config = ReplayConfig(segmenter=SEG)
+        raw = min(_timed(lambda: _raw_read(path)) for _ in range(3))
+        one = min(_timed(lambda: replay_batch(inputs, rig, config)) for _ in range(3))
+        grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
+        swept = min(_timed(lambda: run_sweep(inputs, rig, grid, config)) for _ in range(2))
+    return {
+        "replay_vs_raw": figure(raw / one, "ratio", ">= 0.5"),
+        "replay_captures_per_s": figure(len(trial) / one, "captures/s", "none set"),
+        "sweep80_cost_ratio": figure(swept / one, "ratio", "<= 3"),
+    }
+
+
+def run() -> Figures:
+    return {**replay_figures(), **sim_figures()}
