@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +17,7 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import expand_inputs, get_rig, rig_names
+from mts_eval.importers import TrialInput, expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.model import LABEL_TARGET
@@ -23,6 +25,7 @@ from mts_eval.registry import parse_grid
 from mts_eval.replay import ReplayConfig, config_dict, replay_batch
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import precision_recall_plot
+from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.tables import paper_table, to_html, to_latex, to_markdown
 from mts_eval.segment import fit, get_segmenter, segmenter_names
 from mts_eval.segment.evaluate import evaluate_tau_grid
@@ -518,3 +521,61 @@ def sweep(
     click.echo(f"wrote {out}/sweep.csv, sweep_trials.csv, run.json")
     if failed:
         sys.exit(1)
+
+
+@main.command()
+@click.argument("path")
+@click.option("--trial", "trial_id", default=None, help="Only this trial.")
+@click.option(
+    "--save",
+    "save",
+    type=click.Path(),
+    default=None,
+    help="Write .rrd: a file for one trial, else a folder of <trial>.rrd.",
+)
+@click.option("--spawn", is_flag=True, help="Open a Rerun viewer (needs a display).")
+@_replay_options
+def view(path: str, trial_id: str | None, save: str | None, spawn: bool, **kw: Any) -> None:
+    """Inspect trials in Rerun: PATH is a recording, manifest, dataset or replay folder."""
+    replay_dir = Path(path)
+    if (replay_dir / "run.json").exists() and (replay_dir / "steps.parquet").exists():
+        run_doc = json.loads((replay_dir / "run.json").read_text())
+        params = run_doc["parameters"]
+        inputs = [TrialInput(Path(i["path"])) for i in run_doc["inputs"]]
+        config = ReplayConfig(
+            **{k: v for k, v in params.items() if k in ReplayConfig.__dataclass_fields__}
+        )
+        steps = pd.read_parquet(replay_dir / "steps.parquet")
+    else:
+        config, result, _ = _run_replay((path,), kw)
+        inputs = expand_inputs([path])
+        steps = pd.DataFrame(result.steps)
+    rig_profile = get_rig(kw["rig_name"])
+    if spawn:
+        out_dir = Path(tempfile.mkdtemp(prefix="mts-eval-view-"))
+    elif save is None:
+        raise MtsError("say where: --save OUT.rrd (or a folder), or --spawn")
+    else:
+        out_dir = (
+            Path(save)
+            if not save.endswith(".rrd")
+            else Path(tempfile.mkdtemp(dir=Path(save).parent or ".", prefix=".mts-eval-view-"))
+        )
+    files = trial_rrds(inputs, rig_profile, steps, config, out_dir, trial_id)
+    if not files:
+        raise MtsError(f"no trial {trial_id!r} in {path}")
+    if save and save.endswith(".rrd"):
+        if len(files) != 1:
+            raise MtsError(f"{len(files)} trials: give --trial ID, or a folder to --save")
+        target = Path(save)
+        if target.exists() and not kw["force"]:
+            raise MtsError(f"{target} exists; use --force to overwrite it")
+        os.replace(files[0], target)
+        out_dir.rmdir()
+        files = [target]
+    for f in files:
+        click.echo(f"wrote {f}")
+    if spawn:
+        import subprocess
+
+        subprocess.Popen(["rerun", *map(str, files)])

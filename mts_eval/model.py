@@ -7,6 +7,7 @@ made read-only so that a frozen dataclass is frozen all the way down.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import pairwise
@@ -193,3 +194,18 @@ class Trial:
 
     def __len__(self) -> int:
         return len(self.steps)
+
+
+def leaf_frame(
+    occ: Mapping[str, Any],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Unit normal and in-plane axes (major, minor) of a scene's leaf occluder, its
+    rotation theta applied (scene descriptions: see mts_eval.sim.scene)."""
+    n = np.asarray(occ["normal"], float)
+    n /= np.linalg.norm(n)
+    up = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(up, n)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    th = math.radians(occ["theta_deg"])
+    return n, math.cos(th) * e1 + math.sin(th) * e2, -math.sin(th) * e1 + math.cos(th) * e2

@@ -29,6 +29,7 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
 from mts_eval.importers.mcap_reader import METADATA_NAME
 from mts_eval.importers.rig import RigProfile, msg_texts
+from mts_eval.importers.tf import matrix_to_quat
 from mts_eval.model import Trial
 
 FORMATS = ("ros1", "ros2-mcap", "ros2-sqlite3", "mcap", "mcap-ros1")
@@ -87,7 +88,7 @@ class _Msgs:
 
     def tf(self, t: int, parent: str, child: str, T: np.ndarray) -> Any:
         V, Q = self.T["geometry_msgs/msg/Vector3"], self.T["geometry_msgs/msg/Quaternion"]
-        x, y, z, w = _quat(T[:3, :3])
+        x, y, z, w = matrix_to_quat(T[:3, :3])
         tr = self.T["geometry_msgs/msg/Transform"](
             translation=V(x=T[0, 3], y=T[1, 3], z=T[2, 3]), rotation=Q(x=x, y=y, z=z, w=w)
         )
@@ -125,20 +126,6 @@ class _Msgs:
             pixel_sizes=arr(lv.pixel_sizes),
             pixel_sizes_unfiltered=arr(lv.pixel_sizes_unfiltered),
         )
-
-
-def _quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2 * np.sqrt(tr + 1)
-        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4)
-    i = int(np.argmax(np.diag(R)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = 2 * np.sqrt(1 + R[i, i] - R[j, j] - R[k, k])
-    q = [0.0, 0.0, 0.0, (R[k, j] - R[j, k]) / s]
-    q[i], q[j], q[k] = s / 4, (R[j, i] + R[i, j]) / s, (R[k, i] + R[i, k]) / s
-    return q[0], q[1], q[2], q[3]
 
 
 def trial_messages(

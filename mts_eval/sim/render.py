@@ -15,8 +15,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mts_eval.model import LABEL_BACKGROUND, LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET
-from mts_eval.sim.scene import leaf_frame
+from mts_eval.model import (
+    LABEL_BACKGROUND,
+    LABEL_OCCLUDER,
+    LABEL_STEM,
+    LABEL_TARGET,
+    leaf_frame,
+)
 
 
 @lru_cache(maxsize=8)

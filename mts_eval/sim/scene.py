@@ -9,10 +9,13 @@ variation drawn from a seeded generator.
 from __future__ import annotations
 
 import colorsys
-import math
 from typing import Any
 
 import numpy as np
+
+from mts_eval.model import leaf_frame
+
+__all__ = ["NOMINAL", "OCCLUDER_LEAD", "leaf_frame", "make_scene"]
 
 # Nominal target position: 0.35 m in front of the default robot's home camera pose.
 NOMINAL = (0.90, 0.15, 0.90)
@@ -75,15 +78,3 @@ def make_scene(
         "image_noise": image_noise,
         "seed": seed,
     }
-
-
-def leaf_frame(occ: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit normal and the in-plane axes (major, minor) of a leaf, theta applied."""
-    n = np.asarray(occ["normal"], float)
-    n /= np.linalg.norm(n)
-    up = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(up, n)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    th = math.radians(occ["theta_deg"])
-    return n, math.cos(th) * e1 + math.sin(th) * e2, -math.sin(th) * e1 + math.cos(th) * e2

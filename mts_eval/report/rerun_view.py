@@ -1,0 +1,228 @@
+"""One Rerun recording per trial: the nine views and their segmentations, the array on the
+arm, the trajectory, the gradient and commanded step, the scene, and f, p, m, |grad f|.
+
+Timelines: ``step`` (sequence) and ``capture_time`` (the recording's stamps, kept to the
+nanosecond as datetime64[ns]). A default blueprint lays the nine camera views out as the
+array is physically, beside a 3-D view and time-series plots.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from mts_eval.geometry import ArrayGeometry
+from mts_eval.importers.tf import matrix_to_quat
+from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
+from mts_eval.segment import Segmenter
+
+CLASSES = [
+    (0, "background", (0, 0, 0)),
+    (LABEL_TARGET, "target", (230, 40, 40)),
+    (LABEL_OCCLUDER, "occluder", (40, 200, 60)),
+    (LABEL_STEM, "stem", (160, 120, 40)),
+]
+SCALARS = ("f_ref", "p_ref", "m_ref", "grad_norm", "angle_to_logged_deg")
+
+
+def physical_order(geometry: ArrayGeometry) -> list[int]:
+    """Camera indices row by row as they sit on the array seen from behind (x right,
+    y down): the order a 3-column grid of views must take."""
+    v = geometry.offsets
+    return sorted(
+        range(geometry.n_cameras),
+        key=lambda i: (round(float(v[i, 1]), 9), round(float(v[i, 0]), 9)),
+    )
+
+
+def blueprint(geometry: ArrayGeometry) -> rrb.Blueprint:
+    views = [
+        rrb.Spatial2DView(origin=f"world/array/cam_{i}", name=f"camera {i}")
+        for i in physical_order(geometry)
+    ]
+    plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in SCALARS]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Grid(*views, grid_columns=3, name="array views"),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="3-D"),
+                rrb.Grid(*plots, grid_columns=2, name="plots"),
+                row_shares=[3, 2],
+            ),
+            column_shares=[3, 2],
+        )
+    )
+
+
+def _static_scene(
+    rec: rr.RecordingStream, geometry: ArrayGeometry, scene: dict[str, Any] | None
+) -> None:
+    rec.log(
+        "world",
+        rr.AnnotationContext(
+            [rr.AnnotationInfo(id=i, label=name, color=c) for i, name, c in CLASSES]
+        ),
+        static=True,
+    )
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    w, h = geometry.image_size
+    fx = (w / 2) / np.tan(np.radians(geometry.fov_deg[0]) / 2)
+    fy = (h / 2) / np.tan(np.radians(geometry.fov_deg[1]) / 2)
+    for i, v in enumerate(geometry.offsets):
+        path = f"world/array/cam_{i}"
+        rec.log(path, rr.Transform3D(translation=v), static=True)
+        rec.log(
+            path,
+            rr.Pinhole(
+                focal_length=[fx, fy],
+                resolution=[w, h],
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=0.05,
+            ),
+            static=True,
+        )
+    if not scene:
+        return
+    t = scene["target"]
+    rec.log(
+        "world/scene/target",
+        rr.Ellipsoids3D(
+            centers=[t["centre"]], half_sizes=[t["radii"]], colors=[(230, 40, 40)], class_ids=[1]
+        ),
+        static=True,
+    )
+    for k, occ in enumerate(scene.get("occluders", [])):
+        n, e1, e2 = leaf_frame(occ)
+        R = np.column_stack([e1, e2, n])
+        q = list(matrix_to_quat(R))
+        rec.log(
+            f"world/scene/leaf_{k}",
+            rr.Ellipsoids3D(
+                centers=[occ["centre"]],
+                half_sizes=[[occ["axes"][0], occ["axes"][1], 0.001]],
+                quaternions=[q],
+                colors=[(40, 200, 60)],
+                class_ids=[2],
+            ),
+            static=True,
+        )
+
+
+def write_trial(
+    rec: rr.RecordingStream,
+    steps: Iterable[Step],
+    geometry: ArrayGeometry,
+    segmenter: Segmenter | None,
+    rows: dict[int, dict[str, Any]],
+) -> int:
+    """Log every step of one trial into ``rec``; ``rows`` are replay values by step."""
+    positions: list[np.ndarray] = []
+    scene_done = False
+    n = 0
+    for step in steps:
+        if not scene_done:
+            _static_scene(rec, geometry, step.ground_truth.scene if step.ground_truth else None)
+            scene_done = True
+        rec.set_time("step", sequence=step.index)
+        rec.set_time("capture_time", timestamp=np.datetime64(int(step.t_ns), "ns"))
+        pose = np.asarray(step.ee_pose)
+        positions.append(pose[:3, 3].copy())
+        rec.log("world/array", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+        rec.log("world/trajectory", rr.LineStrips3D([np.array(positions)], colors=[(220, 30, 30)]))
+        for im in step.images:
+            path = f"world/array/cam_{im.index}"
+            if im.encoded is not None and im.encoded_format == "jpeg":
+                rec.log(
+                    f"{path}/image", rr.EncodedImage(contents=im.encoded, media_type="image/jpeg")
+                )
+            else:
+                rec.log(f"{path}/image", rr.Image(np.ascontiguousarray(im.rgb)))
+            labels = _segmentation(step, im, segmenter)
+            if labels is not None:
+                rec.log(f"{path}/segmentation", rr.SegmentationImage(labels, opacity=0.5))
+        row = rows.get(step.index)
+        if row:
+            grad = np.array([row["grad_x"], row["grad_y"], row["grad_z"]])
+            scale = 0.02 / max(np.linalg.norm(grad), 1e-12)
+            rec.log(
+                "world/gradient",
+                rr.Arrows3D(
+                    origins=[pose[:3, 3]],
+                    vectors=[pose[:3, :3] @ grad * scale],
+                    colors=[(60, 120, 250)],
+                ),
+            )
+            for name in SCALARS:
+                if name in row and np.isfinite(row[name]):
+                    rec.log(f"plots/{name}", rr.Scalars(float(row[name])))
+        lv = step.logged
+        if lv is not None and lv.pose_delta is not None and np.all(np.isfinite(lv.pose_delta)):
+            rec.log(
+                "world/step_command",
+                rr.Arrows3D(
+                    origins=[pose[:3, 3]],
+                    vectors=[pose[:3, :3] @ lv.pose_delta[:3]],
+                    colors=[(250, 200, 40)],
+                ),
+            )
+        n += 1
+    return n
+
+
+def _segmentation(step: Step, im: Any, segmenter: Segmenter | None) -> np.ndarray | None:
+    gt = step.ground_truth.labels.get(im.index) if step.ground_truth else None
+    if gt is not None:
+        return np.ascontiguousarray(gt)
+    if segmenter is None:
+        return None
+    return segmenter.segment(im.rgb).mask8 // 255 * np.uint8(LABEL_TARGET)
+
+
+def save_rrd(
+    path: Path,
+    trial_id: str,
+    steps: Iterable[Step],
+    geometry: ArrayGeometry,
+    segmenter: Segmenter | None,
+    rows: dict[int, dict[str, Any]],
+) -> int:
+    """Write one trial to ``path`` (.rrd) with the default blueprint; returns steps logged."""
+    rec = rr.RecordingStream("mts-eval", recording_id=trial_id)
+    rec.save(str(path), default_blueprint=blueprint(geometry))
+    n = write_trial(rec, steps, geometry, segmenter, rows)
+    rec.flush()
+    rec.disconnect()
+    return n
+
+
+def trial_rrds(
+    inputs: list[Any], rig: Any, steps: Any, config: Any, out_dir: Path, only: str | None = None
+) -> list[Path]:
+    """One .rrd per trial into ``out_dir``; ``steps`` is the replay's per-step table."""
+    from mts_eval.geometry import get_geometry
+    from mts_eval.importers import open_trial
+    from mts_eval.segment import get_segmenter
+
+    seg = get_segmenter(config.segmenter)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for inp in inputs:
+        src = open_trial(inp.path, rig, inp.overrides)
+        if only is not None and src.trial_id != only:
+            src.close()
+            continue
+        geometry = get_geometry(config.geometry or src.meta.get("geometry") or rig.geometry)
+        mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
+        rows = {int(r["step"]): r for r in mine.to_dict("records")}
+        path = out_dir / f"{src.trial_id}.rrd"
+        try:
+            save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows)
+        finally:
+            src.close()
+        written.append(path)
+    return written
