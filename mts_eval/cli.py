@@ -23,6 +23,7 @@ from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
 from mts_eval.replay import ReplayConfig, config_dict, replay_batch
+from mts_eval.report.figures import write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import precision_recall_plot
 from mts_eval.report.rerun_view import trial_rrds
@@ -433,22 +434,41 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
 @click.option("--by", "by", type=click.Choice(["theta", "w", "r", "sigma"]), required=True)
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
-def report(inputs: tuple[str, ...], by: str, out: str, **kw: Any) -> None:
-    """The paper-style table (mean f_N and delta-A per method, by condition)."""
+@click.option("--rerun", "with_rerun", is_flag=True, help="Also one .rrd per trial (rrd/).")
+@click.option(
+    "--max-trial-plots",
+    type=int,
+    default=40,
+    show_default=True,
+    help="Per-trial trajectory plots to draw (the first N trials).",
+)
+def report(
+    inputs: tuple[str, ...], by: str, out: str, with_rerun: bool, max_trial_plots: int, **kw: Any
+) -> None:
+    """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
     config, result, paths = _run_replay(inputs, kw)
     trials = pd.DataFrame(result.trials)
     if trials.empty:
         raise MtsError("no trial could be replayed")
+    steps = pd.DataFrame(result.steps)
     table = paper_table(trials, by)
     md = to_markdown(table, by)
     title = f"3DMTS vs naive by {by}"
+    trial_inputs = expand_inputs(list(inputs))
+    rig_profile = get_rig(kw["rig_name"])
 
     def fill(tmp: Path) -> None:
+        figures = write_figures(
+            tmp, trial_inputs, rig_profile, config, trials, steps, by, max_trial_plots
+        )
+        imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
         (tmp / "table.md").write_text(md)
         table.to_csv(tmp / "table.csv", index=False)
         (tmp / "table.tex").write_text(to_latex(table, by))
-        (tmp / "table.html").write_text(to_html(table, by, title))
+        (tmp / "table.html").write_text(to_html(table, by, title, imgs))
         trials.to_csv(tmp / "trials.csv", index=False)
+        if with_rerun:
+            trial_rrds(trial_inputs, rig_profile, steps, config, tmp / "rrd")
         write_json(
             tmp / "run.json",
             {**provenance({**config_dict(config), "by": by}, paths), "failed": result.failed},
@@ -457,7 +477,10 @@ def report(inputs: tuple[str, ...], by: str, out: str, **kw: Any) -> None:
     write_dir(Path(out), kw["force"], fill)
     click.echo(md)
     click.echo(_summary(trials))
-    click.echo(f"wrote {out}/table.md, table.csv, table.tex, table.html, trials.csv, run.json")
+    click.echo(
+        f"wrote {out}/: table.md/.csv/.tex/.html, trials.csv, run.json, plots (PNG)"
+        + (", rrd/<trial>.rrd" if with_rerun else "")
+    )
     if result.failed:
         click.echo(f"{len(result.failed)} trial(s) failed", err=True)
         sys.exit(1)

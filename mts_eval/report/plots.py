@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -39,4 +40,61 @@ def precision_recall_plot(table: pd.DataFrame, path: Path, title: str, force: bo
         ax.legend(loc="lower left")
     ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.02), ylim=(0, 1.02), title=title)
     ax.grid(alpha=0.3)
+    save_figure(fig, path, force)
+
+
+def trial_plot(steps: pd.DataFrame, trial: str, path: Path, force: bool = False) -> None:
+    """The end-effector trajectory in 3-D with the gradient directions (paper Figs. 5, 7)
+    and f, p_ref over the steps."""
+    s = steps[steps["trial"] == trial].sort_values("step")
+    fig = plt.figure(figsize=(10, 4))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(s["x"], s["y"], s["z"], "r-", lw=2)
+    ax.scatter(s["x"].iloc[:1], s["y"].iloc[:1], s["z"].iloc[:1], c="k", s=20, label="start")
+    stop = s[s["stop"].astype(bool)]
+    if len(stop):
+        ax.scatter(stop["x"], stop["y"], stop["z"], c="b", marker="*", s=80, label="stop (N)")
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title=f"{trial}: trajectory")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.plot(s["step"], s["f_ref"], "k-", label="f")
+    ax2.plot(s["step"], s["p_ref"], "r--", label="p_ref")
+    ax2.set(xlabel="step k", ylabel="value", title="objective")
+    ax2.grid(alpha=0.3)
+    ax2.legend()
+    save_figure(fig, path, force)
+
+
+def overlay_plot(
+    steps: pd.DataFrame, trials: pd.DataFrame, by: str, path: Path, force: bool = False
+) -> None:
+    """3DMTS trajectories relative to their start, coloured by condition (paper Fig. 8)."""
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    values = sorted(trials[by].dropna().unique())
+    cmap = plt.get_cmap("viridis", max(len(values), 1))
+    shown = set()
+    for _, t in trials[trials["method"] == "3dmts"].iterrows():
+        s = steps[steps["trial"] == t["trial"]].sort_values("step")
+        if s.empty or pd.isna(t[by]):
+            continue
+        k = values.index(t[by])
+        xyz = s[["x", "y", "z"]].to_numpy() - s[["x", "y", "z"]].to_numpy()[0]
+        ax.plot(*xyz.T, color=cmap(k), label=f"{by} = {t[by]:g}" if k not in shown else None)
+        shown.add(k)
+    ax.set(xlabel="dx [m]", ylabel="dy [m]", zlabel="dz [m]", title=f"3DMTS trajectories by {by}")
+    if shown:
+        ax.legend(fontsize=8)
+    save_figure(fig, path, force)
+
+
+def start_end_plot(pairs: list[tuple[str, Any, Any]], path: Path, force: bool = False) -> None:
+    """Start and end reference images side by side, one row per trial (paper Fig. 9)."""
+    n = max(len(pairs), 1)
+    fig, axes = plt.subplots(n, 2, figsize=(5, 2.4 * n), squeeze=False)
+    for row, (trial, start, end) in zip(axes, pairs, strict=False):
+        for ax, img, name in ((row[0], start, "start"), (row[1], end, "end")):
+            ax.imshow(img)
+            ax.set_title(f"{trial}: {name}", fontsize=8)
+            ax.axis("off")
     save_figure(fig, path, force)
