@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+JOBS ?= 2
 
-.PHONY: test lint bench install clean
+.PHONY: test lint bench install demo table2 clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +26,29 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m mts_eval.bench --out reports/bench.json
+
+# A small simulated dataset (both methods, eight occlusion angles), replayed and reported.
+datasets/demo/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/demo --grid real --trials 8 --jobs $(JOBS) --seed 1
+
+demo: datasets/demo/manifest.toml
+	$(BIN)/mts-eval report datasets/demo --by theta --segmenter ground-truth --rerun \
+		--out reports/demo --force
+	@echo
+	@echo "reports/demo/table.html   the table and plots (open in a browser)"
+	@echo "reports/demo/rrd/*.rrd    one Rerun recording per trial: .venv/bin/rerun reports/demo/rrd/t0000-3dmts.rrd"
+	@echo "datasets/demo/recordings  the simulated ROS 1 bags (harvey-2019 layout)"
+
+# The paper's simulation experiment (Table I grid, 400 scenes x both methods) -> Table II.
+datasets/table2/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/table2 --grid table2 --jobs $(JOBS) --seed 0
+
+table2: datasets/table2/manifest.toml
+	$(BIN)/mts-eval replay datasets/table2 --segmenter ground-truth --jobs $(JOBS) \
+		--out reports/table2/replay --force
+	for by in theta w r sigma; do \
+		$(BIN)/mts-eval report reports/table2/replay --by $$by --max-trial-plots 0 \
+			--out reports/table2/$$by --force || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info

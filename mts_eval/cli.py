@@ -20,6 +20,7 @@ from mts_eval.geometry import GEOMETRIES, get_geometry
 from mts_eval.importers import TrialInput, expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
+from mts_eval.importers.labelled import labelled_images
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
 from mts_eval.replay import ReplayConfig, config_dict, replay_batch
@@ -104,23 +105,49 @@ def segment_list() -> None:
         click.echo(name)
 
 
-def _paths(images: str, masks: str) -> tuple[Path, Path]:
-    return Path(images), Path(masks)
+def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str):
+    """Labelled images from trials (DATASET...) or from PNG image/mask folders."""
+    if dataset:
+        return labelled_images(expand_inputs(list(dataset)), get_rig(rig_name))
+    if not (images and masks):
+        raise MtsError("give a DATASET (trials with ground truth) or --images and --masks")
+    return image_mask_pairs(Path(images), Path(masks))
+
+
+def _labelled_options(fn: Any) -> Any:
+    opts = [
+        click.argument("dataset", nargs=-1),
+        click.option(
+            "--images",
+            type=click.Path(exists=True, file_okay=False),
+            help="Folder of PNG images (instead of a DATASET).",
+        ),
+        click.option(
+            "--masks",
+            type=click.Path(exists=True, file_okay=False),
+            help="PNG masks named as the images; non-zero = target.",
+        ),
+        click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
+        click.option("--force", is_flag=True, help="Overwrite existing outputs."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
 
 
 @segment.command("fit")
-@click.option("--images", required=True, type=click.Path(exists=True, file_okay=False))
-@click.option(
-    "--masks",
-    required=True,
-    type=click.Path(exists=True, file_okay=False),
-    help="PNG masks named as the images; non-zero = target.",
-)
+@_labelled_options
 @click.option("--out", required=True, type=click.Path(dir_okay=False))
-@click.option("--force", is_flag=True, help="Overwrite --out.")
-def segment_fit(images: str, masks: str, out: str, force: bool) -> None:
+def segment_fit(
+    dataset: tuple[str, ...],
+    images: str | None,
+    masks: str | None,
+    rig_name: str,
+    force: bool,
+    out: str,
+) -> None:
     """Estimate mu and sigma^2 of the rotated-HSV Gaussian from labelled pixels."""
-    pairs = list(image_mask_pairs(*_paths(images, masks)))
+    pairs = list(_pairs(dataset, images, masks, rig_name))
     model = fit([rgb for rgb, _ in pairs], [lab == LABEL_TARGET for _, lab in pairs])
     model.save(Path(out), force)
     click.echo(
@@ -131,8 +158,7 @@ def segment_fit(images: str, masks: str, out: str, force: bool) -> None:
 
 
 @segment.command("eval")
-@click.option("--images", required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--masks", required=True, type=click.Path(exists=True, file_okay=False))
+@_labelled_options
 @click.option("--segmenter", "spec", default="rotated-hsv-gaussian", show_default=True)
 @click.option(
     "--tau-grid",
@@ -141,13 +167,21 @@ def segment_fit(images: str, masks: str, out: str, force: bool) -> None:
     help="log-tau grid START:STOP:COUNT (inclusive), or comma-separated values.",
 )
 @click.option("--out", required=True, type=click.Path(file_okay=False))
-@click.option("--force", is_flag=True, help="Overwrite files in --out.")
-def segment_eval(images: str, masks: str, spec: str, tau_grid: str, out: str, force: bool) -> None:
-    """IoU, precision, recall and p error per tau, a table and a precision-recall PNG."""
+def segment_eval(
+    dataset: tuple[str, ...],
+    images: str | None,
+    masks: str | None,
+    rig_name: str,
+    force: bool,
+    spec: str,
+    tau_grid: str,
+    out: str,
+) -> None:
+    """IoU, precision, recall and p error per tau against ground truth; table and PR PNG."""
     seg = get_segmenter(spec)
     if not isinstance(seg, RotatedHsvGaussian):
         raise MtsError(f"segment eval sweeps tau of rotated-hsv-gaussian, not {seg.name!r}")
-    table = evaluate_tau_grid(seg, parse_grid(tau_grid), image_mask_pairs(*_paths(images, masks)))
+    table = evaluate_tau_grid(seg, parse_grid(tau_grid), _pairs(dataset, images, masks, rig_name))
     out_dir = Path(out)
     atomic_write_text(out_dir / "segment_eval.csv", table.to_csv(index=False), force)
     precision_recall_plot(table, out_dir / "precision_recall.png", spec, force)
@@ -388,6 +422,23 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, 
     return config, result, [i.path for i in trial_inputs]
 
 
+def _is_replay_dir(path: Path) -> bool:
+    return (path / "run.json").exists() and (path / "trials.csv").exists()
+
+
+def _load_replay_dir(
+    path: Path,
+) -> tuple[ReplayConfig, list[TrialInput], pd.DataFrame, pd.DataFrame, list[dict[str, str]]]:
+    """A replay output folder: its settings, inputs, steps, trials and failures."""
+    doc = json.loads((path / "run.json").read_text())
+    fields = ReplayConfig.__dataclass_fields__
+    config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
+    inputs = expand_inputs([i["path"] for i in doc["inputs"]])
+    steps_file = path / "steps.parquet"
+    steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
+    return config, inputs, steps, pd.read_csv(path / "trials.csv"), doc.get("failed", [])
+
+
 def _summary(trials: pd.DataFrame) -> str:
     used = trials[~trials["censored"].astype(bool)]
     lines = [
@@ -446,15 +497,18 @@ def report(
     inputs: tuple[str, ...], by: str, out: str, with_rerun: bool, max_trial_plots: int, **kw: Any
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
-    config, result, paths = _run_replay(inputs, kw)
-    trials = pd.DataFrame(result.trials)
+    if len(inputs) == 1 and _is_replay_dir(Path(inputs[0])):
+        config, trial_inputs, steps, trials, failed = _load_replay_dir(Path(inputs[0]))
+        paths = [Path(inputs[0]) / "trials.csv", Path(inputs[0]) / "steps.parquet"]
+    else:
+        config, result, paths = _run_replay(inputs, kw)
+        trials, steps = pd.DataFrame(result.trials), pd.DataFrame(result.steps)
+        failed, trial_inputs = result.failed, expand_inputs(list(inputs))
     if trials.empty:
         raise MtsError("no trial could be replayed")
-    steps = pd.DataFrame(result.steps)
     table = paper_table(trials, by)
     md = to_markdown(table, by)
     title = f"3DMTS vs naive by {by}"
-    trial_inputs = expand_inputs(list(inputs))
     rig_profile = get_rig(kw["rig_name"])
 
     def fill(tmp: Path) -> None:
@@ -471,7 +525,7 @@ def report(
             trial_rrds(trial_inputs, rig_profile, steps, config, tmp / "rrd")
         write_json(
             tmp / "run.json",
-            {**provenance({**config_dict(config), "by": by}, paths), "failed": result.failed},
+            {**provenance({**config_dict(config), "by": by}, paths), "failed": failed},
         )
 
     write_dir(Path(out), kw["force"], fill)
@@ -481,8 +535,8 @@ def report(
         f"wrote {out}/: table.md/.csv/.tex/.html, trials.csv, run.json, plots (PNG)"
         + (", rrd/<trial>.rrd" if with_rerun else "")
     )
-    if result.failed:
-        click.echo(f"{len(result.failed)} trial(s) failed", err=True)
+    if failed:
+        click.echo(f"{len(failed)} trial(s) failed", err=True)
         sys.exit(1)
 
 
@@ -560,15 +614,8 @@ def sweep(
 @_replay_options
 def view(path: str, trial_id: str | None, save: str | None, spawn: bool, **kw: Any) -> None:
     """Inspect trials in Rerun: PATH is a recording, manifest, dataset or replay folder."""
-    replay_dir = Path(path)
-    if (replay_dir / "run.json").exists() and (replay_dir / "steps.parquet").exists():
-        run_doc = json.loads((replay_dir / "run.json").read_text())
-        params = run_doc["parameters"]
-        inputs = [TrialInput(Path(i["path"])) for i in run_doc["inputs"]]
-        config = ReplayConfig(
-            **{k: v for k, v in params.items() if k in ReplayConfig.__dataclass_fields__}
-        )
-        steps = pd.read_parquet(replay_dir / "steps.parquet")
+    if _is_replay_dir(Path(path)):
+        config, inputs, steps, _, _ = _load_replay_dir(Path(path))
     else:
         config, result, _ = _run_replay((path,), kw)
         inputs = expand_inputs([path])

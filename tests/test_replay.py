@@ -185,3 +185,39 @@ def _trial_rows_seg(dataset, tmp_path, seg):
     )
     assert res.exit_code == 0, res.output
     return pd.read_csv(tmp_path / "seg" / "trials.csv").set_index("trial"), None
+
+
+def test_segment_eval_and_fit_on_a_dataset(dataset, tmp_path):
+    res = run("segment", "eval", dataset, "--tau-grid=-30:-10:5", "--out", tmp_path / "ev")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(tmp_path / "ev" / "segment_eval.csv")
+    assert table["iou"].max() > 0.9  # the default model segments the simulated pepper
+    res = run("segment", "fit", dataset, "--out", tmp_path / "m.toml")
+    assert res.exit_code == 0 and "fitted on" in res.output
+
+
+def test_report_from_a_replay_folder(dataset, tmp_path):
+    assert (
+        run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / "r").exit_code
+        == 0
+    )
+    direct = run(
+        "report",
+        dataset,
+        "--by",
+        "theta",
+        "--segmenter",
+        "ground-truth",
+        "--max-trial-plots",
+        "0",
+        "--out",
+        tmp_path / "a",
+    )
+    assert direct.exit_code == 0, direct.output
+    via = run(
+        "report", tmp_path / "r", "--by", "theta", "--max-trial-plots", "1", "--out", tmp_path / "b"
+    )
+    assert via.exit_code == 0, via.output
+    assert (tmp_path / "a" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
+    assert (tmp_path / "b" / "overlay_by_theta.png").exists()
+    assert len(list((tmp_path / "b").glob("trial_*.png"))) == 1
