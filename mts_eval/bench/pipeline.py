@@ -64,5 +64,44 @@ def replay_figures() -> Figures:
     }
 
 
+def rrd_figures() -> Figures:
+    """Writing one 9-camera capture to an .rrd: raw pixels vs JPEG bytes passed through.
+    Each capture's images differ (shifted and noisy), so the file cannot deduplicate."""
+    import cv2
+
+    from mts_eval.model import CameraImage, Step
+    from mts_eval.report.rerun_view import save_rrd
+
+    step0 = bench_trial(1).steps[0]
+    rng = np.random.default_rng(0)
+    geom = get_geometry("harvey-2019")
+    n = 20
+    raw_steps, jpeg_steps = [], []
+    for k in range(n):
+        raw, jpg = [], []
+        for im in step0.images:
+            noise = rng.integers(-3, 4, im.rgb.shape)
+            rgb = np.clip(np.roll(im.rgb, k, axis=1) + noise, 0, 255).astype(np.uint8)
+            _, data = cv2.imencode(".jpg", rgb[..., ::-1].copy())
+            raw.append(CameraImage(im.index, rgb, step0.t_ns + k))
+            jpg.append(CameraImage(im.index, rgb, step0.t_ns + k, None, data.tobytes(), "jpeg"))
+        raw_steps.append(Step(k, step0.t_ns + k, tuple(raw), step0.ee_pose))
+        jpeg_steps.append(Step(k, step0.t_ns + k, tuple(jpg), step0.ee_pose))
+    out: Figures = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind, steps in (("raw", raw_steps), ("jpeg", jpeg_steps)):
+            path = Path(tmp) / f"{kind}.rrd"
+
+            def write(p: Path = path, s: list = steps, name: str = kind) -> None:
+                save_rrd(p, name, s, geom, None, {})
+
+            spent = min(_timed(write) for _ in range(2))
+            out[f"rrd_ms_per_capture_{kind}"] = figure(spent / n * 1e3, "ms", "none set")
+            out[f"rrd_mb_per_capture_{kind}"] = figure(
+                path.stat().st_size / n / 1e6, "MB", "none set"
+            )
+    return out
+
+
 def run() -> Figures:
-    return {**replay_figures(), **sim_figures()}
+    return {**replay_figures(), **sim_figures(), **rrd_figures()}
