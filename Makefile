@@ -44,7 +44,7 @@ datasets/table2/manifest.toml: | $(STAMP)
 	$(BIN)/mts-eval simulate datasets/table2 --grid table2 --jobs $(JOBS) --seed 0
 
 table2: datasets/table2/manifest.toml
-	$(BIN)/mts-eval replay datasets/table2 --segmenter ground-truth --jobs $(JOBS) \
+	$(BIN)/mts-eval replay datasets/table2 --segmenter logged --jobs $(JOBS) \
 		--out reports/table2/replay --force
 	for by in theta w r sigma; do \
 		$(BIN)/mts-eval report reports/table2/replay --by $$by --max-trial-plots 0 \

@@ -345,7 +345,14 @@ def _replay_options(fn: Any) -> Any:
     """The settings replay recomputes with (shared by replay and report)."""
     opts = [
         click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
-        click.option("--segmenter", "seg_spec", default="hsv-threshold", show_default=True),
+        click.option(
+            "--segmenter",
+            "seg_spec",
+            default="hsv-threshold",
+            show_default=True,
+            help="A segmenter spec (mts-eval segment list), or 'logged': the p "
+            "values the controller logged.",
+        ),
         click.option(
             "--geometry",
             "geom_spec",

@@ -101,6 +101,21 @@ class TrialData:
     recorded: dict[str, Any] = field(default_factory=dict)
 
 
+LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
+
+
+def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
+    """p and the reference centroid as the controller logged them (segmenter 'logged')."""
+    lv = step.logged
+    if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
+        raise MtsError(
+            f"step {step.index}: no logged pixel sizes for {n} cameras (segmenter 'logged')"
+        )
+    cx = lv.centre_x[ref] if lv.centre_x is not None and lv.centre_x.size == n else np.nan
+    cy = lv.centre_y[ref] if lv.centre_y is not None and lv.centre_y.size == n else np.nan
+    return lv.pixel_sizes[:, None].copy(), {ref: None if np.isnan(cx) else (cx, cy)}
+
+
 def _camera_p(seg: Any, step: Any, taus: tuple[float, ...], n: int) -> tuple[NDArray, Any]:
     """(cameras, taus) p of one step, and the reference camera's centroid per tau 0."""
     out = np.zeros((n, max(len(taus), 1)))
@@ -136,13 +151,17 @@ def extract(
     if need_m is None:
         need_m = float(recorded.get("w2", 0.0)) != 0.0
     geometry = get_geometry(geometry_spec or src.meta.get("geometry") or rig.geometry)
-    seg = get_segmenter(segmenter)
+    seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "m", "c", "x", "R", "lp", "lg", "ld")}
     notes: list[str] = []
+    out_of_reach = 0
     try:
         for step in src.steps():
-            p, cents = _camera_p(seg, step, taus, n)
+            if seg is None:
+                p, cents = _logged_p(step, n, geometry.ref_index)
+            else:
+                p, cents = _camera_p(seg, step, taus, n)
             ref_c = cents.get(geometry.ref_index)
             if taus and ref_c is None and isinstance(seg, RotatedHsvGaussian):
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
@@ -150,7 +169,8 @@ def extract(
             if need_m and len(step.joint_names):
                 robot = robot or default_robot()
                 q = robot.joint_vector(step.joint_names, step.joint_positions)
-                m = robot.camera_manipulabilities(q, geometry.offsets)
+                m = robot.camera_manipulabilities(q, geometry.offsets, unreachable="zero")
+                out_of_reach += int(np.any(m == 0))
             lv = step.logged
             rows["t"].append(step.t_ns)
             rows["p"].append(p)
@@ -165,6 +185,8 @@ def extract(
             )
     finally:
         src.close()
+    if out_of_reach:
+        notes.append(f"m = 0 for camera poses out of reach at {out_of_reach} step(s)")
     if need_m and any(m is None for m in rows["m"]):
         notes.append("no joint states: m = 0")
     ms = None if not need_m or any(m is None for m in rows["m"]) else np.array(rows["m"])
@@ -327,7 +349,7 @@ def _replay_one(args: tuple[TrialInput, RigProfile, ReplayConfig, bool]) -> Any:
         data = extract(inp, rig, config.segmenter, config.geometry, (), need_m, trust_pickle=trust)
         ev = evaluate(data, config)
     except MtsError as err:
-        return {"recording": str(inp.path), "error": str(err)}
+        return {"recording": str(inp.path), "error": located(inp.path, err)}
     n = len(ev.steps["t_ns"])
     rows = [
         {
@@ -339,6 +361,12 @@ def _replay_one(args: tuple[TrialInput, RigProfile, ReplayConfig, bool]) -> Any:
         for k in range(n)
     ]
     return ev.metrics, rows
+
+
+def located(path: Any, err: MtsError) -> str:
+    """The error's line, prefixed with the recording unless it already names it."""
+    text = str(err)
+    return text if str(path) in text else f"{path}: {text}"
 
 
 def _scalar(v: Any) -> Any:

@@ -22,7 +22,7 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.registry import parse_grid
-from mts_eval.replay import ReplayConfig, evaluate, extract, parallel_map
+from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, located, parallel_map
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 
@@ -87,9 +87,9 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
     need_m = any(float(s.get("w2", base.w2 or 0.0)) != 0.0 for s in settings)
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
-            seg = get_segmenter(seg_spec)
+            seg = None if seg_spec == LOGGED else get_segmenter(seg_spec)
             if grid.log_taus and not isinstance(seg, RotatedHsvGaussian):
-                raise MtsError(f"a tau grid needs rotated-hsv-gaussian, not {seg.name!r}")
+                raise MtsError(f"a tau grid needs rotated-hsv-gaussian, not {seg_spec!r}")
             for geom in grid.values.get("geometry", [base.geometry]):
                 data = extract(inp, rig, seg_spec, geom, grid.log_taus, need_m or None)
                 for t_index in range(max(len(grid.log_taus), 1)):
@@ -109,7 +109,7 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
                             }
                         )
     except MtsError as err:
-        return {"recording": str(inp.path), "error": str(err)}
+        return {"recording": str(inp.path), "error": located(inp.path, err)}
     return rows
 
 

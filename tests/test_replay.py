@@ -221,3 +221,20 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     assert (tmp_path / "a" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
     assert (tmp_path / "b" / "overlay_by_theta.png").exists()
     assert len(list((tmp_path / "b").glob("trial_*.png"))) == 1
+
+
+def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
+    """Table I conditions add noise to p (sigma); replaying the logged p reproduces each
+    run's stop step and metrics exactly, and names each failure's file."""
+    out = tmp_path / "t2"
+    res = run("simulate", out, "--grid", "table2", "--trials", "3", "--seed", "5")
+    assert res.exit_code == 0, res.output
+    res = run("replay", out, "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    sim = pd.read_csv(out / "summary.csv").set_index("trial")
+    rep = pd.read_csv(tmp_path / "r" / "trials.csv").set_index("trial")
+    assert (sim["sigma"] > 0).all()
+    for tid, row in sim.iterrows():
+        assert rep.loc[tid, "steps"] == row["steps"]
+        for col in ("p_0", "p_N", "delta_area_pct", "f_N"):
+            assert rep.loc[tid, col] == pytest.approx(row[col], abs=1e-12)

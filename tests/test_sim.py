@@ -40,9 +40,9 @@ def test_renderer_labels_depth_and_determinism():
     rgb, labels, depth = a
     target, leaf = labels == LABEL_TARGET, labels == LABEL_OCCLUDER
     assert target.any() and leaf.any()
-    # the target is about 0.35 m away, the leaf 0.08 m nearer; red is red, the leaf green
+    # the target is about 0.35 m away, the leaf 0.10 m nearer; red is red, the leaf green
     assert np.median(depth[target]) == pytest.approx(0.35 - 0.04, abs=0.03)
-    assert np.median(depth[leaf]) == pytest.approx(0.27, abs=0.02)
+    assert np.median(depth[leaf]) == pytest.approx(0.25, abs=0.02)
     assert rgb[target][:, 0].mean() > 2 * rgb[target][:, 1].mean()
     assert rgb[leaf][:, 1].mean() > rgb[leaf][:, 0].mean()
 

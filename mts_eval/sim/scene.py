@@ -19,7 +19,7 @@ __all__ = ["NOMINAL", "OCCLUDER_LEAD", "leaf_frame", "make_scene"]
 
 # Nominal target position: 0.35 m in front of the default robot's home camera pose.
 NOMINAL = (0.90, 0.15, 0.90)
-OCCLUDER_LEAD = 0.08  # leaf plane this far in front of the target centre (toward the robot)
+OCCLUDER_LEAD = 0.10  # leaf this far in front of the target centre (the authors: cx - 0.1)
 
 
 def _rgb(h_deg: float, s: float, v: float) -> list[float]:
