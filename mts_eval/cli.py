@@ -394,6 +394,13 @@ def _replay_options(fn: Any) -> Any:
             help="Authors' stopping-queue start value, 0 = the paper's window [recorded, else 50].",
         ),
         click.option("--jobs", type=int, default=1, show_default=True),
+        click.option(
+            "--dask",
+            default=None,
+            metavar="ADDRESS",
+            help="Run the per-trial tasks on Dask distributed: a scheduler address, "
+            "or 'local' for a local cluster of --jobs workers.",
+        ),
         click.option("--trust-pickle", is_flag=True, help="Allow .pickle trial files."),
         click.option("--force", is_flag=True, help="Replace an existing --out."),
     ]
@@ -422,7 +429,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, 
         raise MtsError("no trials given")
     config = _config(kw)
     result = replay_batch(
-        trial_inputs, get_rig(kw["rig_name"]), config, kw["jobs"], kw["trust_pickle"]
+        trial_inputs, get_rig(kw["rig_name"]), config, kw["jobs"], kw["trust_pickle"], kw["dask"]
     )
     for f in result.failed:
         click.echo(f"failed: {f['error']}", err=True)
@@ -570,7 +577,9 @@ def sweep(
     """Metrics for every combination of the grid's parameters, and the best setting."""
     grid = parse_sweep_grid(list(grid_items))
     trial_inputs = expand_inputs(list(inputs))
-    rows, failed = run_sweep(trial_inputs, get_rig(kw["rig_name"]), grid, _config(kw), kw["jobs"])
+    rows, failed = run_sweep(
+        trial_inputs, get_rig(kw["rig_name"]), grid, _config(kw), kw["jobs"], kw["dask"]
+    )
     for f in failed:
         click.echo(f"failed: {f['error']}", err=True)
     if rows.empty:

@@ -373,8 +373,12 @@ def _scalar(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def parallel_map(fn: Any, tasks: list[Any], jobs: int) -> list[Any]:
-    """``fn`` over ``tasks`` in processes, results in task order."""
+def parallel_map(fn: Any, tasks: list[Any], jobs: int, dask: str | None = None) -> list[Any]:
+    """``fn`` over ``tasks`` in processes, results in task order. With ``dask`` (a
+    scheduler address, or "local" for a local cluster of ``jobs`` worker processes) the same
+    tasks run on Dask distributed instead."""
+    if dask:
+        return _dask_map(fn, tasks, jobs, dask)
     if jobs <= 1 or len(tasks) <= 1:
         return [fn(t) for t in tasks]
     from concurrent.futures import ProcessPoolExecutor
@@ -383,16 +387,39 @@ def parallel_map(fn: Any, tasks: list[Any], jobs: int) -> list[Any]:
         return list(pool.map(fn, tasks, chunksize=1))
 
 
+def _dask_map(fn: Any, tasks: list[Any], jobs: int, address: str) -> list[Any]:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise MtsError("--dask needs Dask distributed: pip install 'mts-eval[dask]'") from None
+    if address == "local":
+        with (
+            LocalCluster(
+                n_workers=max(jobs, 1), threads_per_worker=1, processes=True, dashboard_address=None
+            ) as cluster,
+            Client(cluster) as client,
+        ):
+            return client.gather(client.map(fn, tasks, pure=False))
+    try:
+        client = Client(address, timeout=10)
+    except OSError as err:
+        raise MtsError(f"Dask scheduler {address}: {err}") from None
+    with client:
+        return client.gather(client.map(fn, tasks, pure=False))
+
+
 def replay_batch(
     inputs: list[TrialInput],
     rig: RigProfile,
     config: ReplayConfig,
     jobs: int = 1,
     trust_pickle: bool = False,
+    dask: str | None = None,
 ) -> BatchResult:
     """Replay every input; a failing trial is listed and the others go on."""
     out = BatchResult([], [], [])
-    for res in parallel_map(_replay_one, [(i, rig, config, trust_pickle) for i in inputs], jobs):
+    tasks = [(i, rig, config, trust_pickle) for i in inputs]
+    for res in parallel_map(_replay_one, tasks, jobs, dask):
         if isinstance(res, dict):
             out.failed.append(res)
         else:

@@ -114,12 +114,18 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
 
 
 def run_sweep(
-    inputs: list[TrialInput], rig: RigProfile, grid: SweepGrid, base: ReplayConfig, jobs: int = 1
+    inputs: list[TrialInput],
+    rig: RigProfile,
+    grid: SweepGrid,
+    base: ReplayConfig,
+    jobs: int = 1,
+    dask: str | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
     """One tidy row per (trial, setting), in input order; and the failed trials."""
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
-    for res in parallel_map(_sweep_one, [(i, rig, grid, base) for i in inputs], jobs):
+    tasks = [(i, rig, grid, base) for i in inputs]
+    for res in parallel_map(_sweep_one, tasks, jobs, dask):
         if isinstance(res, dict):
             failed.append(res)
         else:

@@ -238,3 +238,24 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
         assert rep.loc[tid, "steps"] == row["steps"]
         for col in ("p_0", "p_N", "delta_area_pct", "f_N"):
             assert rep.loc[tid, col] == pytest.approx(row[col], abs=1e-12)
+
+
+def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
+    pytest.importorskip("distributed")
+    args = [
+        "sweep",
+        dataset,
+        "--segmenter",
+        "rotated-hsv-gaussian",
+        "--grid",
+        "log_tau=-20:-14:2",
+        "--grid",
+        "eps=1.0,1.5",
+    ]
+    local = run(*args, "--jobs", "2", "--out", tmp_path / "p")
+    assert local.exit_code == 0, local.output
+    dask = run(*args, "--jobs", "2", "--dask", "local", "--out", tmp_path / "d")
+    assert dask.exit_code == 0, dask.output
+    a = pd.read_csv(tmp_path / "p" / "sweep_trials.csv")
+    b = pd.read_csv(tmp_path / "d" / "sweep_trials.csv")
+    pd.testing.assert_frame_equal(a, b)
