@@ -304,3 +304,68 @@ def test_authors_mat_and_pickle(tmp_path):
         open_trial(tmp_path / "trial.pickle", RIG)
     back = open_trial(tmp_path / "trial.pickle", RIG, trust_pickle=True).load()
     assert np.array_equal(back.steps[0].image(0).rgb, trial.steps[0].image(0).rgb)
+
+
+def test_logged_steps_mode_keeps_only_logged_captures(tmp_path):
+    trial = make_trial(n_steps=4, labels=False)
+    steps = tuple(
+        s
+        if s.index % 2 == 0
+        else s.__class__(s.index, s.t_ns, s.images, s.ee_pose, s.joint_names, s.joint_positions)
+        for s in trial.steps
+    )
+    path = write_trial(
+        tmp_path / "t.bag", "ros1", trial.__class__("t", "3dmts", steps), RIG, GEOM, META
+    )
+    rig_file = tmp_path / "logged.toml"
+    text = Path(RIG.source_file).read_text().replace('steps = "captures"', 'steps = "logged"')
+    rig_file.write_text(text.replace('name = "harvey-2019"', 'name = "logged"'))
+    back = open_trial(path, get_rig(str(rig_file))).load()
+    assert [s.t_ns for s in back.steps] == [trial.steps[0].t_ns, trial.steps[2].t_ns]
+    assert all(s.logged is not None for s in back.steps)
+
+
+def test_pose_from_a_posestamped_topic(tmp_path):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    T = store.types
+    path = tmp_path / "pose.bag"
+    img = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    with Writer(path) as w:
+        conns = {
+            i: w.add_connection(f"/cam{i}/image", "sensor_msgs/msg/Image", typestore=store)
+            for i in range(9)
+        }
+        pose_conn = w.add_connection("/ee_pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+        for k in range(3):
+            t = 10**18 + k * 10**8
+            stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+            hdr = T["std_msgs/msg/Header"](seq=k, stamp=stamp, frame_id="base")
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=0.1 * k, y=0.0, z=1.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            msg = T["geometry_msgs/msg/PoseStamped"](header=hdr, pose=pose)
+            w.write(pose_conn, t, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
+            for i in range(9):
+                im = T["sensor_msgs/msg/Image"](
+                    header=hdr,
+                    height=4,
+                    width=5,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=15,
+                    data=img.reshape(-1),
+                )
+                w.write(conns[i], t, store.serialize_ros1(im, "sensor_msgs/msg/Image"))
+    rig_file = tmp_path / "pose.toml"
+    rig_file.write_text(
+        'name = "pose"\ngeometry = "harvey-2019"\nn_cameras = 9\n'
+        'camera_topics = ["/cam{i}/image"]\n'
+        '[pose]\nsource = "topic"\ntopic = "/ee_pose"\n'
+    )
+    back = open_trial(path, get_rig(str(rig_file))).load()
+    assert [s.ee_pose[0, 3] for s in back.steps] == pytest.approx([0.0, 0.1, 0.2])
+    assert np.array_equal(back.steps[1].image(3).rgb, img)
