@@ -21,9 +21,10 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
+from mts_eval.importers.base import TrialSource
 from mts_eval.importers.rig import RigProfile
 from mts_eval.importers.tf import quat_to_matrix
-from mts_eval.model import CameraImage, LoggedValues, Step, Trial
+from mts_eval.model import CameraImage, LoggedValues, Step
 
 CONDITION_FIELDS = (
     "angle",
@@ -85,7 +86,7 @@ def _bgr_to_rgb(img: Any, where: str) -> NDArray[np.uint8]:
     return a[..., ::-1]
 
 
-class AuthorsTrial:
+class AuthorsTrial(TrialSource):
     """An authors' trial file with the same face as RecordingTrial."""
 
     def __init__(
@@ -95,7 +96,7 @@ class AuthorsTrial:
         overrides: dict[str, Any] | None = None,
         trust_pickle: bool = False,
     ) -> None:
-        self.path, self.rig = Path(path), rig
+        self.path, self.rig, self.rig_name = Path(path), rig, rig.name
         self.doc = _load(self.path, trust_pickle)
         over = overrides or {}
         self.geometry = get_geometry(rig.geometry)
@@ -147,19 +148,6 @@ class AuthorsTrial:
                 n * 10**9,
             )
             yield Step(n, n * 10**9, (ref,), _pose(last))
-
-    def load(self) -> Trial:
-        return Trial(
-            self.trial_id,
-            self.method,
-            tuple(self.steps()),  # type: ignore[arg-type]
-            self.condition,
-            str(self.path),
-            self.rig.name,
-        )
-
-    def close(self) -> None:
-        pass
 
 
 def _plain(v: Any) -> Any:

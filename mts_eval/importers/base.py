@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from mts_eval.model import Step, Trial
+
 
 @dataclass(frozen=True)
 class TopicInfo:
@@ -63,3 +65,31 @@ class Recording(Protocol):
     def times(self) -> Iterator[tuple[str, int]]: ...
 
     def close(self) -> None: ...
+
+
+class TrialSource:
+    """What every importer of one trial provides: its header now, its Steps streamed."""
+
+    path: Path
+    trial_id: str
+    method: str
+    condition: dict[str, Any]
+    meta: dict[str, Any]
+    rig_name: str
+
+    def steps(self) -> Iterator[Step]:
+        raise NotImplementedError
+
+    def load(self) -> Trial:
+        """All steps in memory as a Trial (for small trials and tests)."""
+        return Trial(
+            self.trial_id,
+            self.method,
+            tuple(self.steps()),  # type: ignore[arg-type]
+            self.condition,
+            str(self.path),
+            self.rig_name,
+        )
+
+    def close(self) -> None:
+        """Release the recording (a no-op where nothing stays open)."""

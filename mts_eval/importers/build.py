@@ -20,13 +20,13 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
-from mts_eval.importers.base import Message, Recording
+from mts_eval.importers.base import Message, Recording, TrialSource
 from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
 from mts_eval.importers.tf import TfBuffer, quat_to_matrix
-from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, Trial
+from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step
 
 NEVER = 2**63 - 1
 
@@ -87,13 +87,13 @@ class _JointHistory:
         return names, pos, "nearest", abs(self.times[j] - t)
 
 
-class RecordingTrial:
+class RecordingTrial(TrialSource):
     """A recording read against a rig profile: trial header now, Steps streamed."""
 
     def __init__(
         self, path: str | Path, rig: RigProfile, overrides: dict[str, Any] | None = None
     ) -> None:
-        self.path, self.rig = Path(path), rig
+        self.path, self.rig, self.rig_name = Path(path), rig, rig.name
         self.geometry = get_geometry(rig.geometry)
         self.recording: Recording = open_recording(self.path, msg_texts(rig))
         self.meta = self._metadata(overrides or {})
@@ -329,17 +329,6 @@ class RecordingTrial:
                     {k: doc[k] for k in ("gradient", "pose_delta", "manipulability") if k in doc}
                 )
         return LoggedValues(**values) if values else None
-
-    def load(self) -> Trial:
-        """All steps in memory as a Trial (for small trials and tests)."""
-        return Trial(
-            self.trial_id,
-            self.method,
-            tuple(self.steps()),  # type: ignore[arg-type]
-            self.condition,
-            str(self.path),
-            self.rig.name,
-        )
 
     def close(self) -> None:
         self.recording.close()

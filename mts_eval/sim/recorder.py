@@ -250,24 +250,40 @@ def write_trial(
     return Path(path)
 
 
+def _pump(
+    stream: Any,
+    add: Callable[[str, str], Any],
+    write: Callable[[Any, int, bytes], None],
+    serialize: Callable[[Any, str], bytes],
+) -> None:
+    """Write every (topic, type, time, message) through one connection per topic."""
+    conns: dict[str, Any] = {}
+    for topic, msgtype, t, msg in stream:
+        if topic not in conns:
+            conns[topic] = add(topic, msgtype)
+        write(conns[topic], t, serialize(msg, msgtype))
+
+
 def _write_ros1(path: Path, fmt: str, store: Any, stream: Any, meta: dict[str, Any]) -> None:
     with Ros1Writer(path) as w:
-        conns: dict[str, Any] = {}
-        for topic, msgtype, t, msg in stream:
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, msgtype, typestore=store)
-            w.write(conns[topic], t, store.serialize_ros1(msg, msgtype))
+        _pump(
+            stream,
+            lambda topic, typ: w.add_connection(topic, typ, typestore=store),
+            w.write,
+            store.serialize_ros1,
+        )
 
 
 def _write_ros2(path: Path, fmt: str, store: Any, stream: Any, meta: dict[str, Any]) -> None:
     plugin = StoragePlugin.MCAP if fmt == "ros2-mcap" else StoragePlugin.SQLITE3
     with Ros2Writer(path, version=9, storage_plugin=plugin) as w:
         w.set_custom_data(METADATA_NAME, json.dumps(meta))
-        conns: dict[str, Any] = {}
-        for topic, msgtype, t, msg in stream:
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, msgtype, typestore=store)
-            w.write(conns[topic], t, store.serialize_cdr(msg, msgtype))
+        _pump(
+            stream,
+            lambda topic, typ: w.add_connection(topic, typ, typestore=store),
+            w.write,
+            store.serialize_cdr,
+        )
 
 
 def _write_mcap(path: Path, fmt: str, store: Any, stream: Any, meta: dict[str, Any]) -> None:
