@@ -238,6 +238,11 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
         assert rep.loc[tid, "steps"] == row["steps"]
         for col in ("p_0", "p_N", "delta_area_pct", "f_N"):
             assert rep.loc[tid, col] == pytest.approx(row[col], abs=1e-12)
+    for by in ("theta", "w", "r", "sigma"):
+        res = run("report", tmp_path / "r", "--by", by, "--out", tmp_path / f"rep-{by}")
+        assert res.exit_code == 0, res.output
+        table = pd.read_csv(tmp_path / f"rep-{by}" / "table.csv")
+        assert set(table[by].astype(str)) == set(sim[by].astype(str))
 
 
 def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):

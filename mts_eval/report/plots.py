@@ -15,6 +15,10 @@ import pandas as pd
 from mts_eval.fileio import atomic_write_bytes
 
 
+def _fmt(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, int | float) else str(v)
+
+
 def save_figure(fig: plt.Figure, path: Path, force: bool = False) -> None:
     """Render ``fig`` as PNG and write it atomically."""
     buf = io.BytesIO()
@@ -80,7 +84,7 @@ def overlay_plot(
             continue
         k = values.index(t[by])
         xyz = s[["x", "y", "z"]].to_numpy() - s[["x", "y", "z"]].to_numpy()[0]
-        ax.plot(*xyz.T, color=cmap(k), label=f"{by} = {t[by]:g}" if k not in shown else None)
+        ax.plot(*xyz.T, color=cmap(k), label=f"{by} = {_fmt(t[by])}" if k not in shown else None)
         shown.add(k)
     ax.set(xlabel="dx [m]", ylabel="dy [m]", zlabel="dz [m]", title=f"3DMTS trajectories by {by}")
     if shown:
