@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rosbags.highlevel import AnyReader
 
 from mts_eval.cli import main
@@ -369,3 +371,58 @@ def test_pose_from_a_posestamped_topic(tmp_path):
     back = open_trial(path, get_rig(str(rig_file))).load()
     assert [s.ee_pose[0, 3] for s in back.steps] == pytest.approx([0.0, 0.1, 0.2])
     assert np.array_equal(back.steps[1].image(3).rgb, img)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    h=st.integers(0, 7),
+    w=st.integers(0, 7),
+    extra=st.integers(0, 5),
+    enc=st.sampled_from(["rgb8", "8UC3", "mono8", "bgr8", "x"]),
+    frame=st.text(max_size=6),
+    sec=st.integers(0, 2**32 - 1),
+    nsec=st.integers(0, 999_999_999),
+    ros1=st.booleans(),
+    seed=st.integers(0, 99),
+)
+def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ros1, seed):
+    from rosbags.typesys import Stores, get_typestore
+
+    from mts_eval.importers.fastimage import parse_image
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    T = store.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+    hdr = (
+        T["std_msgs/msg/Header"](seq=3, stamp=stamp, frame_id=frame)
+        if ros1
+        else T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+    )
+    data = np.random.default_rng(seed).integers(0, 256, h * (w + extra), dtype=np.uint8)
+    msg = T["sensor_msgs/msg/Image"](
+        header=hdr,
+        height=h,
+        width=w,
+        encoding=enc,
+        is_bigendian=seed % 2,
+        step=w + extra,
+        data=data,
+    )
+    typ = "sensor_msgs/msg/Image"
+    raw = store.serialize_ros1(msg, typ) if ros1 else store.serialize_cdr(msg, typ)
+    ref = store.deserialize_ros1(raw, typ) if ros1 else store.deserialize_cdr(raw, typ)
+    got = parse_image(raw, cdr=not ros1)
+    assert (got.header.stamp.sec, got.header.stamp.nanosec, got.header.frame_id) == (
+        ref.header.stamp.sec,
+        ref.header.stamp.nanosec,
+        ref.header.frame_id,
+    )
+    assert (got.height, got.width, got.encoding, got.is_bigendian, got.step) == (
+        ref.height,
+        ref.width,
+        ref.encoding,
+        ref.is_bigendian,
+        ref.step,
+    )
+    assert np.array_equal(got.data, ref.data)
+    assert parse_image(raw[: len(raw) // 2], cdr=not ros1) is None or len(raw) < 40

@@ -14,6 +14,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
+from mts_eval.importers.fastimage import IMAGE_TYPE, parse_image
 
 
 def typestore_with(msg_texts: dict[str, str]) -> Any:
@@ -97,18 +98,19 @@ class RosbagsRecording:
         conns = [c for c in self.reader.connections if c.topic in topics]
         if not conns:
             return
-        current = "?"
+        conn, t, is2 = None, 0, self.reader.is2
         try:
             for conn, t, raw in self.reader.messages(connections=conns):
-                current = f"{conn.topic} at log time {t / 1e9:.3f} s"
-                yield Message(
-                    conn.topic, conn.msgtype, t, self.reader.deserialize(raw, conn.msgtype)
-                )
+                msg = parse_image(raw, is2) if conn.msgtype == IMAGE_TYPE else None
+                if msg is None:
+                    msg = self.reader.deserialize(raw, conn.msgtype)
+                yield Message(conn.topic, conn.msgtype, t, msg)
         except MtsError:
             raise
         except Exception as err:  # noqa: BLE001 - corrupt data of any kind is one clear line
+            where = f"{conn.topic} at log time {t / 1e9:.3f} s" if conn else "?"
             raise MtsError(
-                f"{self.path}: {current}: cannot be decoded: {type(err).__name__}: {err}"
+                f"{self.path}: {where}: cannot be decoded: {type(err).__name__}: {err}"
             ) from None
 
     def times(self) -> Iterator[tuple[str, int]]:
