@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<II")
+_STAMP_CDR = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec
 
 
 class Stamp(NamedTuple):
@@ -61,7 +62,7 @@ def parse_image(raw: bytes | memoryview, cdr: bool) -> ImageMsg | None:
             base = pos = 4
         else:
             base, pos = 0, 4  # skip the header's seq
-        sec, nsec = _STAMP.unpack_from(buf, pos)
+        sec, nsec = (_STAMP_CDR if cdr else _STAMP).unpack_from(buf, pos)
         frame, pos = _string(buf, pos + 8, cdr)
         if cdr:
             pos = _align(pos, base)
