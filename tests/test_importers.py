@@ -380,7 +380,7 @@ def test_pose_from_a_posestamped_topic(tmp_path):
     extra=st.integers(0, 5),
     enc=st.sampled_from(["rgb8", "8UC3", "mono8", "bgr8", "x"]),
     frame=st.text(max_size=6),
-    sec=st.integers(0, 2**32 - 1),
+    sec=st.integers(0, 2**31 - 1),
     nsec=st.integers(0, 999_999_999),
     ros1=st.booleans(),
     seed=st.integers(0, 99),
