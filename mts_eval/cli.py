@@ -23,7 +23,7 @@ from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
-from mts_eval.replay import ReplayConfig, config_dict, replay_batch
+from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
 from mts_eval.report.figures import write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import precision_recall_plot
@@ -423,11 +423,24 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
     )
 
 
+def _check_settings(config: ReplayConfig, kw: dict[str, Any]) -> None:
+    """Fail once, before any trial is read, on settings that would fail every trial."""
+    out = kw.get("out")
+    if out and Path(out).exists() and not kw["force"]:
+        raise MtsError(f"{out} exists; use --force to replace it")
+    if config.segmenter != LOGGED:
+        get_segmenter(config.segmenter)
+    if config.geometry:
+        get_geometry(config.geometry)
+    get_rig(kw["rig_name"])
+
+
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, list[Path]]:
     trial_inputs = expand_inputs(list(inputs))
     if not trial_inputs:
         raise MtsError("no trials given")
     config = _config(kw)
+    _check_settings(config, kw)
     result = replay_batch(
         trial_inputs, get_rig(kw["rig_name"]), config, kw["jobs"], kw["trust_pickle"], kw["dask"]
     )
@@ -473,7 +486,7 @@ def _summary(trials: pd.DataFrame) -> str:
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
-    config, result, paths = _run_replay(inputs, kw)
+    config, result, paths = _run_replay(inputs, {**kw, "out": out})
     trials = pd.DataFrame(result.trials)
     steps = pd.DataFrame(result.steps)
 
@@ -515,7 +528,7 @@ def report(
         config, trial_inputs, steps, trials, failed = _load_replay_dir(Path(inputs[0]))
         paths = [Path(inputs[0]) / "trials.csv", Path(inputs[0]) / "steps.parquet"]
     else:
-        config, result, paths = _run_replay(inputs, kw)
+        config, result, paths = _run_replay(inputs, {**kw, "out": out})
         trials, steps = pd.DataFrame(result.trials), pd.DataFrame(result.steps)
         failed, trial_inputs = result.failed, expand_inputs(list(inputs))
     if trials.empty:
@@ -576,6 +589,7 @@ def sweep(
 ) -> None:
     """Metrics for every combination of the grid's parameters, and the best setting."""
     grid = parse_sweep_grid(list(grid_items))
+    _check_settings(_config(kw), {**kw, "out": out})
     trial_inputs = expand_inputs(list(inputs))
     rows, failed = run_sweep(
         trial_inputs, get_rig(kw["rig_name"]), grid, _config(kw), kw["jobs"], kw["dask"]

@@ -264,3 +264,29 @@ def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
     a = pd.read_csv(tmp_path / "p" / "sweep_trials.csv")
     b = pd.read_csv(tmp_path / "d" / "sweep_trials.csv")
     pd.testing.assert_frame_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--geometry", "bogus"], "unknown geometry 'bogus'"),
+        (["--segmenter", "nope"], "unknown segmenter 'nope'"),
+        (["--rig", "nope"], "unknown rig 'nope'"),
+    ],
+)
+def test_bad_settings_fail_once_before_reading(dataset, tmp_path, args, message):
+    res = run("replay", dataset, *args, "--out", tmp_path / "x")
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {message}")
+    ]
+    assert not (tmp_path / "x").exists()
+
+
+def test_tiny_and_zero_inputs(tmp_path):
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(b"abc")
+    res = run("info", tiny)
+    assert res.exit_code == 2 and "not a readable MCAP file" in res.output
+    res = run("simulate", tmp_path / "s", "--trials", "0")
+    assert res.exit_code == 2 and "--trials must be at least 1" in res.output

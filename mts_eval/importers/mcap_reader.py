@@ -4,6 +4,7 @@ messages of ROS 1-profile MCAP files (which rosbags does not read)."""
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ def mcap_profile(path: Path) -> str:
     try:
         with path.open("rb") as fh:
             return make_reader(fh).get_header().profile
-    except (McapError, OSError, ValueError, EOFError) as err:
+    except (McapError, OSError, ValueError, EOFError, struct.error) as err:
         raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
 
 
@@ -39,7 +40,7 @@ def mcap_trial_metadata(path: Path) -> dict[str, Any]:
                         return doc
     except json.JSONDecodeError as err:
         raise MtsError(f"{path}: metadata {METADATA_NAME!r} is not JSON: {err}") from None
-    except (McapError, OSError, ValueError, EOFError, KeyError):
+    except (McapError, OSError, ValueError, EOFError, struct.error, KeyError):
         return {}  # no summary / metadata index: nothing embedded that we can find cheaply
     return {}
 
@@ -70,7 +71,7 @@ class McapRos1Recording:
                     cid: (ch.topic, _ros2_name(summary.schemas[ch.schema_id].name))
                     for cid, ch in summary.channels.items()
                 }
-        except (McapError, OSError, ValueError, EOFError) as err:
+        except (McapError, OSError, ValueError, EOFError, struct.error) as err:
             raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
         counts = stats.channel_message_counts if stats else {}
         topics: dict[str, TopicInfo] = {}
@@ -90,7 +91,7 @@ class McapRos1Recording:
                 yield from make_reader(fh).iter_messages(
                     topics=list(topics) if topics else None, log_time_order=True
                 )
-            except (McapError, OSError, ValueError, EOFError) as err:
+            except (McapError, OSError, ValueError, EOFError, struct.error) as err:
                 raise MtsError(f"{self.path}: truncated or corrupt MCAP: {err}") from None
 
     def messages(self, topics: Collection[str]) -> Iterator[Message]:

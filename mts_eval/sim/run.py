@@ -89,7 +89,9 @@ def load_grid(name_or_path: str) -> dict[str, Any]:
 
 def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[TrialSpec]:
     """The trial specs of a grid: conditions cycled, positions drawn without replacement."""
-    n = int(n_trials or grid.get("trials", 10))
+    n = int(n_trials if n_trials is not None else grid.get("trials", 10))
+    if n < 1:
+        raise MtsError(f"--trials must be at least 1, got {n}")
     rng = np.random.default_rng(seed)
     conds = list(itertools.product(grid["theta"], grid["w"], grid["r"], grid["sigma"]))
     positions = list(
