@@ -279,7 +279,6 @@ def test_bad_settings_fail_once_before_reading(dataset, tmp_path, args, message)
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {message}")
-    ]
     assert not (tmp_path / "x").exists()
 
 
