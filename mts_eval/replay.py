@@ -92,7 +92,6 @@ class TrialData:
     m: NDArray[np.float64] | None  # (steps, cameras) or None without joints
     centroid: NDArray[np.float64]  # (steps, 2) of the reference camera (NaN if none)
     position: NDArray[np.float64]  # (steps, 3) end effector in the base frame
-    rotation: NDArray[np.float64]  # (steps, 3, 3)
     logged_p_ref: NDArray[np.float64]
     logged_grad: NDArray[np.float64]  # (steps, 3), NaN where not logged
     logged_delta: NDArray[np.float64]
@@ -153,7 +152,7 @@ def extract(
     geometry = get_geometry(geometry_spec or src.meta.get("geometry") or rig.geometry)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "m", "c", "x", "R", "lp", "lg", "ld")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "m", "c", "x", "lp", "lg", "ld")}
     notes: list[str] = []
     out_of_reach = 0
     try:
@@ -177,7 +176,6 @@ def extract(
             rows["m"].append(m)
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
             rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
-            rows["R"].append(np.asarray(step.ee_pose[:3, :3]))
             rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
             rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
             rows["ld"].append(
@@ -201,7 +199,6 @@ def extract(
         ms,
         np.array(rows["c"]),
         np.array(rows["x"]),
-        np.array(rows["R"]),
         np.array(rows["lp"], float),
         np.array(rows["lg"], float),
         np.array(rows["ld"], float),
@@ -322,15 +319,6 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
 
 def config_dict(config: ReplayConfig) -> dict[str, Any]:
     return asdict(config)
-
-
-def with_params(config: ReplayConfig, **params: Any) -> ReplayConfig:
-    """A copy of ``config`` with some fields changed (unknown names refused)."""
-    known = set(asdict(config))
-    unknown = set(params) - known
-    if unknown:
-        raise MtsError(f"unknown replay parameter(s) {sorted(unknown)}; known: {sorted(known)}")
-    return replace(config, **params)
 
 
 @dataclass

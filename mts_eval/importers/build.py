@@ -25,7 +25,7 @@ from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
-from mts_eval.importers.tf import TfBuffer, quat_to_matrix
+from mts_eval.importers.tf import TfBuffer
 from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step
 
 NEVER = 2**63 - 1
@@ -332,11 +332,3 @@ class RecordingTrial(TrialSource):
 
     def close(self) -> None:
         self.recording.close()
-
-
-def pose_from_xyz_quat(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """4x4 from (x, y, z, qx, qy, qz, qw)."""
-    T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(*v[3:7])
-    T[:3, 3] = v[:3]
-    return T

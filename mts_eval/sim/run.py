@@ -7,7 +7,6 @@ scenes, runs and bytes. Both methods run on the same scene (a paired comparison)
 from __future__ import annotations
 
 import itertools
-import json
 import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -269,7 +268,3 @@ def _map(
             if progress:
                 progress(done, len(tasks))
             yield r
-
-
-def summary_json(rows: list[dict[str, Any]]) -> str:
-    return json.dumps(rows, indent=1)
