@@ -348,7 +348,7 @@ def _replay_options(fn: Any) -> Any:
         click.option(
             "--segmenter",
             "seg_spec",
-            default="hsv-threshold",
+            default="rotated-hsv-gaussian",
             show_default=True,
             help="A segmenter spec (mts-eval segment list), or 'logged': the p "
             "values the controller logged.",

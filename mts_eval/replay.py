@@ -47,7 +47,7 @@ class ReplayConfig:
     ``geometry=None`` takes the trial's recorded geometry, else the rig's.
     ``queue_init=0`` means the paper's plain window mean."""
 
-    segmenter: str = "hsv-threshold"
+    segmenter: str = "rotated-hsv-gaussian"
     geometry: str | None = None
     gradient: str | None = None
     w1: float | None = None
