@@ -138,10 +138,10 @@ def pyrep_grid(a: float = 0.03, z: float = 0.03) -> ArrayGeometry:
 
 
 def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
-    """The paper's simulated arrays (V-REP): 8 cameras at distance r from the reference,
-    elevated ``polar`` degrees out of the array plane toward +z, at azimuths 45 degrees
-    apart in harvey-2019's index order (our reading of the layout; r in {0.06, 0.09, 0.12})."""
-    el = math.radians(polar)
+    """The paper's simulated arrays (V-REP): 8 cameras on a sphere of radius r about the
+    reference camera, at polar angle ``polar`` degrees from the optical axis (+z) and
+    azimuths 45 degrees apart in harvey-2019's index order (r in {0.06, 0.09, 0.12})."""
+    th = math.radians(polar)
     offsets = []
     for row, col in _grid_signs():
         if row == col == 0:
@@ -149,7 +149,7 @@ def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
             continue
         az = math.atan2(-col, -row)
         offsets.append(
-            (r * math.cos(el) * math.cos(az), r * math.cos(el) * math.sin(az), r * math.sin(el))
+            (r * math.sin(th) * math.cos(az), r * math.sin(th) * math.sin(az), r * math.cos(th))
         )
     return ArrayGeometry(
         "sphere", np.array(offsets), 4, (224, 224), (60.0, 60.0), {"r": r, "polar": polar}

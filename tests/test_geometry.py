@@ -56,7 +56,9 @@ def test_degenerate_geometry_refused(offsets, message):
 
 def test_flat_sphere_refused_and_bad_specs():
     with pytest.raises(MtsError, match="span only 2-D"):
-        get_geometry("sphere:polar=0")
+        get_geometry("sphere:polar=90")  # all cameras in the reference camera's plane
+    with pytest.raises(MtsError, match="span only 1-D"):
+        get_geometry("sphere:polar=0")  # all cameras on the optical axis
     with pytest.raises(MtsError, match="unknown geometry"):
         get_geometry("hexagon")
     with pytest.raises(MtsError, match="unknown parameter"):
@@ -94,7 +96,7 @@ def test_cli_list_and_show():
 
 
 def test_cli_degenerate_geometry_is_one_line():
-    res = CliRunner().invoke(main, ["geometry", "show", "sphere:polar=0"])
+    res = CliRunner().invoke(main, ["geometry", "show", "sphere:polar=90"])
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [
         "error: geometry 'sphere': camera directions span only 2-D; the gradient needs 3-D"
