@@ -108,10 +108,25 @@ def test_streaming_holds_a_few_captures(tmp_path):
     assert n == 40 and peak < whole / 5, f"peak {peak / 1e6:.1f} MB for {whole / 1e6:.1f} MB"
 
 
-def test_raw_rgb8_is_a_view_of_the_buffer(tmp_path):
-    trial = make_trial(n_steps=1, labels=False)
-    step = next(open_trial(write(tmp_path, "ros2-mcap", trial), RIG).steps())
-    assert step.image(0).rgb.base is not None and not step.image(0).rgb.flags.owndata
+def test_raw_rgb8_is_a_view_of_the_buffer_and_bgr_is_converted(tmp_path):
+    from mts_eval.importers.decode import raw_rgb
+    from mts_eval.importers.fastimage import Header, ImageMsg, Stamp
+
+    rgb = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
+    buf = np.zeros((4, 20), np.uint8)  # rows padded: step 20 > 18
+    buf[:, :18] = rgb.reshape(4, 18)
+
+    def msg(enc):
+        return ImageMsg(Header(Stamp(0, 0), ""), 4, 6, enc, 0, 20, buf.reshape(-1))
+
+    view = raw_rgb(msg("rgb8"), (), "x")
+    assert np.array_equal(view, rgb) and np.shares_memory(view, buf)
+    bgr = raw_rgb(msg("bgr8"), (), "x", 180)
+    assert np.array_equal(bgr, rgb[::-1, ::-1, ::-1]) and bgr.flags.c_contiguous
+    assert np.array_equal(raw_rgb(msg("8UC3"), ("8UC3",), "x", 90), np.rot90(rgb[..., ::-1]))
+    assert np.array_equal(raw_rgb(msg("8UC3"), (), "x", 270), np.rot90(rgb, 3))
+    gray = ImageMsg(Header(Stamp(0, 0), ""), 4, 6, "mono8", 0, 6, rgb[..., 0].reshape(-1))
+    assert np.array_equal(raw_rgb(gray, (), "x"), np.repeat(rgb[..., :1], 3, axis=2))
 
 
 def test_manifest_overrides_embedded_metadata(tmp_path):

@@ -159,7 +159,7 @@ class RecordingTrial(TrialSource):
             rgb, data, fmt = compressed_rgb(m.msg, where)
             keep = self.rig.rotate == 0  # encoded bytes only when they show what we show
             return rotate(rgb, self.rig.rotate), data if keep else None, fmt if keep else None
-        return rotate(raw_rgb(m.msg, self.rig.bgr_encodings, where), self.rig.rotate), None, None
+        return raw_rgb(m.msg, self.rig.bgr_encodings, where, self.rig.rotate), None, None
 
     def steps(self) -> Iterator[Step]:
         """Stream the trial's Steps in time order."""

@@ -1,8 +1,8 @@
 """sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, float32 metres).
 
-Raw images become numpy views of the message buffer where the encoding allows (rgb8;
-bgr8 and 8UC3-as-BGR by a reversed channel stride; mono8 by a broadcast), and the rig's
-rotation is a view too. Each failure names the topic and the time.
+Raw rgb8 images without rotation are numpy views of the message buffer; any other
+encoding or a rotation takes one OpenCV conversion into a contiguous array (which every
+segmenter needs anyway). Each failure names the topic and the time.
 """
 
 from __future__ import annotations
@@ -46,22 +46,39 @@ def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
     return np.rot90(img, degrees // 90) if degrees else img
 
 
-def raw_rgb(msg: Any, bgr_encodings: tuple[str, ...], where: str) -> NDArray[np.uint8]:
-    """A raw sensor_msgs/Image as an RGB HxWx3 view."""
+_TO_RGB = {
+    (1, False): cv2.COLOR_GRAY2RGB,
+    (3, True): cv2.COLOR_BGR2RGB,
+    (4, False): cv2.COLOR_RGBA2RGB,
+    (4, True): cv2.COLOR_BGRA2RGB,
+}
+_CV_ROTATE = {90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_CLOCKWISE}
+
+
+def raw_rgb(
+    msg: Any, bgr_encodings: tuple[str, ...], where: str, degrees: int = 0
+) -> NDArray[np.uint8]:
+    """A raw sensor_msgs/Image as RGB HxWx3, rotated ``degrees`` counter-clockwise.
+
+    rgb8 without rotation is a view of the message buffer; anything else needs one
+    conversion, done by OpenCV into a contiguous array (which every segmenter needs)."""
     enc = str(msg.encoding)
     h, w = int(msg.height), int(msg.width)
     if enc in MONO:
-        gray = _rows(msg, 1, 1, where).reshape(h, w, 1)
-        return np.broadcast_to(gray, (h, w, 3))
-    if enc not in COLOUR:
-        if enc in DEPTH:
-            raise MtsError(f"{where}: encoding {enc} is depth, not a colour image")
+        channels, bgr = 1, False
+    elif enc in COLOUR:
+        channels, bgr = COLOUR[enc]
+        bgr = bgr or enc in bgr_encodings
+    elif enc in DEPTH:
+        raise MtsError(f"{where}: encoding {enc} is depth, not a colour image")
+    else:
         raise MtsError(f"{where}: unknown image encoding {enc!r}")
-    channels, bgr = COLOUR[enc]
     img = _rows(msg, channels, 1, where).reshape(h, w, channels)
-    if enc in bgr_encodings:
-        bgr = True
-    return img[..., 2::-1] if bgr else img[..., :3]
+    code = _TO_RGB.get((channels, bgr))
+    if code is None and not degrees:
+        return img
+    out = cv2.cvtColor(img, code) if code is not None else img
+    return cv2.rotate(out, _CV_ROTATE[degrees]) if degrees else np.ascontiguousarray(out)
 
 
 def compressed_rgb(msg: Any, where: str) -> tuple[NDArray[np.uint8], bytes, str]:
