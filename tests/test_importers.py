@@ -441,3 +441,20 @@ def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ro
     )
     assert np.array_equal(got.data, ref.data)
     assert parse_image(raw[: len(raw) // 2], cdr=not ros1) is None or len(raw) < 40
+
+
+def test_sqlite3_bag_without_definitions_falls_back_to_the_rigs_msg_files(tmp_path, monkeypatch):
+    import sqlite3
+
+    import mts_eval.importers.build as build
+
+    trial = make_trial(n_steps=2, labels=False)
+    path = write(tmp_path, "ros2-sqlite3", trial)
+    (db,) = path.glob("*.db3")
+    with sqlite3.connect(db) as con:  # as an older ROS 2 bag: no embedded definitions
+        con.execute("DELETE FROM message_definitions")
+    back = open_trial(path, RIG).load()
+    assert np.array_equal(back.steps[1].logged.pixel_sizes, trial.steps[1].logged.pixel_sizes)
+    monkeypatch.setattr(build, "msg_texts", lambda rig: {})  # without the rig's .msg files
+    with pytest.raises(MtsError, match="move_to_see_data"):
+        open_trial(path, RIG).load()
