@@ -80,7 +80,9 @@ class ReplayConfig:
 @dataclass
 class TrialData:
     """What replay extracts from one trial, once: per step and camera p (for each tau of
-    a sweep), m, the reference centroid, positions and the logged values."""
+    a sweep), the joints, the reference centroid, positions and the logged values.
+    ``geometry`` is the trial's recorded (else the rig's) array; m is computed per
+    geometry on demand (``manipulability``) and kept."""
 
     trial_id: str
     method: str
@@ -89,7 +91,7 @@ class TrialData:
     geometry: ArrayGeometry
     t_ns: NDArray[np.int64]
     p: NDArray[np.float64]  # (steps, cameras, taus)
-    m: NDArray[np.float64] | None  # (steps, cameras) or None without joints
+    q: NDArray[np.float64] | None  # (steps, joints) in the robot's order, None without joints
     centroid: NDArray[np.float64]  # (steps, 2) of the reference camera (NaN if none)
     position: NDArray[np.float64]  # (steps, 3) end effector in the base frame
     logged_p_ref: NDArray[np.float64]
@@ -98,6 +100,7 @@ class TrialData:
     taus: tuple[float, ...] = ()
     notes: list[str] = field(default_factory=list)
     recorded: dict[str, Any] = field(default_factory=dict)
+    m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
 
 LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
@@ -135,26 +138,19 @@ def extract(
     inp: TrialInput,
     rig: RigProfile,
     segmenter: str,
-    geometry_spec: str | None,
     taus: tuple[float, ...] = (),
-    need_m: bool | None = None,
-    robot: Robot | None = None,
     trust_pickle: bool = False,
 ) -> TrialData:
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
 
-    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter; m is
-    computed only when ``need_m`` (some setting has w2 != 0)."""
+    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter."""
     src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
     recorded = recorded_params(src.meta)
-    if need_m is None:
-        need_m = float(recorded.get("w2", 0.0)) != 0.0
-    geometry = get_geometry(geometry_spec or src.meta.get("geometry") or rig.geometry)
+    geometry = get_geometry(src.meta.get("geometry") or rig.geometry)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "m", "c", "x", "lp", "lg", "ld")}
-    notes: list[str] = []
-    out_of_reach = 0
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld")}
+    robot = default_robot()
     try:
         for step in src.steps():
             if seg is None:
@@ -164,16 +160,11 @@ def extract(
             ref_c = cents.get(geometry.ref_index)
             if taus and ref_c is None and isinstance(seg, RotatedHsvGaussian):
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
-            m = None
-            if need_m and len(step.joint_names):
-                robot = robot or default_robot()
-                q = robot.joint_vector(step.joint_names, step.joint_positions)
-                m = robot.camera_manipulabilities(q, geometry.offsets, unreachable="zero")
-                out_of_reach += int(np.any(m == 0))
+            q = _joints(robot, step)
             lv = step.logged
             rows["t"].append(step.t_ns)
             rows["p"].append(p)
-            rows["m"].append(m)
+            rows["q"].append(q)
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
             rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
             rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
@@ -183,11 +174,7 @@ def extract(
             )
     finally:
         src.close()
-    if out_of_reach:
-        notes.append(f"m = 0 for camera poses out of reach at {out_of_reach} step(s)")
-    if need_m and any(m is None for m in rows["m"]):
-        notes.append("no joint states: m = 0")
-    ms = None if not need_m or any(m is None for m in rows["m"]) else np.array(rows["m"])
+    qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
     return TrialData(
         src.trial_id,
         src.method,
@@ -196,16 +183,67 @@ def extract(
         geometry,
         np.array(rows["t"], np.int64),
         np.array(rows["p"]),
-        ms,
+        qs,
         np.array(rows["c"]),
         np.array(rows["x"]),
         np.array(rows["lp"], float),
         np.array(rows["lg"], float),
         np.array(rows["ld"], float),
         taus,
-        notes,
+        [],
         recorded,
     )
+
+
+def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | None:
+    """The step's joint vector in the robot's order; None when it has none or they are
+    another robot's (m then cannot be computed and counts as 0, with a note)."""
+    if not len(step.joint_names):
+        return None
+    try:
+        return robot.joint_vector(step.joint_names, step.joint_positions)
+    except MtsError:
+        return None
+
+
+def manipulability(data: TrialData, geometry: ArrayGeometry) -> NDArray[np.float64]:
+    """m at every camera offset of ``geometry`` for every step (IK from the recorded
+    joints, Algorithm 1 line 5), cached per geometry; zeros, with a note, without joints.
+    Camera poses the arm cannot reach score m = 0, as in the simulator."""
+    key = f"{geometry.name}:{geometry.offsets.tobytes().hex()}"
+    if key not in data.m_cache:
+        if data.q is None:
+            data.notes.append("no joint states of the rig's robot: m = 0")
+            data.m_cache[key] = np.zeros(data.p.shape[:2])
+        else:
+            robot = default_robot()
+            m = np.array(
+                [
+                    robot.camera_manipulabilities(q, geometry.offsets, unreachable="zero")
+                    for q in data.q
+                ]
+            )
+            if np.any(m == 0):
+                data.notes.append(
+                    f"m = 0 for camera poses out of reach at "
+                    f"{int(np.any(m == 0, axis=1).sum())} step(s)"
+                )
+            data.m_cache[key] = m
+    return data.m_cache[key]
+
+
+def _geometry(data: TrialData, spec: str | None) -> ArrayGeometry:
+    """The setting's geometry; it must number the cameras as the recording does."""
+    if not spec:
+        return data.geometry
+    g = get_geometry(spec)
+    if (g.n_cameras, g.ref_index) != (data.geometry.n_cameras, data.geometry.ref_index):
+        raise MtsError(
+            f"geometry {spec!r} has {g.n_cameras} cameras with reference "
+            f"{g.ref_index}; the recording has {data.geometry.n_cameras} with "
+            f"reference {data.geometry.ref_index}"
+        )
+    return g
 
 
 def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:
@@ -234,11 +272,11 @@ class Evaluation:
 def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evaluation:
     """Recompute f, the gradient, centring and stopping for one setting (no I/O)."""
     config = config.resolve(data.recorded)
-    g = data.geometry
+    g = _geometry(data, config.geometry)
     p = data.p[:, :, tau_index]
     if config.moving_average:
         p = moving_average(p, config.window)
-    m = data.m if data.m is not None else np.zeros_like(p)
+    m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
     f = w1 * p + w2 * m
     U, h, others = g.U, g.h, g.others
@@ -333,8 +371,7 @@ class BatchResult:
 def _replay_one(args: tuple[TrialInput, RigProfile, ReplayConfig, bool]) -> Any:
     inp, rig, config, trust = args
     try:
-        need_m = None if config.w2 is None else config.w2 != 0.0
-        data = extract(inp, rig, config.segmenter, config.geometry, (), need_m, trust_pickle=trust)
+        data = extract(inp, rig, config.segmenter, trust_pickle=trust)
         ev = evaluate(data, config)
     except MtsError as err:
         return {"recording": str(inp.path), "error": located(inp.path, err)}

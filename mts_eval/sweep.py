@@ -84,14 +84,13 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
     inp, rig, grid, base = args
     rows = []
     settings = grid.settings()
-    need_m = any(float(s.get("w2", base.w2 or 0.0)) != 0.0 for s in settings)
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
             seg = None if seg_spec == LOGGED else get_segmenter(seg_spec)
             if grid.log_taus and not isinstance(seg, RotatedHsvGaussian):
                 raise MtsError(f"a tau grid needs rotated-hsv-gaussian, not {seg_spec!r}")
+            data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
             for geom in grid.values.get("geometry", [base.geometry]):
-                data = extract(inp, rig, seg_spec, geom, grid.log_taus, need_m or None)
                 for t_index in range(max(len(grid.log_taus), 1)):
                     for s in settings:
                         config = ReplayConfig(
