@@ -289,3 +289,45 @@ def test_tiny_and_zero_inputs(tmp_path):
     assert res.exit_code == 2 and "not a readable MCAP file" in res.output
     res = run("simulate", tmp_path / "s", "--trials", "0")
     assert res.exit_code == 2 and "--trials must be at least 1" in res.output
+
+
+def test_sweep_over_geometries_and_a_mismatched_one(dataset, tmp_path):
+    res = run(
+        "sweep",
+        dataset,
+        "--segmenter",
+        "ground-truth",
+        "--grid",
+        "geometry=harvey-2019;sphere:r=0.06",
+        "--out",
+        tmp_path / "g",
+    )
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(tmp_path / "g" / "sweep_trials.csv")
+    a = rows[rows["geometry"] == "harvey-2019"].set_index("trial")
+    b = rows[rows["geometry"] == "sphere:r=0.06"].set_index("trial")
+    assert len(a) == len(b) == 8 and (a["p_0"] == b["p_0"]).all()  # same images, same p
+    grads = []
+    for geom in ("harvey-2019", "sphere:r=0.06"):
+        out = tmp_path / geom.replace(":", "_")
+        assert (
+            run(
+                "replay", dataset, "--segmenter", "ground-truth", "--geometry", geom, "--out", out
+            ).exit_code
+            == 0
+        )
+        grads.append(pd.read_parquet(out / "steps.parquet")["grad_norm"].to_numpy())
+    assert not np.allclose(grads[0], grads[1])  # same p, other offsets: other gradients
+    four = tmp_path / "four.toml"
+    four.write_text("reference_index = 0\noffsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n")
+    res = run(
+        "replay",
+        dataset,
+        "--segmenter",
+        "ground-truth",
+        "--geometry",
+        four,
+        "--out",
+        tmp_path / "m",
+    )
+    assert res.exit_code == 1 and "has 4 cameras with reference 0" in res.output
