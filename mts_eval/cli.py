@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -641,41 +643,48 @@ def sweep(
     help="Write .rrd: a file for one trial, else a folder of <trial>.rrd.",
 )
 @click.option("--spawn", is_flag=True, help="Open a Rerun viewer (needs a display).")
+@click.option(
+    "--serve",
+    is_flag=True,
+    help="Serve the recordings to a web viewer (rerun --serve-web; Ctrl-C stops).",
+)
 @_replay_options
-def view(path: str, trial_id: str | None, save: str | None, spawn: bool, **kw: Any) -> None:
+def view(
+    path: str, trial_id: str | None, save: str | None, spawn: bool, serve: bool, **kw: Any
+) -> None:
     """Inspect trials in Rerun: PATH is a recording, manifest, dataset or replay folder."""
+    if not (save or spawn or serve):
+        raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
+    one_file = bool(save and save.endswith(".rrd"))
+    if one_file and Path(save).exists() and not kw["force"]:  # type: ignore[arg-type]
+        raise MtsError(f"{save} exists; use --force to overwrite it")
     if _is_replay_dir(Path(path)):
         config, inputs, steps, _, _ = _load_replay_dir(Path(path))
     else:
         config, result, _ = _run_replay((path,), kw)
         inputs = expand_inputs([path])
         steps = pd.DataFrame(result.steps)
-    rig_profile = get_rig(kw["rig_name"])
-    if spawn:
-        out_dir = Path(tempfile.mkdtemp(prefix="mts-eval-view-"))
-    elif save is None:
-        raise MtsError("say where: --save OUT.rrd (or a folder), or --spawn")
-    else:
-        out_dir = (
-            Path(save)
-            if not save.endswith(".rrd")
-            else Path(tempfile.mkdtemp(dir=Path(save).parent or ".", prefix=".mts-eval-view-"))
-        )
-    files = trial_rrds(inputs, rig_profile, steps, config, out_dir, trial_id)
-    if not files:
-        raise MtsError(f"no trial {trial_id!r} in {path}")
-    if save and save.endswith(".rrd"):
-        if len(files) != 1:
-            raise MtsError(f"{len(files)} trials: give --trial ID, or a folder to --save")
-        target = Path(save)
-        if target.exists() and not kw["force"]:
-            raise MtsError(f"{target} exists; use --force to overwrite it")
-        os.replace(files[0], target)
-        out_dir.rmdir()
-        files = [target]
+    if one_file and trial_id is None and len(inputs) > 1:
+        raise MtsError(f"{len(inputs)} trials: give --trial ID, or a folder to --save")
+    keep = Path(save) if save and not one_file else None
+    out_dir = keep or Path(
+        tempfile.mkdtemp(prefix=".mts-eval-view-", dir=Path(save).parent if one_file else None)
+    )
+    try:
+        files = trial_rrds(inputs, get_rig(kw["rig_name"]), steps, config, out_dir, trial_id)
+        if not files:
+            raise MtsError(f"no trial {trial_id!r} in {path}")
+        if one_file:
+            os.replace(files[0], save)  # type: ignore[arg-type]
+            files = [Path(save)]  # type: ignore[arg-type]
+    finally:
+        if one_file:
+            shutil.rmtree(out_dir, ignore_errors=True)
     for f in files:
         click.echo(f"wrote {f}")
+    viewer = Path(sys.executable).with_name("rerun")
+    command = [str(viewer if viewer.exists() else "rerun"), *map(str, files)]
     if spawn:
-        import subprocess
-
-        subprocess.Popen(["rerun", *map(str, files)])
+        subprocess.Popen(command)
+    if serve:
+        subprocess.call([command[0], "--serve-web", *command[1:]])

@@ -96,3 +96,29 @@ def test_physical_layout_of_harvey_array():
 def test_view_needs_a_target(one_trial):
     res = CliRunner().invoke(main, ["view", str(one_trial.path)])
     assert res.exit_code == 2 and "--save" in res.output
+
+
+def test_view_serve_and_spawn_call_the_viewer(one_trial, tmp_path, monkeypatch):
+    import mts_eval.cli as cli
+
+    calls = []
+    monkeypatch.setattr(cli.subprocess, "call", lambda cmd: calls.append(("call", cmd)))
+    monkeypatch.setattr(cli.subprocess, "Popen", lambda cmd: calls.append(("popen", cmd)))
+    res = CliRunner().invoke(
+        main,
+        [
+            "view",
+            str(one_trial.path),
+            "--segmenter",
+            "ground-truth",
+            "--serve",
+            "--spawn",
+            "--save",
+            str(tmp_path / "v"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    (kind1, spawned), (kind2, served) = calls
+    assert (kind1, kind2) == ("popen", "call") and served[1] == "--serve-web"
+    assert spawned[0].endswith("rerun") and spawned[1].endswith(".rrd")
+    assert served[2:] == spawned[1:]
