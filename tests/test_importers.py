@@ -123,6 +123,8 @@ def test_raw_rgb8_is_a_view_of_the_buffer_and_bgr_is_converted(tmp_path):
     assert np.array_equal(view, rgb) and np.shares_memory(view, buf)
     bgr = raw_rgb(msg("bgr8"), (), "x", 180)
     assert np.array_equal(bgr, rgb[::-1, ::-1, ::-1]) and bgr.flags.c_contiguous
+    packed = ImageMsg(Header(Stamp(0, 0), ""), 4, 6, "bgr8", 0, 18, rgb.reshape(-1))
+    assert np.array_equal(raw_rgb(packed, (), "x", 180), rgb[::-1, ::-1, ::-1])
     assert np.array_equal(raw_rgb(msg("8UC3"), ("8UC3",), "x", 90), np.rot90(rgb[..., ::-1]))
     assert np.array_equal(raw_rgb(msg("8UC3"), (), "x", 270), np.rot90(rgb, 3))
     gray = ImageMsg(Header(Stamp(0, 0), ""), 4, 6, "mono8", 0, 6, rgb[..., 0].reshape(-1))

@@ -77,6 +77,9 @@ def raw_rgb(
     code = _TO_RGB.get((channels, bgr))
     if code is None and not degrees:
         return img
+    if code == cv2.COLOR_BGR2RGB and degrees == 180 and img.flags.c_contiguous:
+        # reversing the whole byte buffer rotates by 180 degrees and turns BGR into RGB
+        return cv2.flip(img.reshape(1, -1), 1).reshape(h, w, 3)
     out = cv2.cvtColor(img, code) if code is not None else img
     return cv2.rotate(out, _CV_ROTATE[degrees]) if degrees else np.ascontiguousarray(out)
 
