@@ -107,6 +107,13 @@ def segment_list() -> None:
         click.echo(name)
 
 
+def _stack(fn: Any, opts: list[Any]) -> Any:
+    """Apply click decorators so that they show in list order."""
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
 def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str):
     """Labelled images from trials (DATASET...) or from PNG image/mask folders."""
     if dataset:
@@ -132,9 +139,7 @@ def _labelled_options(fn: Any) -> Any:
         click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
         click.option("--force", is_flag=True, help="Overwrite existing outputs."),
     ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
+    return _stack(fn, opts)
 
 
 @segment.command("fit")
@@ -406,9 +411,7 @@ def _replay_options(fn: Any) -> Any:
         click.option("--trust-pickle", is_flag=True, help="Allow .pickle trial files."),
         click.option("--force", is_flag=True, help="Replace an existing --out."),
     ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
+    return _stack(fn, opts)
 
 
 def _config(kw: dict[str, Any]) -> ReplayConfig:

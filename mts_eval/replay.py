@@ -146,7 +146,7 @@ def extract(
     ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter."""
     src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
     recorded = recorded_params(src.meta)
-    geometry = get_geometry(src.meta.get("geometry") or rig.geometry)
+    geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld")}
@@ -244,6 +244,12 @@ def _geometry(data: TrialData, spec: str | None) -> ArrayGeometry:
             f"reference {data.geometry.ref_index}"
         )
     return g
+
+
+def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = None) -> ArrayGeometry:
+    """The array a trial was taken with: ``spec`` if given, else the one it recorded
+    (simulator metadata), else the rig's."""
+    return get_geometry(spec or meta.get("geometry") or rig.geometry)
 
 
 def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:

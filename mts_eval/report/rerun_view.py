@@ -204,11 +204,12 @@ def trial_rrds(
     inputs: list[Any], rig: Any, steps: Any, config: Any, out_dir: Path, only: str | None = None
 ) -> list[Path]:
     """One .rrd per trial into ``out_dir``; ``steps`` is the replay's per-step table."""
-    from mts_eval.geometry import get_geometry
     from mts_eval.importers import open_trial
+    from mts_eval.replay import LOGGED, trial_geometry
     from mts_eval.segment import get_segmenter
 
-    seg = get_segmenter(config.segmenter)
+    # replayed from logged p there is no segmenter: masks come from ground truth if any
+    seg = None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for inp in inputs:
@@ -216,7 +217,7 @@ def trial_rrds(
         if only is not None and src.trial_id != only:
             src.close()
             continue
-        geometry = get_geometry(config.geometry or src.meta.get("geometry") or rig.geometry)
+        geometry = trial_geometry(src.meta, rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
         path = out_dir / f"{src.trial_id}.rrd"

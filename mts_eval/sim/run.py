@@ -226,28 +226,12 @@ def simulate_dataset(
                 "recording": r["recording"],
                 "trial_id": r["trial"],
                 "method": r["method"],
-                "condition": {k: v for k, v in _condition(r).items() if v is not None},
+                "condition": {k: v for k, v in task[0].condition().items() if v is not None},
             }
-            for r in rows
+            for task, r in zip(tasks, rows, strict=True)
         ],
     )
     return rows
-
-
-def _condition(row: dict[str, Any]) -> dict[str, Any]:
-    keys = (
-        "theta",
-        "w1",
-        "w2",
-        "w",
-        "r",
-        "sigma",
-        "target_y",
-        "target_z",
-        "occluder_y",
-        "occluder_z",
-    )
-    return {k: row[k] for k in keys}
 
 
 def _map(
