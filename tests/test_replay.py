@@ -239,10 +239,12 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
         for col in ("p_0", "p_N", "delta_area_pct", "f_N"):
             assert rep.loc[tid, col] == pytest.approx(row[col], abs=1e-12)
     for by in ("theta", "w", "r", "sigma"):
-        res = run("report", tmp_path / "r", "--by", by, "--out", tmp_path / f"rep-{by}")
+        extra = ["--rerun"] if by == "theta" else []
+        res = run("report", tmp_path / "r", "--by", by, *extra, "--out", tmp_path / f"rep-{by}")
         assert res.exit_code == 0, res.output
         table = pd.read_csv(tmp_path / f"rep-{by}" / "table.csv")
         assert set(table[by].astype(str)) == set(sim[by].astype(str))
+    assert len(list((tmp_path / "rep-theta" / "rrd").glob("*.rrd"))) == len(sim)
 
 
 def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
