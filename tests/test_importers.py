@@ -15,6 +15,7 @@ from rosbags.highlevel import AnyReader
 from mts_eval.cli import main
 from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
+from mts_eval.images import contiguous_rgb
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.importers.inspect import doctor, recording_info
 from mts_eval.importers.manifest import write_manifest
@@ -108,27 +109,27 @@ def test_streaming_holds_a_few_captures(tmp_path):
     assert n == 40 and peak < whole / 5, f"peak {peak / 1e6:.1f} MB for {whole / 1e6:.1f} MB"
 
 
-def test_raw_rgb8_is_a_view_of_the_buffer_and_bgr_is_converted(tmp_path):
+def test_raw_colour_images_are_views_of_the_buffer(tmp_path):
     from mts_eval.importers.decode import raw_rgb
-    from mts_eval.importers.fastimage import Header, ImageMsg, Stamp
+    from mts_eval.importers.fastmsg import Header, ImageMsg, Stamp
 
     rgb = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
     buf = np.zeros((4, 20), np.uint8)  # rows padded: step 20 > 18
     buf[:, :18] = rgb.reshape(4, 18)
 
-    def msg(enc):
-        return ImageMsg(Header(Stamp(0, 0), ""), 4, 6, enc, 0, 20, buf.reshape(-1))
+    def msg(enc, data=buf, step=20):
+        return ImageMsg(Header(Stamp(0, 0), ""), 4, 6, enc, 0, step, data.reshape(-1))
 
     view = raw_rgb(msg("rgb8"), (), "x")
     assert np.array_equal(view, rgb) and np.shares_memory(view, buf)
     bgr = raw_rgb(msg("bgr8"), (), "x", 180)
-    assert np.array_equal(bgr, rgb[::-1, ::-1, ::-1]) and bgr.flags.c_contiguous
-    packed = ImageMsg(Header(Stamp(0, 0), ""), 4, 6, "bgr8", 0, 18, rgb.reshape(-1))
-    assert np.array_equal(raw_rgb(packed, (), "x", 180), rgb[::-1, ::-1, ::-1])
-    assert np.array_equal(raw_rgb(msg("8UC3"), ("8UC3",), "x", 90), np.rot90(rgb[..., ::-1]))
-    assert np.array_equal(raw_rgb(msg("8UC3"), (), "x", 270), np.rot90(rgb, 3))
-    gray = ImageMsg(Header(Stamp(0, 0), ""), 4, 6, "mono8", 0, 6, rgb[..., 0].reshape(-1))
-    assert np.array_equal(raw_rgb(gray, (), "x"), np.repeat(rgb[..., :1], 3, axis=2))
+    assert np.array_equal(bgr, rgb[::-1, ::-1, ::-1]) and np.shares_memory(bgr, buf)
+    assert np.array_equal(contiguous_rgb(bgr), bgr)  # padded rows: numpy's copy
+    tight = rgb.reshape(-1).copy()
+    bgr = raw_rgb(msg("8UC3", tight, 18), ("8UC3",), "x", 180)
+    assert np.shares_memory(bgr, tight)
+    out = contiguous_rgb(bgr)  # one OpenCV pass
+    assert out.flags.c_contiguous and np.array_equal(out, rgb[::-1, ::-1, ::-1])
 
 
 def test_manifest_overrides_embedded_metadata(tmp_path):
@@ -405,7 +406,7 @@ def test_pose_from_a_posestamped_topic(tmp_path):
 def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ros1, seed):
     from rosbags.typesys import Stores, get_typestore
 
-    from mts_eval.importers.fastimage import parse_image
+    from mts_eval.importers.fastmsg import parse_image
 
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     T = store.types
@@ -443,6 +444,70 @@ def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ro
     )
     assert np.array_equal(got.data, ref.data)
     assert parse_image(raw[: len(raw) // 2], cdr=not ros1) is None or len(raw) < 40
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    frames=st.lists(st.text(min_size=0, max_size=9), min_size=0, max_size=3),
+    values=st.lists(st.floats(allow_nan=False, width=64), min_size=7, max_size=7),
+    n_joints=st.integers(0, 7),
+    sec=st.integers(0, 2**31 - 1),
+    ros1=st.booleans(),
+)
+def test_fast_tf_and_joint_state_parsers_equal_rosbags(frames, values, n_joints, sec, ros1):
+    from mts_eval.importers.fastmsg import fast_parse
+    from mts_eval.sim.recorder import _store
+
+    store = _store(ros1, RIG)
+    T = store.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=sec % 10**9)
+
+    def header(frame):
+        extra = {"seq": 7} if ros1 else {}
+        return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame, **extra)
+
+    x, y, z, qx, qy, qz, qw = values
+    tf = T["tf2_msgs/msg/TFMessage"](
+        transforms=[
+            T["geometry_msgs/msg/TransformStamped"](
+                header=header(f),
+                child_frame_id=f + "_child",
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+                    rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+                ),
+            )
+            for f in frames
+        ]
+    )
+    q = np.array(values[:n_joints])
+    js = T["sensor_msgs/msg/JointState"](
+        header=header("base"),
+        name=[f"j{i}" for i in range(n_joints)],
+        position=q,
+        velocity=q[::-1].copy(),
+        effort=np.zeros(0),
+    )
+    for msg, typ in ((tf, "tf2_msgs/msg/TFMessage"), (js, "sensor_msgs/msg/JointState")):
+        raw = store.serialize_ros1(msg, typ) if ros1 else store.serialize_cdr(msg, typ)
+        ref = store.deserialize_ros1(raw, typ) if ros1 else store.deserialize_cdr(raw, typ)
+        got = fast_parse(typ, raw, cdr=not ros1)
+        assert got is not None and fast_parse(typ, raw[:-1], cdr=not ros1) is None
+        if typ.startswith("tf2"):
+            assert len(got.transforms) == len(ref.transforms)
+            for g, r in zip(got.transforms, ref.transforms, strict=True):
+                assert (g.header.stamp.sec, g.header.frame_id, g.child_frame_id) == (
+                    r.header.stamp.sec,
+                    r.header.frame_id,
+                    r.child_frame_id,
+                )
+                for part in ("translation", "rotation"):
+                    a, b = getattr(g.transform, part), getattr(r.transform, part)
+                    assert all(getattr(a, k) == getattr(b, k) for k in a._fields)
+        else:
+            assert got.name == list(ref.name) and got.header.stamp.sec == sec
+            for k in ("position", "velocity", "effort"):
+                assert np.array_equal(getattr(got, k), getattr(ref, k))
 
 
 def test_sqlite3_bag_without_definitions_falls_back_to_the_rigs_msg_files(tmp_path, monkeypatch):

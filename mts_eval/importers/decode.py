@@ -1,8 +1,8 @@
 """sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, float32 metres).
 
-Raw rgb8 images without rotation are numpy views of the message buffer; any other
-encoding or a rotation takes one OpenCV conversion into a contiguous array (which every
-segmenter needs anyway). Each failure names the topic and the time.
+Raw colour images are numpy views of the message buffer (channels reversed for BGR, axes
+reversed for a rotation); compressed, mono and depth images are converted. Each failure
+names the topic and the time.
 """
 
 from __future__ import annotations
@@ -46,42 +46,27 @@ def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
     return np.rot90(img, degrees // 90) if degrees else img
 
 
-_TO_RGB = {
-    (1, False): cv2.COLOR_GRAY2RGB,
-    (3, True): cv2.COLOR_BGR2RGB,
-    (4, False): cv2.COLOR_RGBA2RGB,
-    (4, True): cv2.COLOR_BGRA2RGB,
-}
-_CV_ROTATE = {90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_CLOCKWISE}
-
-
 def raw_rgb(
     msg: Any, bgr_encodings: tuple[str, ...], where: str, degrees: int = 0
 ) -> NDArray[np.uint8]:
     """A raw sensor_msgs/Image as RGB HxWx3, rotated ``degrees`` counter-clockwise.
 
-    rgb8 without rotation is a view of the message buffer; anything else needs one
-    conversion, done by OpenCV into a contiguous array (which every segmenter needs)."""
+    Colour encodings give a numpy view of the message buffer (BGR as reversed channels, a
+    rotation as reversed or swapped axes; ``mts_eval.images`` reads such views); mono
+    images are expanded to three channels, which takes a copy."""
     enc = str(msg.encoding)
     h, w = int(msg.height), int(msg.width)
     if enc in MONO:
-        channels, bgr = 1, False
-    elif enc in COLOUR:
-        channels, bgr = COLOUR[enc]
-        bgr = bgr or enc in bgr_encodings
-    elif enc in DEPTH:
+        rows = _rows(msg, 1, 1, where).reshape(h, w)
+        return rotate(cv2.cvtColor(np.ascontiguousarray(rows), cv2.COLOR_GRAY2RGB), degrees)
+    if enc in DEPTH:
         raise MtsError(f"{where}: encoding {enc} is depth, not a colour image")
-    else:
+    if enc not in COLOUR:
         raise MtsError(f"{where}: unknown image encoding {enc!r}")
+    channels, bgr = COLOUR[enc]
     img = _rows(msg, channels, 1, where).reshape(h, w, channels)
-    code = _TO_RGB.get((channels, bgr))
-    if code is None and not degrees:
-        return img
-    if code == cv2.COLOR_BGR2RGB and degrees == 180 and img.flags.c_contiguous:
-        # reversing the whole byte buffer rotates by 180 degrees and turns BGR into RGB
-        return cv2.flip(img.reshape(1, -1), 1).reshape(h, w, 3)
-    out = cv2.cvtColor(img, code) if code is not None else img
-    return cv2.rotate(out, _CV_ROTATE[degrees]) if degrees else np.ascontiguousarray(out)
+    rgb = img[..., 2::-1] if bgr or enc in bgr_encodings else img[..., :3]
+    return rotate(rgb, degrees)
 
 
 def compressed_rgb(msg: Any, where: str) -> tuple[NDArray[np.uint8], bytes, str]:

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
+from mts_eval.images import contiguous_rgb
 from mts_eval.importers import TrialInput, open_trial
 from mts_eval.importers.rig import RigProfile
 
@@ -27,7 +28,7 @@ def labelled_images(
                     lab = step.ground_truth.labels.get(im.index)
                     if lab is not None:
                         found += 1
-                        yield np.ascontiguousarray(im.rgb), np.ascontiguousarray(lab)
+                        yield contiguous_rgb(im.rgb), np.ascontiguousarray(lab)
         finally:
             src.close()
     if not found:

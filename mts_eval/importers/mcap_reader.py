@@ -15,7 +15,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
-from mts_eval.importers.fastimage import IMAGE_TYPE, parse_image
+from mts_eval.importers.fastmsg import fast_parse
 
 METADATA_NAME = "mts_trial"
 
@@ -100,7 +100,7 @@ class McapRos1Recording:
         for _, channel, message in self._iter(topics):
             _, msgtype = self.channels[channel.id]
             try:
-                msg = parse_image(message.data, cdr=False) if msgtype == IMAGE_TYPE else None
+                msg = fast_parse(msgtype, message.data, cdr=False)
                 if msg is None:
                     msg = self.store.deserialize_ros1(message.data, msgtype)
             except Exception as err:  # noqa: BLE001 - malformed bytes are one clear line

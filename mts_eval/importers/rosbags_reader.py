@@ -13,8 +13,9 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
+from mts_eval.importers import zerocopy
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
-from mts_eval.importers.fastimage import IMAGE_TYPE, parse_image
+from mts_eval.importers.fastmsg import fast_parse
 
 
 def typestore_with(msg_texts: dict[str, str]) -> Any:
@@ -100,10 +101,11 @@ class RosbagsRecording:
             return
         conn, t, is2 = None, 0, self.reader.is2
         try:
-            for conn, t, raw in self.reader.messages(connections=conns):
-                msg = parse_image(raw, is2) if conn.msgtype == IMAGE_TYPE else None
+            source = zerocopy.messages(self.reader, conns) or self.reader.messages(conns)
+            for conn, t, raw in source:
+                msg = fast_parse(conn.msgtype, raw, is2)
                 if msg is None:
-                    msg = self.reader.deserialize(raw, conn.msgtype)
+                    msg = self.reader.deserialize(bytes(raw), conn.msgtype)
                 yield Message(conn.topic, conn.msgtype, t, msg)
         except MtsError:
             raise

@@ -17,6 +17,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mts_eval.geometry import ArrayGeometry
+from mts_eval.images import contiguous_rgb
 from mts_eval.importers.tf import matrix_to_quat
 from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
 from mts_eval.segment import Segmenter
@@ -141,7 +142,7 @@ def write_trial(
                     f"{path}/image", rr.EncodedImage(contents=im.encoded, media_type="image/jpeg")
                 )
             else:
-                rec.log(f"{path}/image", rr.Image(np.ascontiguousarray(im.rgb)))
+                rec.log(f"{path}/image", rr.Image(contiguous_rgb(im.rgb)))
             labels = _segmentation(step, im, segmenter)
             if labels is not None:
                 rec.log(f"{path}/segmentation", rr.SegmentationImage(labels, opacity=0.5))

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
+from mts_eval.images import contiguous_rgb
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         kind = "mono" if rgb.ndim == 2 else f"{rgb.ndim}-D"
         raise MtsError(f"{who} needs an RGB uint8 HxWx3 image, got {kind} {rgb.dtype} {rgb.shape}")
-    return np.ascontiguousarray(rgb)  # type: ignore[return-value]
+    return contiguous_rgb(rgb)  # type: ignore[arg-type]
 
 
 def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:

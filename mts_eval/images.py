@@ -1,0 +1,50 @@
+"""Image memory layouts: importers hand out numpy views of message buffers (rows or
+columns flipped for a rotated camera, channels reversed for BGR). These helpers read such
+a view's underlying buffer directly, or copy it to contiguous RGB in one OpenCV pass."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class Layout:
+    """How an HxWx3 view maps onto a C-contiguous buffer ``base``: ``bgr`` when the
+    buffer holds B, G, R; ``flip`` the cv2.flip code taking the buffer's pixel grid to the
+    view's (0 rows, 1 columns, -1 both), or None when they coincide."""
+
+    base: NDArray[np.uint8]
+    bgr: bool
+    flip: int | None
+
+
+def layout(img: NDArray[np.uint8]) -> Layout | None:
+    """The Layout of a 3-channel image that is a contiguous buffer with some axes
+    reversed; None for any other memory layout (e.g. a 90-degree rotation)."""
+    if img.ndim != 3 or img.shape[2] != 3:
+        return None
+    axes = tuple(i for i in range(3) if img.strides[i] < 0)
+    base = np.flip(img, axes) if axes else img
+    if not base.flags.c_contiguous:
+        return None
+    rows, cols = 0 in axes, 1 in axes
+    flip = -1 if rows and cols else 0 if rows else 1 if cols else None
+    return Layout(base, 2 in axes, flip)
+
+
+def contiguous_rgb(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """``img`` as a C-contiguous array: itself when it already is, else one OpenCV pass
+    for flipped / channel-reversed views, else numpy's copy."""
+    if img.flags.c_contiguous:
+        return img
+    lay = layout(img)
+    if lay is None:
+        return np.ascontiguousarray(img)
+    if lay.bgr and lay.flip == -1:  # reversing the whole buffer: rotate 180 and BGR -> RGB
+        return cv2.flip(lay.base.reshape(1, -1), 1).reshape(img.shape)
+    out = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGB) if lay.bgr else lay.base
+    return cv2.flip(out, lay.flip) if lay.flip is not None else out

@@ -1,0 +1,149 @@
+"""Zero-copy message reading for ROS 1 bags and MCAP-stored ROS 2 bags.
+
+rosbags parses the recording's index (connections, chunk positions, per-message offsets);
+here the message bytes are then taken as memoryviews of the memory-mapped file (or of a
+chunk decompressed once) instead of being copied record by record. Images decoded from
+them stay views of the file's pages, so a trial costs no more memory than the captures
+being used. Anything this path does not cover (split or sqlite3 bags, per-message
+compression, unindexed MCAP) returns None and the caller uses rosbags' own reader.
+"""
+
+from __future__ import annotations
+
+import heapq
+import mmap
+import struct
+from collections.abc import Collection, Iterator
+from pathlib import Path
+from typing import Any
+
+from rosbags.rosbag1 import Reader as Ros1Reader
+from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader
+
+Raw = tuple[Any, int, memoryview]  # (connection, log time ns, message bytes)
+
+_U32 = struct.Struct("<I")
+_MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MCAP_RECORD = struct.Struct("<BQ")  # opcode, length
+_ROS1_MSGDATA, _ROS1_CONNECTION = 2, 7
+
+
+def _map(path: Path) -> memoryview:
+    """The whole file, read-only and memory-mapped (the mapping lives while views do)."""
+    with path.open("rb") as fh:
+        return memoryview(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ))
+
+
+def _slice(buf: memoryview, start: int, size: int, what: str) -> memoryview:
+    if start < 0 or size < 0 or start + size > len(buf):
+        raise ValueError(f"{what} at byte {start} (+{size}) lies beyond the data ({len(buf)})")
+    return buf[start : start + size]
+
+
+def messages(reader: Any, connections: Collection[Any]) -> Iterator[Raw] | None:
+    """Messages of ``connections`` in log-time order, from an open rosbags AnyReader, or
+    None when the recording is not one this path reads."""
+    if len(reader.readers) != 1:
+        return None
+    sub = reader.readers[0]
+    if isinstance(sub, Ros1Reader):
+        return _ros1(sub, connections)
+    storage = getattr(sub, "storage", None)
+    inner = storage if isinstance(storage, McapReader) else _single_mcap(storage)
+    if inner is None:
+        return None
+    by_name = {(c.topic, c.msgtype): c for c in connections}
+    chans = {c.id: by_name.get((c.topic, c.msgtype)) for c in inner.connections}
+    return _mcap(inner, {i: c for i, c in chans.items() if c is not None})
+
+
+def _single_mcap(storage: Any) -> McapReader | None:
+    """The one MCAP file of a bag folder without per-message compression, else None."""
+    storages = getattr(storage, "storages", None) or []
+    if len(storages) != 1 or not isinstance(storages[0], McapReader):
+        return None
+    return None if storage.metadata.compression_mode == "message" else storages[0]
+
+
+def _ros1_field(header: memoryview, name: bytes) -> memoryview | None:
+    """A field of a ROS 1 record header (``len name=value`` repeated)."""
+    pos, key = 0, name + b"="
+    while pos + 4 <= len(header):
+        (n,) = _U32.unpack_from(header, pos)
+        field = header[pos + 4 : pos + 4 + n]
+        if bytes(field[: len(key)]) == key:
+            return field[len(key) :]
+        pos += 4 + n
+    return None
+
+
+def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
+    """ROS 1: rosbags' per-connection index gives chunk and offset of every message."""
+    buf = _map(Path(sub.path))
+    conns = {c.id: c for c in connections}
+    chunk_pos, chunk = -1, memoryview(b"")
+    for entry in heapq.merge(*(sub.indexes[i] for i in conns)):
+        if entry.chunk_pos != chunk_pos:
+            info = sub.chunks[entry.chunk_pos]
+            data = _slice(buf, info.datapos, info.datasize, "chunk")
+            chunk_pos, chunk = entry.chunk_pos, memoryview(info.decompressor(data))
+        pos = entry.offset
+        while True:
+            (hlen,) = _U32.unpack_from(chunk, pos)
+            header = _slice(chunk, pos + 4, hlen, "record header")
+            (dlen,) = _U32.unpack_from(chunk, pos + 4 + hlen)
+            op = _ros1_field(header, b"op")
+            if op is None or op[0] != _ROS1_CONNECTION:
+                break
+            pos += 8 + hlen + dlen
+        conn = _ros1_field(header, b"conn")
+        if op is None or op[0] != _ROS1_MSGDATA or conn is None:
+            raise ValueError(f"no message record at chunk {chunk_pos} offset {entry.offset}")
+        connection = conns.get(_U32.unpack_from(conn)[0])
+        if connection is None:
+            raise ValueError(f"message record at chunk {chunk_pos} has an unknown connection")
+        yield connection, entry.time, _slice(chunk, pos + 8 + hlen, dlen, "message data")
+
+
+def _mcap_chunk(buf: memoryview, info: Any, chans: dict[int, Any]) -> Iterator[Raw | None]:
+    """One MCAP chunk's messages in log-time order, after a None that stands for its start
+    time (so a heap merge opens the chunk only when its turn comes)."""
+    yield None
+    head = info.chunk_start_offset + 9  # opcode and record length
+    n_comp = _U32.unpack_from(buf, head + 28)[0]
+    data = _slice(buf, head + 40 + n_comp, info.compressed_size, "chunk data")
+    records = memoryview(DECOMPRESSORS[info.compression](data, info.uncompressed_size))
+    if len(records) != info.uncompressed_size:
+        raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
+    found, pos = [], 0
+    while pos < len(records):
+        op, n = _MCAP_RECORD.unpack_from(records, pos)
+        if op == 0x05:
+            channel, _, log_time, _ = _MCAP_MESSAGE.unpack_from(records, pos + 9)
+            if channel in chans:
+                start = pos + 9 + _MCAP_MESSAGE.size
+                found.append((log_time, channel, start, pos + 9 + n))
+        pos += 9 + n
+    if pos != len(records):
+        raise ValueError(f"chunk at byte {info.chunk_start_offset} ends inside a record")
+    found.sort(key=lambda m: m[0])
+    for log_time, channel, start, end in found:
+        yield chans[channel], log_time, records[start:end]
+
+
+def _mcap(storage: McapReader, chans: dict[int, Any]) -> Iterator[Raw] | None:
+    """MCAP storage: every chunk holding one of the channels, merged by log time."""
+    if not storage.chunks or any(c.compression not in DECOMPRESSORS for c in storage.chunks):
+        return None
+    buf = _map(Path(storage.path))
+    sources = [
+        _keyed(c.message_start_time, _mcap_chunk(buf, c, chans))
+        for c in storage.chunks
+        if any(c.channel_count.get(i, 0) for i in chans)
+    ]
+    return (m[1] for m in heapq.merge(*sources, key=lambda m: m[0]) if m[1] is not None)
+
+
+def _keyed(start_ns: int, chunk: Iterator[Raw | None]) -> Iterator[tuple[int, Raw | None]]:
+    for m in chunk:
+        yield (start_ns, None) if m is None else (m[1], m)

@@ -1,0 +1,109 @@
+"""The zero-copy reader yields exactly what rosbags yields: same messages, order, bytes."""
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
+
+from mts_eval.geometry import get_geometry
+from mts_eval.importers import get_rig, zerocopy
+from mts_eval.sim.recorder import write_trial
+from tests.trials import make_trial
+
+FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+RIG = get_rig("harvey-2019")
+
+
+def _mcap_package(path: Path, topics: set[str] | None) -> list:
+    """The mcap package's reading of an MCAP file (or a bag folder's one MCAP file)."""
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    with files[0].open("rb") as fh:
+        return [
+            (c.topic, m.log_time, bytes(m.data))
+            for _, c, m in make_reader(fh).iter_messages(log_time_order=True)
+            if topics is None or c.topic in topics
+        ]
+
+
+def _both(path: Path, topics: set[str] | None = None) -> tuple[list, list | None]:
+    """(reference, zero-copy) messages: rosbags' for ROS 1, the mcap package's for MCAP
+    (rosbags 0.11 reads no messages from ``ros2/talker_mcap``; the mcap package does)."""
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if reader.is2 and (path.suffix == ".mcap" or any(path.glob("*.mcap"))):
+            ref = _mcap_package(path, topics)
+        else:
+            ref = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(conns)]
+        fast = zerocopy.messages(reader, conns)
+        got = None if fast is None else [(c.topic, t, bytes(raw)) for c, t, raw in fast]
+    return ref, got
+
+
+def _copy(src: Path, dst: Path, writer) -> Path:
+    """Every message of ``src`` rewritten through ``writer`` (opened on ``dst``)."""
+    with AnyReader([src]) as reader, writer as w:
+        conns = {}
+        for c, t, raw in reader.messages():
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=reader.typestore)
+            w.write(conns[c.topic], t, raw)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("zc")
+    trial = make_trial(n_steps=4, depth=True)
+    geom = get_geometry("harvey-2019")
+    out = {
+        fmt: write_trial(tmp / f"t-{fmt}{suffix}", fmt, trial, RIG, geom, {})
+        for fmt, suffix in (("ros1", ".bag"), ("ros2-mcap", ""), ("mcap", ".mcap"))
+    }
+    for comp in ("BZ2", "LZ4"):
+        w = Ros1Writer(tmp / f"{comp}.bag")
+        w.set_compression(getattr(Ros1Writer.CompressionFormat, comp))
+        out[f"ros1-{comp}"] = _copy(out["ros1"], tmp / f"{comp}.bag", w)
+    w2 = Ros2Writer(tmp / "msgzstd", version=9, storage_plugin=StoragePlugin.MCAP)
+    w2.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    out["ros2-message-zstd"] = _copy(out["ros2-mcap"], tmp / "msgzstd", w2)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros1-BZ2", "ros1-LZ4", "ros2-mcap", "mcap"])
+def test_zero_copy_equals_rosbags_on_written_recordings(recordings, kind):
+    ref, got = _both(recordings[kind])
+    assert got is not None, "this recording should take the zero-copy path"
+    assert got == ref and len(ref) > 40
+
+
+def test_a_topic_subset_keeps_order_and_bytes(recordings):
+    topics = {"/tf", "/pi_camera_3/rgb_image", "/joint_states"}
+    for kind in ("ros1", "ros2-mcap"):
+        ref, got = _both(recordings[kind], topics)
+        assert got == ref and {t for t, _, _ in ref} <= topics
+
+
+def test_per_message_compression_falls_back_to_rosbags(recordings):
+    with AnyReader([recordings["ros2-message-zstd"]]) as reader:
+        assert zerocopy.messages(reader, reader.connections) is None
+
+
+@pytest.mark.skipif(not FIXTURES.exists(), reason="../shared/fixtures absent")
+@pytest.mark.parametrize(
+    "name",
+    [
+        "ros1/tf_example.bag",
+        "ros1/tiny_images.bag",
+        "ros1/turtlesim-lz4.bag",
+        "ros2/nav2_turtlebot.mcap",
+        "ros2/talker_mcap",
+        "ros2/tf_example",
+    ],
+)
+def test_zero_copy_equals_rosbags_on_real_recordings(name):
+    ref, got = _both(FIXTURES / name)
+    assert got is None or got == ref
