@@ -23,9 +23,9 @@ class Layout:
 
 
 def layout(img: NDArray[np.uint8]) -> Layout | None:
-    """The Layout of a 3-channel image that is a contiguous buffer with some axes
-    reversed; None for any other memory layout (e.g. a 90-degree rotation)."""
-    if img.ndim != 3 or img.shape[2] != 3:
+    """The Layout of a 3-channel uint8 image that is a contiguous buffer with some axes
+    reversed; None for anything else (another dtype, a 90-degree rotation, ...)."""
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         return None
     axes = tuple(i for i in range(3) if img.strides[i] < 0)
     base = np.flip(img, axes) if axes else img

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 import mts_eval.segment as segment_pkg
 from mts_eval.cli import main
 from mts_eval.errors import MtsError
+from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_TARGET
 from mts_eval.segment import GaussianModel, fit, get_segmenter, segment_batch
 from mts_eval.segment.evaluate import evaluate_tau_grid
@@ -65,6 +66,33 @@ def test_fast_path_equals_float_reference_on_synthetic_scenes(seed, d):
     seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(d))
     ref = reference_mask(rgb, m.mu, m.var, seg.log_tau)
     assert np.array_equal(seg.segment(rgb).mask, ref)
+
+
+VIEWS = {
+    "bgr rotated 180": lambda b: b[::-1, ::-1, ::-1],
+    "bgr": lambda b: b[..., ::-1],
+    "rotated 180": lambda b: b[::-1, ::-1],
+    "rows flipped": lambda b: b[::-1],
+    "columns flipped": lambda b: b[:, ::-1],
+    "rotated 90": lambda b: np.rot90(b),
+    "rgba buffer": lambda b: np.dstack([b, b[..., :1]])[..., :3],
+}
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), view=st.sampled_from(sorted(VIEWS)))
+def test_views_of_a_buffer_segment_as_their_contiguous_copy(seed, view):
+    """Importers hand out flipped / channel-reversed views of message buffers."""
+    buf, _ = pepper_image(seed, size=(48, 40))
+    img = VIEWS[view](buf)
+    copy = np.ascontiguousarray(img)
+    m = MODELS[0]
+    seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(3.0))
+    got, want = seg.segment(img), seg.segment(copy)
+    assert np.array_equal(got.mask8, want.mask8) and got.centroid == want.centroid
+    assert np.array_equal(got.mask, reference_mask(copy, m.mu, m.var, seg.log_tau))
+    assert seg.sweep(img, [seg.log_tau]).tolist() == [want.p]
+    assert np.array_equal(contiguous_rgb(img), copy) and contiguous_rgb(img).flags.c_contiguous
 
 
 def test_tau_and_log_tau_agree():

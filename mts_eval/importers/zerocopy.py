@@ -43,11 +43,11 @@ def _slice(buf: memoryview, start: int, size: int, what: str) -> memoryview:
 def messages(reader: Any, connections: Collection[Any]) -> Iterator[Raw] | None:
     """Messages of ``connections`` in log-time order, from an open rosbags AnyReader, or
     None when the recording is not one this path reads."""
-    if len(reader.readers) != 1:
+    if len(getattr(reader, "readers", ())) != 1:
         return None
     sub = reader.readers[0]
     if isinstance(sub, Ros1Reader):
-        return _ros1(sub, connections)
+        return _ros1(sub, connections) if hasattr(sub, "indexes") else None
     storage = getattr(sub, "storage", None)
     inner = storage if isinstance(storage, McapReader) else _single_mcap(storage)
     if inner is None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import cv2
@@ -75,13 +76,17 @@ def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:
     count = cv2.countNonZero(mask8)
     centroid = None
     if count:
-        cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() // 255
-        rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel() // 255
-        centroid = (
-            float(np.dot(cols, np.arange(cols.size))) / count,
-            float(np.dot(rows, np.arange(rows.size))) / count,
-        )
+        h, w = mask8.shape
+        cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
+        rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
+        total = 255 * count  # exact integer sums, one rounding each
+        centroid = (int(cols @ _ramp(w)) / total, int(rows @ _ramp(h)) / total)
     return Segmentation(mask8, count / mask8.size, centroid)
+
+
+@lru_cache(maxsize=16)
+def _ramp(n: int) -> NDArray[np.int64]:
+    return np.arange(n, dtype=np.int64)
 
 
 def segment_batch(

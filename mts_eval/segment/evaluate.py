@@ -13,13 +13,12 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_TARGET
 from mts_eval.segment.gaussian import (
     RotatedHsvGaussian,
     _cached_levels,
-    colour_index,
     counts_above,
+    lookup,
 )
 
 
@@ -40,7 +39,7 @@ def evaluate_tau_grid(
     table = _cached_levels(segmenter.model, tuple(taus.tolist()))
     post = segmenter.morph > 1 or segmenter.largest
     for rgb, labels in pairs:
-        levels = np.take(table, colour_index(contiguous_rgb(rgb)))
+        levels = lookup(table, rgb, segmenter.name)
         gt = labels == LABEL_TARGET
         if post:
             masks = [

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
+from mts_eval.images import layout
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
@@ -123,10 +124,20 @@ def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np
     return np.searchsorted(np.asarray(log_taus), ll, side="left").astype(np.uint8)
 
 
-def colour_index(rgb: NDArray[np.uint8]) -> NDArray[np.intp]:
-    """``r | g << 8 | b << 16`` per pixel, via a 4-channel view (alpha masked off)."""
-    rgba = cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA)
-    return (rgba.view(np.uint32)[..., 0] & np.uint32(0xFFFFFF)).astype(np.intp)
+def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
+    """``table[r | g << 8 | b << 16]`` for every pixel of an RGB image.
+
+    The image's buffer is read where it lies (a flipped or BGR view of a message buffer
+    costs no copy; the result is flipped instead). OpenCV widens each pixel to 4 bytes
+    with alpha 255, so the int32 view holds the colour index minus 2^24, which
+    ``np.take(mode="wrap")`` maps back onto the 2^24-entry table."""
+    lay = layout(rgb)
+    if lay is None:
+        lay = layout(check_rgb(rgb, who))
+    assert lay is not None  # a contiguous RGB image always has a layout
+    rgba = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGBA if lay.bgr else cv2.COLOR_RGB2RGBA)
+    out = np.take(table, rgba.view(np.int32)[..., 0], mode="wrap")
+    return out if lay.flip is None else cv2.flip(out, lay.flip)
 
 
 class RotatedHsvGaussian:
@@ -173,16 +184,14 @@ class RotatedHsvGaussian:
     def segment(
         self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
     ) -> Segmentation:
-        rgb = check_rgb(rgb, self.name)
-        mask8 = np.take(self.table, colour_index(rgb))
-        return from_mask(self.postprocess(mask8))
+        return from_mask(self.postprocess(lookup(self.table, rgb, self.name)))
 
     def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
         histogram. Exact for the raw mask; with morphology or the largest-component filter
         each threshold's mask is post-processed from the same level image."""
         taus = tuple(float(t) for t in np.asarray(log_taus, dtype=np.float64))
-        levels = np.take(_cached_levels(self.model, taus), colour_index(check_rgb(rgb, self.name)))
+        levels = lookup(_cached_levels(self.model, taus), rgb, self.name)
         if self.morph > 1 or self.largest:
             return (
                 np.array(
