@@ -22,6 +22,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -124,19 +125,26 @@ def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np
     return np.searchsorted(np.asarray(log_taus), ll, side="left").astype(np.uint8)
 
 
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _take24(rgba: NDArray[np.uint32], table: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
+    """``out[i] = table[rgba[i] & 0xFFFFFF]``: one compiled pass, the GIL released."""
+    for i in range(rgba.size):
+        out[i] = table[rgba[i] & 0xFFFFFF]
+
+
 def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
     """``table[r | g << 8 | b << 16]`` for every pixel of an RGB image.
 
     The image's buffer is read where it lies (a flipped or BGR view of a message buffer
-    costs no copy; the result is flipped instead). OpenCV widens each pixel to 4 bytes
-    with alpha 255, so the int32 view holds the colour index minus 2^24, which
-    ``np.take(mode="wrap")`` maps back onto the 2^24-entry table."""
+    costs no copy; the result is flipped instead): OpenCV widens each pixel to 4 bytes,
+    whose low 24 bits (little-endian) are the colour index."""
     lay = layout(rgb)
     if lay is None:
         lay = layout(check_rgb(rgb, who))
     assert lay is not None  # a contiguous RGB image always has a layout
     rgba = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGBA if lay.bgr else cv2.COLOR_RGB2RGBA)
-    out = np.take(table, rgba.view(np.int32)[..., 0], mode="wrap")
+    out = np.empty(rgba.shape[:2], np.uint8)
+    _take24(rgba.view(np.uint32).reshape(-1), table, out.reshape(-1))
     return out if lay.flip is None else cv2.flip(out, lay.flip)
 
 
