@@ -18,6 +18,7 @@ from mts_eval.segment.gaussian import (
     RotatedHsvGaussian,
     _cached_levels,
     counts_above,
+    level_histogram,
     lookup,
 )
 
@@ -49,8 +50,8 @@ def evaluate_tau_grid(
             tp_i = np.array([np.count_nonzero(m & gt) for m in masks], float)
             pos_i = np.array([np.count_nonzero(m) for m in masks], float)
         else:
-            tp_i = counts_above(levels[gt], k).astype(float)
-            pos_i = counts_above(levels, k).astype(float)
+            tp_i = counts_above(level_histogram(levels[gt]), k).astype(float)
+            pos_i = counts_above(level_histogram(levels), k).astype(float)
         n_gt = float(np.count_nonzero(gt))
         tp += tp_i
         fp += pos_i - tp_i

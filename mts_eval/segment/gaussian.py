@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
-from mts_eval.images import layout
+from mts_eval.images import Layout, layout
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
@@ -132,20 +132,42 @@ def _take24(rgba: NDArray[np.uint32], table: NDArray[np.uint8], out: NDArray[np.
         out[i] = table[rgba[i] & 0xFFFFFF]
 
 
-def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
-    """``table[r | g << 8 | b << 16]`` for every pixel of an RGB image.
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _hist24(rgba: NDArray[np.uint32], table: NDArray[np.uint8], hist: NDArray[np.int64]) -> None:
+    """``hist[v] += 1`` for each nonzero ``v = table[rgba[i] & 0xFFFFFF]`` (level 0, most
+    of an image, is skipped: it counts for no threshold)."""
+    for i in range(rgba.size):
+        v = table[rgba[i] & 0xFFFFFF]
+        if v:
+            hist[v] += 1
 
-    The image's buffer is read where it lies (a flipped or BGR view of a message buffer
-    costs no copy; the result is flipped instead): OpenCV widens each pixel to 4 bytes,
-    whose low 24 bits (little-endian) are the colour index."""
-    lay = layout(rgb)
-    if lay is None:
-        lay = layout(check_rgb(rgb, who))
+
+def _colour_words(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint32], Layout]:
+    """One uint32 per pixel of the image's buffer whose low 24 bits (little-endian) are
+    ``r | g << 8 | b << 16``, and the buffer's layout. The buffer is read where it lies:
+    a flipped or BGR view of a message buffer costs no copy."""
+    lay = layout(rgb) or layout(check_rgb(rgb, who))
     assert lay is not None  # a contiguous RGB image always has a layout
     rgba = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGBA if lay.bgr else cv2.COLOR_RGB2RGBA)
-    out = np.empty(rgba.shape[:2], np.uint8)
-    _take24(rgba.view(np.uint32).reshape(-1), table, out.reshape(-1))
+    return rgba.view(np.uint32).reshape(rgba.shape[:2]), lay
+
+
+def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
+    """``table[r | g << 8 | b << 16]`` for every pixel of an RGB image."""
+    words, lay = _colour_words(rgb, who)
+    out = np.empty(words.shape, np.uint8)
+    _take24(words.reshape(-1), table, out.reshape(-1))
     return out if lay.flip is None else cv2.flip(out, lay.flip)
+
+
+def counts_above(hist: NDArray[np.int64], k: int) -> NDArray[np.int64]:
+    """For each threshold j < k, how many pixels have a level above j, from the
+    256-bin histogram of their levels."""
+    return np.asarray(hist[::-1].cumsum()[::-1][1 : k + 1], np.int64)
+
+
+def level_histogram(levels: NDArray[np.uint8]) -> NDArray[np.int64]:
+    return np.bincount(levels.ravel(), minlength=256)
 
 
 class RotatedHsvGaussian:
@@ -199,32 +221,18 @@ class RotatedHsvGaussian:
         histogram. Exact for the raw mask; with morphology or the largest-component filter
         each threshold's mask is post-processed from the same level image."""
         taus = tuple(float(t) for t in np.asarray(log_taus, dtype=np.float64))
-        levels = lookup(_cached_levels(self.model, taus), rgb, self.name)
-        if self.morph > 1 or self.largest:
-            return (
-                np.array(
-                    [
-                        cv2.countNonZero(
-                            self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0)))
-                        )
-                        for k in range(len(taus))
-                    ]
-                )
-                / levels.size
-            )
-        return counts_above(levels, len(taus)) / levels.size
-
-
-def counts_above(levels: NDArray[np.uint8], k: int) -> NDArray[np.int64]:
-    """For each threshold j < k, how many of ``levels`` exceed j (one 256-bin histogram).
-
-    Level-0 pixels (most of an image) are masked out of the histogram: they count for no
-    threshold, and skipping them avoids the slow same-bin increments."""
-    if levels.size == 0:
-        return np.zeros(k, np.int64)
-    lev = levels.reshape(1, -1) if levels.ndim == 1 else levels
-    hist = cv2.calcHist([lev], [0], lev, [256], [0, 256]).ravel()
-    return hist[::-1].cumsum()[::-1][1 : k + 1].astype(np.int64)
+        table = _cached_levels(self.model, taus)
+        if not (self.morph > 1 or self.largest):
+            words, _ = _colour_words(rgb, self.name)
+            hist = np.zeros(256, np.int64)
+            _hist24(words.reshape(-1), table, hist)
+            return counts_above(hist, len(taus)) / words.size
+        levels = lookup(table, rgb, self.name)
+        counts = [
+            cv2.countNonZero(self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0))))
+            for k in range(len(taus))
+        ]
+        return np.array(counts) / levels.size
 
 
 @lru_cache(maxsize=4)
