@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -19,18 +16,24 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import TrialInput, expand_inputs, get_rig, rig_names
+from mts_eval.importers import expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
-from mts_eval.report.figures import write_figures
-from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import precision_recall_plot
-from mts_eval.report.rerun_view import trial_rrds
-from mts_eval.report.tables import paper_table, to_html, to_latex, to_markdown
+from mts_eval.report.runs import (
+    ReplayRun,
+    is_replay_dir,
+    load_replay_dir,
+    save_rrds,
+    summary_text,
+    write_replay_dir,
+    write_report,
+    write_sweep,
+)
 from mts_eval.segment import fit, get_segmenter, segmenter_names
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -440,7 +443,8 @@ def _check_settings(config: ReplayConfig, kw: dict[str, Any]) -> None:
     get_rig(kw["rig_name"])
 
 
-def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, list[Path]]:
+def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
+    """Replay the inputs; each failed trial is one line on stderr."""
     trial_inputs = expand_inputs(list(inputs))
     if not trial_inputs:
         raise MtsError("no trials given")
@@ -451,38 +455,22 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> tuple[Any, Any, 
     )
     for f in result.failed:
         click.echo(f"failed: {f['error']}", err=True)
-    return config, result, [i.path for i in trial_inputs]
+    steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
+    paths = [i.path for i in trial_inputs]
+    return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths)
 
 
-def _is_replay_dir(path: Path) -> bool:
-    return (path / "run.json").exists() and (path / "trials.csv").exists()
+def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
+    """A replay folder read back, or the inputs replayed now."""
+    if len(inputs) == 1 and is_replay_dir(Path(inputs[0])):
+        return load_replay_dir(Path(inputs[0]))
+    return _run_replay(inputs, kw)
 
 
-def _load_replay_dir(
-    path: Path,
-) -> tuple[ReplayConfig, list[TrialInput], pd.DataFrame, pd.DataFrame, list[dict[str, str]]]:
-    """A replay output folder: its settings, inputs, steps, trials and failures."""
-    doc = json.loads((path / "run.json").read_text())
-    fields = ReplayConfig.__dataclass_fields__
-    config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
-    inputs = expand_inputs([i["path"] for i in doc["inputs"]])
-    steps_file = path / "steps.parquet"
-    steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
-    return config, inputs, steps, pd.read_csv(path / "trials.csv"), doc.get("failed", [])
-
-
-def _summary(trials: pd.DataFrame) -> str:
-    used = trials[~trials["censored"].astype(bool)]
-    lines = [
-        f"{len(trials)} trials replayed, {int(trials['censored'].sum())} censored "
-        "(excluded from means)"
-    ]
-    for method, g in used.groupby("method"):
-        lines.append(
-            f"  {method:6s} n={len(g):3d}  mean delta-A {g['delta_area_pct'].mean():7.2f} %"
-            f"  mean f_N {g['f_N'].mean():.3f}  mean steps {g['steps'].mean():.1f}"
-        )
-    return "\n".join(lines)
+def _exit_if_failed(failed: list[dict[str, str]]) -> None:
+    if failed:
+        click.echo(f"{len(failed)} trial(s) failed", err=True)
+        sys.exit(1)
 
 
 @main.command()
@@ -491,25 +479,12 @@ def _summary(trials: pd.DataFrame) -> str:
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
-    config, result, paths = _run_replay(inputs, {**kw, "out": out})
-    trials = pd.DataFrame(result.trials)
-    steps = pd.DataFrame(result.steps)
-
-    def fill(tmp: Path) -> None:
-        if len(steps):
-            steps.to_parquet(tmp / "steps.parquet", index=False)
-        trials.to_csv(tmp / "trials.csv", index=False)
-        write_json(
-            tmp / "run.json", {**provenance(config_dict(config), paths), "failed": result.failed}
-        )
-
-    write_dir(Path(out), kw["force"], fill)
-    if len(trials):
-        click.echo(_summary(trials))
+    run = _run_replay(inputs, {**kw, "out": out})
+    write_replay_dir(Path(out), run, kw["force"])
+    if len(run.trials):
+        click.echo(summary_text(run.trials))
     click.echo(f"wrote {out}/steps.parquet, trials.csv, run.json")
-    if result.failed:
-        click.echo(f"{len(result.failed)} trial(s) failed", err=True)
-        sys.exit(1)
+    _exit_if_failed(run.failed)
 
 
 @main.command()
@@ -529,47 +504,16 @@ def report(
     inputs: tuple[str, ...], by: str, out: str, with_rerun: bool, max_trial_plots: int, **kw: Any
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
-    if len(inputs) == 1 and _is_replay_dir(Path(inputs[0])):
-        config, trial_inputs, steps, trials, failed = _load_replay_dir(Path(inputs[0]))
-        paths = [Path(inputs[0]) / "trials.csv", Path(inputs[0]) / "steps.parquet"]
-    else:
-        config, result, paths = _run_replay(inputs, {**kw, "out": out})
-        trials, steps = pd.DataFrame(result.trials), pd.DataFrame(result.steps)
-        failed, trial_inputs = result.failed, expand_inputs(list(inputs))
-    if trials.empty:
-        raise MtsError("no trial could be replayed")
-    table = paper_table(trials, by)
-    md = to_markdown(table, by)
-    title = f"3DMTS vs naive by {by}"
+    run = _replayed(inputs, {**kw, "out": out})
     rig_profile = get_rig(kw["rig_name"])
-
-    def fill(tmp: Path) -> None:
-        figures = write_figures(
-            tmp, trial_inputs, rig_profile, config, trials, steps, by, max_trial_plots
-        )
-        imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
-        (tmp / "table.md").write_text(md)
-        table.to_csv(tmp / "table.csv", index=False)
-        (tmp / "table.tex").write_text(to_latex(table, by))
-        (tmp / "table.html").write_text(to_html(table, by, title, imgs))
-        trials.to_csv(tmp / "trials.csv", index=False)
-        if with_rerun:
-            trial_rrds(trial_inputs, rig_profile, steps, config, tmp / "rrd")
-        write_json(
-            tmp / "run.json",
-            {**provenance({**config_dict(config), "by": by}, paths), "failed": failed},
-        )
-
-    write_dir(Path(out), kw["force"], fill)
+    md = write_report(Path(out), run, rig_profile, by, kw["force"], with_rerun, max_trial_plots)
     click.echo(md)
-    click.echo(_summary(trials))
+    click.echo(summary_text(run.trials))
     click.echo(
         f"wrote {out}/: table.md/.csv/.tex/.html, trials.csv, run.json, plots (PNG)"
         + (", rrd/<trial>.rrd" if with_rerun else "")
     )
-    if failed:
-        click.echo(f"{len(failed)} trial(s) failed", err=True)
-        sys.exit(1)
+    _exit_if_failed(run.failed)
 
 
 @main.command()
@@ -605,23 +549,8 @@ def sweep(
         raise MtsError("no trial could be swept")
     summary = summarise(rows, grid)
     best = best_setting(summary, best_by)
-
-    def fill(tmp: Path) -> None:
-        rows.to_csv(tmp / "sweep_trials.csv", index=False)
-        summary.to_csv(tmp / "sweep.csv", index=False)
-        write_json(
-            tmp / "run.json",
-            {
-                **provenance(
-                    {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))},
-                    [i.path for i in trial_inputs],
-                ),
-                "failed": failed,
-                "best": None if best is None else best.to_dict(),
-            },
-        )
-
-    write_dir(Path(out), kw["force"], fill)
+    params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
+    write_sweep(Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"])
     click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if best is not None:
         click.echo(
@@ -658,31 +587,9 @@ def view(
     """Inspect trials in Rerun: PATH is a recording, manifest, dataset or replay folder."""
     if not (save or spawn or serve):
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
-    one_file = bool(save and save.endswith(".rrd"))
-    if one_file and Path(save).exists() and not kw["force"]:  # type: ignore[arg-type]
-        raise MtsError(f"{save} exists; use --force to overwrite it")
-    if _is_replay_dir(Path(path)):
-        config, inputs, steps, _, _ = _load_replay_dir(Path(path))
-    else:
-        config, result, _ = _run_replay((path,), kw)
-        inputs = expand_inputs([path])
-        steps = pd.DataFrame(result.steps)
-    if one_file and trial_id is None and len(inputs) > 1:
-        raise MtsError(f"{len(inputs)} trials: give --trial ID, or a folder to --save")
-    keep = Path(save) if save and not one_file else None
-    out_dir = keep or Path(
-        tempfile.mkdtemp(prefix=".mts-eval-view-", dir=Path(save).parent if one_file else None)
-    )
-    try:
-        files = trial_rrds(inputs, get_rig(kw["rig_name"]), steps, config, out_dir, trial_id)
-        if not files:
-            raise MtsError(f"no trial {trial_id!r} in {path}")
-        if one_file:
-            os.replace(files[0], save)  # type: ignore[arg-type]
-            files = [Path(save)]  # type: ignore[arg-type]
-    finally:
-        if one_file:
-            shutil.rmtree(out_dir, ignore_errors=True)
+    run = _replayed((path,), kw)
+    target = Path(save) if save else None
+    files = save_rrds(run, get_rig(kw["rig_name"]), target, trial_id, kw["force"])
     for f in files:
         click.echo(f"wrote {f}")
     viewer = Path(sys.executable).with_name("rerun")

@@ -1,0 +1,167 @@
+"""The output folders of ``replay``, ``report`` and ``sweep``, and the .rrd files of
+``view``: what each holds, written atomically (see ``outputs.write_dir``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mts_eval.errors import MtsError
+from mts_eval.importers import TrialInput, expand_inputs
+from mts_eval.replay import ReplayConfig, config_dict
+from mts_eval.report.figures import write_figures
+from mts_eval.report.outputs import provenance, write_dir, write_json
+from mts_eval.report.rerun_view import trial_rrds
+from mts_eval.report.tables import paper_table, to_html, to_latex, to_markdown
+
+
+@dataclass
+class ReplayRun:
+    """A replay's settings, inputs, per-step and per-trial results, and failures."""
+
+    config: ReplayConfig
+    inputs: list[TrialInput]
+    steps: pd.DataFrame
+    trials: pd.DataFrame
+    failed: list[dict[str, str]]
+    sources: list[Path]  # what the results were computed from (for provenance)
+
+
+def is_replay_dir(path: Path) -> bool:
+    return (path / "run.json").exists() and (path / "trials.csv").exists()
+
+
+def load_replay_dir(path: Path) -> ReplayRun:
+    """A folder written by ``write_replay_dir``."""
+    doc = json.loads((path / "run.json").read_text())
+    fields = ReplayConfig.__dataclass_fields__
+    config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
+    inputs = expand_inputs([i["path"] for i in doc["inputs"]])
+    steps_file = path / "steps.parquet"
+    steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
+    trials = pd.read_csv(path / "trials.csv")
+    return ReplayRun(
+        config, inputs, steps, trials, doc.get("failed", []), [path / "trials.csv", steps_file]
+    )
+
+
+def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
+    """steps.parquet, trials.csv and run.json (settings, versions, input hashes)."""
+
+    def fill(tmp: Path) -> None:
+        if len(run.steps):
+            run.steps.to_parquet(tmp / "steps.parquet", index=False)
+        run.trials.to_csv(tmp / "trials.csv", index=False)
+        meta = provenance(config_dict(run.config), run.sources)
+        write_json(tmp / "run.json", {**meta, "failed": run.failed})
+
+    write_dir(out, force, fill)
+
+
+def summary_text(trials: pd.DataFrame) -> str:
+    """Trials replayed and censored; per method mean delta-A, f_N and steps."""
+    used = trials[~trials["censored"].astype(bool)]
+    lines = [
+        f"{len(trials)} trials replayed, {int(trials['censored'].sum())} censored "
+        "(excluded from means)"
+    ]
+    for method, g in used.groupby("method"):
+        lines.append(
+            f"  {method:6s} n={len(g):3d}  mean delta-A {g['delta_area_pct'].mean():7.2f} %"
+            f"  mean f_N {g['f_N'].mean():.3f}  mean steps {g['steps'].mean():.1f}"
+        )
+    return "\n".join(lines)
+
+
+def write_report(
+    out: Path,
+    run: ReplayRun,
+    rig: Any,
+    by: str,
+    force: bool,
+    with_rerun: bool = False,
+    max_trial_plots: int = 40,
+) -> str:
+    """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
+    optionally one .rrd per trial, and run.json. Returns the table as Markdown."""
+    if run.trials.empty:
+        raise MtsError("no trial could be replayed")
+    table = paper_table(run.trials, by)
+    md = to_markdown(table, by)
+
+    def fill(tmp: Path) -> None:
+        figures = write_figures(
+            tmp, run.inputs, rig, run.config, run.trials, run.steps, by, max_trial_plots
+        )
+        imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
+        (tmp / "table.md").write_text(md)
+        table.to_csv(tmp / "table.csv", index=False)
+        (tmp / "table.tex").write_text(to_latex(table, by))
+        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", imgs))
+        run.trials.to_csv(tmp / "trials.csv", index=False)
+        if with_rerun:
+            trial_rrds(run.inputs, rig, run.steps, run.config, tmp / "rrd")
+        meta = provenance({**config_dict(run.config), "by": by}, run.sources)
+        write_json(tmp / "run.json", {**meta, "failed": run.failed})
+
+    write_dir(out, force, fill)
+    return md
+
+
+def write_sweep(
+    out: Path,
+    rows: pd.DataFrame,
+    summary: pd.DataFrame,
+    params: dict[str, Any],
+    inputs: list[TrialInput],
+    failed: list[dict[str, str]],
+    best: pd.Series | None,
+    force: bool,
+) -> None:
+    """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting) and
+    run.json with the best setting."""
+
+    def fill(tmp: Path) -> None:
+        rows.to_csv(tmp / "sweep_trials.csv", index=False)
+        summary.to_csv(tmp / "sweep.csv", index=False)
+        meta = provenance(params, [i.path for i in inputs])
+        best_doc = None if best is None else best.to_dict()
+        write_json(tmp / "run.json", {**meta, "failed": failed, "best": best_doc})
+
+    write_dir(out, force, fill)
+
+
+def save_rrds(
+    run: ReplayRun, rig: Any, save: Path | None, trial_id: str | None, force: bool
+) -> list[Path]:
+    """One .rrd per trial into the folder ``save`` (a new temporary folder when None),
+    or, when ``save`` ends in .rrd, the one trial's recording there (written beside it,
+    then renamed into place)."""
+    one_file = save is not None and save.suffix == ".rrd"
+    if save is not None and one_file and save.exists() and not force:
+        raise MtsError(f"{save} exists; use --force to overwrite it")
+    if one_file and trial_id is None and len(run.inputs) > 1:
+        raise MtsError(f"{len(run.inputs)} trials: give --trial ID, or a folder to --save")
+    if save is None or one_file:
+        where = save.parent if save is not None else None
+        out_dir = Path(tempfile.mkdtemp(prefix=".mts-eval-view-", dir=where))
+    else:
+        out_dir = save
+    try:
+        files = trial_rrds(run.inputs, rig, run.steps, run.config, out_dir, trial_id)
+        if not files:
+            raise MtsError(f"no trial {trial_id!r} among {len(run.inputs)} trial(s)")
+        if save is not None and one_file:
+            os.replace(files[0], save)
+            files = [save]
+    finally:
+        if one_file:
+            shutil.rmtree(out_dir, ignore_errors=True)
+    return files
