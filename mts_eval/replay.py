@@ -118,20 +118,22 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
     return lv.pixel_sizes[:, None].copy(), {ref: None if np.isnan(cx) else (cx, cy)}
 
 
-def _camera_p(seg: Any, step: Any, taus: tuple[float, ...], n: int) -> tuple[NDArray, Any]:
-    """(cameras, taus) p of one step, and the reference camera's centroid per tau 0."""
+def _camera_p(
+    seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int
+) -> tuple[NDArray, Any]:
+    """(cameras, taus) p of one step, and the reference camera's centroid (tau 0; None
+    when a sweep gives p only)."""
     out = np.zeros((n, max(len(taus), 1)))
-    cents = []
+    ref_c = None
     for im in step.images:
         labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
         if taus and isinstance(seg, RotatedHsvGaussian):
             out[im.index] = seg.sweep(im.rgb, taus)
-            cents.append((im.index, None))
         else:
             s = seg.segment(im.rgb, labels)
             out[im.index] = s.p
-            cents.append((im.index, s.centroid))
-    return out, dict(cents)
+            ref_c = s.centroid if im.index == ref else ref_c
+    return out, {ref: ref_c}
 
 
 def extract(
@@ -156,7 +158,7 @@ def extract(
             if seg is None:
                 p, cents = _logged_p(step, n, geometry.ref_index)
             else:
-                p, cents = _camera_p(seg, step, taus, n)
+                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index)
             ref_c = cents.get(geometry.ref_index)
             if taus and ref_c is None and isinstance(seg, RotatedHsvGaussian):
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid

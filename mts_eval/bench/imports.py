@@ -12,6 +12,7 @@ from rosbags.highlevel import AnyReader
 from mts_eval.bench.common import Figures, figure
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import get_rig, open_trial
+from mts_eval.importers.rosbags_reader import typestore_of
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import CameraImage, Step, Trial
 from mts_eval.sim.recorder import write_trial
@@ -59,7 +60,14 @@ def _raw_read(path: Path) -> None:
             pass
 
 
+def cold() -> None:
+    """Forget the typestores parsed so far: each timed run pays for its own, as the raw
+    read (a fresh AnyReader) does."""
+    typestore_of.cache_clear()
+
+
 def _import(path: Path) -> None:
+    cold()
     src = open_trial(path, get_rig("harvey-2019"))
     for _ in src.steps():
         pass

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mts_eval.bench.common import Figures, best_of, figure
-from mts_eval.bench.imports import _raw_read, bench_trial
+from mts_eval.bench.imports import _raw_read, bench_trial, cold
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import TrialInput, get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
@@ -54,9 +54,11 @@ def replay_figures() -> Figures:
         inputs = [TrialInput(path)]
         config = ReplayConfig(segmenter=SEG)
         raw = min(_timed(lambda: _raw_read(path)) for _ in range(3))
-        one = min(_timed(lambda: replay_batch(inputs, rig, config)) for _ in range(3))
+        one = min(_timed(lambda: (cold(), replay_batch(inputs, rig, config))) for _ in range(3))
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
-        swept = min(_timed(lambda: run_sweep(inputs, rig, grid, config)) for _ in range(2))
+        swept = min(
+            _timed(lambda: (cold(), run_sweep(inputs, rig, grid, config))) for _ in range(2)
+        )
     return {
         "replay_vs_raw": figure(raw / one, "ratio", ">= 0.5"),
         "replay_captures_per_s": figure(len(trial) / one, "captures/s", "none set"),

@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.interfaces import MessageDefinitionFormat
+from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import zerocopy
@@ -34,6 +35,64 @@ def _typestore(msg_texts: tuple[tuple[str, str], ...]) -> Any:
         )
     store.register(types)
     return store
+
+
+Definitions = tuple[tuple[str, str, str, str], ...]  # (format, msgtype, text, digest)
+
+
+def _types_of(fmt: str, msgtype: str, text: str) -> dict[str, Any]:
+    """The types one connection's definition declares (as rosbags' AnyReader reads it)."""
+    if fmt == MessageDefinitionFormat.MSG.name:
+        return dict(get_types_from_msg(text, msgtype))
+    sep = "=" * 80 + "\n"
+    if not text.startswith(f"{sep}IDL: "):
+        return dict(get_types_from_idl(text))
+    types: dict[str, Any] = {}
+    for block in text.split(sep)[1:]:
+        types.update(get_types_from_idl(block.split("\n", 1)[1]))
+    return types
+
+
+@lru_cache(maxsize=16)
+def typestore_of(definitions: Definitions, is2: bool) -> Any:
+    """The typestore of a recording's message definitions, each distinct one parsed once,
+    with rosbags' digest check. Cached: the trials of one rig share one typestore."""
+    types: dict[str, Any] = {}
+    for fmt, msgtype, text, _ in definitions:
+        types.update(_types_of(fmt, msgtype, text))
+    store = get_typestore(Stores.EMPTY)
+    store.register(types)
+    for _fmt, msgtype, _, digest in definitions:
+        have = store.hash_rihs01(msgtype) if is2 else store.generate_msgdef(msgtype)[1]
+        if digest and have != digest:
+            raise AnyReaderError(f"Message type {msgtype!r} hash mismatch {have} != {digest}")
+    return store
+
+
+class _AnyReader(AnyReader):  # type: ignore[misc]
+    """rosbags' AnyReader, except that its typestore comes from ``typestore_of``: rosbags
+    0.11 parses every connection's definition, i.e. the Image definition once per camera."""
+
+    def _open(self) -> None:
+        assert self.stack
+        for reader in self.readers:
+            self.stack.enter_context(reader)
+        self.connections = [c for r in self.readers for c in r.connections]
+        defined = sorted(
+            {
+                (c.msgdef.format.name, c.msgtype, c.msgdef.data, c.digest or "")
+                for c in self.connections
+                if c.msgdef.format != MessageDefinitionFormat.NONE
+            }
+        )
+        if defined:
+            self.typestore = typestore_of(tuple(defined), self.is2)
+        elif self.connections and self.default_typestore is not None:
+            self.typestore = self.default_typestore
+        elif self.connections:
+            raise AnyReaderError("Bag contains no type definitions.")
+        else:
+            self.typestore = get_typestore(Stores.EMPTY)
 
 
 def _rosbag2_metadata(path: Path) -> dict[str, Any]:
@@ -63,7 +122,7 @@ class RosbagsRecording:
     def __init__(self, path: Path, msg_texts: dict[str, str], metadata: dict[str, Any]) -> None:
         self.path = path
         try:
-            self.reader = AnyReader([path], default_typestore=typestore_with(msg_texts))
+            self.reader = _AnyReader([path], default_typestore=typestore_with(msg_texts))
             self.reader.open()
         except (AnyReaderError, OSError, ValueError, KeyError, IndexError) as err:
             raise MtsError(f"{path}: cannot be read as a ROS bag: {err}") from None

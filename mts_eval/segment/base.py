@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -25,14 +25,24 @@ class Blob:
     n_components: int
 
 
-@dataclass(frozen=True)
+Centroid = tuple[float, float] | None
+FROM_MASK: Any = object()  # Segmentation's default: the centroid of the mask, when asked
+
+
 class Segmentation:
     """One image's result: ``mask8`` (uint8 HxW, 255 = target), ``p`` = target share of
-    the image area, ``centroid`` (x, y) in pixels or None when nothing was found."""
+    the image area, ``centroid`` (x, y) in pixels or None when nothing was found. Unless
+    given, the centroid is the mask's mean pixel position, computed when first read."""
 
-    mask8: NDArray[np.uint8]
-    p: float
-    centroid: tuple[float, float] | None
+    def __init__(self, mask8: NDArray[np.uint8], p: float, centroid: Any = FROM_MASK) -> None:
+        self.mask8, self.p, self._centroid = mask8, p, centroid
+
+    @property
+    def centroid(self) -> Centroid:
+        if self._centroid is FROM_MASK:
+            self._centroid = mask_centroid(self.mask8)
+        c: Centroid = self._centroid
+        return c
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -67,21 +77,27 @@ def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         kind = "mono" if rgb.ndim == 2 else f"{rgb.ndim}-D"
         raise MtsError(f"{who} needs an RGB uint8 HxWx3 image, got {kind} {rgb.dtype} {rgb.shape}")
+    if rgb.size == 0:
+        raise MtsError(f"{who}: the image is empty ({rgb.shape[1]}x{rgb.shape[0]} pixels)")
     return contiguous_rgb(rgb)  # type: ignore[arg-type]
 
 
 def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:
-    """Segmentation of a 0/255 uint8 mask: p = pixel share, centroid = mean pixel position
-    (the binary image moments m10/m00, m01/m00, from row and column counts)."""
+    """Segmentation of a 0/255 uint8 mask: p = pixel share, centroid from the mask."""
+    return Segmentation(mask8, cv2.countNonZero(mask8) / mask8.size)
+
+
+def mask_centroid(mask8: NDArray[np.uint8]) -> Centroid:
+    """Mean pixel position of a 0/255 mask (the binary image moments m10/m00, m01/m00,
+    from exact integer row and column sums, one rounding each); None when empty."""
     count = cv2.countNonZero(mask8)
-    centroid = None
-    if count:
-        h, w = mask8.shape
-        cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
-        rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
-        total = 255 * count  # exact integer sums, one rounding each
-        centroid = (int(cols @ _ramp(w)) / total, int(rows @ _ramp(h)) / total)
-    return Segmentation(mask8, count / mask8.size, centroid)
+    if not count:
+        return None
+    h, w = mask8.shape
+    cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
+    rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
+    total = 255 * count
+    return int(cols @ _ramp(w)) / total, int(rows @ _ramp(h)) / total
 
 
 @lru_cache(maxsize=16)

@@ -14,12 +14,11 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from mts_eval.model import LABEL_TARGET
+from mts_eval.segment.colour_table import lookup
 from mts_eval.segment.gaussian import (
     RotatedHsvGaussian,
     _cached_levels,
     counts_above,
-    level_histogram,
-    lookup,
 )
 
 
@@ -50,8 +49,8 @@ def evaluate_tau_grid(
             tp_i = np.array([np.count_nonzero(m & gt) for m in masks], float)
             pos_i = np.array([np.count_nonzero(m) for m in masks], float)
         else:
-            tp_i = counts_above(level_histogram(levels[gt]), k).astype(float)
-            pos_i = counts_above(level_histogram(levels), k).astype(float)
+            tp_i = counts_above(np.bincount(levels[gt], minlength=256), k).astype(float)
+            pos_i = counts_above(np.bincount(levels.ravel(), minlength=256), k).astype(float)
         n_gt = float(np.count_nonzero(gt))
         tp += tp_i
         fp += pos_i - tp_i

@@ -22,14 +22,13 @@ from functools import lru_cache
 from pathlib import Path
 
 import cv2
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
-from mts_eval.images import Layout, layout
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
+from mts_eval.segment.colour_table import level_histogram, lookup
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -125,49 +124,10 @@ def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np
     return np.searchsorted(np.asarray(log_taus), ll, side="left").astype(np.uint8)
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _take24(rgba: NDArray[np.uint32], table: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
-    """``out[i] = table[rgba[i] & 0xFFFFFF]``: one compiled pass, the GIL released."""
-    for i in range(rgba.size):
-        out[i] = table[rgba[i] & 0xFFFFFF]
-
-
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _hist24(rgba: NDArray[np.uint32], table: NDArray[np.uint8], hist: NDArray[np.int64]) -> None:
-    """``hist[v] += 1`` for each nonzero ``v = table[rgba[i] & 0xFFFFFF]`` (level 0, most
-    of an image, is skipped: it counts for no threshold)."""
-    for i in range(rgba.size):
-        v = table[rgba[i] & 0xFFFFFF]
-        if v:
-            hist[v] += 1
-
-
-def _colour_words(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint32], Layout]:
-    """One uint32 per pixel of the image's buffer whose low 24 bits (little-endian) are
-    ``r | g << 8 | b << 16``, and the buffer's layout. The buffer is read where it lies:
-    a flipped or BGR view of a message buffer costs no copy."""
-    lay = layout(rgb) or layout(check_rgb(rgb, who))
-    assert lay is not None  # a contiguous RGB image always has a layout
-    rgba = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGBA if lay.bgr else cv2.COLOR_RGB2RGBA)
-    return rgba.view(np.uint32).reshape(rgba.shape[:2]), lay
-
-
-def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
-    """``table[r | g << 8 | b << 16]`` for every pixel of an RGB image."""
-    words, lay = _colour_words(rgb, who)
-    out = np.empty(words.shape, np.uint8)
-    _take24(words.reshape(-1), table, out.reshape(-1))
-    return out if lay.flip is None else cv2.flip(out, lay.flip)
-
-
 def counts_above(hist: NDArray[np.int64], k: int) -> NDArray[np.int64]:
     """For each threshold j < k, how many pixels have a level above j, from the
     256-bin histogram of their levels."""
     return np.asarray(hist[::-1].cumsum()[::-1][1 : k + 1], np.int64)
-
-
-def level_histogram(levels: NDArray[np.uint8]) -> NDArray[np.int64]:
-    return np.bincount(levels.ravel(), minlength=256)
 
 
 class RotatedHsvGaussian:
@@ -223,10 +183,8 @@ class RotatedHsvGaussian:
         taus = tuple(float(t) for t in np.asarray(log_taus, dtype=np.float64))
         table = _cached_levels(self.model, taus)
         if not (self.morph > 1 or self.largest):
-            words, _ = _colour_words(rgb, self.name)
-            hist = np.zeros(256, np.int64)
-            _hist24(words.reshape(-1), table, hist)
-            return counts_above(hist, len(taus)) / words.size
+            hist = level_histogram(table, rgb, self.name)
+            return counts_above(hist, len(taus)) / (rgb.shape[0] * rgb.shape[1])
         levels = lookup(table, rgb, self.name)
         counts = [
             cv2.countNonZero(self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0))))
