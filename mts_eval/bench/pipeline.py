@@ -46,22 +46,37 @@ def sim_figures() -> Figures:
     }
 
 
+DATASET_TRIALS = 4  # recordings of 40 captures each
+
+
 def replay_figures() -> Figures:
+    """Replay (and a sweep) of a 4-trial dataset against reading the same files' raw bytes
+    with rosbags alone. Each timed replay starts with no typestore parsed (``cold``); the
+    trials after the first share the one their rig's definitions give, as in any batch."""
     rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
     trial = bench_trial(40)
     with tempfile.TemporaryDirectory() as tmp:
-        path = write_trial(Path(tmp) / "t.bag", "ros1", trial, rig, geom, {})
-        inputs = [TrialInput(path)]
+        paths = [
+            write_trial(Path(tmp) / f"t{k}.bag", "ros1", trial, rig, geom, {"trial_id": f"t{k}"})
+            for k in range(DATASET_TRIALS)
+        ]
+        inputs = [TrialInput(p) for p in paths]
         config = ReplayConfig(segmenter=SEG)
-        raw = min(_timed(lambda: _raw_read(path)) for _ in range(3))
+
+        def raw_all() -> None:
+            for p in paths:
+                _raw_read(p)
+
+        raw = min(_timed(raw_all) for _ in range(3))
         one = min(_timed(lambda: (cold(), replay_batch(inputs, rig, config))) for _ in range(3))
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
         swept = min(
             _timed(lambda: (cold(), run_sweep(inputs, rig, grid, config))) for _ in range(2)
         )
+    captures = len(trial) * DATASET_TRIALS
     return {
         "replay_vs_raw": figure(raw / one, "ratio", ">= 0.5"),
-        "replay_captures_per_s": figure(len(trial) / one, "captures/s", "none set"),
+        "replay_captures_per_s": figure(captures / one, "captures/s", "none set"),
         "sweep80_cost_ratio": figure(swept / one, "ratio", "<= 3"),
     }
 

@@ -37,12 +37,31 @@ def _gather(words, first, table, out, bgr):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _histogram(words, first, table, hist, bgr):  # type: ignore[no-untyped-def]
-    hist[table[first]] += 1
-    for i in range(words.size):
-        v = table[_index(words[i], bgr)]
-        if v:  # level 0, most of an image, counts for no threshold
-            hist[v] += 1
+def _histogram(words, first, table, hist4, bgr):  # type: ignore[no-untyped-def]
+    """The histogram of the pixels' levels ``v`` (bin 0 left empty), counted in 4 lanes
+    (``hist4[4 * v + lane]``) 8 pixels at a time.
+
+    Blocks of 8 level-0 pixels (background) are skipped without a branch per pixel; the
+    others spread their increments over 4 lanes, so runs of one level do not wait on
+    each other's memory updates."""
+    hist4[4 * np.int64(table[first])] += 1
+    block = np.empty(8, np.int64)
+    n8 = words.size // 8
+    for j in range(n8):
+        seen = 0
+        for k in range(8):
+            v = np.int64(table[_index(words[8 * j + k], bgr)])
+            block[k] = v
+            seen |= v
+        if seen:
+            for k in range(8):
+                hist4[4 * block[k] + (k & 3)] += 1
+    for i in range(8 * n8, words.size):
+        hist4[4 * np.int64(table[_index(words[i], bgr)])] += 1
+    hist = np.zeros(256, np.int64)
+    for v in range(1, 256):  # level 0 counts for no threshold
+        hist[v] = hist4[4 * v] + hist4[4 * v + 1] + hist4[4 * v + 2] + hist4[4 * v + 3]
+    return hist
 
 
 class _Pixels(NamedTuple):
@@ -78,7 +97,7 @@ def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArra
 def level_histogram(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray:
     """The 256-bin histogram of ``table[colour]`` over the image (bin 0 left empty)."""
     px = _pixels(rgb, who)
-    hist = np.zeros(256, np.int64)
-    _histogram(px.words, px.first, table, hist, px.bgr)
-    hist[0] = 0
+    hist: NDArray[np.int64] = _histogram(
+        px.words, px.first, table, np.zeros(1024, np.int64), px.bgr
+    )
     return hist

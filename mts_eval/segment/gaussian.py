@@ -159,6 +159,7 @@ class RotatedHsvGaussian:
             else self.model.log_tau_at_mahalanobis(3.0)
         )
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
+        self._levels: dict[bytes, NDArray[np.uint8]] = {}
 
     @property
     def table(self) -> NDArray[np.uint8]:
@@ -180,15 +181,18 @@ class RotatedHsvGaussian:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
         histogram. Exact for the raw mask; with morphology or the largest-component filter
         each threshold's mask is post-processed from the same level image."""
-        taus = tuple(float(t) for t in np.asarray(log_taus, dtype=np.float64))
-        table = _cached_levels(self.model, taus)
+        taus = np.asarray(log_taus, dtype=np.float64)
+        key = taus.tobytes()
+        if key not in self._levels:  # the level table of these thresholds, kept per instance
+            self._levels = {key: _cached_levels(self.model, tuple(taus.tolist()))}
+        table = self._levels[key]
         if not (self.morph > 1 or self.largest):
             hist = level_histogram(table, rgb, self.name)
-            return counts_above(hist, len(taus)) / (rgb.shape[0] * rgb.shape[1])
+            return counts_above(hist, taus.size) / (rgb.shape[0] * rgb.shape[1])
         levels = lookup(table, rgb, self.name)
         counts = [
             cv2.countNonZero(self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0))))
-            for k in range(len(taus))
+            for k in range(taus.size)
         ]
         return np.array(counts) / levels.size
 
