@@ -19,7 +19,13 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_trial
 from mts_eval.kinematics import Robot, default_robot
-from mts_eval.method import StoppingRule, centring_angles, first_stop, moving_average
+from mts_eval.method import (
+    StoppingRule,
+    centring_angles,
+    first_stop,
+    moving_average,
+    window_means,
+)
 from mts_eval.method.gradient import (
     forward_differences,
     least_squares_gradient,
@@ -300,17 +306,12 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     p_ref, f_ref = p[:, g.ref_index], f[:, g.ref_index]
     rule = config.rule()
     zero = np.all(diffs == 0, axis=1)
-    windows = np.array(
-        [
-            rule.decide(list(norms[: k + 1]), p_ref[k], bool(zero[k])).window_mean
-            for k in range(len(norms))
-        ]
-    )
+    windows = window_means(rule, norms)
     method = data.method
     if method == "naive":
         stop_at, reason = (len(p_ref) - 1, "recorded end")
     else:
-        found = first_stop(rule, list(norms), list(p_ref), list(zero))
+        found = first_stop(rule, norms, p_ref, zero)
         stop_at, reason = found if found else (len(p_ref) - 1, "censored")
     angles = [
         centring_angles(

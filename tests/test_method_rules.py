@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mts_eval.method import (
     MovingAverage,
@@ -13,6 +15,7 @@ from mts_eval.method import (
     first_stop,
     moving_average,
     objective,
+    window_means,
 )
 
 NORMS = [3.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5]
@@ -35,6 +38,27 @@ def test_authors_queue_hand_worked(init):
     assert rule.decide(NORMS[:4], 0.1).window_mean == pytest.approx((2 * init + 6) / 5)
     assert rule.decide(NORMS[:6], 0.1).window_mean == pytest.approx(1.6)
     assert first_stop(rule, NORMS, P_LOW) == (6, "gradient")
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    norms=st.lists(st.floats(0, 10), min_size=1, max_size=40),
+    window=st.integers(1, 9),
+    queue_init=st.sampled_from([None, 50.0, 1e5]),
+    eps=st.floats(0.1, 3.0),
+    k_max=st.integers(0, 45),
+    seed=st.integers(0, 1000),
+)
+def test_vectorised_stopping_equals_step_by_step(norms, window, queue_init, eps, k_max, seed):
+    """window_means / first_stop over a recording == decide() applied at each step."""
+    rng = np.random.default_rng(seed)
+    p_refs = rng.uniform(0, 0.5, len(norms)).tolist()
+    zero = (rng.uniform(size=len(norms)) < 0.1).tolist()
+    rule = StoppingRule(eps, 0.4, k_max, window, queue_init, stop_on_zero_differences=True)
+    steps = [rule.decide(norms[: k + 1], p_refs[k], zero[k]) for k in range(len(norms))]
+    assert window_means(rule, norms).tolist() == [d.window_mean for d in steps]
+    want = next(((k, d.reason) for k, d in enumerate(steps) if d.stop), None)
+    assert first_stop(rule, norms, p_refs, zero) == want
 
 
 def test_p_max_k_max_and_zero_differences():

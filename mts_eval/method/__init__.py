@@ -15,7 +15,7 @@ from mts_eval.method.gradient import (
 )
 from mts_eval.method.objective import manipulability_index, objective
 from mts_eval.method.orientation import centring_angles
-from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop
+from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop, window_means
 
 __all__ = [
     "GradientEstimate",
@@ -33,4 +33,5 @@ __all__ = [
     "moving_average",
     "objective",
     "relative_differences",
+    "window_means",
 ]

@@ -19,6 +19,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
@@ -64,19 +66,37 @@ class StoppingRule:
         return StopDecision(False, None, mean)
 
 
+def window_means(rule: StoppingRule, norms: Sequence[float]) -> NDArray[np.float64]:
+    """``rule.window_mean`` at every step of a recorded sequence, at once."""
+    x = np.asarray(norms, dtype=np.float64)
+    w = rule.window
+    if rule.queue_init is not None:
+        past = np.concatenate([np.full(w, rule.queue_init), x[:-1]])
+        return sliding_window_view(past, w).mean(axis=1)[: x.size]
+    head = [float(np.mean(x[: k + 1])) for k in range(min(w - 1, x.size))]
+    full = sliding_window_view(x, w).mean(axis=1) if x.size >= w else np.zeros(0)
+    return np.concatenate([head, full])
+
+
 def first_stop(
     rule: StoppingRule,
     norms: Sequence[float],
     p_refs: Sequence[float],
     all_zero: Sequence[bool] | None = None,
 ) -> tuple[int, str] | None:
-    """The first step at which ``rule`` stops over a recorded sequence, and why.
-
-    ``None`` when it never stops within the sequence (a replay of it is censored).
-    """
-    zeros = list(all_zero) if all_zero is not None else [False] * len(norms)
-    for k in range(len(norms)):
-        d = rule.decide(norms[: k + 1], p_refs[k], zeros[k])
-        if d.stop:
-            return k, str(d.reason)
-    return None
+    """The first step at which ``rule`` stops over a recorded sequence, and why (the
+    reasons in ``decide``'s order). ``None`` when it never stops within the sequence (a
+    replay of it is censored)."""
+    means = window_means(rule, norms)
+    zero = np.zeros(means.size, bool) if all_zero is None else np.asarray(all_zero, bool)
+    reasons = {
+        "p_max": np.asarray(p_refs, dtype=np.float64) >= rule.p_max,
+        "no_target": zero & rule.stop_on_zero_differences,
+        "gradient": means <= rule.eps,
+        "k_max": np.arange(means.size) >= rule.k_max,
+    }
+    stops = np.flatnonzero(np.logical_or.reduce(list(reasons.values())))
+    if stops.size == 0:
+        return None
+    k = int(stops[0])
+    return k, next(name for name, hit in reasons.items() if hit[k])
