@@ -36,15 +36,26 @@ def layout(img: NDArray[np.uint8]) -> Layout | None:
     return Layout(base, 2 in axes, flip)
 
 
-def contiguous_rgb(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
-    """``img`` as a C-contiguous array: itself when it already is, else one OpenCV pass
-    for flipped / channel-reversed views, else numpy's copy."""
-    if img.flags.c_contiguous:
+def contiguous_rgb(
+    img: NDArray[np.uint8], out: NDArray[np.uint8] | None = None
+) -> NDArray[np.uint8]:
+    """``img`` as a C-contiguous array (written into ``out`` when given): itself when it
+    already is one, else one OpenCV pass for flipped / channel-reversed views, else
+    numpy's copy."""
+    if img.flags.c_contiguous and out is None:
         return img
+    dst = np.empty(img.shape, np.uint8) if out is None else out
     lay = layout(img)
     if lay is None:
-        return np.ascontiguousarray(img)
-    if lay.bgr and lay.flip == -1:  # reversing the whole buffer: rotate 180 and BGR -> RGB
-        return cv2.flip(lay.base.reshape(1, -1), 1).reshape(img.shape)
-    out = cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGB) if lay.bgr else lay.base
-    return cv2.flip(out, lay.flip) if lay.flip is not None else out
+        np.copyto(dst, img)
+    elif lay.bgr and lay.flip == -1:  # reversing the whole buffer: rotate 180, BGR -> RGB
+        cv2.flip(lay.base.reshape(1, -1), 1, dst=dst.reshape(1, -1))
+    elif lay.bgr:
+        cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGB, dst=dst)
+        if lay.flip is not None:
+            cv2.flip(dst, lay.flip, dst=dst)
+    elif lay.flip is not None:
+        cv2.flip(lay.base, lay.flip, dst=dst)
+    else:
+        np.copyto(dst, img)
+    return dst

@@ -9,6 +9,7 @@ copy is made; a BGR buffer has its bytes swapped in the same pass, and a flipped
 
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import cv2
@@ -16,7 +17,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from mts_eval.images import layout
+from mts_eval.images import contiguous_rgb, layout
 from mts_eval.segment.base import check_rgb
 
 
@@ -74,9 +75,26 @@ class _Pixels(NamedTuple):
     shape: tuple[int, int]  # the buffer's (height, width)
 
 
+_local = threading.local()
+
+
+def _scratch(shape: tuple[int, ...]) -> NDArray[np.uint8]:
+    """This thread's reusable image buffer."""
+    buf: NDArray[np.uint8] | None = getattr(_local, "rgb", None)
+    if buf is None or buf.shape != shape:
+        buf = _local.rgb = np.empty(shape, np.uint8)
+    return buf
+
+
 def _pixels(rgb: NDArray[np.uint8], who: str) -> _Pixels:
     lay = (layout(rgb) if rgb.size else None) or layout(check_rgb(rgb, who))
     assert lay is not None  # a contiguous RGB image always has a layout
+    if lay.bgr or lay.flip is not None:
+        # A flipped / BGR view (a rotated camera's message buffer, cold in memory): one
+        # streaming OpenCV copy into a warm buffer, then the gather reads it from cache;
+        # measured faster than gathering from the view in place.
+        lay = layout(contiguous_rgb(rgb, _scratch(rgb.shape)))
+        assert lay is not None
     flat = lay.base.reshape(-1)
     n = flat.size // 3
     words = np.ndarray((n - 1,), np.uint32, buffer=flat, offset=2, strides=(3,))
