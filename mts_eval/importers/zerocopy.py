@@ -25,7 +25,7 @@ Raw = tuple[Any, int, memoryview]  # (connection, log time ns, message bytes)
 _U32 = struct.Struct("<I")
 _MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _MCAP_RECORD = struct.Struct("<BQ")  # opcode, length
-_ROS1_MSGDATA, _ROS1_CONNECTION = 2, 7
+_ROS1_MSGDATA, _ROS1_CONNECTION = b"\x02", b"\x07"  # record header op values
 
 
 def _map(path: Path) -> memoryview:
@@ -65,16 +65,15 @@ def _single_mcap(storage: Any) -> McapReader | None:
     return None if storage.metadata.compression_mode == "message" else storages[0]
 
 
-def _ros1_field(header: memoryview, name: bytes) -> memoryview | None:
-    """A field of a ROS 1 record header (``len name=value`` repeated)."""
-    pos, key = 0, name + b"="
-    while pos + 4 <= len(header):
-        (n,) = _U32.unpack_from(header, pos)
-        field = header[pos + 4 : pos + 4 + n]
-        if bytes(field[: len(key)]) == key:
-            return field[len(key) :]
+def _ros1_fields(header: memoryview) -> dict[bytes, bytes]:
+    """The fields of a ROS 1 record header (``len name=value`` repeated)."""
+    raw, pos, fields = bytes(header), 0, {}
+    while pos + 4 <= len(raw):
+        n = int.from_bytes(raw[pos : pos + 4], "little")
+        name, _, value = raw[pos + 4 : pos + 4 + n].partition(b"=")
+        fields[name] = value
         pos += 4 + n
-    return None
+    return fields
 
 
 def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
@@ -90,16 +89,15 @@ def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
         pos = entry.offset
         while True:
             (hlen,) = _U32.unpack_from(chunk, pos)
-            header = _slice(chunk, pos + 4, hlen, "record header")
+            fields = _ros1_fields(_slice(chunk, pos + 4, hlen, "record header"))
             (dlen,) = _U32.unpack_from(chunk, pos + 4 + hlen)
-            op = _ros1_field(header, b"op")
-            if op is None or op[0] != _ROS1_CONNECTION:
+            if fields.get(b"op") != _ROS1_CONNECTION:
                 break
             pos += 8 + hlen + dlen
-        conn = _ros1_field(header, b"conn")
-        if op is None or op[0] != _ROS1_MSGDATA or conn is None:
+        conn = fields.get(b"conn", b"")
+        if fields.get(b"op") != _ROS1_MSGDATA or len(conn) != 4:
             raise ValueError(f"no message record at chunk {chunk_pos} offset {entry.offset}")
-        connection = conns.get(_U32.unpack_from(conn)[0])
+        connection = conns.get(int.from_bytes(conn, "little"))
         if connection is None:
             raise ValueError(f"message record at chunk {chunk_pos} has an unknown connection")
         yield connection, entry.time, _slice(chunk, pos + 8 + hlen, dlen, "message data")
