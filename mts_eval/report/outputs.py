@@ -20,6 +20,7 @@ from mts_eval.errors import MtsError
 PACKAGES = (
     "mts-eval",
     "numpy",
+    "numba",
     "pandas",
     "opencv-python-headless",
     "rosbags",
