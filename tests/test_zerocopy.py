@@ -107,3 +107,20 @@ def test_per_message_compression_falls_back_to_rosbags(recordings):
 def test_zero_copy_equals_rosbags_on_real_recordings(name):
     ref, got = _both(FIXTURES / name)
     assert got is None or got == ref
+
+
+def test_recordings_with_the_same_definitions_share_one_typestore(recordings, tmp_path):
+    from mts_eval.importers.open import open_recording
+    from mts_eval.importers.rosbags_reader import typestore_of
+
+    typestore_of.cache_clear()
+    a = open_recording(recordings["ros1"], {})
+    b = open_recording(recordings["ros1-LZ4"], {})
+    try:
+        assert a.reader.typestore is b.reader.typestore
+        assert typestore_of.cache_info().misses == 1
+        with AnyReader([recordings["ros1"]]) as plain:  # rosbags' own, for comparison
+            assert set(plain.typestore.fielddefs) <= set(a.reader.typestore.fielddefs)
+    finally:
+        a.close()
+        b.close()
