@@ -4,6 +4,7 @@ least-squares IK that places the array's frame at each camera offset (Algorithm 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -103,21 +104,20 @@ class Robot:
         """
         q = self._check_q(q0).copy()
         goal = pin.SE3(np.asarray(target, dtype=np.float64))
+        damp = damping * np.eye(6)
         for it in range(max_iter + 1):
             pin.framesForwardKinematics(self.model, self.data, q)
             err_se3 = self.data.oMf[self.frame_id].actInv(goal)
             err = pin.log6(err_se3).vector
-            pos_err, rot_err = (
-                float(np.linalg.norm(err_se3.translation)),
-                float(np.linalg.norm(err[3:])),
-            )
+            t, w = err_se3.translation, err[3:]
+            pos_err, rot_err = math.sqrt(float(t @ t)), math.sqrt(float(w @ w))
             if pos_err < tol and rot_err < tol:
                 return IkResult(q, True, it, pos_err, rot_err)
             if it == max_iter:
                 break
             J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
             J = pin.Jlog6(err_se3.inverse()) @ J
-            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+            dq = J.T @ np.linalg.solve(J @ J.T + damp, err)
             q = np.clip(pin.integrate(self.model, q, dq), self.lower, self.upper)
         return IkResult(q, False, max_iter, pos_err, rot_err)
 

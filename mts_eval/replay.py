@@ -21,7 +21,7 @@ from mts_eval.importers import RigProfile, TrialInput, open_trial
 from mts_eval.kinematics import Robot, default_robot
 from mts_eval.method import (
     StoppingRule,
-    centring_angles,
+    centring_angles_all,
     first_stop,
     moving_average,
     window_means,
@@ -311,14 +311,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     if method == "naive":
         stop_at, reason = (len(p_ref) - 1, "recorded end")
     else:
-        found = first_stop(rule, norms, p_ref, zero)
+        found = first_stop(rule, norms, p_ref, zero, windows)
         stop_at, reason = found if found else (len(p_ref) - 1, "censored")
-    angles = [
-        centring_angles(
-            None if np.isnan(c[0]) else tuple(c), g.image_size, g.fov_deg, config.dead_band
-        )
-        for c in data.centroid
-    ]
+    angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
     logged_dir = np.where(np.isnan(data.logged_grad), data.logged_delta, data.logged_grad)
     moved = np.linalg.norm(np.diff(data.position[: stop_at + 1], axis=0), axis=1).sum()
     stop = np.zeros(len(p_ref), bool)
@@ -335,8 +330,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "residual": np.atleast_1d(est.residual),
         "window_mean": windows,
         "stop": stop,
-        "d_roll": np.array([a[0] for a in angles]),
-        "d_pitch": np.array([a[1] for a in angles]),
+        "d_roll": angles[:, 0],
+        "d_pitch": angles[:, 1],
         "logged_p_ref": data.logged_p_ref,
         "angle_to_logged_deg": _angle_deg(grad, logged_dir),
         "x": data.position[:, 0],

@@ -12,6 +12,7 @@ from mts_eval.method import (
     StoppingRule,
     ascent_step,
     centring_angles,
+    centring_angles_all,
     first_stop,
     moving_average,
     objective,
@@ -96,3 +97,17 @@ def test_objective_and_ascent():
     assert ascent_step([1.0, 2.0, 3.0], [10.0, 0.0, -10.0], 0.001) == pytest.approx(
         [1.01, 2.0, 2.99]
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cents=st.lists(
+        st.one_of(st.none(), st.tuples(st.floats(-50, 700), st.floats(-50, 500))), max_size=20
+    ),
+    dead_band=st.sampled_from([0.0, 0.01, 0.2]),
+)
+def test_centring_angles_all_equals_one_at_a_time(cents, dead_band):
+    arr = np.array([c if c is not None else (np.nan, np.nan) for c in cents]).reshape(-1, 2)
+    got = centring_angles_all(arr, (640, 480), (62.2, 48.8), dead_band)
+    want = [centring_angles(c, (640, 480), (62.2, 48.8), dead_band) for c in cents]
+    assert [tuple(r) for r in got.tolist()] == want

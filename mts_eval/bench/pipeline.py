@@ -71,7 +71,7 @@ def replay_figures() -> Figures:
         one = min(_timed(lambda: (cold(), replay_batch(inputs, rig, config))) for _ in range(3))
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
         swept = min(
-            _timed(lambda: (cold(), run_sweep(inputs, rig, grid, config))) for _ in range(2)
+            _timed(lambda: (cold(), run_sweep(inputs, rig, grid, config))) for _ in range(3)
         )
     captures = len(trial) * DATASET_TRIALS
     return {

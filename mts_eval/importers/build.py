@@ -40,6 +40,18 @@ def stamp_ns(msg: Any, fallback: int) -> int:
     return t or fallback
 
 
+class _Where:
+    """ "<file>: <topic> at t=<s> s" for an error line, formatted only if one is raised."""
+
+    __slots__ = ("log_ns", "path", "topic")
+
+    def __init__(self, path: Path, topic: str, log_ns: int) -> None:
+        self.path, self.topic, self.log_ns = path, topic, log_ns
+
+    def __format__(self, spec: str) -> str:
+        return f"{self.path}: {self.topic} at t={self.log_ns / 1e9:.3f} s"
+
+
 @dataclass
 class ImportReport:
     """What the import did, for ``doctor`` and for every output that cites a trial."""
@@ -150,7 +162,7 @@ class RecordingTrial(TrialSource):
         return streams
 
     def _decode(self, s: _Stream, m: Message) -> Any:
-        where = f"{self.path}: {m.topic} at t={m.log_ns / 1e9:.3f} s"
+        where = _Where(self.path, m.topic, m.log_ns)
         if s.kind == "label":
             return rotate(label_image(m.msg, where), self.rig.rotate)
         if s.kind == "depth":
@@ -185,11 +197,11 @@ class RecordingTrial(TrialSource):
                 if t
             }
         )
-        k = 0
+        k, index = 0, {topic: i for i, topic in enumerate(order)}
         for m in self.recording.messages(watch):
             if m.topic in streams:
                 t = stamp_ns(m.msg, m.log_ns)
-                pending += sync.push(order.index(m.topic), t, self._decode(streams[m.topic], m))
+                pending += sync.push(index[m.topic], t, self._decode(streams[m.topic], m))
             elif m.topic in ("/tf", "/tf_static"):
                 tf.add_message(m.msg, static=m.topic == "/tf_static")
             elif m.topic == pose.get("topic"):

@@ -2,7 +2,7 @@
 
 Raw colour images are numpy views of the message buffer (channels reversed for BGR, axes
 reversed for a rotation); compressed, mono and depth images are converted. Each failure
-names the topic and the time.
+names the topic and the time (``where``: anything that formats as that location).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ MONO = ("mono8", "8UC1")
 DEPTH = {"16UC1": (np.uint16, 1e-3), "mono16": (np.uint16, 1e-3), "32FC1": (np.float32, 1.0)}
 
 
-def _rows(msg: Any, channels: int, itemsize: int, where: str) -> NDArray[np.uint8]:
+def _rows(msg: Any, channels: int, itemsize: int, where: object) -> NDArray[np.uint8]:
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8)
     if h <= 0 or w <= 0:
@@ -47,7 +47,7 @@ def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
 
 
 def raw_rgb(
-    msg: Any, bgr_encodings: tuple[str, ...], where: str, degrees: int = 0
+    msg: Any, bgr_encodings: tuple[str, ...], where: object, degrees: int = 0
 ) -> NDArray[np.uint8]:
     """A raw sensor_msgs/Image as RGB HxWx3, rotated ``degrees`` counter-clockwise.
 
@@ -69,7 +69,7 @@ def raw_rgb(
     return rotate(rgb, degrees)
 
 
-def compressed_rgb(msg: Any, where: str) -> tuple[NDArray[np.uint8], bytes, str]:
+def compressed_rgb(msg: Any, where: object) -> tuple[NDArray[np.uint8], bytes, str]:
     """A sensor_msgs/CompressedImage decoded to RGB, with its bytes and format kept."""
     data = np.asarray(msg.data, dtype=np.uint8)
     bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
@@ -81,7 +81,7 @@ def compressed_rgb(msg: Any, where: str) -> tuple[NDArray[np.uint8], bytes, str]
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), data.tobytes(), fmt
 
 
-def depth_m(msg: Any, where: str) -> NDArray[np.float32]:
+def depth_m(msg: Any, where: object) -> NDArray[np.float32]:
     """A depth image (16UC1 millimetres or 32FC1 metres) in float32 metres."""
     enc = str(msg.encoding)
     if enc not in DEPTH:
@@ -93,7 +93,7 @@ def depth_m(msg: Any, where: str) -> NDArray[np.float32]:
     return d.reshape(int(msg.height), int(msg.width)).astype(np.float32) * np.float32(scale)
 
 
-def label_image(msg: Any, where: str) -> NDArray[np.uint8]:
+def label_image(msg: Any, where: object) -> NDArray[np.uint8]:
     """A ground-truth label image (mono8 / 8UC1) as uint8 HxW."""
     if str(msg.encoding) not in MONO:
         raise MtsError(f"{where}: label image must be mono8, got {msg.encoding!r}")

@@ -61,29 +61,30 @@ class ApproximateSync:
         return out
 
     def _next(self) -> Capture | None:
+        queues, tol = self.queues, self.tol
         while True:
-            heads = [q[0][0] if q else None for q in self.queues]
-            waiting = [(t, i) for i, t in enumerate(heads) if t is not None]
-            if not waiting:
+            heads = [q[0][0] if q else None for q in queues]
+            present = [t for t in heads if t is not None]
+            if not present:
                 return None
-            t_min, j = min(waiting)
-            if all(t is not None for t in heads) and max(heads) - t_min <= self.tol:  # type: ignore[type-var]
-                cap = Capture(tuple(q.popleft() for q in self.queues))
+            t_min = min(present)
+            j = heads.index(t_min)
+            if len(present) == len(queues) and max(present) - t_min <= tol:
+                cap = Capture(tuple(q.popleft() for q in queues))
                 self.stats.captures += 1
                 self.stats.spreads_ns.append(cap.spread_ns)
                 return cap
             if not self._unmatchable(t_min, j, heads):
                 return None
-            self.queues[j].popleft()
+            queues[j].popleft()
             self.stats.dropped[j] += 1
 
     def _unmatchable(self, t_min: int, j: int, heads: list[int | None]) -> bool:
         """True when some stream can no longer supply a partner for stream j's head."""
+        limit = t_min + self.tol
         for i, t in enumerate(heads):
-            if i == j:
-                continue
             latest = t if t is not None else self.last_seen[i]
-            if latest is not None and latest > t_min + self.tol:
+            if i != j and latest is not None and latest > limit:
                 return True
         return False
 

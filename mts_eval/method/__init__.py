@@ -14,7 +14,7 @@ from mts_eval.method.gradient import (
     relative_differences,
 )
 from mts_eval.method.objective import manipulability_index, objective
-from mts_eval.method.orientation import centring_angles
+from mts_eval.method.orientation import centring_angles, centring_angles_all
 from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop, window_means
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "StoppingRule",
     "ascent_step",
     "centring_angles",
+    "centring_angles_all",
     "directions",
     "estimate_gradient",
     "first_stop",

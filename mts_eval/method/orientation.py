@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+from numpy.typing import NDArray
+
 
 def centring_angles(
     centroid: tuple[float, float] | None,
@@ -29,3 +32,18 @@ def centring_angles(
         0.0 if abs(d_roll) < dead_band else d_roll,
         0.0 if abs(d_pitch) < dead_band else d_pitch,
     )
+
+
+def centring_angles_all(
+    centroids: NDArray[np.float64],
+    image_size: tuple[int, int],
+    fov_deg: tuple[float, float],
+    dead_band: float = 0.0,
+) -> NDArray[np.float64]:
+    """``centring_angles`` of every row of an (N, 2) centroid array (NaN = not found),
+    as an (N, 2) array of (d_roll, d_pitch)."""
+    c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)
+    size = np.array(image_size, dtype=np.float64)
+    angles = np.radians(np.array(fov_deg, dtype=np.float64) * (c - size / 2) / size)
+    angles[np.isnan(angles) | (np.abs(angles) < dead_band)] = 0.0
+    return angles

@@ -83,11 +83,12 @@ def first_stop(
     norms: Sequence[float],
     p_refs: Sequence[float],
     all_zero: Sequence[bool] | None = None,
+    means: NDArray[np.float64] | None = None,
 ) -> tuple[int, str] | None:
     """The first step at which ``rule`` stops over a recorded sequence, and why (the
     reasons in ``decide``'s order). ``None`` when it never stops within the sequence (a
-    replay of it is censored)."""
-    means = window_means(rule, norms)
+    replay of it is censored). ``means``: ``window_means(rule, norms)`` if known."""
+    means = window_means(rule, norms) if means is None else means
     zero = np.zeros(means.size, bool) if all_zero is None else np.asarray(all_zero, bool)
     reasons = {
         "p_max": np.asarray(p_refs, dtype=np.float64) >= rule.p_max,
