@@ -23,3 +23,16 @@ def best_of(fn: Callable[[], object], repeats: int, number: int) -> float:
             fn()
         best = min(best, (time.perf_counter() - t0) / number)
     return best
+
+
+def interleaved_best(
+    fns: dict[str, tuple[Callable[[], object], int]], repeats: int
+) -> dict[str, float]:
+    """Best mean seconds per call of each ``name: (fn, number)``, the functions timed in
+    turn within each of ``repeats`` rounds: a ratio of two of them compares runs made
+    under the same conditions, not at different moments of a noisy machine."""
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeats):
+        for name, (fn, number) in fns.items():
+            best[name] = min(best[name], best_of(fn, 1, number))
+    return best

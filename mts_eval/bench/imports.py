@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from mts_eval.bench.common import Figures, figure
+from mts_eval.bench.common import Figures, figure, interleaved_best
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import get_rig, open_trial
 from mts_eval.importers.rosbags_reader import typestore_of
@@ -45,15 +44,6 @@ def bench_trial(n_steps: int = N_STEPS, size: int = 224) -> Trial:
     return Trial("bench", "3dmts", tuple(steps))
 
 
-def _best(fn, repeats: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def _raw_read(path: Path) -> None:
     with AnyReader([path]) as reader:
         for _ in reader.messages():
@@ -84,7 +74,10 @@ def run() -> Figures:
             ("import_mcap_vs_raw", "ros2-mcap", "t2"),
         ):
             path = write_trial(Path(tmp) / name, fmt, trial, rig, geom, {})
-            raw, imp = _best(lambda p=path: _raw_read(p)), _best(lambda p=path: _import(p))
+            t = interleaved_best(
+                {"raw": (lambda p=path: _raw_read(p), 1), "imp": (lambda p=path: _import(p), 1)}, 3
+            )
+            raw, imp = t["raw"], t["imp"]
             out[key] = figure(raw / imp, "ratio", ">= 0.7")
             out[key.replace("_vs_raw", "_captures_per_s")] = figure(
                 N_STEPS / imp, "captures/s", "none set"

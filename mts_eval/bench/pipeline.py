@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mts_eval.bench.common import Figures, best_of, figure
+from mts_eval.bench.common import Figures, best_of, figure, interleaved_best
 from mts_eval.bench.imports import _raw_read, bench_trial, cold
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import TrialInput, get_rig
@@ -67,12 +67,16 @@ def replay_figures() -> Figures:
             for p in paths:
                 _raw_read(p)
 
-        raw = min(_timed(raw_all) for _ in range(3))
-        one = min(_timed(lambda: (cold(), replay_batch(inputs, rig, config))) for _ in range(3))
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
-        swept = min(
-            _timed(lambda: (cold(), run_sweep(inputs, rig, grid, config))) for _ in range(3)
+        t = interleaved_best(
+            {
+                "raw": (raw_all, 1),
+                "one": (lambda: (cold(), replay_batch(inputs, rig, config)), 1),
+                "swept": (lambda: (cold(), run_sweep(inputs, rig, grid, config)), 1),
+            },
+            3,
         )
+        raw, one, swept = t["raw"], t["one"], t["swept"]
     captures = len(trial) * DATASET_TRIALS
     return {
         "replay_vs_raw": figure(raw / one, "ratio", ">= 0.5"),

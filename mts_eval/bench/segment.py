@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from mts_eval.bench.common import Figures, best_of, figure
+from mts_eval.bench.common import Figures, figure, interleaved_best
 from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, log_likelihood, rotated_hsv
 
 
@@ -29,17 +29,22 @@ def run() -> Figures:
         seg = RotatedHsvGaussian(model)
         seg.segment(_scene(8, 8))  # build the colour table outside the timing
         img224, img640 = _scene(224, 224), _scene(640, 480)
-        fast224 = best_of(lambda: seg.segment(img224), 5, 300)
-        fast640 = best_of(lambda: seg.segment(img640), 5, 50)
-        ref224 = best_of(lambda: log_likelihood(model, rotated_hsv(img224)) > seg.log_tau, 5, 30)
         taus = np.linspace(model.log_tau_at_mahalanobis(6), model.log_tau_at_mahalanobis(0.5), 64)
         seg.sweep(img224, taus)  # build the level table outside the timing
-        sweep224 = best_of(lambda: seg.sweep(img224, taus), 5, 300)
+        t = interleaved_best(
+            {
+                "fast224": (lambda: seg.segment(img224), 300),
+                "ref224": (lambda: log_likelihood(model, rotated_hsv(img224)) > seg.log_tau, 30),
+                "sweep224": (lambda: seg.sweep(img224, taus), 300),
+                "fast640": (lambda: seg.segment(img640), 50),
+            },
+            7,
+        )
     finally:
         cv2.setNumThreads(threads)
     return {
-        "seg_fast_fps_224": figure(1 / fast224, "frames/s", ">= 3000"),
-        "seg_fast_speedup_224": figure(ref224 / fast224, "x", ">= 10"),
-        "seg_fast_fps_640": figure(1 / fast640, "frames/s", "none set"),
-        "tau_sweep64_cost_ratio": figure(sweep224 / fast224, "x", "<= 1.5"),
+        "seg_fast_fps_224": figure(1 / t["fast224"], "frames/s", ">= 3000"),
+        "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 10"),
+        "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
+        "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
     }
