@@ -124,3 +124,30 @@ def test_recordings_with_the_same_definitions_share_one_typestore(recordings, tm
     finally:
         a.close()
         b.close()
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2-mcap"])
+def test_corrupt_chunk_data_is_one_clear_error(recordings, tmp_path, kind):
+    """3000 bytes overwritten mid-file (index intact, so record headers are hit): the
+    zero-copy reader stops with one MtsError naming the file, not a traceback. (Pixel bytes
+    alone cannot be checked: ROS 1 bags carry no checksums.)"""
+    import shutil
+
+    from mts_eval.errors import MtsError
+    from mts_eval.importers import open_trial
+
+    src = recordings[kind]
+    dst = tmp_path / src.name
+    if src.is_dir():
+        shutil.copytree(src, dst)
+        target = next(dst.glob("*.mcap"))
+    else:
+        shutil.copy(src, dst)
+        target = dst
+    data = bytearray(target.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 3000] = b"\xff" * 3000
+    target.write_bytes(bytes(data))
+    trial = open_trial(dst, RIG)
+    with pytest.raises(MtsError, match=str(dst.name)):
+        list(trial.steps())

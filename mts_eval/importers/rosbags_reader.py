@@ -169,7 +169,7 @@ class RosbagsRecording:
         except MtsError:
             raise
         except Exception as err:  # noqa: BLE001 - corrupt data of any kind is one clear line
-            where = f"{conn.topic} at log time {t / 1e9:.3f} s" if conn else "?"
+            where = f"{conn.topic} at log time {t / 1e9:.3f} s" if conn else "reading messages"
             raise MtsError(
                 f"{self.path}: {where}: cannot be decoded: {type(err).__name__}: {err}"
             ) from None
