@@ -151,3 +151,42 @@ def test_corrupt_chunk_data_is_one_clear_error(recordings, tmp_path, kind):
     trial = open_trial(dst, RIG)
     with pytest.raises(MtsError, match=str(dst.name)):
         list(trial.steps())
+
+
+def test_mcap_chunk_checksums_are_verified_when_asked(recordings, tmp_path):
+    """A stored chunk CRC that does not match its records: ``verify=True`` (what ``info``
+    and ``doctor`` read with) refuses the chunk; the import path does not pay for it."""
+    import struct
+
+    from mts_eval.errors import MtsError
+    from mts_eval.importers.open import open_recording
+
+    path = tmp_path / "crc.mcap"
+    path.write_bytes(recordings["mcap"].read_bytes())
+    with AnyReader([path]) as reader:
+        chunk = reader.readers[0].storage.chunks[0]
+        crc_at = chunk.chunk_start_offset + 9 + 24
+    data = bytearray(path.read_bytes())
+    (crc,) = struct.unpack_from("<I", data, crc_at)
+    assert crc != 0, "the mcap writer stores chunk CRCs"
+    struct.pack_into("<I", data, crc_at, crc ^ 1)
+    path.write_bytes(bytes(data))
+    with AnyReader([path]) as reader:
+        assert sum(1 for _ in zerocopy.messages(reader, reader.connections)) > 0
+        with pytest.raises(ValueError, match="checksum mismatch"):
+            list(zerocopy.messages(reader, reader.connections, verify=True))
+    rec = open_recording(path, {})
+    try:
+        with pytest.raises(MtsError, match="checksum mismatch"):
+            list(rec.times())
+    finally:
+        rec.close()
+
+
+@pytest.mark.skipif(not FIXTURES.exists(), reason="../shared/fixtures absent")
+def test_info_reads_the_messages_rosbags_misses():
+    from mts_eval.importers.inspect import recording_info
+
+    info = recording_info(FIXTURES / "ros2" / "talker_mcap")
+    rates = {t["topic"]: t["rate_hz"] for t in info["topics"]}
+    assert rates["/topic"] == pytest.approx(2.0, abs=0.05)

@@ -175,8 +175,11 @@ class RosbagsRecording:
             ) from None
 
     def times(self) -> Iterator[tuple[str, int]]:
+        """Every message's (topic, log time), chunk checksums verified where there are."""
+        conns = self.reader.connections
         try:
-            for conn, t, _ in self.reader.messages():
+            source = zerocopy.messages(self.reader, conns, verify=True) or self.reader.messages()
+            for conn, t, _ in source:
                 yield conn.topic, t
         except Exception as err:  # noqa: BLE001
             raise MtsError(

@@ -13,6 +13,7 @@ from __future__ import annotations
 import heapq
 import mmap
 import struct
+import zlib
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
@@ -40,9 +41,12 @@ def _slice(buf: memoryview, start: int, size: int, what: str) -> memoryview:
     return buf[start : start + size]
 
 
-def messages(reader: Any, connections: Collection[Any]) -> Iterator[Raw] | None:
+def messages(
+    reader: Any, connections: Collection[Any], verify: bool = False
+) -> Iterator[Raw] | None:
     """Messages of ``connections`` in log-time order, from an open rosbags AnyReader, or
-    None when the recording is not one this path reads."""
+    None when the recording is not one this path reads. ``verify``: check each MCAP
+    chunk's CRC (a pass over its bytes; ROS 1 bags carry none)."""
     if len(getattr(reader, "readers", ())) != 1:
         return None
     sub = reader.readers[0]
@@ -54,7 +58,7 @@ def messages(reader: Any, connections: Collection[Any]) -> Iterator[Raw] | None:
         return None
     by_name = {(c.topic, c.msgtype): c for c in connections}
     chans = {c.id: by_name.get((c.topic, c.msgtype)) for c in inner.connections}
-    return _mcap(inner, {i: c for i, c in chans.items() if c is not None})
+    return _mcap(inner, {i: c for i, c in chans.items() if c is not None}, verify)
 
 
 def _single_mcap(storage: Any) -> McapReader | None:
@@ -103,7 +107,9 @@ def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
         yield connection, entry.time, _slice(chunk, pos + 8 + hlen, dlen, "message data")
 
 
-def _mcap_chunk(buf: memoryview, info: Any, chans: dict[int, Any]) -> Iterator[Raw | None]:
+def _mcap_chunk(
+    buf: memoryview, info: Any, chans: dict[int, Any], verify: bool
+) -> Iterator[Raw | None]:
     """One MCAP chunk's messages in log-time order, after a None that stands for its start
     time (so a heap merge opens the chunk only when its turn comes)."""
     yield None
@@ -113,6 +119,9 @@ def _mcap_chunk(buf: memoryview, info: Any, chans: dict[int, Any]) -> Iterator[R
     records = memoryview(DECOMPRESSORS[info.compression](data, info.uncompressed_size))
     if len(records) != info.uncompressed_size:
         raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
+    crc = _U32.unpack_from(buf, head + 24)[0]
+    if verify and crc and zlib.crc32(records) != crc:
+        raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
     found, pos = [], 0
     while pos < len(records):
         op, n = _MCAP_RECORD.unpack_from(records, pos)
@@ -129,13 +138,13 @@ def _mcap_chunk(buf: memoryview, info: Any, chans: dict[int, Any]) -> Iterator[R
         yield chans[channel], log_time, records[start:end]
 
 
-def _mcap(storage: McapReader, chans: dict[int, Any]) -> Iterator[Raw] | None:
+def _mcap(storage: McapReader, chans: dict[int, Any], verify: bool) -> Iterator[Raw] | None:
     """MCAP storage: every chunk holding one of the channels, merged by log time."""
     if not storage.chunks or any(c.compression not in DECOMPRESSORS for c in storage.chunks):
         return None
     buf = _map(Path(storage.path))
     sources = [
-        _keyed(c.message_start_time, _mcap_chunk(buf, c, chans))
+        _keyed(c.message_start_time, _mcap_chunk(buf, c, chans, verify))
         for c in storage.chunks
         if any(c.channel_count.get(i, 0) for i in chans)
     ]
