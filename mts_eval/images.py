@@ -1,6 +1,6 @@
 """Image memory layouts: importers hand out numpy views of message buffers (rows or
-columns flipped for a rotated camera, channels reversed for BGR). These helpers read such
-a view's underlying buffer directly, or copy it to contiguous RGB in one OpenCV pass."""
+columns flipped for a rotated camera, channels reversed for BGR); ``contiguous_rgb``
+copies such a view to contiguous RGB in one OpenCV pass."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def contiguous_rgb(
         return img
     dst = np.empty(img.shape, np.uint8) if out is None else out
     lay = layout(img)
-    if lay is None:
+    if lay is None or not (lay.bgr or lay.flip is not None):
         np.copyto(dst, img)
     elif lay.bgr and lay.flip == -1:  # reversing the whole buffer: rotate 180, BGR -> RGB
         cv2.flip(lay.base.reshape(1, -1), 1, dst=dst.reshape(1, -1))
@@ -54,8 +54,6 @@ def contiguous_rgb(
         cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGB, dst=dst)
         if lay.flip is not None:
             cv2.flip(dst, lay.flip, dst=dst)
-    elif lay.flip is not None:
-        cv2.flip(lay.base, lay.flip, dst=dst)
     else:
-        np.copyto(dst, img)
+        cv2.flip(lay.base, lay.flip, dst=dst)
     return dst

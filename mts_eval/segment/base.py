@@ -72,13 +72,18 @@ class Segmenter(Protocol):
     ) -> Segmentation: ...
 
 
-def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
-    """Refuse anything but an RGB uint8 HxWx3 image, with one clear line."""
+def require_rgb(rgb: NDArray[np.generic], who: str) -> None:
+    """Refuse anything but a non-empty RGB uint8 HxWx3 image, with one clear line."""
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         kind = "mono" if rgb.ndim == 2 else f"{rgb.ndim}-D"
         raise MtsError(f"{who} needs an RGB uint8 HxWx3 image, got {kind} {rgb.dtype} {rgb.shape}")
     if rgb.size == 0:
         raise MtsError(f"{who}: the image is empty ({rgb.shape[1]}x{rgb.shape[0]} pixels)")
+
+
+def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
+    """``require_rgb``, then the image as a contiguous array (one OpenCV pass for a view)."""
+    require_rgb(rgb, who)
     return contiguous_rgb(rgb)  # type: ignore[arg-type]
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.images import contiguous_rgb
-from mts_eval.segment.base import check_rgb
+from mts_eval.segment.base import require_rgb
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -70,8 +70,7 @@ def _words(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint32], int]:
     A view that is not contiguous (a rotated or BGR camera's message buffer, cold in
     memory) is first copied by one streaming OpenCV pass into a per-thread buffer, which
     the pass then reads from cache: measured faster than gathering from the view."""
-    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.size == 0:
-        check_rgb(rgb, who)  # one clear error line
+    require_rgb(rgb, who)
     buf = rgb if rgb.flags.c_contiguous else contiguous_rgb(rgb, _scratch(rgb.shape))
     flat = buf.reshape(-1)
     words = np.ndarray((flat.size // 3 - 1,), np.uint32, buffer=flat, offset=2, strides=(3,))

@@ -36,7 +36,7 @@ def evaluate_tau_grid(
     k = len(taus)
     tp, fp, fn = np.zeros(k), np.zeros(k), np.zeros(k)
     p_err: list[NDArray[np.float64]] = []
-    table = _cached_levels(segmenter.model, tuple(taus.tolist()))
+    table = _cached_levels(segmenter.model, taus.tobytes())
     post = segmenter.morph > 1 or segmenter.largest
     for rgb, labels in pairs:
         levels = lookup(table, rgb, segmenter.name)

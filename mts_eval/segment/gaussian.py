@@ -159,7 +159,6 @@ class RotatedHsvGaussian:
             else self.model.log_tau_at_mahalanobis(3.0)
         )
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
-        self._levels: dict[bytes, NDArray[np.uint8]] = {}
 
     @property
     def table(self) -> NDArray[np.uint8]:
@@ -182,10 +181,7 @@ class RotatedHsvGaussian:
         histogram. Exact for the raw mask; with morphology or the largest-component filter
         each threshold's mask is post-processed from the same level image."""
         taus = np.asarray(log_taus, dtype=np.float64)
-        key = taus.tobytes()
-        if key not in self._levels:  # the level table of these thresholds, kept per instance
-            self._levels = {key: _cached_levels(self.model, tuple(taus.tolist()))}
-        table = self._levels[key]
+        table = _cached_levels(self.model, taus.tobytes())
         if not (self.morph > 1 or self.largest):
             hist = level_histogram(table, rgb, self.name)
             return counts_above(hist, taus.size) / (rgb.shape[0] * rgb.shape[1])
@@ -198,8 +194,9 @@ class RotatedHsvGaussian:
 
 
 @lru_cache(maxsize=4)
-def _cached_levels(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
-    return level_table(model, log_taus)
+def _cached_levels(model: GaussianModel, log_taus: bytes) -> NDArray[np.uint8]:
+    """The level table of thresholds given as float64 bytes (a cheap cache key)."""
+    return level_table(model, tuple(np.frombuffer(log_taus, np.float64).tolist()))
 
 
 def fit(images: list[NDArray[np.uint8]], masks: list[NDArray[np.bool_]]) -> GaussianModel:
