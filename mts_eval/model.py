@@ -104,14 +104,39 @@ class LoggedValues:
 
 
 @dataclass(frozen=True)
+class TrueGradient:
+    """The true gradient of p at a step (simulation): central differences of the
+    ground-truth p as the reference camera is displaced by +-h along its own x, y, z axes,
+    in the reference-camera frame (the frame of grad_f, eq. 8), per metre. Computed at two
+    step sizes, ``h`` and ``h_fine``, so that their disagreement is the trial's own noise
+    floor."""
+
+    h: float
+    grad_p: NDArray[np.float64]
+    h_fine: float
+    grad_p_fine: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for name in ("grad_p", "grad_p_fine"):
+            g = np.asarray(getattr(self, name), dtype=np.float64)
+            if g.shape != (3,) or not np.all(np.isfinite(g)):
+                raise MtsError(f"true gradient {name} must be 3 finite values, got {g.tolist()}")
+            object.__setattr__(self, name, _frozen(g))
+        if not (self.h > 0 and self.h_fine > 0):
+            raise MtsError(f"true gradient step sizes must be > 0, got {self.h}, {self.h_fine}")
+
+
+@dataclass(frozen=True)
 class GroundTruth:
-    """What is known for certain about a step: per-camera label images and the scene.
+    """What is known for certain about a step: per-camera label images, the scene and
+    (simulation) the true gradient of p.
 
     ``labels`` maps camera index to a uint8 HxW image of LABEL_* values.
     """
 
     labels: Mapping[int, NDArray[np.uint8]] = field(default_factory=dict)
     scene: Mapping[str, Any] | None = None
+    true_gradient: TrueGradient | None = None
 
     def __post_init__(self) -> None:
         labels = {}

@@ -21,8 +21,10 @@ from mts_eval.importers import RigProfile, TrialInput, open_trial
 from mts_eval.kinematics import Robot, default_robot
 from mts_eval.method import (
     StoppingRule,
+    angle_deg,
     centring_angles_all,
     first_stop,
+    length_ratio,
     moving_average,
     window_means,
 )
@@ -42,7 +44,12 @@ DEFAULTS: dict[str, Any] = {
     "p_max": 0.4,
     "k_max": 125,
     "queue_init": 50.0,
+    "final_move": False,
+    "centring": "full",
 }
+# Stop reasons of a recorded run that mean the arm could not go on: such a trial is scored
+# at its last step with that reason (not censored) when the rule has not stopped it before.
+ARM_STOPS = ("unreachable",)
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,8 @@ class ReplayConfig:
     p_max: float | None = None
     k_max: int | None = None
     queue_init: float | None = None
+    final_move: bool | None = None
+    centring: str | None = None
     window: int = 5
     stop_on_zero: bool = True
     moving_average: bool = False
@@ -103,6 +112,8 @@ class TrialData:
     logged_p_ref: NDArray[np.float64]
     logged_grad: NDArray[np.float64]  # (steps, 3), NaN where not logged
     logged_delta: NDArray[np.float64]
+    grad_true: NDArray[np.float64] | None = None  # (steps, 2, 3): at h and h_fine
+    from_log: NDArray[np.bool_] | None = None  # steps with no camera images: p_ref logged
     taus: tuple[float, ...] = ()
     notes: list[str] = field(default_factory=list)
     recorded: dict[str, Any] = field(default_factory=dict)
@@ -115,6 +126,10 @@ LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
 def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
     """p and the reference centroid as the controller logged them (segmenter 'logged')."""
     lv = step.logged
+    if lv is not None and lv.pixel_sizes is None and lv.p_ref is not None:
+        p = np.full((n, 1), np.nan)  # p_ref only (the authors' V-REP files)
+        p[ref] = lv.p_ref
+        return p, {ref: None}
     if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
         raise MtsError(
             f"step {step.index}: no logged pixel sizes for {n} cameras (segmenter 'logged')"
@@ -128,8 +143,19 @@ def _camera_p(
     seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int
 ) -> tuple[NDArray, Any]:
     """(cameras, taus) p of one step, and the reference camera's centroid (tau 0; None
-    when a sweep gives p only)."""
-    out = np.zeros((n, max(len(taus), 1)))
+    when a sweep gives p only). A step may hold every camera, the reference camera only
+    (an end image: the other cameras' p are NaN) or none (p_ref then comes from the log);
+    any other gap is an error naming the cameras."""
+    out = np.full((n, max(len(taus), 1)), np.nan)
+    present = {im.index for im in step.images}
+    missing = sorted(set(range(n)) - present)
+    if missing and present and present != {ref}:
+        raise MtsError(f"step {step.index}: no image from camera(s) {missing}")
+    if not present:
+        lv = step.logged
+        if lv is None or lv.p_ref is None:
+            raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
+        out[ref] = lv.p_ref
     ref_c = None
     for im in step.images:
         labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
@@ -157,7 +183,7 @@ def extract(
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
     robot = default_robot()
     try:
         for step in src.steps():
@@ -180,9 +206,24 @@ def extract(
             rows["ld"].append(
                 lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan)
             )
+            truth = step.ground_truth.true_gradient if step.ground_truth else None
+            rows["gt"].append(
+                np.full((2, 3), np.nan) if truth is None else [truth.grad_p, truth.grad_p_fine]
+            )
     finally:
         src.close()
     qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
+    grad_true = np.array(rows["gt"], float).reshape(-1, 2, 3)
+    p_all = np.array(rows["p"])
+    from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
+    logged_grad = np.array(rows["lg"], float)
+    notes = []
+    if from_log.any():
+        n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
+        notes.append(
+            f"{int(from_log.sum())} step(s) without the other cameras' p: the gradient as "
+            f"logged at {n_logged} of them"
+        )
     return TrialData(
         src.trial_id,
         src.method,
@@ -190,15 +231,17 @@ def extract(
         str(inp.path),
         geometry,
         np.array(rows["t"], np.int64),
-        np.array(rows["p"]),
+        p_all,
         qs,
         np.array(rows["c"]),
         np.array(rows["x"]),
         np.array(rows["lp"], float),
-        np.array(rows["lg"], float),
+        logged_grad,
         np.array(rows["ld"], float),
+        grad_true if np.isfinite(grad_true).any() else None,
+        from_log if from_log.any() else None,
         taus,
-        [],
+        notes,
         recorded,
     )
 
@@ -261,18 +304,80 @@ def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = Non
 
 
 def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:
-    """The replay parameters a trial recorded: simulator params, then its condition."""
+    """The replay parameters a trial recorded: simulator params, then its condition; and
+    the recorded run's stop reason (``stop_reason``)."""
     params = {k: v for k, v in dict(meta.get("params") or {}).items() if k in DEFAULTS}
     cond = dict(meta.get("condition") or {})
     params.update({k: cond[k] for k in ("w1", "w2") if cond.get(k) is not None})
+    if meta.get("stop_reason"):
+        params["stop_reason"] = str(meta["stop_reason"])
     return params
 
 
-def _angle_deg(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.einsum("ij,ij->i", a, b) / (na * nb)
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+def _gradients(
+    form: str | None,
+    g: ArrayGeometry,
+    p: NDArray[np.float64],
+    m: NDArray[np.float64],
+    w1: float,
+    w2: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Per step: grad_f (eq. 8, in ``form``), its residual, and the differences; NaN rows
+    where a step lacks a camera's p."""
+    U, h, others = g.U, g.h, g.others
+    if form == "paper":
+        diffs = forward_differences(w1 * p + w2 * m, g.ref_index, h, others)
+    elif form == "relative":
+        diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
+    else:
+        raise MtsError(f"gradient form must be 'paper' or 'relative', got {form!r}")
+    valid = np.all(np.isfinite(diffs), axis=1)
+    est = least_squares_gradient(U, np.where(valid[:, None], diffs, 0.0))
+    grad = np.where(valid[:, None], np.atleast_2d(est.grad_f), np.nan)
+    residual = np.where(valid, np.atleast_1d(est.residual), np.nan)
+    return grad, residual, diffs
+
+
+def _truth_columns(
+    data: TrialData, config: ReplayConfig, g: ArrayGeometry, p: NDArray[np.float64]
+) -> dict[str, NDArray[Any]]:
+    """The array's estimate of grad p (the setting's form with w1 = 1, w2 = 0) scored
+    against the true gradient: angle, length ratio (the relative form estimates
+    grad p / p_ref, so the truth is scaled alike) and the noise floor (the angle between
+    the true gradients at the two step sizes)."""
+    if data.grad_true is None:
+        return {}
+    true, fine = data.grad_true[:, 0], data.grad_true[:, 1]
+    est, _, _ = _gradients(config.gradient, g, p, np.zeros_like(p), 1.0, 0.0)
+    scaled = true
+    if config.gradient == "relative":
+        p_ref = p[:, g.ref_index]
+        scaled = true / np.where(p_ref > 0, p_ref, np.nan)[:, None]
+    return {
+        "grad_true_x": true[:, 0],
+        "grad_true_y": true[:, 1],
+        "grad_true_z": true[:, 2],
+        "angle_to_true_deg": angle_deg(est, true),
+        "length_ratio_true": length_ratio(est, scaled),
+        "true_noise_floor_deg": angle_deg(true, fine),
+    }
+
+
+def _final_step(
+    data: TrialData, config: ReplayConfig, found: tuple[int, str] | None, n: int
+) -> tuple[int, str]:
+    """The final view's step and the stop reason: the rule's first stop (one step later
+    with the authors' final move); a recorded run the arm could not continue is scored at
+    its last step with its reason; past the recorded end the trial is censored."""
+    if data.method == "naive":
+        return n - 1, "recorded end"
+    if found is not None:
+        k = found[0] + (1 if config.final_move else 0)
+        return (k, found[1]) if k < n else (n - 1, "censored")
+    recorded = data.recorded.get("stop_reason")
+    if recorded in ARM_STOPS:
+        return n - 1, str(recorded)
+    return n - 1, "censored"
 
 
 @dataclass
@@ -293,27 +398,20 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
     f = w1 * p + w2 * m
-    U, h, others = g.U, g.h, g.others
-    if config.gradient == "paper":
-        diffs = forward_differences(f, g.ref_index, h, others)
-    elif config.gradient == "relative":
-        diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
-    else:
-        raise MtsError(f"gradient form must be 'paper' or 'relative', got {config.gradient!r}")
-    est = least_squares_gradient(U, diffs)
-    grad = np.atleast_2d(est.grad_f)
+    grad, residual, diffs = _gradients(config.gradient, g, p, m, w1, w2)
+    if data.from_log is not None:  # steps without images: the gradient as logged
+        grad[data.from_log] = data.logged_grad[data.from_log]
     norms = np.linalg.norm(grad, axis=1)
     p_ref, f_ref = p[:, g.ref_index], f[:, g.ref_index]
     rule = config.rule()
     zero = np.all(diffs == 0, axis=1)
     windows = window_means(rule, norms)
     method = data.method
-    if method == "naive":
-        stop_at, reason = (len(p_ref) - 1, "recorded end")
-    else:
-        found = first_stop(rule, norms, p_ref, zero, windows)
-        stop_at, reason = found if found else (len(p_ref) - 1, "censored")
+    found = None if method == "naive" else first_stop(rule, norms, p_ref, zero, windows)
+    stop_at, reason = _final_step(data, config, found, len(p_ref))
     angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
+    if config.centring == "half":
+        angles = angles / 2
     logged_dir = np.where(np.isnan(data.logged_grad), data.logged_delta, data.logged_grad)
     moved = np.linalg.norm(np.diff(data.position[: stop_at + 1], axis=0), axis=1).sum()
     stop = np.zeros(len(p_ref), bool)
@@ -327,13 +425,14 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "grad_y": grad[:, 1],
         "grad_z": grad[:, 2],
         "grad_norm": norms,
-        "residual": np.atleast_1d(est.residual),
+        "residual": residual,
         "window_mean": windows,
         "stop": stop,
         "d_roll": angles[:, 0],
         "d_pitch": angles[:, 1],
         "logged_p_ref": data.logged_p_ref,
-        "angle_to_logged_deg": _angle_deg(grad, logged_dir),
+        "angle_to_logged_deg": angle_deg(grad, logged_dir),
+        **_truth_columns(data, config, g, p),
         "x": data.position[:, 0],
         "y": data.position[:, 1],
         "z": data.position[:, 2],

@@ -26,7 +26,7 @@ from mts_eval.importers.open import open_recording
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
 from mts_eval.importers.tf import TfBuffer
-from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step
+from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, TrueGradient
 
 NEVER = 2**63 - 1
 
@@ -192,6 +192,7 @@ class RecordingTrial(TrialSource):
                     self.rig.joint_states,
                     self.rig.logged_topic,
                     self.rig.controller_topic,
+                    self.rig.truth_topic,
                     pose.get("topic"),
                 )
                 if t
@@ -321,8 +322,25 @@ class RecordingTrial(TrialSource):
         for i, (ti, (rgb, data, fmt)) in sorted(images.items()):
             d = depth if i == self.geometry.ref_index else None
             cams.append(CameraImage(i, rgb, ti, d, data, fmt))
-        gt = GroundTruth(labels, self.meta.get("scene")) if labels else None
+        truth = self._truth(mine)
+        gt = GroundTruth(labels, self.meta.get("scene"), truth) if labels or truth else None
         return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(mine), gt)
+
+    def _truth(self, mine: list[tuple[int, str, Any]]) -> TrueGradient | None:
+        """The step's true gradient of p from the ground-truth topic (simulation)."""
+        for t, topic, msg in mine:
+            if topic == self.rig.truth_topic:
+                try:
+                    doc = json.loads(msg.data)
+                    return TrueGradient(
+                        float(doc["h"]), doc["grad_p"], float(doc["h_fine"]), doc["grad_p_fine"]
+                    )
+                except (json.JSONDecodeError, KeyError, TypeError, ValueError, MtsError) as err:
+                    raise MtsError(
+                        f"{self.path}: {topic} at t={t / 1e9:.3f} s: not a true-gradient "
+                        f"record: {type(err).__name__}: {err}"
+                    ) from None
+        return None
 
     def _logged(self, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
         values: dict[str, Any] = {}

@@ -34,6 +34,7 @@ class RigProfile:
     logged_topic: str | None = None
     controller_topic: str | None = None
     trial_topic: str | None = None
+    truth_topic: str | None = None
     label_topic: str | None = None
     depth_topic: str | None = None
     msg_packages: tuple[str, ...] = ()

@@ -3,6 +3,7 @@
 No I/O, no ROS types, no CLI: everything here takes and returns arrays and numbers.
 """
 
+from mts_eval.method.accuracy import angle_deg, length_ratio
 from mts_eval.method.ascent import ascent_step
 from mts_eval.method.filtering import MovingAverage, moving_average
 from mts_eval.method.gradient import (
@@ -22,6 +23,7 @@ __all__ = [
     "MovingAverage",
     "StopDecision",
     "StoppingRule",
+    "angle_deg",
     "ascent_step",
     "centring_angles",
     "centring_angles_all",
@@ -30,6 +32,7 @@ __all__ = [
     "first_stop",
     "forward_differences",
     "least_squares_gradient",
+    "length_ratio",
     "manipulability_index",
     "moving_average",
     "objective",

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
 from mts_eval.kinematics import Robot
 from mts_eval.method import (
@@ -27,6 +28,7 @@ from mts_eval.method import (
 from mts_eval.model import CameraImage, GroundTruth, LoggedValues, Step
 from mts_eval.segment import Segmenter
 from mts_eval.sim.render import render
+from mts_eval.sim.truth import TRUTH_H, TRUTH_H_FINE, true_gradient
 
 STEP_NS = 500_000_000  # simulated time between captures
 
@@ -47,11 +49,45 @@ class ControllerParams:
     moving_average: bool = False
     dead_band: float = 0.01
     standoff: float = 0.15  # naive: stop short of the target point (code: 0.10-0.15 m)
+    # The authors' loop options (docs/authors-experiment.md); defaults are our own loop.
+    centring: str = "full"  # or "half": half the angle implied by the centroid offset
+    naive_move: str = "standoff"  # or "axis": to (x, y, z - standoff) of the depth point
+    noise: str = "clipped"  # or "authors": unclipped, skipped when p_ref = 0
+    final_move: bool = False  # one more move after the measurement that triggers the stop
+    truth_h: float = TRUTH_H  # true gradient step sizes (metres); 0 = no true gradient
+    truth_h_fine: float = TRUTH_H_FINE
+
+    def __post_init__(self) -> None:
+        for name, allowed in LOOP_OPTIONS.items():
+            if getattr(self, name) not in allowed:
+                raise MtsError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.truth_h < 0 or self.truth_h_fine < 0:
+            raise MtsError(f"true-gradient step sizes must be >= 0, got {self.truth_h}")
 
     def rule(self) -> StoppingRule:
         return StoppingRule(
             self.eps, self.p_max, self.k_max, 5, self.queue_init, stop_on_zero_differences=True
         )
+
+
+LOOP_OPTIONS = {
+    "centring": ("full", "half"),
+    "naive_move": ("standoff", "axis"),
+    "noise": ("clipped", "authors"),
+}
+
+
+def measured_p(
+    p_true: NDArray[np.float64], params: ControllerParams, ref: int, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """p as the controller measures it: N(0, sigma) added to every camera's p, clipped to
+    [0, 1] (``noise="clipped"``), or unclipped and skipped when p_ref = 0 (the authors')."""
+    if params.sigma <= 0:
+        return p_true
+    noisy = p_true + rng.normal(0, params.sigma, p_true.shape)
+    if params.noise == "authors":
+        return noisy if p_true[ref] > 0 else p_true
+    return np.clip(noisy, 0, 1)
 
 
 def _rot(axis: int, angle: float) -> NDArray[np.float64]:
@@ -83,9 +119,10 @@ class SimRig:
         pose: NDArray[np.float64],
         q: NDArray[np.float64],
         depth: bool = False,
+        truth_h: tuple[float, float] | None = None,
     ) -> tuple[Step, list[Any]]:
         """Step k: nine renders at ``pose``; returns the Step (no logged values yet) and
-        each camera's segmentation."""
+        each camera's segmentation. ``truth_h`` = (h, h_fine): also the true gradient."""
         w, h = self.geometry.image_size
         images, labels, segs = [], {}, []
         for i, v in enumerate(self.geometry.offsets):
@@ -104,7 +141,11 @@ class SimRig:
             self.robot.joint_names,
             q,
             None,
-            GroundTruth(labels, self.scene),
+            GroundTruth(
+                labels,
+                self.scene,
+                true_gradient(self.scene, pose, self.geometry, *truth_h) if truth_h else None,
+            ),
         )
         return step, segs
 
@@ -140,14 +181,12 @@ def run_3dmts(
     filt = MovingAverage.start(g.n_cameras)
     norms: list[float] = []
     steps: list[Step] = []
-    for k in range(params.k_max + 1):
-        step, segs = rig.capture(k, t0 + k * STEP_NS, pose, q)
+    truth = (params.truth_h, params.truth_h_fine) if params.truth_h > 0 else None
+    final, reason = False, "k_max"  # final: after the authors' extra move, the last capture
+    for k in range(params.k_max + 2):
+        step, segs = rig.capture(k, t0 + k * STEP_NS, pose, q, truth_h=truth)
         p_true = np.array([s.p for s in segs])
-        p = (
-            np.clip(p_true + rig.rng.normal(0, params.sigma, p_true.shape), 0, 1)
-            if params.sigma > 0
-            else p_true
-        )
+        p = measured_p(p_true, params, g.ref_index, rig.rng)
         if params.moving_average:
             filt, p = filt.push(p)
         m = (
@@ -161,7 +200,10 @@ def run_3dmts(
         decision = rule.decide(norms, p_ref, bool(np.all(est.differences == 0)))
         centroid = segs[g.ref_index].centroid
         d_roll, d_pitch = centring_angles(centroid, g.image_size, g.fov_deg, params.dead_band)
+        if params.centring == "half":
+            d_roll, d_pitch = d_roll / 2, d_pitch / 2
         delta = ascent_step(np.zeros(3), est.grad_f, params.alpha)
+        moves = not (final or (decision.stop and not params.final_move))
         centres = [s.centroid or (math.nan, math.nan) for s in segs]
         logged = LoggedValues(
             pixel_sizes=p,
@@ -170,20 +212,25 @@ def run_3dmts(
             centre_x=[c[0] for c in centres],
             centre_y=[c[1] for c in centres],
             gradient=est.grad_f,
-            pose_delta=np.zeros(3) if decision.stop else delta,
+            pose_delta=delta if moves else np.zeros(3),
             manipulability=m,
         )
         steps.append(_with_logged(step, logged))
+        if final:
+            return steps, reason
         if decision.stop:
-            return steps, str(decision.reason)
+            reason = str(decision.reason)
+            if not params.final_move:
+                return steps, reason
+            final = True
         new = pose.copy()
         new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
         new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
         q_new = _move(rig.robot, q, new)
-        if q_new is None:
-            return steps, "unreachable"
+        if q_new is None:  # an extra final move out of reach leaves the stop's reason
+            return steps, reason if final else "unreachable"
         pose, q = rig.robot.frame_pose(q_new), q_new
-    return steps, "k_max"
+    return steps, reason
 
 
 def run_naive(
@@ -207,11 +254,10 @@ def run_naive(
     fx = (w / 2) / math.tan(math.radians(g.fov_deg[0]) / 2)
     fy = (h / 2) / math.tan(math.radians(g.fov_deg[1]) / 2)
     point = np.array([(cx - w / 2) / fx * z, (cy - h / 2) / fy * z, z])
-    dist = float(np.linalg.norm(point))
-    travel = max(dist - params.standoff, 0.0)
+    move = naive_move(point, params)
     for frac in (1.0, 0.75, 0.5, 0.25, 0.0):  # stay inside the reachable workspace
         new = pose.copy()
-        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ (point / dist * travel * frac)
+        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ (move * frac)
         q_new = _move(rig.robot, q, new) if frac else q
         if q_new is not None:
             break
@@ -223,11 +269,22 @@ def run_naive(
             LoggedValues(
                 p_ref=p_end,
                 pixel_sizes=[s.p for s in segs],
-                pose_delta=point / dist * travel * frac,
+                pose_delta=move * frac,
             ),
         )
     )
     return steps, "moved" if frac == 1.0 else f"moved {frac:.0%} (workspace)"
+
+
+def naive_move(point: NDArray[np.float64], params: ControllerParams) -> NDArray[np.float64]:
+    """The naive baseline's translation (camera frame) toward the target's 3-D ``point``:
+    along the ray, stopping ``standoff`` short (``"standoff"``), or to
+    ``(x, y, z - standoff)`` so the target ends on the optical axis (``"axis"``, the
+    authors' code)."""
+    if params.naive_move == "axis":
+        return point - np.array([0.0, 0.0, params.standoff])
+    dist = float(np.linalg.norm(point))
+    return point / dist * max(dist - params.standoff, 0.0)
 
 
 def final_objective(steps: list[Step], params: ControllerParams, ref_index: int) -> float:

@@ -5,7 +5,8 @@ or ``/pi_camera_<i>/image_raw/compressed`` (JPEG); ``/pi_camera_<i>/labels`` (gr
 label images, mono8); the naive camera's depth (32FC1); ``/tf`` (base -> pi_camera_link at
 every capture) and ``/tf_static`` (pi_camera_link -> pi_camera_<i>); ``/joint_states``;
 ``/move_to_see_data`` (moveToSee); ``/mts/controller`` (std_msgs/String JSON: gradient,
-pose delta, m). Trial metadata goes where each format keeps it: ``/mts/trial`` (ROS 1 bag),
+pose delta, m); ``/mts/ground_truth`` (std_msgs/String JSON: the true gradient of p, see
+``truth_json``). Trial metadata goes where each format keeps it: ``/mts/trial`` (ROS 1 bag),
 rosbag2 ``custom_data`` and an MCAP metadata record ``mts_trial``.
 """
 
@@ -30,7 +31,7 @@ from mts_eval.geometry import ArrayGeometry
 from mts_eval.importers.mcap_reader import METADATA_NAME
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.tf import matrix_to_quat
-from mts_eval.model import Trial
+from mts_eval.model import Trial, TrueGradient
 
 FORMATS = ("ros1", "ros2-mcap", "ros2-sqlite3", "mcap", "mcap-ros1")
 MOVE_TO_SEE = "move_to_see_msgs/msg/moveToSee"
@@ -214,6 +215,28 @@ def trial_messages(
                     t,
                     msgs.string(json.dumps({"step": step.index, **doc})),
                 )
+        truth = step.ground_truth.true_gradient if step.ground_truth else None
+        if truth is not None and rig.truth_topic:
+            yield (
+                rig.truth_topic,
+                "std_msgs/msg/String",
+                t,
+                msgs.string(truth_json(step.index, truth)),
+            )
+
+
+def truth_json(index: int, truth: TrueGradient) -> str:
+    """The ground-truth topic's JSON: ``{"step", "h", "grad_p", "h_fine", "grad_p_fine"}``
+    (metres; grad p per metre in the reference-camera frame, see mts_eval.sim.truth)."""
+    return json.dumps(
+        {
+            "step": index,
+            "h": truth.h,
+            "grad_p": truth.grad_p.tolist(),
+            "h_fine": truth.h_fine,
+            "grad_p_fine": truth.grad_p_fine.tolist(),
+        }
+    )
 
 
 def _translation(v: np.ndarray) -> np.ndarray:

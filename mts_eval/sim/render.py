@@ -106,15 +106,15 @@ def _culled(hit, o, d, unit, centre, radius, *args):
     return t
 
 
-def render(
+def _trace(
     scene: dict[str, Any],
     pose: NDArray[np.float64],
     width: int,
     height: int,
     fov_deg: tuple[float, float],
-    rng: np.random.Generator | None = None,
-) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
-    """RGB, labels and depth of ``scene`` seen by a camera at ``pose`` (4x4, world)."""
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[Any], NDArray[np.float64], Any]:
+    """Rays, unit rays, the primitives' hits, and per ray the nearest depth and primitive
+    (``len(hits)`` = the background)."""
     R, o = pose[:3, :3], pose[:3, 3]
     rays_c = pixel_rays(width, height, *fov_deg)
     d = R @ rays_c  # not normalised: t is then depth along the optical axis
@@ -152,6 +152,33 @@ def render(
         closer = t < depth
         depth[closer] = t[closer]
         nearest[closer] = k
+    return d, o, hits, depth, nearest
+
+
+def target_share(
+    scene: dict[str, Any],
+    pose: NDArray[np.float64],
+    width: int,
+    height: int,
+    fov_deg: tuple[float, float],
+) -> float:
+    """Ground-truth p of a camera at ``pose``: the share of its pixels whose nearest
+    surface is the target (no shading, no noise; equal to the label image's share)."""
+    *_, nearest = _trace(scene, pose, width, height, fov_deg)
+    return float(np.count_nonzero(nearest == 0)) / (width * height)
+
+
+def render(
+    scene: dict[str, Any],
+    pose: NDArray[np.float64],
+    width: int,
+    height: int,
+    fov_deg: tuple[float, float],
+    rng: np.random.Generator | None = None,
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
+    """RGB, labels and depth of ``scene`` seen by a camera at ``pose`` (4x4, world)."""
+    d, o, hits, depth, nearest = _trace(scene, pose, width, height, fov_deg)
+    bg = scene["background"]
     labels = np.full(d.shape[1], LABEL_BACKGROUND, np.uint8)
     rgb = np.zeros((d.shape[1], 3))
     light = np.asarray(scene["light"], float)
