@@ -137,10 +137,13 @@ def pyrep_grid(a: float = 0.03, z: float = 0.03) -> ArrayGeometry:
     )
 
 
-def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
+def sphere(r: float = 0.09, polar: float = 30.0, image: float = 224) -> ArrayGeometry:
     """The paper's simulated arrays (V-REP): 8 cameras on a sphere of radius r about the
     reference camera, at polar angle ``polar`` degrees from the optical axis (+z) and
-    azimuths 45 degrees apart in harvey-2019's index order (r in {0.06, 0.09, 0.12})."""
+    azimuths 45 degrees apart in harvey-2019's index order (r in {0.06, 0.09, 0.12});
+    square images of ``image`` pixels (the authors' V-REP run: 256)."""
+    if image != int(image) or not 8 <= image <= 4096:
+        raise MtsError(f"sphere: image must be a whole number of pixels in 8..4096, got {image:g}")
     th = math.radians(polar)
     offsets = []
     for row, col in _grid_signs():
@@ -151,8 +154,9 @@ def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
         offsets.append(
             (r * math.sin(th) * math.cos(az), r * math.sin(th) * math.sin(az), r * math.cos(th))
         )
+    params = {"r": r, "polar": polar} | ({"image": image} if image != 224 else {})
     return ArrayGeometry(
-        "sphere", np.array(offsets), 4, (224, 224), (60.0, 60.0), {"r": r, "polar": polar}
+        "sphere", np.array(offsets), 4, (int(image), int(image)), (60.0, 60.0), params
     )
 
 
@@ -160,7 +164,11 @@ def sphere(r: float = 0.09, polar: float = 30.0) -> ArrayGeometry:
 GEOMETRIES: dict[str, tuple[Callable[..., ArrayGeometry], dict[str, float], str]] = {
     "harvey-2019": (harvey_2019, {}, "the real Harvey rig, 2019 (reference 4)"),
     "pyrep-grid": (pyrep_grid, {"a": 0.03, "z": 0.03}, "PyRep simulation grid"),
-    "sphere": (sphere, {"r": 0.09, "polar": 30.0}, "V-REP simulation sphere of radius r"),
+    "sphere": (
+        sphere,
+        {"r": 0.09, "polar": 30.0, "image": 224},
+        "V-REP simulation sphere of radius r, square images",
+    ),
 }
 
 

@@ -11,17 +11,17 @@ from numpy.typing import ArrayLike, NDArray
 
 
 def angle_deg(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Angle in degrees between the last-axis vectors of ``a`` and ``b``; NaN where
+    """Angle in degrees between the last-axis 3-vectors of ``a`` and ``b``; NaN where
     either is zero or NaN.
 
     >>> float(angle_deg([1.0, 0.0, 0.0], [0.0, 2.0, 0.0]))
     90.0
     """
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    nx, ny = np.linalg.norm(x, axis=-1), np.linalg.norm(y, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.sum(x * y, axis=-1) / (nx * ny)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    zero = (np.linalg.norm(x, axis=-1) == 0) | (np.linalg.norm(y, axis=-1) == 0)
+    # atan2(|a x b|, a . b): accurate for small angles, where arccos of the cosine is not
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(x, y), axis=-1), np.sum(x * y, axis=-1)))
+    return np.where(zero, np.nan, angle)
 
 
 def length_ratio(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:

@@ -19,7 +19,25 @@ from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.rerun_view import trial_rrds
-from mts_eval.report.tables import paper_table, to_html, to_latex, to_markdown
+from mts_eval.report.tables import (
+    ERROR_COLUMNS,
+    gradient_error_table,
+    method_details,
+    paper_table,
+    plain_html,
+    plain_latex,
+    plain_markdown,
+    to_html,
+    to_latex,
+    to_markdown,
+)
+
+DEFINITIONS = (
+    "dA = 100 (p_N - p_0), percentage points of the image; f_N = w1 p_N + w2 m_N at the "
+    "final step. Means exclude censored trials. Paired: 3DMTS minus naive on the same scene, "
+    "mean with a 95 % percentile bootstrap interval; a pair is dropped when either side is "
+    "censored."
+)
 
 
 @dataclass
@@ -94,17 +112,38 @@ def write_report(
     if run.trials.empty:
         raise MtsError("no trial could be replayed")
     table = paper_table(run.trials, by)
-    md = to_markdown(table, by)
+    details = method_details(run.trials, by)
+    c = run.config
+    setting = {
+        "gradient": c.gradient or "recorded",
+        "geometry": c.geometry or "recorded",
+        "segmenter": c.segmenter,
+    }
+    errors = gradient_error_table(run.steps, run.trials, by, setting) if len(run.steps) else None
+    sections = [("Per method", details, {})]
+    if errors is not None:
+        sections.append(("Gradient error: angle to the true gradient", errors, ERROR_COLUMNS))
+    md = to_markdown(table, by) + "\n" + DEFINITIONS + "\n"
+    md += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
 
     def fill(tmp: Path) -> None:
         figures = write_figures(
             tmp, run.inputs, rig, run.config, run.trials, run.steps, by, max_trial_plots
         )
         imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
+        extra = f"<p>{DEFINITIONS}</p>" + "".join(
+            f"<h2>{t}</h2>" + plain_html(d, n) for t, d, n in sections
+        )
         (tmp / "table.md").write_text(md)
         table.to_csv(tmp / "table.csv", index=False)
-        (tmp / "table.tex").write_text(to_latex(table, by))
-        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", imgs))
+        details.to_csv(tmp / "details.csv", index=False)
+        if errors is not None:
+            errors.to_csv(tmp / "gradient_error.csv", index=False)
+        tex = to_latex(table, by) + "".join(
+            f"\n% {t}\n" + plain_latex(d, n) for t, d, n in sections
+        )
+        (tmp / "table.tex").write_text(tex)
+        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", extra + imgs))
         run.trials.to_csv(tmp / "trials.csv", index=False)
         if with_rerun:
             trial_rrds(run.inputs, rig, run.steps, run.config, tmp / "rrd")

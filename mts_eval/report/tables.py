@@ -1,14 +1,18 @@
 """The paper's tables: rows = condition value, columns = method x {mean f_N, delta-A %},
-the best method per row marked. Censored trials are excluded from the means and counted."""
+the best method per row marked, and the mean paired difference (3DMTS - naive on the same
+scenes) with its 95 % bootstrap interval. Censored trials are excluded from the means and
+counted; a pair is dropped when either side is censored."""
 
 from __future__ import annotations
 
 import html
 import math
 
+import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
+from mts_eval.report.stats import bootstrap_mean_ci, paired_differences
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -30,7 +34,35 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
             row[f"{method}_delta_area_pct"] = (
                 used["delta_area_pct"].mean() if len(used) else math.nan
             )
+        for metric in ("delta_area_pct", "f_N"):
+            diffs, dropped = paired_differences(grp, metric)
+            mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
+            row.update(
+                {f"paired_{metric}": mean, f"paired_{metric}_lo": lo, f"paired_{metric}_hi": hi}
+            )
+        row["pairs"], row["dropped_pairs"] = len(diffs), dropped
         rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def method_details(trials: pd.DataFrame, by: str) -> pd.DataFrame:
+    """Per value of ``by`` and method: trials, mean p_N, steps and path length (censored
+    excluded), and how many trials ended by each stop reason (censored included)."""
+    rows = []
+    for (value, method), g in trials.groupby([by, "method"], sort=True):
+        used = g[~g["censored"].astype(bool)]
+        reasons = g["stop_reason"].value_counts().sort_index()
+        rows.append(
+            {
+                by: value,
+                "method": method,
+                "n": len(used),
+                "p_N": used["p_N"].mean(),
+                "steps": used["steps"].mean(),
+                "path_length_m": used["path_length"].mean(),
+                "stop_reasons": ", ".join(f"{k} {v}" for k, v in reasons.items()),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -51,6 +83,8 @@ def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str
                 if _best(row, metric) == method:
                     text = f"{mark[0]}{text}{mark[1]}"
                 cells.append(text)
+        d, lo, hi = (row[f"paired_delta_area_pct{s}"] for s in ("", "_lo", "_hi"))
+        cells.append("-" if pd.isna(d) else f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]")
         cells.append(
             " / ".join(
                 f"{int(row[f'{m}_n'])}"
@@ -58,11 +92,20 @@ def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str
                 for m in ("naive", "3dmts")
             )
         )
+        cells.append(f"{int(row['pairs'])} ({int(row['dropped_pairs'])} dropped)")
         out.append(cells)
     return out
 
 
-HEADER = ["f_N naive", "dA % naive", "f_N 3DMTS", "dA % 3DMTS", "trials naive / 3DMTS"]
+HEADER = [
+    "f_N naive",
+    "dA % naive",
+    "f_N 3DMTS",
+    "dA % 3DMTS",
+    "paired dA 3DMTS - naive [95 % CI]",
+    "trials naive / 3DMTS",
+    "pairs",
+]
 
 
 def to_markdown(table: pd.DataFrame, by: str) -> str:
@@ -74,10 +117,12 @@ def to_markdown(table: pd.DataFrame, by: str) -> str:
 
 def to_latex(table: pd.DataFrame, by: str) -> str:
     lines = [
-        r"\begin{tabular}{c|cc|cc|c}",
+        r"\begin{tabular}{c|cc|cc|c|c|c}",
         r"\hline",
-        f"{by} & " + r"\multicolumn{2}{c|}{Naive} & \multicolumn{2}{c|}{3DMTS} & trials \\",
-        r" & $\bar{f}_N$ & $\Delta A$ [\%] & $\bar{f}_N$ & $\Delta A$ [\%] & \\",
+        f"{by} & "
+        + r"\multicolumn{2}{c|}{Naive} & \multicolumn{2}{c|}{3DMTS} & paired & trials & pairs \\",
+        r" & $\bar{f}_N$ & $\Delta A$ [\%] & $\bar{f}_N$ & $\Delta A$ [\%] & "
+        r"$\Delta A_{3DMTS} - \Delta A_{naive}$ [95\% CI] & & \\",
         r"\hline",
     ]
     for c in _cells(table, by, (r"\textbf{", "}")):
@@ -99,3 +144,86 @@ def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "") -> str:
         f"<h1>{html.escape(title)}</h1><table><tr>{head}</tr>{body}</table>{extra}"
         "</body></html>\n"
     )
+
+
+ERROR_COLUMNS = {
+    "n_steps": "steps",
+    "angle_median_deg": "median angle [deg]",
+    "angle_p90_deg": "p90 angle [deg]",
+    "length_ratio_median": "median length ratio",
+    "noise_floor_median_deg": "median noise floor [deg]",
+}
+
+
+def gradient_error_table(
+    steps: pd.DataFrame, trials: pd.DataFrame, by: str, setting: dict[str, str]
+) -> pd.DataFrame | None:
+    """The array's gradient against the true one (3DMTS steps that carry it), per value
+    of ``by`` (and of sigma): median and 90th-percentile angle, median length ratio and
+    the truth's own noise floor. ``setting`` (gradient form, geometry, segmenter) labels
+    every row. None when no step carries a true gradient."""
+    if "angle_to_true_deg" not in steps.columns:
+        return None
+    keys = [by] + (["sigma"] if "sigma" in trials.columns and by != "sigma" else [])
+    cond = trials[["trial", *keys]].drop_duplicates("trial")
+    rows = steps[(steps["method"] == "3dmts") & steps["angle_to_true_deg"].notna()]
+    rows = rows.merge(cond, on="trial", how="left")
+    if rows.empty:
+        return None
+    out = rows.groupby(keys, sort=True).agg(
+        n_steps=("angle_to_true_deg", "size"),
+        angle_median_deg=("angle_to_true_deg", "median"),
+        angle_p90_deg=("angle_to_true_deg", lambda a: float(np.percentile(a, 90))),
+        length_ratio_median=("length_ratio_true", "median"),
+        noise_floor_median_deg=("true_noise_floor_deg", "median"),
+    )
+    out = out.reset_index()
+    for k, v in setting.items():
+        out[k] = v
+    return out
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return "-" if math.isnan(v) else f"{v:.3g}"
+    return str(v)
+
+
+def plain_markdown(table: pd.DataFrame, names: dict[str, str]) -> str:
+    """A table as Markdown, columns renamed by ``names`` where given."""
+    head = [names.get(c, c) for c in table.columns]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in table.itertuples(False)]
+    return "\n".join(lines) + "\n"
+
+
+def plain_latex(table: pd.DataFrame, names: dict[str, str]) -> str:
+    head = " & ".join(names.get(c, c).replace("_", r"\_") for c in table.columns)
+    body = [
+        " & ".join(_fmt(v).replace("_", r"\_").replace("%", r"\%") for v in row) + r" \\"
+        for row in table.itertuples(False)
+    ]
+    cols = "c" * len(table.columns)
+    return (
+        "\n".join(
+            [
+                rf"\begin{{tabular}}{{{cols}}}",
+                r"\hline",
+                head + r" \\",
+                r"\hline",
+                *body,
+                r"\hline",
+                r"\end{tabular}",
+            ]
+        )
+        + "\n"
+    )
+
+
+def plain_html(table: pd.DataFrame, names: dict[str, str]) -> str:
+    head = "".join(f"<th>{html.escape(names.get(c, c))}</th>" for c in table.columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>"
+        for row in table.itertuples(False)
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"

@@ -10,7 +10,7 @@ import itertools
 import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -57,9 +57,11 @@ class TrialSpec:
     alpha: float = 0.001
     eps: float = 1.5
     p_max: float = 0.4
+    loop: dict[str, Any] = field(default_factory=dict)  # other ControllerParams of the grid
 
     def condition(self) -> dict[str, Any]:
         return {
+            "scene": self.index,
             "theta": self.theta,
             "w1": self.w1,
             "w2": self.w2,
@@ -86,23 +88,46 @@ def load_grid(name_or_path: str) -> dict[str, Any]:
     return grids[name_or_path]
 
 
+LOOP_KEYS = ("k_max", "queue_init", "centring", "naive_move", "noise", "final_move")
+LOOP_KEYS += ("truth_h", "truth_h_fine")
+
+
+def _positions(grid: dict[str, Any]) -> list[tuple[float, float, float, float]]:
+    """(target y, target z, occluder y, occluder z) offsets from the nominal target point.
+    ``target_yz`` lists target points (else the product of target_y and target_z);
+    ``occluder_relative`` places the occluder relative to the target, not the nominal."""
+    targets = grid.get("target_yz") or list(itertools.product(grid["target_y"], grid["target_z"]))
+    rel = bool(grid.get("occluder_relative"))
+    return [
+        (ty, tz, oy + (ty if rel else 0.0), oz + (tz if rel else 0.0))
+        for (ty, tz), oy, oz in itertools.product(targets, grid["occluder_y"], grid["occluder_z"])
+    ]
+
+
 def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[TrialSpec]:
-    """The trial specs of a grid: conditions cycled, positions drawn without replacement."""
+    """The trial specs of a grid. Conditions are cycled and positions drawn without
+    replacement; a ``factorial`` grid instead runs every (condition, position) once (a
+    seeded subset of them when fewer trials are asked for)."""
     n = int(n_trials if n_trials is not None else grid.get("trials", 10))
     if n < 1:
         raise MtsError(f"--trials must be at least 1, got {n}")
     rng = np.random.default_rng(seed)
     conds = list(itertools.product(grid["theta"], grid["w"], grid["r"], grid["sigma"]))
-    positions = list(
-        itertools.product(
-            grid["target_y"], grid["target_z"], grid["occluder_y"], grid["occluder_z"]
-        )
-    )
+    positions = _positions(grid)
     order = rng.permutation(len(positions))
+    loop = {k: grid[k] for k in LOOP_KEYS if k in grid}
+    combos = None
+    if grid.get("factorial"):
+        combos = list(itertools.product(conds, positions))
+        keep = np.sort(rng.permutation(len(combos))[: min(n, len(combos))])
+        combos = [combos[i] for i in keep]
+        n = len(combos)
     specs = []
     for j in range(n):
-        theta, (w1, w2), r, sigma = conds[j % len(conds)]
-        if grid.get("random"):
+        theta, (w1, w2), r, sigma = combos[j][0] if combos else conds[j % len(conds)]
+        if combos:
+            ty, tz, oy, oz = combos[j][1]
+        elif grid.get("random"):
             ty, tz, oy, oz = (
                 rng.uniform(*grid[k]) for k in ("target_y", "target_z", "occluder_y", "occluder_z")
             )
@@ -127,6 +152,7 @@ def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[Tr
                 grid.get("alpha", 0.001),
                 grid.get("eps", 1.5),
                 grid.get("p_max", 0.4),
+                loop,
             )
         )
     return specs
@@ -147,10 +173,11 @@ def simulate_trial(
         sigma=spec.sigma,
         eps=spec.eps,
         p_max=spec.p_max,
+        **spec.loop,
     )
-    scene = make_scene(spec.target_yz, spec.occluder_yz, spec.theta, seed=spec.seed)
     geometry = get_geometry(spec.geometry)
     robot = default_robot()
+    scene = make_scene(spec.target_yz, spec.occluder_yz, spec.theta, seed=spec.seed)
     rig = SimRig(scene, geometry, robot, get_segmenter(segmenter), seed=spec.seed)
     pose, t0 = robot.frame_pose(HOME_Q), T0_NS + spec.index * 1000 * STEP_NS
     run = run_3dmts if method == "3dmts" else run_naive

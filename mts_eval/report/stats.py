@@ -1,0 +1,60 @@
+"""Paired statistics of the two methods on the same scenes (pure numpy and pandas).
+
+Trials of 3DMTS and the naive baseline run on the same scene form a pair; a pair is
+dropped together when either side is censored. Intervals are percentile bootstrap
+intervals of the mean paired difference, seeded so that a table regenerates exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+
+N_BOOT = 4000
+LEVEL = 0.95
+METHOD_SUFFIXES = ("-3dmts", "-naive")
+
+
+def bootstrap_mean_ci(
+    x: ArrayLike, level: float = LEVEL, n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, float, float]:
+    """Mean of ``x`` and its percentile bootstrap interval at ``level``; NaNs for no
+    data, and a zero-width interval for one value.
+
+    >>> bootstrap_mean_ci([1.0, 1.0, 1.0])
+    (1.0, 1.0, 1.0)
+    """
+    a = np.asarray(x, dtype=np.float64)
+    if a.size == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    means = a[rng.integers(0, a.size, (n_boot, a.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [50 * (1 - level), 50 * (1 + level)])
+    return float(a.mean()), float(lo), float(hi)
+
+
+def pair_keys(trials: pd.DataFrame) -> pd.Series:
+    """The scene each trial ran on: the ``scene`` condition where recorded, else the trial
+    id without its ``-3dmts`` / ``-naive`` suffix (the simulator's naming)."""
+    ids = trials["trial"].astype(str)
+    stripped = ids.str.replace(r"-(3dmts|naive)$", "", regex=True)
+    if "scene" in trials.columns:
+        scene = trials["scene"]
+        return scene.where(scene.notna(), stripped).astype(str)
+    return stripped
+
+
+def paired_differences(trials: pd.DataFrame, metric: str) -> tuple[pd.Series, int]:
+    """Per scene with both methods: ``metric`` of 3DMTS minus that of naive, and the
+    number of such pairs dropped because either side is censored."""
+    t = trials.assign(_pair=pair_keys(trials), _cens=trials["censored"].astype(bool))
+    wide = t.pivot_table(index="_pair", columns="method", values=[metric, "_cens"], aggfunc="first")
+    if ("_cens", "3dmts") not in wide.columns or ("_cens", "naive") not in wide.columns:
+        return pd.Series(dtype=float), 0
+    both = wide.dropna(subset=[(metric, "3dmts"), (metric, "naive")])
+    cens = both[("_cens", "3dmts")].astype(bool) | both[("_cens", "naive")].astype(bool)
+    kept = both[~cens]
+    return kept[(metric, "3dmts")] - kept[(metric, "naive")], int(cens.sum())

@@ -1,0 +1,148 @@
+"""The true gradient: computed by the simulator, recorded, read back, and scored by replay."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mts_eval.cli import main
+from mts_eval.geometry import get_geometry
+from mts_eval.importers import get_rig, open_trial
+from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.model import GroundTruth, Step, Trial, TrueGradient
+from mts_eval.replay import ReplayConfig, TrialData, evaluate
+from mts_eval.sim.recorder import FORMATS, write_trial
+from mts_eval.sim.render import target_share
+from mts_eval.sim.scene import NOMINAL, make_scene
+from mts_eval.sim.truth import true_grad_p
+from tests.trials import make_trial
+
+GEOMETRIES = ["harvey-2019", "sphere:r=0.06,polar=30", "sphere:r=0.12,polar=30"]
+
+
+def _linear_trial(spec, a, g, n_steps=4):
+    """TrialData whose p is exactly linear in the camera position: p_i = a + g . v_i."""
+    geom = get_geometry(spec)
+    p = a + geom.offsets @ g  # (cameras,)
+    steps = np.repeat(p[None, :, None], n_steps, axis=0)
+    nan3 = np.full((n_steps, 3), np.nan)
+    truth = np.repeat(np.stack([g, g])[None], n_steps, axis=0)
+    return TrialData(
+        "linear",
+        "3dmts",
+        {},
+        "",
+        geom,
+        np.arange(n_steps, dtype=np.int64),
+        steps,
+        None,
+        np.full((n_steps, 2), np.nan),
+        np.zeros((n_steps, 3)),
+        np.full(n_steps, np.nan),
+        nan3,
+        nan3,
+        truth,
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    spec=st.sampled_from(GEOMETRIES),
+    gradient=st.sampled_from(["paper", "relative"]),
+    g=st.lists(st.floats(-2, 2), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 1e-3),
+)
+def test_linear_p_gives_zero_angle_to_the_truth(spec, gradient, g):
+    g = np.asarray(g)
+    data = _linear_trial(spec, 0.5, g)
+    ev = evaluate(data, ReplayConfig(segmenter="logged", gradient=gradient, w1=1, w2=0))
+    assert np.all(ev.steps["angle_to_true_deg"] < 1e-6)
+    assert np.allclose(ev.steps["length_ratio_true"], 1.0, rtol=1e-9)
+    assert np.allclose(ev.steps["true_noise_floor_deg"], 0.0, atol=1e-6)
+    assert np.allclose(ev.steps["grad_true_x"], g[0])
+
+
+def test_no_truth_gives_no_truth_columns():
+    data = replace(_linear_trial("harvey-2019", 0.5, np.array([0.1, 0.2, 0.3])), grad_true=None)
+    ev = evaluate(data, ReplayConfig(segmenter="logged", gradient="paper", w1=1, w2=0))
+    assert "angle_to_true_deg" not in ev.steps
+
+
+def test_true_gradient_of_an_unoccluded_target_matches_perspective():
+    """Straight ahead of the camera, p of a round target of radius R at distance D goes as
+    1/(D^2 - R^2), so dp/dz (moving toward it) = 2 D p / (D^2 - R^2)."""
+    scene = make_scene(occluder_yz=None, seed=2)
+    scene["target"]["radii"] = [0.04, 0.04, 0.04]
+    scene["stem"]["length"] = 0.0
+    geom = get_geometry("harvey-2019")
+    pose = default_robot().frame_pose(HOME_Q)
+    D = float(np.linalg.norm(np.asarray(NOMINAL) - pose[:3, 3]))
+    p = target_share(scene, pose, *geom.image_size, geom.fov_deg)
+    grad = true_grad_p(scene, pose, geom, 0.02)  # 2 cm: ~460 pixels change, few on the rim
+    expected = 2 * D * p / (D**2 - 0.04**2)
+    assert grad[2] == pytest.approx(expected, rel=0.03)
+    assert abs(grad[0]) < 0.1 * grad[2] and abs(grad[1]) < 0.1 * grad[2]
+
+
+def _with_truth(trial: Trial) -> Trial:
+    rng = np.random.default_rng(5)
+    steps = []
+    for s in trial.steps:
+        tg = TrueGradient(0.005, rng.normal(size=3), 0.002, rng.normal(size=3))
+        gt = GroundTruth(s.ground_truth.labels, None, tg)
+        steps.append(
+            Step(
+                s.index, s.t_ns, s.images, s.ee_pose, s.joint_names, s.joint_positions, s.logged, gt
+            )
+        )
+    return replace(trial, steps=tuple(steps))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_true_gradient_round_trips_in_every_format(tmp_path, fmt):
+    trial = _with_truth(make_trial(n_steps=2, size=(16, 12)))
+    rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
+    path = write_trial(
+        tmp_path
+        / ("t.bag" if fmt == "ros1" else "t.mcap" if "mcap-" in fmt or fmt == "mcap" else "t"),
+        fmt,
+        trial,
+        rig,
+        geom,
+        {"method": "3dmts"},
+    )
+    back = open_trial(path, rig).load()
+    for a, b in zip(trial.steps, back.steps, strict=True):
+        ta, tb = a.ground_truth.true_gradient, b.ground_truth.true_gradient
+        assert (ta.h, ta.h_fine) == (tb.h, tb.h_fine)
+        assert np.array_equal(ta.grad_p, tb.grad_p) and np.array_equal(
+            ta.grad_p_fine, tb.grad_p_fine
+        )
+
+
+def test_simulated_trials_carry_the_truth_through_replay_and_report(tmp_path):
+    sim, rep, out = tmp_path / "sim", tmp_path / "replay", tmp_path / "report"
+    runner = CliRunner()
+    res = runner.invoke(
+        main, ["simulate", str(sim), "--grid", "real", "--trials", "2", "--seed", "4"]
+    )
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(
+        main, ["replay", str(sim), "--segmenter", "ground-truth", "--out", str(rep)]
+    )
+    assert res.exit_code == 0, res.output
+    steps = pd.read_parquet(rep / "steps.parquet")
+    mts = steps[steps["method"] == "3dmts"]
+    assert mts["angle_to_true_deg"].notna().mean() > 0.9
+    # ground-truth p on a 5 mm-scale field: the array is close to the truth on approach
+    assert mts["angle_to_true_deg"].median() < 15
+    assert math.isfinite(mts["true_noise_floor_deg"].median())
+    res = runner.invoke(main, ["report", str(rep), "--by", "theta", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    errors = pd.read_csv(out / "gradient_error.csv")
+    assert {"angle_median_deg", "angle_p90_deg", "length_ratio_median"} <= set(errors.columns)
+    assert "angle to the true gradient" in (out / "table.md").read_text()
