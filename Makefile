@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench install demo table2 clean
+.PHONY: test lint bench install demo table2 calibration clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,11 @@ table2: datasets/table2/manifest.toml
 	for by in theta w r sigma; do \
 		$(BIN)/mts-eval report reports/table2/replay --by $$by --max-trial-plots 0 \
 			--out reports/table2/$$by --force || exit 1; done
+
+# Which modelling choice explains the gap to the paper's Table II (authors-vrep grid,
+# 25 scenes x 2 sigma x 2 methods per option; about 25 min on 2 cores).
+calibration: $(STAMP)
+	$(BIN)/mts-eval calibrate reports/calibration --scenes 25 --jobs $(JOBS) --force
 
 clean:
 	rm -rf $(VENV) build *.egg-info

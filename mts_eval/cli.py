@@ -30,6 +30,7 @@ from mts_eval.report.runs import (
     load_replay_dir,
     save_rrds,
     summary_text,
+    write_calibration,
     write_replay_dir,
     write_report,
     write_sweep,
@@ -349,6 +350,39 @@ def simulate(
     means = table.groupby("method")[["delta_area_pct", "f_N", "steps"]].mean()
     click.echo(f"{len(rows)} trials in {out_dir}/recordings, manifest {out_dir / 'manifest.toml'}")
     click.echo(means.to_string(float_format=lambda v: f"{v:.3f}"))
+
+
+@main.command()
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option(
+    "--scenes",
+    type=int,
+    default=25,
+    show_default=True,
+    help="Scenes per option, each run at both noise levels and by both methods.",
+)
+@click.option("--option", "options", multiple=True, help="Only these options (repeatable).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--jobs", type=int, default=1, show_default=True)
+@click.option("--force", is_flag=True, help="Replace an existing OUT.")
+def calibrate(
+    out: str, scenes: int, options: tuple[str, ...], seed: int, jobs: int, force: bool
+) -> None:
+    """Which modelling choice explains the gap to the paper: the authors-vrep grid under
+    each option (calibration.md/.csv, runs.csv, run.json)."""
+    bar = click.progressbar(length=1, label="calibrating", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.length = total
+        bar.update(1)
+
+    params = {"scenes": scenes, "options": list(options), "seed": seed}
+    with bar:
+        table = write_calibration(
+            Path(out), scenes, seed, jobs, list(options), params, force, progress
+        )
+    click.echo(table)
+    click.echo(f"wrote {out}/calibration.md, calibration.csv, runs.csv, run.json")
 
 
 def _replay_options(fn: Any) -> Any:

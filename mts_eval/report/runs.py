@@ -31,6 +31,7 @@ from mts_eval.report.tables import (
     to_latex,
     to_markdown,
 )
+from mts_eval.sim.calibrate import calibration_table, run_calibration
 
 DEFINITIONS = (
     "dA = 100 (p_N - p_0), percentage points of the image; f_N = w1 p_N + w2 m_N at the "
@@ -149,6 +150,39 @@ def write_report(
             trial_rrds(run.inputs, rig, run.steps, run.config, tmp / "rrd")
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         write_json(tmp / "run.json", {**meta, "failed": run.failed})
+
+    write_dir(out, force, fill)
+    return md
+
+
+def write_calibration(
+    out: Path,
+    scenes: int,
+    seed: int,
+    jobs: int,
+    options: list[str],
+    params: dict[str, Any],
+    force: bool,
+    progress: Any = None,
+) -> str:
+    """Run the calibration study into ``out``: calibration.md/.csv (one row per option),
+    runs.csv (every run's summary) and run.json. Returns the table as Markdown."""
+    if out.exists() and not force:
+        raise MtsError(f"{out} exists; use --force to replace it")
+    runs = run_calibration(scenes, seed, jobs, options or None, progress)
+    table = calibration_table(runs)
+    md = (
+        plain_markdown(table.drop(columns=["about"]), {})
+        + "\n"
+        + "\n".join(f"- {r.option}: {r.about}" for r in table.itertuples())
+        + "\n"
+    )
+
+    def fill(tmp: Path) -> None:
+        (tmp / "calibration.md").write_text(md)
+        table.to_csv(tmp / "calibration.csv", index=False)
+        runs.to_csv(tmp / "runs.csv", index=False)
+        write_json(tmp / "run.json", provenance(params, []))
 
     write_dir(out, force, fill)
     return md

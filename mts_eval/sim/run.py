@@ -10,6 +10,7 @@ import itertools
 import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,7 @@ def load_grid(name_or_path: str) -> dict[str, Any]:
 
 
 LOOP_KEYS = ("k_max", "queue_init", "centring", "naive_move", "noise", "final_move")
-LOOP_KEYS += ("truth_h", "truth_h_fine")
+LOOP_KEYS += ("truth_h", "truth_h_fine", "gradient")
 
 
 def _positions(grid: dict[str, Any]) -> list[tuple[float, float, float, float]]:
@@ -244,7 +245,7 @@ def simulate_dataset(
     specs = grid_specs(grid, n_trials, seed)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed) for s in specs for m in methods]
-    rows = list(_map(tasks, jobs, progress))
+    rows = run_tasks(_job, tasks, jobs, progress)
     write_manifest(
         out / MANIFEST,
         {"name": out.name, "rig": "harvey-2019", "grid": grid_name, "seed": seed, "format": fmt},
@@ -261,21 +262,20 @@ def simulate_dataset(
     return rows
 
 
-def _map(
-    tasks: list[Any], jobs: int, progress: Callable[[int, int], None] | None
-) -> Iterator[dict[str, Any]]:
-    done = 0
-    if jobs <= 1:
-        results: Iterator[dict[str, Any]] = map(_job, tasks)
+def run_tasks(
+    fn: Callable[[Any], dict[str, Any]],
+    tasks: list[Any],
+    jobs: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """``fn`` over ``tasks`` in ``jobs`` processes, results in task order."""
+    out: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else nullcontext() as pool:
+        results: Iterator[dict[str, Any]] = (
+            pool.map(fn, tasks, chunksize=1) if pool is not None else map(fn, tasks)
+        )
         for r in results:
-            done += 1
+            out.append(r)
             if progress:
-                progress(done, len(tasks))
-            yield r
-        return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for r in pool.map(_job, tasks, chunksize=1):
-            done += 1
-            if progress:
-                progress(done, len(tasks))
-            yield r
+                progress(len(out), len(tasks))
+    return out
