@@ -26,6 +26,7 @@ from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
 from mts_eval.report.plots import precision_recall_plot
 from mts_eval.report.runs import (
     ReplayRun,
+    eps_never_fired,
     is_replay_dir,
     load_replay_dir,
     save_rrds,
@@ -491,7 +492,10 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
         click.echo(f"failed: {f['error']}", err=True)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
-    return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths)
+    warnings = [w for w in [eps_never_fired(trials, steps)] if w]
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings)
 
 
 def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
@@ -561,9 +565,13 @@ def report(
 )
 @click.option(
     "--best-by",
-    type=click.Choice(["delta_area_pct", "f_N"]),
+    "--metric",
+    "best_by",
+    type=click.Choice(["delta_area_pct", "f_N", "angle_to_true_deg"]),
     default="delta_area_pct",
     show_default=True,
+    help="What ranks the settings: mean 3DMTS dA or f_N (higher is better), or the median "
+    "angle to the true gradient (lower is better; recordings that carry it).",
 )
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
@@ -584,11 +592,14 @@ def sweep(
     summary = summarise(rows, grid)
     best = best_setting(summary, best_by)
     params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
-    write_sweep(Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"])
+    warnings = [w for w in [eps_never_fired(rows)] if w]
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    write_sweep(Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"], warnings)
     click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if best is not None:
         click.echo(
-            f"best by mean 3DMTS {best_by}: "
+            f"best by 3DMTS {best_by}: "
             + ", ".join(
                 f"{k}={v}" for k, v in best.items() if not str(k).startswith(("3dmts_", "naive_"))
             )

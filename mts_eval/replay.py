@@ -217,7 +217,7 @@ def extract(
     p_all = np.array(rows["p"])
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
-    notes = []
+    notes = [str(n) for n in src.meta.get("notes", [])]
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
@@ -331,7 +331,8 @@ def _gradients(
         diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
     else:
         raise MtsError(f"gradient form must be 'paper' or 'relative', got {form!r}")
-    valid = np.all(np.isfinite(diffs), axis=1)
+    valid = np.all(np.isfinite(p), axis=1)  # the relative form maps a NaN p to 0
+    diffs = np.where(valid[:, None], diffs, np.nan)
     est = least_squares_gradient(U, np.where(valid[:, None], diffs, 0.0))
     grad = np.where(valid[:, None], np.atleast_2d(est.grad_f), np.nan)
     residual = np.where(valid, np.atleast_1d(est.residual), np.nan)
@@ -452,10 +453,18 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "path_length": float(moved),
         "stop_reason": reason,
         "censored": reason == "censored",
+        "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "notes": "; ".join(data.notes),
         **{k: v for k, v in data.condition.items()},
     }
     return Evaluation(steps, metrics)
+
+
+def _median(x: NDArray[np.float64] | None) -> float:
+    """Median of the finite values; NaN when there are none."""
+    if x is None or not np.isfinite(x).any():
+        return math.nan
+    return float(np.median(x[np.isfinite(x)]))
 
 
 def config_dict(config: ReplayConfig) -> dict[str, Any]:

@@ -151,13 +151,20 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid) -> pd.DataFrame:
             row[f"{method}_censored"] = int((~g["_used"]).sum())
             row[f"{method}_delta_area_pct"] = u["delta_area_pct"].mean() if len(u) else math.nan
             row[f"{method}_f_N"] = u["f_N"].mean() if len(u) else math.nan
+            if "angle_to_true_deg" in g.columns:  # over all trials: censoring moves no angle
+                row[f"{method}_angle_to_true_deg"] = g["angle_to_true_deg"].median()
         out.append(row)
     return pd.DataFrame(out)
 
 
+LOWER_IS_BETTER = ("angle_to_true_deg",)
+
+
 def best_setting(summary: pd.DataFrame, by: str) -> pd.Series | None:
-    """The setting with the highest mean 3DMTS ``by`` (delta_area_pct or f_N)."""
+    """The setting with the best 3DMTS ``by``: the highest mean delta_area_pct or f_N,
+    or the lowest median (over trials of each trial's median) angle_to_true_deg."""
     col = f"3dmts_{by}"
     if col not in summary or summary[col].isna().all():
         return None
-    return summary.loc[summary[col].idxmax()]
+    best = summary[col].idxmin() if by in LOWER_IS_BETTER else summary[col].idxmax()
+    return summary.loc[best]

@@ -525,3 +525,65 @@ def test_sqlite3_bag_without_definitions_falls_back_to_the_rigs_msg_files(tmp_pa
     monkeypatch.setattr(build, "msg_texts", lambda rig: {})  # without the rig's .msg files
     with pytest.raises(MtsError, match="move_to_see_data"):
         open_trial(path, RIG).load()
+
+
+def _vrep_fields(n, start_rgb, end_rgb, p_last=0.45):
+    """A trial file in the authors' V-REP field layout (authors-experiment.md)."""
+    return {
+        "count": n,
+        "gradient": np.tile([0.0, 0.0, 20.0], (n, 1)),
+        "ref_pixel_size": np.r_[np.linspace(0.05, 0.2, n - 1), p_last],
+        "ref_pixel_size_no_noise": 0.1,
+        "ref_manip": np.full(n, 0.2),
+        "ee_pose": np.array([[0.3, 0.6, 0.6 + 0.01 * k, 0.0, 0.0, 0.0] for k in range(n)]),
+        "pose_deltas": np.zeros((n, 6)),
+        "start_end_images": np.stack([start_rgb[..., ::-1], end_rgb[..., ::-1]]),
+        "capsicum_position": [0.4, 0.6, 0.7],
+        "occlusion_position": [0.3, 0.65, 0.7],
+        "occlusion_angle": 0.7853981633974483,
+        "radius": 0.06,
+        "weights": [1.0, 0.0],
+    }
+
+
+def test_authors_vrep_files_replay_from_their_two_images(tmp_path):
+    """V-REP trial files keep only start and end images: dA comes from them, the steps
+    from the logged values, and nothing reads as zero silently."""
+    from scipy.io import savemat
+
+    from mts_eval.segment import get_segmenter
+    from tests.synthetic import pepper_image
+
+    start, end = pepper_image(2)[0], pepper_image(1)[0]
+    savemat(tmp_path / "vrep_sim_trial_0.mat", _vrep_fields(5, start, end))
+    savemat(tmp_path / "vrep_sim_naive_trial_0.mat", _vrep_fields(2, start, end, 0.2))
+    seg = get_segmenter("rotated-hsv-gaussian")
+    p0, pn = seg.segment(start).p, seg.segment(end).p
+    assert pn - p0 > 0.02
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(tmp_path / "vrep_sim_trial_0.mat"),
+            str(tmp_path / "vrep_sim_naive_trial_0.mat"),
+            "--out",
+            str(tmp_path / "rp"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    import pandas as pd
+
+    t = pd.read_csv(tmp_path / "rp" / "trials.csv").set_index("trial")
+    mts, naive = t.loc["vrep_sim_trial_0"], t.loc["vrep_sim_naive_trial_0"]
+    for row in (mts, naive):
+        assert row["delta_area_pct"] == pytest.approx(100 * (pn - p0))
+        assert not row["censored"]
+    # p_max at the last logged step (4), then the authors' final move: the end image
+    assert (mts["method"], mts["steps"], mts["stop_reason"]) == ("3dmts", 5, "p_max")
+    assert "V-REP layout" in mts["notes"] and "gradient as logged at 5 of them" in mts["notes"]
+    assert (naive["method"], naive["steps"]) == ("naive", 1)
+    assert "assumed from the file name" in naive["notes"]
+    # a naive file with more than its two entries is refused in one line
+    savemat(tmp_path / "bad_naive.mat", _vrep_fields(3, start, end))
+    with pytest.raises(MtsError, match="naive file holds 2 entries"):
+        open_trial(tmp_path / "bad_naive.mat", RIG, {"method": "naive"}).load()

@@ -6,6 +6,14 @@ Euler angles a,b,c applied as Rx(a) Ry(b) Rz(c) in simulation), ``images`` (9 x 
 BGR), ``end_image`` (the reference view after the last move), ``weights`` and the
 condition fields ``angle``, ``radius``, ``capsicum_position``, ``occlusion_position``,
 ``occlusion_angle``. The files carry no times: step k is stamped k seconds.
+
+The V-REP generation keeps no per-step images, only ``start_end_images`` (the reference
+camera's view before the first and after the last move, read as BGR like ``images``):
+step 0 carries the start image, and the end image is a last step of its own (3DMTS) or
+the second of the naive file's two entries. The steps between carry only logged values,
+so replay takes their p_ref and gradient from the log (and says so).
+Without a manifest's method, a file whose name says ``naive`` is a naive trial; any other
+is 3DMTS, and the trial's notes say that this was assumed.
 Unpickling runs code, so ``.pickle`` files are read only when the caller trusts them.
 """
 
@@ -26,6 +34,8 @@ from mts_eval.importers.rig import RigProfile
 from mts_eval.importers.tf import quat_to_matrix
 from mts_eval.model import CameraImage, LoggedValues, Step
 
+# How the authors' V-REP experiment ran (docs/authors-experiment.md); its files do not say.
+VREP_LOOP = {"eps": 1.5, "p_max": 0.4, "k_max": 125, "queue_init": 1e5, "final_move": True}
 CONDITION_FIELDS = (
     "angle",
     "radius",
@@ -101,13 +111,30 @@ class AuthorsTrial(TrialSource):
         over = overrides or {}
         self.geometry = get_geometry(rig.geometry)
         self.trial_id = str(over.get("trial_id") or self.path.stem)
-        self.method = str(over.get("method", "3dmts"))
+        self.notes: list[str] = []
+        if "method" in over:
+            self.method = str(over["method"])
+        else:
+            self.method = "naive" if "naive" in self.path.stem.lower() else "3dmts"
+            self.notes.append(f"method {self.method} assumed from the file name (no manifest)")
         cond = {k: _plain(self.doc[k]) for k in CONDITION_FIELDS if k in self.doc}
         if "weights" in self.doc:
             w = np.atleast_1d(np.asarray(self.doc["weights"], float))
             cond.update(w1=float(w[0]), w2=float(w[1]) if w.size > 1 else 0.0)
         self.condition = {**cond, **over.get("condition", {})}
-        self.meta = {"trial_id": self.trial_id, "method": self.method, "condition": self.condition}
+        self.meta = {
+            "trial_id": self.trial_id,
+            "method": self.method,
+            "condition": self.condition,
+            "notes": self.notes,
+        }
+        if "start_end_images" in self.doc:
+            self.meta["params"] = VREP_LOOP
+            self.notes.append(
+                "V-REP layout: the authors' loop assumed ("
+                + ", ".join(f"{k} {v}" for k, v in VREP_LOOP.items())
+                + ")"
+            )
         self.report = None
 
     def _field(self, name: str) -> NDArray[np.float64]:
@@ -122,18 +149,24 @@ class AuthorsTrial(TrialSource):
         grads = np.atleast_2d(self.doc.get("gradient", np.full((n, 3), np.nan)))
         deltas = np.atleast_2d(self.doc.get("pose_deltas", np.full((n, 3), np.nan)))
         images = self.doc.get("images")
+        start, end = self._start_end(n)
         if poses.shape[0] < n:
             raise MtsError(f"{self.path}: ee_pose has {poses.shape[0]} rows for {n} steps")
+        ref = self.geometry.ref_index
         for k in range(n):
             where = f"{self.path}: step {k}"
             if not np.all(np.isfinite(poses[k])):
                 raise MtsError(f"{where}: ee_pose contains NaN")
-            cams = ()
+            cams: tuple[CameraImage, ...] = ()
             if images is not None:
                 cams = tuple(
                     CameraImage(i, _bgr_to_rgb(images[i][k], where), k * 10**9)
                     for i in range(len(images))
                 )
+            elif k in (0, n - 1) and start is not None:
+                img = start if k == 0 else end if self.method == "naive" else None
+                if img is not None:
+                    cams = (CameraImage(ref, img, k * 10**9),)
             lv = LoggedValues(
                 p_ref=float(p_ref[k]),
                 gradient=grads[k][:3] if k < len(grads) else None,
@@ -141,13 +174,22 @@ class AuthorsTrial(TrialSource):
             )
             yield Step(k, k * 10**9, cams, _pose(poses[k]), logged=lv)
         if "end_image" in self.doc:
+            end = _bgr_to_rgb(self.doc["end_image"], f"{self.path}: end_image")
+        if end is not None and (self.method != "naive" or start is None):
             last = poses[n] if poses.shape[0] > n else poses[n - 1]
-            ref = CameraImage(
-                self.geometry.ref_index,
-                _bgr_to_rgb(self.doc["end_image"], f"{self.path}: end_image"),
-                n * 10**9,
-            )
-            yield Step(n, n * 10**9, (ref,), _pose(last))
+            yield Step(n, n * 10**9, (CameraImage(ref, end, n * 10**9),), _pose(last))
+
+    def _start_end(self, n: int) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8] | None]:
+        """The V-REP files' ``start_end_images`` (two reference views), or (None, None)."""
+        if "start_end_images" not in self.doc:
+            return None, None
+        pair = self.doc["start_end_images"]
+        if len(pair) != 2:
+            raise MtsError(f"{self.path}: start_end_images holds {len(pair)} images, not 2")
+        if self.method == "naive" and n != 2:
+            raise MtsError(f"{self.path}: a naive file holds 2 entries (start, end), not {n}")
+        where = f"{self.path}: start_end_images"
+        return _bgr_to_rgb(pair[0], where), _bgr_to_rgb(pair[1], where)
 
 
 def _plain(v: Any) -> Any:

@@ -7,7 +7,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,20 @@ class ReplayRun:
     trials: pd.DataFrame
     failed: list[dict[str, str]]
     sources: list[Path]  # what the results were computed from (for provenance)
+    warnings: list[str] = field(default_factory=list)
+
+
+def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> str | None:
+    """A warning when the eps rule stopped no 3DMTS trial of a run (eps far below the
+    gradient norms the run saw), with the median |grad f| of its 3DMTS steps."""
+    mts = trials[trials["method"] == "3dmts"] if len(trials) else trials
+    if not len(mts) or (mts["stop_reason"] == "gradient").any():
+        return None
+    text = f"the eps rule stopped none of {len(mts)} 3DMTS trial(s)"
+    if steps is not None and len(steps) and "grad_norm" in steps.columns:
+        norms = steps.loc[steps["method"] == "3dmts", "grad_norm"]
+        text += f" (median |grad f| {norms.median():.3g}): eps may be far below the gradient scale"
+    return text
 
 
 def is_replay_dir(path: Path) -> bool:
@@ -79,7 +93,7 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
             run.steps.to_parquet(tmp / "steps.parquet", index=False)
         run.trials.to_csv(tmp / "trials.csv", index=False)
         meta = provenance(config_dict(run.config), run.sources)
-        write_json(tmp / "run.json", {**meta, "failed": run.failed})
+        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)
 
@@ -197,6 +211,7 @@ def write_sweep(
     failed: list[dict[str, str]],
     best: pd.Series | None,
     force: bool,
+    warnings: list[str] | None = None,
 ) -> None:
     """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting) and
     run.json with the best setting."""
@@ -206,7 +221,8 @@ def write_sweep(
         summary.to_csv(tmp / "sweep.csv", index=False)
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
-        write_json(tmp / "run.json", {**meta, "failed": failed, "best": best_doc})
+        doc = {**meta, "failed": failed, "best": best_doc, "warnings": warnings or []}
+        write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)
 
