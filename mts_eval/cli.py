@@ -16,7 +16,7 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import expand_inputs, get_rig, rig_names
+from mts_eval.importers import RigProfile, expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
@@ -389,7 +389,12 @@ def calibrate(
 def _replay_options(fn: Any) -> Any:
     """The settings replay recomputes with (shared by replay and report)."""
     opts = [
-        click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
+        click.option(
+            "--rig",
+            "rig_name",
+            default=None,
+            help="Rig profile: a name or .toml file [each manifest's rig, else harvey-2019].",
+        ),
         click.option(
             "--segmenter",
             "seg_spec",
@@ -452,6 +457,11 @@ def _replay_options(fn: Any) -> Any:
     return _stack(fn, opts)
 
 
+def _rig(kw: dict[str, Any]) -> RigProfile | None:
+    """The --rig profile, or None: each trial then takes its manifest's rig."""
+    return get_rig(kw["rig_name"]) if kw["rig_name"] else None
+
+
 def _config(kw: dict[str, Any]) -> ReplayConfig:
     return ReplayConfig(
         segmenter=kw["seg_spec"],
@@ -475,7 +485,7 @@ def _check_settings(config: ReplayConfig, kw: dict[str, Any]) -> None:
         get_segmenter(config.segmenter)
     if config.geometry:
         get_geometry(config.geometry)
-    get_rig(kw["rig_name"])
+    _rig(kw)
 
 
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
@@ -486,7 +496,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     config = _config(kw)
     _check_settings(config, kw)
     result = replay_batch(
-        trial_inputs, get_rig(kw["rig_name"]), config, kw["jobs"], kw["trust_pickle"], kw["dask"]
+        trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"]
     )
     for f in result.failed:
         click.echo(f"failed: {f['error']}", err=True)
@@ -543,7 +553,7 @@ def report(
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
     run = _replayed(inputs, {**kw, "out": out})
-    rig_profile = get_rig(kw["rig_name"])
+    rig_profile = _rig(kw)
     md = write_report(Path(out), run, rig_profile, by, kw["force"], with_rerun, max_trial_plots)
     click.echo(md)
     click.echo(summary_text(run.trials))
@@ -582,9 +592,7 @@ def sweep(
     grid = parse_sweep_grid(list(grid_items))
     _check_settings(_config(kw), {**kw, "out": out})
     trial_inputs = expand_inputs(list(inputs))
-    rows, failed = run_sweep(
-        trial_inputs, get_rig(kw["rig_name"]), grid, _config(kw), kw["jobs"], kw["dask"]
-    )
+    rows, failed = run_sweep(trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"])
     for f in failed:
         click.echo(f"failed: {f['error']}", err=True)
     if rows.empty:
@@ -634,7 +642,7 @@ def view(
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
     run = _replayed((path,), kw)
     target = Path(save) if save else None
-    files = save_rrds(run, get_rig(kw["rig_name"]), target, trial_id, kw["force"])
+    files = save_rrds(run, _rig(kw), target, trial_id, kw["force"])
     for f in files:
         click.echo(f"wrote {f}")
     viewer = Path(sys.executable).with_name("rerun")

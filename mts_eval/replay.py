@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, get_geometry
-from mts_eval.importers import RigProfile, TrialInput, open_trial
+from mts_eval.importers import RigProfile, TrialInput, input_rig, open_trial
 from mts_eval.kinematics import Robot, default_robot
 from mts_eval.method import (
     StoppingRule,
@@ -178,6 +178,7 @@ def extract(
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
 
     ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter."""
+    rig = input_rig(inp, rig)
     src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
     recorded = recorded_params(src.meta)
     geometry = trial_geometry(src.meta, rig)

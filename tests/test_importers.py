@@ -587,3 +587,28 @@ def test_authors_vrep_files_replay_from_their_two_images(tmp_path):
     savemat(tmp_path / "bad_naive.mat", _vrep_fields(3, start, end))
     with pytest.raises(MtsError, match="naive file holds 2 entries"):
         open_trial(tmp_path / "bad_naive.mat", RIG, {"method": "naive"}).load()
+
+
+def test_a_manifests_own_rig_is_honoured(tmp_path):
+    """rig = "custom.toml" in a manifest is used when --rig is not given (it was ignored)."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = text.replace('name = "harvey-2019"', 'name = "custom"').replace(
+        '["/pi_camera_{i}/rgb_image", "/pi_camera_{i}/image_raw/compressed"]', '["/cam{i}/image"]'
+    )
+    (tmp_path / "custom.toml").write_text(text)
+    custom = get_rig(str(tmp_path / "custom.toml"))
+    write_trial(tmp_path / "t.bag", "ros1", make_trial(n_steps=2), custom, GEOM, META)
+    write_manifest(
+        tmp_path / "manifest.toml",
+        {"name": "mine", "rig": "custom.toml"},
+        [{"recording": "t.bag", "trial_id": "t", "method": "3dmts"}],
+    )
+    res = CliRunner().invoke(
+        main, ["replay", str(tmp_path), "--segmenter", "logged", "--out", str(tmp_path / "a")]
+    )
+    assert res.exit_code == 0, res.output
+    args = ["replay", str(tmp_path), "--segmenter", "logged", "--rig", "harvey-2019"]
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "b")])
+    assert res.exit_code != 0 and "camera(s) [0, 1, 2, 3, 4, 5, 6, 7, 8] missing" in res.output

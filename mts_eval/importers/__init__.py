@@ -21,10 +21,20 @@ __all__ = [
     "TrialInput",
     "expand_inputs",
     "get_rig",
+    "input_rig",
     "open_trial",
     "read_manifest",
     "rig_names",
 ]
+
+
+DEFAULT_RIG = "harvey-2019"
+
+
+def input_rig(inp: TrialInput, rig: RigProfile | None) -> RigProfile:
+    """The rig a trial is read with: ``rig`` when one was chosen, else the one its
+    manifest names, else the default (harvey-2019)."""
+    return rig if rig is not None else get_rig(inp.rig or DEFAULT_RIG)
 
 
 def open_trial(

@@ -40,6 +40,9 @@ def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:
     except (OSError, tomllib.TOMLDecodeError) as err:
         raise MtsError(f"manifest {path}: {type(err).__name__}: {err}") from None
     trials = doc.pop("trials", [])
+    rig = doc.get("rig")
+    if isinstance(rig, str) and rig.endswith(".toml") and not Path(rig).is_absolute():
+        rig = str(path.parent / rig)  # a profile file beside the manifest
     if not isinstance(trials, list):
         raise MtsError(f"manifest {path}: 'trials' must be an array of tables")
     out = []
@@ -47,7 +50,7 @@ def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:
         if "recording" not in entry:
             raise MtsError(f"manifest {path}: trial #{n} has no 'recording'")
         rec = path.parent / entry.pop("recording")
-        out.append(TrialInput(rec, entry, doc.get("rig")))
+        out.append(TrialInput(rec, entry, rig))
     return doc, out
 
 

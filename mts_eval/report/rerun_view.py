@@ -205,7 +205,7 @@ def trial_rrds(
     inputs: list[Any], rig: Any, steps: Any, config: Any, out_dir: Path, only: str | None = None
 ) -> list[Path]:
     """One .rrd per trial into ``out_dir``; ``steps`` is the replay's per-step table."""
-    from mts_eval.importers import open_trial
+    from mts_eval.importers import input_rig, open_trial
     from mts_eval.replay import LOGGED, trial_geometry
     from mts_eval.segment import get_segmenter
 
@@ -214,11 +214,11 @@ def trial_rrds(
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for inp in inputs:
-        src = open_trial(inp.path, rig, inp.overrides)
+        src = open_trial(inp.path, input_rig(inp, rig), inp.overrides)
         if only is not None and src.trial_id != only:
             src.close()
             continue
-        geometry = trial_geometry(src.meta, rig, config.geometry)
+        geometry = trial_geometry(src.meta, src.rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
         path = out_dir / f"{src.trial_id}.rrd"

@@ -1,0 +1,93 @@
+"""Paired statistics, stop reasons a recorded run ends with, and the authors' final move."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mts_eval.cli import main
+from mts_eval.report.runs import eps_never_fired
+from mts_eval.report.stats import bootstrap_mean_ci, paired_differences
+from mts_eval.report.tables import paper_table
+
+
+def _trials(d_mts, d_naive, censored=()):
+    rows = []
+    for k, (a, b) in enumerate(zip(d_mts, d_naive, strict=True)):
+        for method, v in (("3dmts", a), ("naive", b)):
+            rows.append(
+                {
+                    "trial": f"t{k:04d}-{method}",
+                    "method": method,
+                    "delta_area_pct": v,
+                    "f_N": v / 100,
+                    "censored": (k, method) in censored,
+                    "theta": 0.0,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-50, 50), min_size=2, max_size=30), st.floats(-20, 20))
+def test_interval_holds_the_mean_and_shifts_with_the_data(x, c):
+    mean, lo, hi = bootstrap_mean_ci(x)
+    assert lo - 1e-9 <= mean <= hi + 1e-9
+    m2, lo2, hi2 = bootstrap_mean_ci(np.asarray(x) + c)  # same seed: same resamples
+    assert (m2, lo2, hi2) == pytest.approx((mean + c, lo + c, hi + c), abs=1e-9)
+
+
+def test_pairs_are_scenes_and_censoring_drops_both_sides():
+    t = _trials([30.0, 20.0, 10.0], [10.0, 5.0, 0.0], censored={(2, "naive")})
+    diffs, dropped = paired_differences(t, "delta_area_pct")
+    assert sorted(diffs.tolist()) == [15.0, 20.0] and dropped == 1
+    table = paper_table(t, "theta")
+    row = table.iloc[0]
+    assert (row["pairs"], row["dropped_pairs"]) == (2, 1)
+    assert row["paired_delta_area_pct"] == pytest.approx(17.5)
+    assert row["paired_delta_area_pct_lo"] >= 15.0 and row["paired_delta_area_pct_hi"] <= 20.0
+
+
+def test_eps_warning_only_when_the_rule_never_fired():
+    t = pd.DataFrame({"method": ["3dmts", "naive"], "stop_reason": ["p_max", "recorded end"]})
+    assert "stopped none of 1 3DMTS" in eps_never_fired(t)
+    t.loc[0, "stop_reason"] = "gradient"
+    assert eps_never_fired(t) is None
+
+
+def test_authors_loop_replays_to_its_own_stops(tmp_path):
+    """The authors-vrep grid's runs (final move, half centring, unclipped noise) replay,
+    from their logged values, to exactly the simulator's summary; runs that ended out of
+    reach are scored, not censored."""
+    sim, rep = tmp_path / "sim", tmp_path / "rep"
+    runner = CliRunner()
+    res = runner.invoke(
+        main,
+        [
+            "simulate",
+            str(sim),
+            "--grid",
+            "authors-vrep",
+            "--trials",
+            "3",
+            "--seed",
+            "2",
+            "--jobs",
+            "2",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["replay", str(sim), "--segmenter", "logged", "--out", str(rep)])
+    assert res.exit_code == 0, res.output
+    got = pd.read_csv(rep / "trials.csv").set_index("trial")
+    want = pd.read_csv(sim / "summary.csv").set_index("trial")
+    for trial, w in want.iterrows():
+        g = got.loc[trial]
+        assert g["steps"] == w["steps"] and g["delta_area_pct"] == pytest.approx(
+            w["delta_area_pct"]
+        )
+        if w["method"] == "3dmts":
+            assert g["stop_reason"] == w["stop_reason"]
+    assert not got["censored"].any()
