@@ -607,7 +607,7 @@ def sweep(
     click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if best is not None:
         click.echo(
-            f"best by 3DMTS {best_by}: "
+            f"best by {'median' if best_by == 'angle_to_true_deg' else 'mean'} 3DMTS {best_by}: "
             + ", ".join(
                 f"{k}={v}" for k, v in best.items() if not str(k).startswith(("3dmts_", "naive_"))
             )
