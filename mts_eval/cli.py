@@ -528,9 +528,10 @@ def _exit_if_failed(failed: list[dict[str, str]]) -> None:
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
     run = _run_replay(inputs, {**kw, "out": out})
+    if run.trials.empty:
+        raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     write_replay_dir(Path(out), run, kw["force"])
-    if len(run.trials):
-        click.echo(summary_text(run.trials))
+    click.echo(summary_text(run.trials))
     click.echo(f"wrote {out}/steps.parquet, trials.csv, run.json")
     _exit_if_failed(run.failed)
 

@@ -332,4 +332,5 @@ def test_sweep_over_geometries_and_a_mismatched_one(dataset, tmp_path):
         "--out",
         tmp_path / "m",
     )
-    assert res.exit_code == 1 and "has 4 cameras with reference 0" in res.output
+    assert res.exit_code == 2 and "has 4 cameras with reference 0" in res.output
+    assert "no trial could be replayed" in res.output and not (tmp_path / "m").exists()

@@ -153,9 +153,44 @@ def test_corrupt_chunk_data_is_one_clear_error(recordings, tmp_path, kind):
         list(trial.steps())
 
 
+def _flip_first_chunk_crc(path):
+    import struct
+
+    from mcap.reader import make_reader
+
+    with path.open("rb") as fh:
+        crc_at = make_reader(fh).get_summary().chunk_indexes[0].chunk_start_offset + 9 + 24
+    data = bytearray(path.read_bytes())
+    (crc,) = struct.unpack_from("<I", data, crc_at)
+    assert crc != 0, "the mcap writer stores chunk CRCs"
+    struct.pack_into("<I", data, crc_at, crc ^ 1)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "mcap-ros1"])
+def test_replay_refuses_an_mcap_chunk_whose_crc_fails(tmp_path, fmt):
+    """Every path that reads data verifies chunk CRCs: a replay of a file with a bad chunk
+    CRC fails in one line instead of replaying what the chunk holds."""
+    from click.testing import CliRunner
+
+    from mts_eval.cli import main
+
+    path = write_trial(
+        tmp_path / "t.mcap", fmt, make_trial(n_steps=3), RIG, get_geometry("harvey-2019"), {}
+    )
+    _flip_first_chunk_crc(path)
+    res = CliRunner().invoke(
+        main, ["replay", str(path), "--segmenter", "logged", "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code != 0
+    text = res.output.lower()
+    assert "t.mcap" in text and ("checksum" in text or "crc" in text)
+    assert not (tmp_path / "r").exists()  # nothing replayed: no output folder
+
+
 def test_mcap_chunk_checksums_are_verified_when_asked(recordings, tmp_path):
-    """A stored chunk CRC that does not match its records: ``verify=True`` (what ``info``
-    and ``doctor`` read with) refuses the chunk; the import path does not pay for it."""
+    """A stored chunk CRC that does not match its records: ``verify=True`` (what every
+    reader of this project passes) refuses the chunk."""
     import struct
 
     from mts_eval.errors import MtsError

@@ -10,7 +10,7 @@ from rosbags.highlevel import AnyReader
 
 from mts_eval.bench.common import Figures, figure, interleaved_best
 from mts_eval.geometry import get_geometry
-from mts_eval.importers import get_rig, open_trial
+from mts_eval.importers import get_rig, open_trial, zerocopy
 from mts_eval.importers.rosbags_reader import typestore_of
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import CameraImage, Step, Trial
@@ -64,6 +64,21 @@ def _import(path: Path) -> None:
     src.close()
 
 
+def _import_unverified(path: Path) -> None:
+    zerocopy.VERIFY_CRC = False
+    try:
+        _import(path)
+    finally:
+        zerocopy.VERIFY_CRC = True
+
+
+def _crc_cost(path: Path) -> float:
+    t = interleaved_best(
+        {"crc": (lambda: _import(path), 1), "none": (lambda: _import_unverified(path), 1)}, 3
+    )
+    return t["crc"] / t["none"]
+
+
 def run() -> Figures:
     rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
     trial = bench_trial()
@@ -79,6 +94,8 @@ def run() -> Figures:
             )
             raw, imp = t["raw"], t["imp"]
             out[key] = figure(raw / imp, "ratio", ">= 0.7")
+            if fmt == "ros2-mcap":  # the chunk CRC pass: import with it / without it
+                out["import_mcap_crc_cost"] = figure(_crc_cost(path), "x", "<= 1.1")
             out[key.replace("_vs_raw", "_captures_per_s")] = figure(
                 N_STEPS / imp, "captures/s", "none set"
             )

@@ -14,6 +14,7 @@ from mts_eval.geometry import get_geometry
 from mts_eval.importers import TrialInput, get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.replay import ReplayConfig, replay_batch
+from mts_eval.sim.controllers import ControllerParams
 from mts_eval.sim.recorder import write_trial
 from mts_eval.sim.render import render
 from mts_eval.sim.run import grid_specs, load_grid, simulate_trial
@@ -36,13 +37,17 @@ def sim_figures() -> Figures:
     view = best_of(lambda: render(scene, pose, 224, 224, (60.0, 60.0), rng), 3, 30)
     grid = load_grid("table2")
     sample = grid_specs(grid, 8, seed=123)  # 8 scenes across the conditions, both methods
-    spent = sum(
-        _timed(lambda s=s, m=m: simulate_trial(s, m)) for s in sample for m in ("3dmts", "naive")
-    )
+    no_truth = ControllerParams(truth_h=0.0)
+    spent = without = 0.0
+    for s in sample:  # with and without the true gradient, in turn
+        for m in ("3dmts", "naive"):
+            spent += _timed(lambda s=s, m=m: simulate_trial(s, m))
+            without += _timed(lambda s=s, m=m: simulate_trial(s, m, base=no_truth))
     minutes = spent / len(sample) * grid["trials"] / 2 / 60  # --jobs 2, ideal split
     return {
         "sim_views_per_s": figure(1 / view, "views/s", "none set"),
         "sim_table2_minutes": figure(minutes, "min", "<= 20"),
+        "sim_truth_cost": figure(spent / without, "x", "none set (with / without truth)"),
     }
 
 

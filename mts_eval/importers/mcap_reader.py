@@ -88,7 +88,7 @@ class McapRos1Recording:
     def _iter(self, topics: Collection[str] | None) -> Iterator[tuple[Any, Any, Any]]:
         with self.path.open("rb") as fh:
             try:
-                yield from make_reader(fh).iter_messages(
+                yield from make_reader(fh, validate_crcs=True).iter_messages(
                     topics=list(topics) if topics else None, log_time_order=True
                 )
             except (McapError, OSError, ValueError, EOFError, struct.error) as err:

@@ -160,7 +160,9 @@ class RosbagsRecording:
             return
         conn, t, is2 = None, 0, self.reader.is2
         try:
-            source = zerocopy.messages(self.reader, conns) or self.reader.messages(conns)
+            source = zerocopy.messages(
+                self.reader, conns, verify=zerocopy.VERIFY_CRC
+            ) or self.reader.messages(conns)
             for conn, t, raw in source:
                 msg = fast_parse(conn.msgtype, raw, is2)
                 if msg is None:

@@ -23,6 +23,9 @@ from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader
 
 Raw = tuple[Any, int, memoryview]  # (connection, log time ns, message bytes)
 
+# Every read verifies MCAP chunk CRCs; only the benchmark's reference run turns this off.
+VERIFY_CRC = True
+
 _U32 = struct.Struct("<I")
 _MCAP_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _MCAP_RECORD = struct.Struct("<BQ")  # opcode, length
