@@ -452,6 +452,11 @@ def _replay_options(fn: Any) -> Any:
             "or 'local' for a local cluster of --jobs workers.",
         ),
         click.option("--trust-pickle", is_flag=True, help="Allow .pickle trial files."),
+        click.option(
+            "--strict",
+            is_flag=True,
+            help="Fail a trial whose recording had a capture dropped (a camera missing).",
+        ),
         click.option("--force", is_flag=True, help="Replace an existing --out."),
     ]
     return _stack(fn, opts)
@@ -496,13 +501,19 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     config = _config(kw)
     _check_settings(config, kw)
     result = replay_batch(
-        trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"]
+        trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"], kw["strict"]
     )
     for f in result.failed:
         click.echo(f"failed: {f['error']}", err=True)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
-    warnings = [w for w in [eps_never_fired(trials, steps)] if w]
+    warnings = [
+        f"{t['trial']}: {t['dropped_captures']} capture(s) dropped by the synchroniser "
+        "(a camera had no image for them; see its notes)"
+        for t in result.trials
+        if t.get("dropped_captures")
+    ]
+    warnings += [w for w in [eps_never_fired(trials, steps)] if w]
     for w in warnings:
         click.echo(f"warning: {w}", err=True)
     return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings)

@@ -116,6 +116,7 @@ class TrialData:
     from_log: NDArray[np.bool_] | None = None  # steps with no camera images: p_ref logged
     taus: tuple[float, ...] = ()
     notes: list[str] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)  # captures the import dropped
     recorded: dict[str, Any] = field(default_factory=dict)
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
@@ -174,10 +175,13 @@ def extract(
     segmenter: str,
     taus: tuple[float, ...] = (),
     trust_pickle: bool = False,
+    strict: bool = False,
 ) -> TrialData:
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
 
-    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter."""
+    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter. A capture
+    the synchroniser dropped (a camera without an image for it) is noted in the trial
+    (``dropped``), or with ``strict`` is an error."""
     rig = input_rig(inp, rig)
     src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
     recorded = recorded_params(src.meta)
@@ -213,12 +217,16 @@ def extract(
             )
     finally:
         src.close()
+    dropped = list(getattr(src.report, "dropped_captures", None) or [])
+    if dropped and strict:
+        more = f" (and {len(dropped) - 1} more)" if len(dropped) > 1 else ""
+        raise MtsError(f"{inp.path}: {dropped[0]}{more}; strict checking refuses it")
     qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
     grad_true = np.array(rows["gt"], float).reshape(-1, 2, 3)
     p_all = np.array(rows["p"])
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
-    notes = [str(n) for n in src.meta.get("notes", [])]
+    notes = [str(n) for n in src.meta.get("notes", [])] + dropped
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
@@ -243,6 +251,7 @@ def extract(
         from_log if from_log.any() else None,
         taus,
         notes,
+        dropped,
         recorded,
     )
 
@@ -454,6 +463,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "path_length": float(moved),
         "stop_reason": reason,
         "censored": reason == "censored",
+        "dropped_captures": len(data.dropped),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "notes": "; ".join(data.notes),
         **{k: v for k, v in data.condition.items()},
@@ -481,10 +491,10 @@ class BatchResult:
     failed: list[dict[str, str]]
 
 
-def _replay_one(args: tuple[TrialInput, RigProfile, ReplayConfig, bool]) -> Any:
-    inp, rig, config, trust = args
+def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool, bool]) -> Any:
+    inp, rig, config, trust, strict = args
     try:
-        data = extract(inp, rig, config.segmenter, trust_pickle=trust)
+        data = extract(inp, rig, config.segmenter, trust_pickle=trust, strict=strict)
         ev = evaluate(data, config)
     except MtsError as err:
         return {"recording": str(inp.path), "error": located(inp.path, err)}
@@ -548,15 +558,17 @@ def _dask_map(fn: Any, tasks: list[Any], jobs: int, address: str) -> list[Any]:
 
 def replay_batch(
     inputs: list[TrialInput],
-    rig: RigProfile,
+    rig: RigProfile | None,
     config: ReplayConfig,
     jobs: int = 1,
     trust_pickle: bool = False,
     dask: str | None = None,
+    strict: bool = False,
 ) -> BatchResult:
-    """Replay every input; a failing trial is listed and the others go on."""
+    """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
+    is listed and the others go on. ``strict``: a dropped capture fails its trial."""
     out = BatchResult([], [], [])
-    tasks = [(i, rig, config, trust_pickle) for i in inputs]
+    tasks = [(i, rig, config, trust_pickle, strict) for i in inputs]
     for res in parallel_map(_replay_one, tasks, jobs, dask):
         if isinstance(res, dict):
             out.failed.append(res)

@@ -612,3 +612,30 @@ def test_a_manifests_own_rig_is_honoured(tmp_path):
     args = ["replay", str(tmp_path), "--segmenter", "logged", "--rig", "harvey-2019"]
     res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "b")])
     assert res.exit_code != 0 and "camera(s) [0, 1, 2, 3, 4, 5, 6, 7, 8] missing" in res.output
+
+
+def test_a_dropped_capture_is_said_and_strict_refuses_it(tmp_path):
+    """A capture with one camera's image missing is dropped by the synchroniser: replay
+    says so in one warning line, counts it in trials.csv and names it in the notes."""
+    from dataclasses import replace
+
+    import pandas as pd
+
+    trial = make_trial(n_steps=4)
+    s = trial.steps[2]
+    gap = replace(s, images=tuple(im for im in s.images if im.index != 3))
+    trial = replace(trial, steps=(*trial.steps[:2], gap, trial.steps[3]))
+    path = write(tmp_path, "ros1", trial)
+    args = ["replay", str(path), "--segmenter", "logged"]
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "1 capture(s) dropped" in res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["dropped_captures"] == 1 and row["recorded_steps"] == 2
+    assert "dropped: no camera(s) [3]" in row["notes"]
+    assert (
+        "1 capture(s) dropped"
+        in json.loads((tmp_path / "a" / "run.json").read_text())["warnings"][0]
+    )
+    res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
+    assert res.exit_code == 2 and "strict checking refuses it" in res.output

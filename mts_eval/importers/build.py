@@ -63,6 +63,7 @@ class ImportReport:
     joint_method: set[str] = field(default_factory=set)
     joint_gap_ns: int = 0
     steps: int = 0
+    dropped_captures: list[str] = field(default_factory=list)  # incomplete captures, said
 
 
 @dataclass
@@ -231,6 +232,7 @@ class RecordingTrial(TrialSource):
                     k += 1
                     yield step
         self.report.sync = sync.finish()
+        self.report.dropped_captures = self._incomplete(order, streams, self.report.sync)
         while pending:
             cap = pending.pop(0)
             t_next = pending[0].t_ns if pending else NEVER
@@ -244,6 +246,19 @@ class RecordingTrial(TrialSource):
                 f"{self.path}: no complete array capture (rig {self.rig.name}, "
                 f"tolerance {self.rig.sync_tolerance} s)"
             )
+
+    def _incomplete(
+        self, order: list[str], streams: dict[str, _Stream], stats: SyncStats
+    ) -> list[str]:
+        """Each capture the synchroniser dropped because a stream had no message for it:
+        its time and what was missing."""
+        out = []
+        for t, have in stats.incomplete(int(self.rig.sync_tolerance * 1e9)):
+            missing = [order[i] for i in range(len(order)) if i not in have]
+            cams = [streams[m].camera for m in missing if streams[m].kind == "camera"]
+            what = f"camera(s) {cams}" if cams else ", ".join(missing)
+            out.append(f"capture at t={t / 1e9:.3f} s dropped: no {what}")
+        return out
 
     def _pose_frames(self) -> tuple[str, str]:
         if self.rig.pose.get("source") == "topic":

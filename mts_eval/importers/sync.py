@@ -37,6 +37,18 @@ class SyncStats:
     captures: int = 0
     dropped: list[int] = field(default_factory=list)
     spreads_ns: list[int] = field(default_factory=list)
+    dropped_at: list[tuple[int, int]] = field(default_factory=list)  # (stream, time ns)
+
+    def incomplete(self, tolerance_ns: int) -> list[tuple[int, set[int]]]:
+        """The dropped messages grouped into the captures they would have formed: each
+        group's earliest time and the streams it does have (the others were missing)."""
+        groups: list[tuple[int, set[int]]] = []
+        for stream, t in sorted(self.dropped_at, key=lambda x: x[1]):
+            if groups and t - groups[-1][0] <= tolerance_ns and stream not in groups[-1][1]:
+                groups[-1][1].add(stream)
+            else:
+                groups.append((t, {stream}))
+        return groups
 
     @property
     def max_spread_ns(self) -> int:
@@ -76,8 +88,9 @@ class ApproximateSync:
                 return cap
             if not self._unmatchable(t_min, j, heads):
                 return None
-            queues[j].popleft()
+            t_dropped, _ = queues[j].popleft()
             self.stats.dropped[j] += 1
+            self.stats.dropped_at.append((j, t_dropped))
 
     def _unmatchable(self, t_min: int, j: int, heads: list[int | None]) -> bool:
         """True when some stream can no longer supply a partner for stream j's head."""
@@ -92,5 +105,6 @@ class ApproximateSync:
         """End of stream: whatever still waits is unmatched."""
         for i, q in enumerate(self.queues):
             self.stats.dropped[i] += len(q)
+            self.stats.dropped_at += [(i, t) for t, _ in q]
             q.clear()
         return self.stats
