@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench install demo table2 calibration clean
+.PHONY: test lint bench install demo table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,10 +50,37 @@ table2: datasets/table2/manifest.toml
 		$(BIN)/mts-eval report reports/table2/replay --by $$by --max-trial-plots 0 \
 			--out reports/table2/$$by --force || exit 1; done
 
+# The authors' own Table II run (authors-vrep grid: 540 scenes x both methods, their loop).
+datasets/table2-authors/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/table2-authors --grid authors-vrep --jobs $(JOBS) --seed 0
+
+table2-authors: datasets/table2-authors/manifest.toml
+	$(BIN)/mts-eval replay datasets/table2-authors --segmenter logged --jobs $(JOBS) \
+		--out reports/table2-authors/replay --force
+	for by in theta w r sigma; do \
+		$(BIN)/mts-eval report reports/table2-authors/replay --by $$by --max-trial-plots 0 \
+			--out reports/table2-authors/$$by --force || exit 1; done
+
 # Which modelling choice explains the gap to the paper's Table II (authors-vrep grid,
 # 25 scenes x 2 sigma x 2 methods per option; about 25 min on 2 cores).
 calibration: $(STAMP)
 	$(BIN)/mts-eval calibrate reports/calibration --scenes 25 --jobs $(JOBS) --force
+
+# How close the array's gradient comes to the true one: noise-free simulated approaches with
+# harvey-2019 and spheres r = 0.06 / 0.12 m, replayed with both gradient forms; the gradient
+# error tables are reports/accuracy/<form>-<array>/gradient_error.csv.
+datasets/accuracy-harvey/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/accuracy-harvey --grid real --trials 8 --seed 5 \
+		--method 3dmts --jobs $(JOBS)
+datasets/accuracy-spheres/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/accuracy-spheres --grid spheres --seed 5 \
+		--method 3dmts --jobs $(JOBS)
+
+accuracy: datasets/accuracy-harvey/manifest.toml datasets/accuracy-spheres/manifest.toml
+	for form in paper relative; do for array in harvey spheres; do \
+		$(BIN)/mts-eval report datasets/accuracy-$$array --by r --segmenter ground-truth \
+			--gradient $$form --max-trial-plots 0 --out reports/accuracy/$$form-$$array \
+			--force || exit 1; done; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info

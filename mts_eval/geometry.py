@@ -58,6 +58,12 @@ class ArrayGeometry:
             raise MtsError(f"{where}: camera directions span only {rank}-D; the gradient needs 3-D")
 
     @property
+    def spec(self) -> str:
+        """The geometry as a spec string (``sphere:r=0.06,polar=30``; a file's name)."""
+        params = ",".join(f"{k}={v:g}" for k, v in self.params.items())
+        return f"{self.name}:{params}" if params else self.name
+
+    @property
     def n_cameras(self) -> int:
         return int(self.offsets.shape[0])
 

@@ -462,6 +462,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "f_N": float(f_ref[stop_at]),
         "path_length": float(moved),
         "stop_reason": reason,
+        "gradient_form": config.gradient,
+        "array": g.spec,
         "censored": reason == "censored",
         "dropped_captures": len(data.dropped),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),

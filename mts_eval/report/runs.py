@@ -128,12 +128,7 @@ def write_report(
         raise MtsError("no trial could be replayed")
     table = paper_table(run.trials, by)
     details = method_details(run.trials, by)
-    c = run.config
-    setting = {
-        "gradient": c.gradient or "recorded",
-        "geometry": c.geometry or "recorded",
-        "segmenter": c.segmenter,
-    }
+    setting = {"segmenter": run.config.segmenter}
     errors = gradient_error_table(run.steps, run.trials, by, setting) if len(run.steps) else None
     sections = [("Per method", details, {})]
     if errors is not None:

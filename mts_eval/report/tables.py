@@ -159,12 +159,14 @@ def gradient_error_table(
     steps: pd.DataFrame, trials: pd.DataFrame, by: str, setting: dict[str, str]
 ) -> pd.DataFrame | None:
     """The array's gradient against the true one (3DMTS steps that carry it), per value
-    of ``by`` (and of sigma): median and 90th-percentile angle, median length ratio and
-    the truth's own noise floor. ``setting`` (gradient form, geometry, segmenter) labels
-    every row. None when no step carries a true gradient."""
+    of ``by``, of sigma, of the gradient form and of the array: median and 90th-percentile
+    angle, median length ratio and the truth's own noise floor. ``setting`` (e.g. the
+    segmenter) labels every row. None when no step carries a true gradient."""
     if "angle_to_true_deg" not in steps.columns:
         return None
-    keys = [by] + (["sigma"] if "sigma" in trials.columns and by != "sigma" else [])
+    keys = [by] + [
+        k for k in ("sigma", "gradient_form", "array") if k in trials.columns and k != by
+    ]
     cond = trials[["trial", *keys]].drop_duplicates("trial")
     rows = steps[(steps["method"] == "3dmts") & steps["angle_to_true_deg"].notna()]
     rows = rows.merge(cond, on="trial", how="left")
