@@ -543,7 +543,8 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     write_replay_dir(Path(out), run, kw["force"])
     click.echo(summary_text(run.trials))
-    click.echo(f"wrote {out}/steps.parquet, trials.csv, run.json")
+    failures = ", failures.csv" if run.failed else ""
+    click.echo(f"wrote {out}/steps.parquet, trials.csv, run.json{failures}")
     _exit_if_failed(run.failed)
 
 

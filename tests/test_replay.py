@@ -150,6 +150,8 @@ def test_batch_with_a_corrupt_recording(dataset, tmp_path):
     assert len(trials) == 1
     doc = json.loads((tmp_path / "b" / "run.json").read_text())
     assert "broken.bag" in doc["failed"][0]["error"]
+    failures = pd.read_csv(tmp_path / "b" / "failures.csv")
+    assert len(failures) == 1 and "broken.bag" in failures.loc[0, "recording"]
 
 
 def test_sweep_recombines_and_names_the_best(dataset, tmp_path):

@@ -92,6 +92,10 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
         if len(run.steps):
             run.steps.to_parquet(tmp / "steps.parquet", index=False)
         run.trials.to_csv(tmp / "trials.csv", index=False)
+        if run.failed:  # the trials that could not be replayed, one line each
+            pd.DataFrame(run.failed, columns=["recording", "error"]).to_csv(
+                tmp / "failures.csv", index=False
+            )
         meta = provenance(config_dict(run.config), run.sources)
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
