@@ -270,7 +270,9 @@ def test_fixture_details():
 def test_doctor_passes_on_written_trials(tmp_path):
     for fmt in FORMATS:
         checks = doctor(write(tmp_path, fmt, make_trial(n_steps=3)), RIG)
-        assert [c.status for c in checks if c.status != "PASS"] == [], checks
+        assert [c.status for c in checks if c.status not in ("PASS", "INFO")] == [], checks
+        no_checksums = [c for c in checks if c.name == "integrity"]
+        assert bool(no_checksums) == (fmt in ("ros1", "ros2-sqlite3")), (fmt, checks)
 
 
 def test_cli_rig_list_show_and_info(tmp_path):

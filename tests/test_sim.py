@@ -88,7 +88,7 @@ def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
         assert {f"/pi_camera_{i}/rgb_image" for i in range(9)} <= topics
         assert {"/tf", "/tf_static", "/joint_states", "/move_to_see_data"} <= topics
         checks = doctor(inp.path, get_rig("harvey-2019"))
-        assert all(c.status == "PASS" for c in checks), checks
+        assert all(c.status in ("PASS", "INFO") for c in checks), checks
         trial = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides).load()
         assert trial.steps[0].ground_truth.scene["target"]
     again = runner.invoke(main, ["simulate", str(tmp_path / "a"), *args])

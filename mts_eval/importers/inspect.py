@@ -49,7 +49,7 @@ def recording_info(path: str | Path, rig: RigProfile | None = None) -> dict[str,
 
 @dataclass
 class Check:
-    """One verdict line of ``doctor``: PASS, WARN or FAIL."""
+    """One verdict line of ``doctor``: PASS, WARN or FAIL (INFO: a fact, no verdict)."""
 
     name: str
     status: str
@@ -168,6 +168,15 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
             f"{rec.info.duration_s:.2f} s",
         )
     ]
+    if "mcap" not in rec.info.storage:
+        checks.append(
+            Check(
+                "integrity",
+                "INFO",
+                f"{rec.info.storage} stores no checksums: corrupted image bytes cannot be "
+                "detected (MCAP chunk CRCs are verified on every read)",
+            )
+        )
     try:
         if rec.info.message_count == 0:
             return [*checks, Check("messages", "FAIL", "the recording holds no messages")]
