@@ -91,3 +91,25 @@ def test_authors_loop_replays_to_its_own_stops(tmp_path):
         if w["method"] == "3dmts":
             assert g["stop_reason"] == w["stop_reason"]
     assert not got["censored"].any()
+
+
+def test_calibration_pairs_each_scene_across_sigma(tmp_path):
+    """One scene of the authors-vrep grid at both sigmas, both methods: the sigma effect is
+    the paired difference of the two runs' dA, and the stop shares cover the runs."""
+    out = tmp_path / "cal"
+    res = CliRunner().invoke(
+        main, ["calibrate", str(out), "--scenes", "1", "--option", "authors", "--jobs", "2"]
+    )
+    assert res.exit_code == 0, res.output
+    runs = pd.read_csv(out / "runs.csv")
+    table = pd.read_csv(out / "calibration.csv").set_index("option")
+    mts = runs[runs["method"] == "3dmts"].set_index("sigma")
+    assert len(runs) == 4 and sorted(mts.index) == [0.001, 0.01]
+    row = table.loc["authors"]
+    effect = mts.loc[0.001, "delta_area_pct"] - mts.loc[0.01, "delta_area_pct"]
+    assert row["sigma_effect"] == pytest.approx(effect)
+    assert row["scenes"] == 1
+    shares = [row[c] for c in table.columns if c.startswith("stop_")]
+    assert sum(shares) == pytest.approx(1.0)
+    res = CliRunner().invoke(main, ["calibrate", str(out), "--scenes", "1", "--option", "x"])
+    assert res.exit_code == 2 and "exists" in res.output
