@@ -14,10 +14,10 @@ from mts_eval.cli import main
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import get_rig, open_trial
 from mts_eval.kinematics import HOME_Q, default_robot
-from mts_eval.model import GroundTruth, Step, Trial, TrueGradient
+from mts_eval.model import LABEL_TARGET, GroundTruth, Step, Trial, TrueGradient
 from mts_eval.replay import ReplayConfig, TrialData, evaluate
 from mts_eval.sim.recorder import FORMATS, write_trial
-from mts_eval.sim.render import target_share
+from mts_eval.sim.render import render, target_share
 from mts_eval.sim.scene import NOMINAL, make_scene
 from mts_eval.sim.truth import true_grad_p
 from tests.trials import make_trial
@@ -86,6 +86,16 @@ def test_true_gradient_of_an_unoccluded_target_matches_perspective():
     expected = 2 * D * p / (D**2 - 0.04**2)
     assert grad[2] == pytest.approx(expected, rel=0.03)
     assert abs(grad[0]) < 0.1 * grad[2] and abs(grad[1]) < 0.1 * grad[2]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_target_share_equals_the_rendered_labels(seed):
+    scene = make_scene(occluder_yz=(0.02 * seed, 0.01), theta_deg=30.0 * seed, seed=seed)
+    geom = get_geometry("harvey-2019")
+    pose = default_robot().frame_pose(HOME_Q)
+    _, labels, _ = render(scene, pose, *geom.image_size, geom.fov_deg)
+    share = target_share(scene, pose, *geom.image_size, geom.fov_deg)
+    assert share == np.count_nonzero(labels == LABEL_TARGET) / labels.size > 0
 
 
 def _with_truth(trial: Trial) -> Trial:

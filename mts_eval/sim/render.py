@@ -113,7 +113,8 @@ def _trace(
     height: int,
     fov_deg: tuple[float, float],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[Any], NDArray[np.float64], Any]:
-    """Rays, unit rays, the primitives' hits, and per ray the nearest depth and primitive
+    """Rays (world frame, z = 1 in the camera), the camera origin, the primitives' hits
+    (the target first), and per ray the nearest depth and the index of the nearest hit
     (``len(hits)`` = the background)."""
     R, o = pose[:3, :3], pose[:3, 3]
     rays_c = pixel_rays(width, height, *fov_deg)
@@ -165,7 +166,7 @@ def target_share(
     """Ground-truth p of a camera at ``pose``: the share of its pixels whose nearest
     surface is the target (no shading, no noise; equal to the label image's share)."""
     *_, nearest = _trace(scene, pose, width, height, fov_deg)
-    return float(np.count_nonzero(nearest == 0)) / (width * height)
+    return float(np.count_nonzero(nearest == 0)) / (width * height)  # hit 0: the target
 
 
 def render(
