@@ -226,6 +226,17 @@ def rig_show(name: str, as_json: bool) -> None:
         click.echo(f"{key:18s} {value}")
 
 
+def _progress_bar(label: str) -> tuple[Any, Any]:
+    """A progress bar on stderr and the callback that advances it by one task."""
+    bar = click.progressbar(length=1, label=label, file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.length = total
+        bar.update(1)
+
+    return bar, progress
+
+
 def _fmt_rate(rate: float | None) -> str:
     return f"{rate:8.2f} Hz" if rate is not None else "       - Hz"
 
@@ -327,12 +338,7 @@ def simulate(
 ) -> None:
     """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
     out_dir = Path(out)
-    bar = click.progressbar(length=1, label="simulating", file=sys.stderr)
-
-    def progress(done: int, total: int) -> None:
-        bar.length = total
-        bar.update(1)
-
+    bar, progress = _progress_bar("simulating")
     with bar:
         rows = simulate_dataset(
             out_dir,
@@ -371,12 +377,7 @@ def calibrate(
 ) -> None:
     """Which modelling choice explains the gap to the paper: the authors-vrep grid under
     each option (calibration.md/.csv, runs.csv, run.json)."""
-    bar = click.progressbar(length=1, label="calibrating", file=sys.stderr)
-
-    def progress(done: int, total: int) -> None:
-        bar.length = total
-        bar.update(1)
-
+    bar, progress = _progress_bar("calibrating")
     params = {"scenes": scenes, "options": list(options), "seed": seed}
     with bar:
         table = write_calibration(

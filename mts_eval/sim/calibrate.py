@@ -99,6 +99,8 @@ def run_calibration(
     progress: Callable[[int, int], None] | None = None,
 ) -> pd.DataFrame:
     """Every option's runs: one row per (option, scene, sigma, method) summary."""
+    if scenes < 1:
+        raise MtsError(f"scenes must be at least 1, got {scenes}")
     names = options or list(OPTIONS)
     unknown = [n for n in names if n not in OPTIONS]
     if unknown:
