@@ -374,6 +374,16 @@ def _truth_columns(
     }
 
 
+def _censor_note(config: ReplayConfig, found: tuple[int, str] | None, n: int) -> str:
+    """Why a trial is censored, in one phrase."""
+    if found is not None:  # the final move's view would lie past the recording
+        return f"censored: stop at step {found[0]} ({found[1]}) needs the final move's view"
+    return (
+        f"censored: eps {config.eps:g}, p_max {config.p_max:g}, k_max {config.k_max} would "
+        f"not have stopped within the {n} recorded steps"
+    )
+
+
 def _final_step(
     data: TrialData, config: ReplayConfig, found: tuple[int, str] | None, n: int
 ) -> tuple[int, str]:
@@ -467,7 +477,12 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "censored": reason == "censored",
         "dropped_captures": len(data.dropped),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
-        "notes": "; ".join(data.notes),
+        "notes": "; ".join(
+            [
+                *data.notes,
+                *([_censor_note(config, found, len(p_ref))] if reason == "censored" else []),
+            ]
+        ),
         **{k: v for k, v in data.condition.items()},
     }
     return Evaluation(steps, metrics)

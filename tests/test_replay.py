@@ -100,6 +100,9 @@ def test_counterfactual_stopping(dataset, tmp_path):
     assert row["delta_area_pct"] == pytest.approx(100 * (p_ref[k] - p_ref[0]))
     loose, _ = _trial_rows(dataset, tmp_path, "loose", "--eps", "0", "--p-max", "0.99")
     assert loose.loc[tid, "censored"] and loose.loc[tid, "stop_reason"] == "censored"
+    assert (
+        "censored: eps 0, p_max 0.99, k_max 125 would not have stopped" in loose.loc[tid, "notes"]
+    )
     res = run(
         "report",
         dataset,
