@@ -641,3 +641,15 @@ def test_a_dropped_capture_is_said_and_strict_refuses_it(tmp_path):
     )
     res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
+
+
+@pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-sqlite3"])
+def test_a_file_inside_a_ros2_bag_folder_reads_the_folder(tmp_path, fmt):
+    """Pointing at the .mcap/.db3 inside a bag folder keeps the folder's metadata (the
+    trial's embedded id and condition), instead of silently losing it."""
+    folder = write(tmp_path, fmt, make_trial(n_steps=2))
+    inner = next(f for f in folder.iterdir() if f.suffix in (".mcap", ".db3"))
+    back = open_trial(inner, RIG).load()
+    assert (back.trial_id, back.condition) == ("embedded-id", META["condition"])
+    info = recording_info(inner)
+    assert info["storage"] in ("mcap", "sqlite3") and "ros1" not in info["container"]

@@ -21,6 +21,8 @@ def open_recording(path: str | Path, msg_texts: dict[str, str] | None = None) ->
     if p.is_file() and p.stat().st_size == 0:
         raise MtsError(f"{p}: file is empty (0 bytes)")
     texts = msg_texts or {}
+    if p.suffix in (".db3", ".mcap") and (p.parent / "metadata.yaml").exists():
+        p = p.parent  # a file of a ROS 2 bag folder: the folder, so its metadata is read
     if p.is_dir():
         meta = {}
         for f in sorted(p.glob("*.mcap")):
