@@ -484,6 +484,8 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
 
 def _check_settings(config: ReplayConfig, kw: dict[str, Any]) -> None:
     """Fail once, before any trial is read, on settings that would fail every trial."""
+    if kw["jobs"] < 1:
+        raise MtsError(f"--jobs must be at least 1, got {kw['jobs']}")
     out = kw.get("out")
     if out and Path(out).exists() and not kw["force"]:
         raise MtsError(f"{out} exists; use --force to replace it")

@@ -76,6 +76,28 @@ class ReplayConfig:
     moving_average: bool = False
     dead_band: float = 0.01
 
+    def __post_init__(self) -> None:
+        """Refuse settings that would give numbers without meaning (NaN f_N, no steps)."""
+        ranges = {
+            "eps": (0.0, math.inf, "a finite number >= 0"),
+            "p_max": (1e-12, 1.0, "in (0, 1]"),
+            "w1": (0.0, math.inf, "a finite number >= 0"),
+            "w2": (0.0, math.inf, "a finite number >= 0"),
+            "k_max": (0, math.inf, "a whole number >= 0"),
+            "queue_init": (0.0, math.inf, "a finite number >= 0"),
+        }
+        for name, (lo, hi, what) in ranges.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            bad = not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi)
+            if bad or (name == "k_max" and v != int(v)):
+                raise MtsError(f"{name} must be {what}, got {v!r}")
+        if self.w1 == 0 and self.w2 == 0:
+            raise MtsError("w1 and w2 are both 0: the objective f = w1 p + w2 m is zero")
+        if self.centring not in (None, "full", "half"):
+            raise MtsError(f"centring must be 'full' or 'half', got {self.centring!r}")
+
     def resolve(self, recorded: dict[str, Any]) -> ReplayConfig:
         """Fill unset fields from what the trial recorded, then from DEFAULTS."""
         unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(self, k) is None}

@@ -47,6 +47,8 @@ class SweepGrid:
             if "w1" in s and "w2" not in self.values:
                 s["w2"] = round(1.0 - s["w1"], 12)
             if "k_max" in s:
+                if s["k_max"] != int(s["k_max"]):
+                    raise MtsError(f"--grid k_max: {s['k_max']:g} is not a whole number")
                 s["k_max"] = int(s["k_max"])
             out.append(s)
         return out or [{}]
@@ -120,7 +122,10 @@ def run_sweep(
     jobs: int = 1,
     dask: str | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
-    """One tidy row per (trial, setting), in input order; and the failed trials."""
+    """One tidy row per (trial, setting), in input order; and the failed trials. Every
+    setting is checked before any trial is read."""
+    for s in grid.settings():
+        ReplayConfig(**{**base.__dict__, **s})
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]

@@ -279,6 +279,14 @@ def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
         (["--geometry", "bogus"], "unknown geometry 'bogus'"),
         (["--segmenter", "nope"], "unknown segmenter 'nope'"),
         (["--rig", "nope"], "unknown rig 'nope'"),
+        (["--eps", "nan"], "eps must be a finite number >= 0"),
+        (["--eps", "-1"], "eps must be a finite number >= 0"),
+        (["--p-max", "2"], "p_max must be in (0, 1]"),
+        (["--w1", "inf"], "w1 must be a finite number >= 0"),
+        (["--w1", "0", "--w2", "0"], "w1 and w2 are both 0"),
+        (["--k-max", "-5"], "k_max must be a whole number >= 0"),
+        (["--queue-init", "nan"], "queue_init must be a finite number >= 0"),
+        (["--jobs", "0"], "--jobs must be at least 1"),
     ],
 )
 def test_bad_settings_fail_once_before_reading(dataset, tmp_path, args, message):
@@ -287,6 +295,19 @@ def test_bad_settings_fail_once_before_reading(dataset, tmp_path, args, message)
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {message}")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    "grid, message",
+    [
+        ("eps=-1", "eps must be a finite number >= 0"),
+        ("k_max=1.5", "k_max: 1.5 is not a whole number"),
+        ("p_max=0,0.5", "p_max must be in (0, 1]"),
+    ],
+)
+def test_bad_sweep_grids_fail_before_reading(dataset, tmp_path, grid, message):
+    res = run("sweep", dataset, "--grid", grid, "--out", tmp_path / "x")
+    assert res.exit_code == 2 and message in res.output and not (tmp_path / "x").exists()
 
 
 def test_tiny_and_zero_inputs(tmp_path):
