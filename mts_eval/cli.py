@@ -26,6 +26,7 @@ from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
 from mts_eval.report.plots import precision_recall_plot
 from mts_eval.report.runs import (
     ReplayRun,
+    assumed_lines,
     eps_never_fired,
     is_replay_dir,
     load_replay_dir,
@@ -516,6 +517,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
         for t in result.trials
         if t.get("dropped_captures")
     ]
+    warnings += assumed_lines(trials)
     warnings += [w for w in [eps_never_fired(trials, steps)] if w]
     for w in warnings:
         click.echo(f"warning: {w}", err=True)

@@ -103,6 +103,10 @@ class ReplayConfig:
         unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(self, k) is None}
         return replace(self, **unset)
 
+    def assumed(self, recorded: dict[str, Any]) -> dict[str, Any]:
+        """The DEFAULTS ``resolve`` falls back on: set neither here nor in the trial."""
+        return {k: v for k, v in DEFAULTS.items() if getattr(self, k) is None and k not in recorded}
+
     def rule(self) -> StoppingRule:
         return StoppingRule(
             float(self.eps),  # type: ignore[arg-type]
@@ -140,6 +144,7 @@ class TrialData:
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)  # captures the import dropped
     recorded: dict[str, Any] = field(default_factory=dict)
+    assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
 
@@ -275,6 +280,7 @@ def extract(
         notes,
         dropped,
         recorded,
+        dict(src.meta.get("assumed") or {}),
     )
 
 
@@ -433,6 +439,7 @@ class Evaluation:
 
 def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evaluation:
     """Recompute f, the gradient, centring and stopping for one setting (no I/O)."""
+    assumed = {**data.assumed, **config.assumed(data.recorded)}
     config = config.resolve(data.recorded)
     g = _geometry(data, config.geometry)
     p = data.p[:, :, tau_index]
@@ -498,6 +505,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "array": g.spec,
         "censored": reason == "censored",
         "dropped_captures": len(data.dropped),
+        "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "notes": "; ".join(
             [

@@ -653,3 +653,21 @@ def test_a_file_inside_a_ros2_bag_folder_reads_the_folder(tmp_path, fmt):
     assert (back.trial_id, back.condition) == ("embedded-id", META["condition"])
     info = recording_info(inner)
     assert info["storage"] in ("mcap", "sqlite3") and "ros1" not in info["container"]
+
+
+def test_values_a_replay_assumes_are_said(tmp_path):
+    """A bag that records no method and no stopping settings: one warning line names the
+    values assumed, and trials.csv keeps them per trial."""
+    import pandas as pd
+
+    path = write_trial(tmp_path / "bare.bag", "ros1", make_trial(n_steps=3), RIG, GEOM, {})
+    res = CliRunner().invoke(
+        main,
+        ["replay", str(path), "--segmenter", "logged", "--eps", "1", "--out", str(tmp_path / "r")],
+    )
+    assert res.exit_code == 0, res.output
+    line = next(x for x in res.output.splitlines() if "assumed" in x)
+    assert line.startswith("warning: 1 trial(s): assumed method 3dmts, gradient relative")
+    assert "eps" not in line  # given by option, not assumed
+    row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert "p_max 0.4" in row["assumed"] and "method 3dmts assumed" in row["notes"]

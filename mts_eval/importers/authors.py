@@ -112,11 +112,13 @@ class AuthorsTrial(TrialSource):
         self.geometry = get_geometry(rig.geometry)
         self.trial_id = str(over.get("trial_id") or self.path.stem)
         self.notes: list[str] = []
+        self.assumed: dict[str, Any] = {}
         if "method" in over:
             self.method = str(over["method"])
         else:
             self.method = "naive" if "naive" in self.path.stem.lower() else "3dmts"
             self.notes.append(f"method {self.method} assumed from the file name (no manifest)")
+            self.assumed["method"] = self.method
         cond = {k: _plain(self.doc[k]) for k in CONDITION_FIELDS if k in self.doc}
         if "weights" in self.doc:
             w = np.atleast_1d(np.asarray(self.doc["weights"], float))
@@ -127,6 +129,7 @@ class AuthorsTrial(TrialSource):
             "method": self.method,
             "condition": self.condition,
             "notes": self.notes,
+            "assumed": self.assumed,
         }
         if "start_end_images" in self.doc:
             self.meta["params"] = VREP_LOOP

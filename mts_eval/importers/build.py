@@ -111,6 +111,9 @@ class RecordingTrial(TrialSource):
         self.recording: Recording = open_recording(self.path, msg_texts(rig))
         self.meta = self._metadata(overrides or {})
         self.trial_id = str(self.meta.get("trial_id") or self.path.stem)
+        if "method" not in self.meta:  # said in the trial's notes and by replay's warning
+            self.meta["notes"] = [*self.meta.get("notes", []), "method 3dmts assumed"]
+            self.meta.setdefault("assumed", {})["method"] = "3dmts"
         self.method = str(self.meta.get("method", "3dmts"))
         if self.method not in METHODS:
             raise MtsError(f"{self.path}: trial method {self.method!r} is not one of {METHODS}")

@@ -54,6 +54,19 @@ class ReplayRun:
     warnings: list[str] = field(default_factory=list)
 
 
+def assumed_lines(trials: pd.DataFrame) -> list[str]:
+    """One line per distinct set of values the replay assumed (the trials recorded none
+    and no setting gave them), with how many trials it concerns."""
+    if "assumed" not in trials.columns:
+        return []
+    groups = trials["assumed"].fillna("").astype(str)
+    return [
+        f"{int((groups == a).sum())} trial(s): assumed {a} (recorded nowhere; set them in "
+        "the manifest, the recording or by option)"
+        for a in sorted(set(groups) - {""})
+    ]
+
+
 def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> str | None:
     """A warning when the eps rule stopped no 3DMTS trial of a run (eps far below the
     gradient norms the run saw), with the median |grad f| of its 3DMTS steps."""
