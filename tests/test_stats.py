@@ -113,3 +113,10 @@ def test_calibration_pairs_each_scene_across_sigma(tmp_path):
     assert sum(shares) == pytest.approx(1.0)
     res = CliRunner().invoke(main, ["calibrate", str(out), "--scenes", "1", "--option", "x"])
     assert res.exit_code == 2 and "exists" in res.output
+
+
+def test_a_trial_without_the_condition_is_a_row_not_dropped():
+    t = _trials([30.0, 20.0], [10.0, 5.0])
+    t.loc[t["trial"].str.startswith("t0001"), "theta"] = np.nan
+    table = paper_table(t, "theta")
+    assert len(table) == 2 and table["3dmts_n"].sum() == 2

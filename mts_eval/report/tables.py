@@ -23,7 +23,7 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     if by not in trials.columns:
         raise MtsError(f"trials have no condition {by!r}; columns: {', '.join(trials.columns)}")
     rows = []
-    for value, grp in trials.groupby(by, sort=True):
+    for value, grp in trials.groupby(by, sort=True, dropna=False):
         row: dict[str, object] = {by: value}
         for method in ("naive", "3dmts"):
             g = grp[grp["method"] == method]
@@ -49,7 +49,7 @@ def method_details(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     """Per value of ``by`` and method: trials, mean p_N, steps and path length (censored
     excluded), and how many trials ended by each stop reason (censored included)."""
     rows = []
-    for (value, method), g in trials.groupby([by, "method"], sort=True):
+    for (value, method), g in trials.groupby([by, "method"], sort=True, dropna=False):
         used = g[~g["censored"].astype(bool)]
         reasons = g["stop_reason"].value_counts().sort_index()
         rows.append(
@@ -75,7 +75,10 @@ def _best(row: pd.Series, metric: str) -> str | None:
 def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str]]:
     out = []
     for _, row in table.iterrows():
-        cells = [f"{row[by]:g}" if isinstance(row[by], float) else str(row[by])]
+        key = row[by]
+        cells = [
+            "(not recorded)" if pd.isna(key) else f"{key:g}" if isinstance(key, float) else str(key)
+        ]
         for method in ("naive", "3dmts"):
             for metric, fmt in (("f_N", "{:.3f}"), ("delta_area_pct", "{:.1f}")):
                 v = row[f"{method}_{metric}"]
@@ -172,7 +175,7 @@ def gradient_error_table(
     rows = rows.merge(cond, on="trial", how="left")
     if rows.empty:
         return None
-    out = rows.groupby(keys, sort=True).agg(
+    out = rows.groupby(keys, sort=True, dropna=False).agg(
         n_steps=("angle_to_true_deg", "size"),
         angle_median_deg=("angle_to_true_deg", "median"),
         angle_p90_deg=("angle_to_true_deg", lambda a: float(np.percentile(a, 90))),
