@@ -513,8 +513,10 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
                 *([_censor_note(config, found, len(p_ref))] if reason == "censored" else []),
             ]
         ),
-        **{k: v for k, v in data.condition.items()},
     }
+    # the trial's condition beside its metrics; a condition named like a metric keeps its
+    # value under condition_<name> instead of replacing the metric
+    metrics |= {(f"condition_{k}" if k in metrics else k): v for k, v in data.condition.items()}
     return Evaluation(steps, metrics)
 
 

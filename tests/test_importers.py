@@ -671,3 +671,28 @@ def test_values_a_replay_assumes_are_said(tmp_path):
     assert "eps" not in line  # given by option, not assumed
     row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
     assert "p_max 0.4" in row["assumed"] and "method 3dmts assumed" in row["notes"]
+
+
+def test_the_authors_trial_field_does_not_replace_the_trial_id(tmp_path):
+    """One trial id everywhere (the file name here); the file's own number is kept."""
+    import pandas as pd
+    from scipy.io import savemat
+
+    fields = {**_authors_fields(make_trial(n_steps=2, labels=False)), "trial": 7}
+    savemat(tmp_path / "run-a.mat", fields)
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(tmp_path / "run-a.mat"),
+            "--segmenter",
+            "hsv-threshold",
+            "--out",
+            str(tmp_path / "r"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert row["trial"] == "run-a" and row["authors_trial"] == 7
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
+    assert set(steps["trial"]) == {"run-a"}

@@ -120,6 +120,8 @@ class AuthorsTrial(TrialSource):
             self.notes.append(f"method {self.method} assumed from the file name (no manifest)")
             self.assumed["method"] = self.method
         cond = {k: _plain(self.doc[k]) for k in CONDITION_FIELDS if k in self.doc}
+        if "trial" in cond:  # the file's own trial number, beside the trial id
+            cond["authors_trial"] = cond.pop("trial")
         if "weights" in self.doc:
             w = np.atleast_1d(np.asarray(self.doc["weights"], float))
             cond.update(w1=float(w[0]), w2=float(w[1]) if w.size > 1 else 0.0)
