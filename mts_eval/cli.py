@@ -525,10 +525,29 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 
 
 def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
-    """A replay folder read back, or the inputs replayed now."""
+    """A replay folder read back, or the inputs replayed now. Replay settings given with a
+    replay folder change nothing (it is reported as it was replayed): one warning says so."""
     if len(inputs) == 1 and is_replay_dir(Path(inputs[0])):
+        ctx = click.get_current_context()
+        ignored = [
+            p.opts[0]
+            for p in ctx.command.params
+            if p.name in REPLAY_SETTINGS
+            and ctx.get_parameter_source(str(p.name)) == click.core.ParameterSource.COMMANDLINE
+        ]
+        if ignored:
+            click.echo(
+                f"warning: {inputs[0]} is a replay folder, reported as it was replayed: "
+                f"{', '.join(ignored)} ignored (replay the recordings to apply them)",
+                err=True,
+            )
         return load_replay_dir(Path(inputs[0]))
     return _run_replay(inputs, kw)
+
+
+# the parameters of _replay_options that change what a replay computes
+REPLAY_SETTINGS = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps", "p_max", "k_max")
+REPLAY_SETTINGS += ("queue_init", "strict")
 
 
 def _exit_if_failed(failed: list[dict[str, str]]) -> None:

@@ -226,6 +226,13 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     assert (tmp_path / "a" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
     assert (tmp_path / "b" / "overlay_by_theta.png").exists()
     assert len(list((tmp_path / "b").glob("trial_*.png"))) == 1
+    assert "warning" not in via.output
+    # settings given with a replay folder change nothing: said, not silently ignored
+    args = ["report", tmp_path / "r", "--by", "theta", "--eps", "9", "--segmenter", "logged"]
+    again = run(*args, "--max-trial-plots", "0", "--out", tmp_path / "c")
+    assert again.exit_code == 0, again.output
+    assert "--segmenter, --eps ignored" in again.output
+    assert (tmp_path / "c" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
 
 
 def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
