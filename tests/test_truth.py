@@ -116,15 +116,8 @@ def _with_truth(trial: Trial) -> Trial:
 def test_true_gradient_round_trips_in_every_format(tmp_path, fmt):
     trial = _with_truth(make_trial(n_steps=2, size=(16, 12)))
     rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
-    path = write_trial(
-        tmp_path
-        / ("t.bag" if fmt == "ros1" else "t.mcap" if "mcap-" in fmt or fmt == "mcap" else "t"),
-        fmt,
-        trial,
-        rig,
-        geom,
-        {"method": "3dmts"},
-    )
+    name = {"ros1": "t.bag", "mcap": "t.mcap", "mcap-ros1": "t.mcap"}.get(fmt, "t")
+    path = write_trial(tmp_path / name, fmt, trial, rig, geom, {"method": "3dmts"})
     back = open_trial(path, rig).load()
     for a, b in zip(trial.steps, back.steps, strict=True):
         ta, tb = a.ground_truth.true_gradient, b.ground_truth.true_gradient
