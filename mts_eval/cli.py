@@ -26,10 +26,9 @@ from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
 from mts_eval.report.plots import precision_recall_plot
 from mts_eval.report.runs import (
     ReplayRun,
-    assumed_lines,
-    eps_never_fired,
     is_replay_dir,
     load_replay_dir,
+    replay_warnings,
     save_rrds,
     summary_text,
     write_calibration,
@@ -464,6 +463,13 @@ def _replay_options(fn: Any) -> Any:
     return _stack(fn, opts)
 
 
+def _warn(lines: list[str]) -> list[str]:
+    """Print each line as a warning on stderr; returns them (for run.json)."""
+    for w in lines:
+        click.echo(f"warning: {w}", err=True)
+    return lines
+
+
 def _rig(kw: dict[str, Any]) -> RigProfile | None:
     """The --rig profile, or None: each trial then takes its manifest's rig."""
     return get_rig(kw["rig_name"]) if kw["rig_name"] else None
@@ -511,16 +517,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
         click.echo(f"failed: {f['error']}", err=True)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
-    warnings = [
-        f"{t['trial']}: {t['dropped_captures']} capture(s) dropped by the synchroniser "
-        "(a camera had no image for them; see its notes)"
-        for t in result.trials
-        if t.get("dropped_captures")
-    ]
-    warnings += assumed_lines(trials)
-    warnings += [w for w in [eps_never_fired(trials, steps)] if w]
-    for w in warnings:
-        click.echo(f"warning: {w}", err=True)
+    warnings = _warn(replay_warnings(trials, steps))
     return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings)
 
 
@@ -637,9 +634,7 @@ def sweep(
     summary = summarise(rows, grid)
     best = best_setting(summary, best_by)
     params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
-    warnings = [w for w in [eps_never_fired(rows)] if w]
-    for w in warnings:
-        click.echo(f"warning: {w}", err=True)
+    warnings = _warn(replay_warnings(rows))
     write_sweep(Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"], warnings)
     click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if best is not None:

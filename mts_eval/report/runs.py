@@ -54,6 +54,23 @@ class ReplayRun:
     warnings: list[str] = field(default_factory=list)
 
 
+def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> list[str]:
+    """Everything a replay (or sweep, one row per trial and setting) must say about its
+    trials: captures dropped, values assumed, an eps rule that never fired."""
+    lines = []
+    if "dropped_captures" in trials.columns:
+        per_trial = trials.drop_duplicates("trial")
+        lines += [
+            f"{t}: {int(n)} capture(s) dropped by the synchroniser (a camera had no image "
+            "for them; see its notes)"
+            for t, n in zip(per_trial["trial"], per_trial["dropped_captures"], strict=True)
+            if n
+        ]
+    if "assumed" in trials.columns:
+        lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
+    return [*lines, *filter(None, [eps_never_fired(trials, steps)])]
+
+
 def assumed_lines(trials: pd.DataFrame) -> list[str]:
     """One line per distinct set of values the replay assumed (the trials recorded none
     and no setting gave them), with how many trials it concerns."""
