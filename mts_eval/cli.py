@@ -513,8 +513,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     result = replay_batch(
         trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"], kw["strict"]
     )
-    for f in result.failed:
-        click.echo(f"failed: {f['error']}", err=True)
+    _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
     warnings = _warn(replay_warnings(trials, steps))
@@ -547,9 +546,15 @@ REPLAY_SETTINGS = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps", "p_ma
 REPLAY_SETTINGS += ("queue_init", "strict")
 
 
+def _print_failures(failed: list[dict[str, str]]) -> None:
+    for f in failed:
+        click.echo(f"failed: {f['error']}", err=True)
+
+
 def _exit_if_failed(failed: list[dict[str, str]]) -> None:
+    """Exit 1 when some trials failed (the others were written, with failures.csv)."""
     if failed:
-        click.echo(f"{len(failed)} trial(s) failed", err=True)
+        click.echo(f"{len(failed)} trial(s) failed (listed in failures.csv)", err=True)
         sys.exit(1)
 
 
@@ -587,13 +592,15 @@ def report(
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
     run = _replayed(inputs, {**kw, "out": out})
-    rig_profile = _rig(kw)
-    md = write_report(Path(out), run, rig_profile, by, kw["force"], with_rerun, max_trial_plots)
+    printed = len(run.failed)
+    md = write_report(Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots)
+    _print_failures(run.failed[printed:])  # those of the .rrd files
     click.echo(md)
     click.echo(summary_text(run.trials))
     click.echo(
         f"wrote {out}/: table.md/.csv/.tex/.html, trials.csv, run.json, plots (PNG)"
         + (", rrd/<trial>.rrd" if with_rerun else "")
+        + (", failures.csv" if run.failed else "")
     )
     _exit_if_failed(run.failed)
 
@@ -627,10 +634,9 @@ def sweep(
     _check_settings(_config(kw), {**kw, "out": out})
     trial_inputs = expand_inputs(list(inputs))
     rows, failed = run_sweep(trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"])
-    for f in failed:
-        click.echo(f"failed: {f['error']}", err=True)
+    _print_failures(failed)
     if rows.empty:
-        raise MtsError("no trial could be swept")
+        raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")
     summary = summarise(rows, grid)
     best = best_setting(summary, best_by)
     params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
@@ -644,13 +650,14 @@ def sweep(
                 f"{k}={v}" for k, v in best.items() if not str(k).startswith(("3dmts_", "naive_"))
             )
         )
-    click.echo(f"wrote {out}/sweep.csv, sweep_trials.csv, run.json")
-    if failed:
-        sys.exit(1)
+    click.echo(
+        f"wrote {out}/sweep.csv, sweep_trials.csv, run.json" + (", failures.csv" if failed else "")
+    )
+    _exit_if_failed(failed)
 
 
 @main.command()
-@click.argument("path")
+@click.argument("inputs", nargs=-1, required=True)
 @click.option("--trial", "trial_id", default=None, help="Only this trial.")
 @click.option(
     "--save",
@@ -667,14 +674,21 @@ def sweep(
 )
 @_replay_options
 def view(
-    path: str, trial_id: str | None, save: str | None, spawn: bool, serve: bool, **kw: Any
+    inputs: tuple[str, ...],
+    trial_id: str | None,
+    save: str | None,
+    spawn: bool,
+    serve: bool,
+    **kw: Any,
 ) -> None:
-    """Inspect trials in Rerun: PATH is a recording, manifest, dataset or replay folder."""
+    """Inspect trials in Rerun: INPUTS are recordings, manifests, datasets or a replay folder."""
     if not (save or spawn or serve):
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
-    run = _replayed((path,), kw)
+    run = _replayed(inputs, kw)
     target = Path(save) if save else None
-    files = save_rrds(run, _rig(kw), target, trial_id, kw["force"])
+    printed = len(run.failed)
+    files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"])
+    _print_failures(failed[printed:])  # those of the .rrd files
     for f in files:
         click.echo(f"wrote {f}")
     viewer = Path(sys.executable).with_name("rerun")
@@ -683,3 +697,4 @@ def view(
         subprocess.Popen(command)
     if serve:
         subprocess.call([command[0], "--serve-web", *command[1:]])
+    _exit_if_failed(failed)

@@ -544,9 +544,12 @@ def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool, b
     inp, rig, config, trust, strict = args
     try:
         data = extract(inp, rig, config.segmenter, trust_pickle=trust, strict=strict)
+    except MtsError as err:
+        return failure(inp.path, "read", err)
+    try:
         ev = evaluate(data, config)
     except MtsError as err:
-        return {"recording": str(inp.path), "error": located(inp.path, err)}
+        return failure(inp.path, "evaluate", err)
     n = len(ev.steps["t_ns"])
     rows = [
         {
@@ -558,6 +561,12 @@ def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool, b
         for k in range(n)
     ]
     return ev.metrics, rows
+
+
+def failure(path: Any, stage: str, err: MtsError) -> dict[str, str]:
+    """One failed trial: its recording, the stage that failed (read: reading and
+    segmenting; evaluate: the method; sweep; rerun) and the error's one line."""
+    return {"recording": str(path), "stage": stage, "error": located(path, err)}
 
 
 def located(path: Any, err: MtsError) -> str:

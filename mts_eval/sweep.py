@@ -22,7 +22,7 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.registry import parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, located, parallel_map
+from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, failure, parallel_map
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 
@@ -110,7 +110,7 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
                             }
                         )
     except MtsError as err:
-        return {"recording": str(inp.path), "error": located(inp.path, err)}
+        return failure(inp.path, "sweep", err)
     return rows
 
 

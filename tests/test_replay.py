@@ -142,19 +142,52 @@ def test_report_tables(dataset, tmp_path):
     )
 
 
-def test_batch_with_a_corrupt_recording(dataset, tmp_path):
+BATCH_COMMANDS = {
+    "replay": [],
+    "report": ["--by", "theta", "--max-trial-plots", "0", "--rerun"],
+    "sweep": ["--grid", "w1=1,0.5"],
+    "view": [],
+}
+
+
+def _batch(command, inputs, out):
+    where = ["--save", out] if command == "view" else ["--out", out]
+    return run(command, *inputs, *BATCH_COMMANDS[command], "--segmenter", "logged", *where)
+
+
+@pytest.mark.parametrize("command", sorted(BATCH_COMMANDS))
+def test_batch_with_a_corrupt_recording(dataset, tmp_path, command):
+    """Good trials are written with failures.csv, the failure is printed once, exit 1;
+    with every input failing nothing is written and the exit code is 2."""
     good = sorted((dataset / "recordings").glob("*.bag"))[0]
     bad = tmp_path / "broken.bag"
     bad.write_bytes(good.read_bytes()[:5000])
-    res = run("replay", good, bad, "--segmenter", "ground-truth", "--out", tmp_path / "b")
-    assert res.exit_code == 1
-    assert "failed:" in res.output and "broken.bag" in res.output and "Traceback" not in res.output
-    trials = pd.read_csv(tmp_path / "b" / "trials.csv")
-    assert len(trials) == 1
-    doc = json.loads((tmp_path / "b" / "run.json").read_text())
-    assert "broken.bag" in doc["failed"][0]["error"]
+    res = _batch(command, [good, bad], tmp_path / "b")
+    assert res.exit_code == 1, res.output
+    assert res.output.count("broken.bag") == 1 and "Traceback" not in res.output
     failures = pd.read_csv(tmp_path / "b" / "failures.csv")
-    assert len(failures) == 1 and "broken.bag" in failures.loc[0, "recording"]
+    assert failures.to_dict("records") == [
+        {
+            "recording": str(bad),
+            "stage": "sweep" if command == "sweep" else "read",
+            "error": failures.loc[0, "error"],
+        }
+    ]
+    if command != "view":
+        doc = json.loads((tmp_path / "b" / "run.json").read_text())
+        assert "broken.bag" in doc["failed"][0]["error"]
+        written = pd.read_csv(
+            tmp_path / "b" / ("sweep_trials.csv" if command == "sweep" else "trials.csv")
+        )
+        assert set(written["trial"]) == {good.stem}
+    else:
+        assert sorted(p.name for p in (tmp_path / "b").iterdir()) == [
+            "failures.csv",
+            f"{good.stem}.rrd",
+        ]
+    res = _batch(command, [bad], tmp_path / "none")
+    assert res.exit_code == 2 and "nothing written" in res.output, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b", "broken.bag"]
 
 
 def test_sweep_recombines_and_names_the_best(dataset, tmp_path):

@@ -16,6 +16,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
 from mts_eval.images import contiguous_rgb
 from mts_eval.importers.tf import matrix_to_quat
@@ -202,29 +203,61 @@ def save_rrd(
 
 
 def trial_rrds(
-    inputs: list[Any], rig: Any, steps: Any, config: Any, out_dir: Path, only: str | None = None
-) -> list[Path]:
-    """One .rrd per trial into ``out_dir``; ``steps`` is the replay's per-step table."""
+    inputs: list[Any],
+    rig: Any,
+    steps: Any,
+    config: Any,
+    out_dir: Path,
+    only: str | None = None,
+    skip: frozenset[str] = frozenset(),
+) -> tuple[list[Path], list[dict[str, str]]]:
+    """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table), except
+    the recordings in ``skip`` (failed already). A trial that fails here is listed and the
+    others go on: returns the files written and the failures."""
     from mts_eval.importers import input_rig, open_trial
-    from mts_eval.replay import LOGGED, trial_geometry
+    from mts_eval.replay import LOGGED, failure
     from mts_eval.segment import get_segmenter
 
     # replayed from logged p there is no segmenter: masks come from ground truth if any
     seg = None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
+    written: list[Path] = []
+    failed: list[dict[str, str]] = []
     for inp in inputs:
-        src = open_trial(inp.path, input_rig(inp, rig), inp.overrides)
-        if only is not None and src.trial_id != only:
-            src.close()
+        if str(inp.path) in skip:
             continue
+        try:
+            path = _trial_rrd(
+                inp,
+                open_trial(inp.path, input_rig(inp, rig), inp.overrides),
+                steps,
+                config,
+                seg,
+                out_dir,
+                only,
+            )
+        except MtsError as err:
+            failed.append(failure(inp.path, "rerun", err))
+            continue
+        if path is not None:
+            written.append(path)
+    return written, failed
+
+
+def _trial_rrd(
+    inp: Any, src: Any, steps: Any, config: Any, seg: Any, out_dir: Path, only: str | None
+) -> Path | None:
+    """The .rrd of one opened trial (None when ``only`` names another trial)."""
+    from mts_eval.replay import trial_geometry
+
+    try:
+        if only is not None and src.trial_id != only:
+            return None
         geometry = trial_geometry(src.meta, src.rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
         path = out_dir / f"{src.trial_id}.rrd"
-        try:
-            save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows)
-        finally:
-            src.close()
-        written.append(path)
-    return written
+        save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows)
+        return path
+    finally:
+        src.close()

@@ -122,14 +122,25 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
         if len(run.steps):
             run.steps.to_parquet(tmp / "steps.parquet", index=False)
         run.trials.to_csv(tmp / "trials.csv", index=False)
-        if run.failed:  # the trials that could not be replayed, one line each
-            pd.DataFrame(run.failed, columns=["recording", "error"]).to_csv(
-                tmp / "failures.csv", index=False
-            )
+        write_failures(tmp, run.failed)
         meta = provenance(config_dict(run.config), run.sources)
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)
+
+
+FAILURE_COLUMNS = ["recording", "stage", "error"]
+
+
+def write_failures(tmp: Path, failed: list[dict[str, str]]) -> None:
+    """failures.csv: one row per trial that could not be used (recording, stage, error);
+    absent when none failed."""
+    if failed:
+        pd.DataFrame(failed, columns=FAILURE_COLUMNS).to_csv(tmp / "failures.csv", index=False)
+
+
+def failed_paths(failed: list[dict[str, str]]) -> frozenset[str]:
+    return frozenset(f["recording"] for f in failed)
 
 
 def summary_text(trials: pd.DataFrame) -> str:
@@ -159,7 +170,7 @@ def write_report(
     """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
     optionally one .rrd per trial, and run.json. Returns the table as Markdown."""
     if run.trials.empty:
-        raise MtsError("no trial could be replayed")
+        raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     table = paper_table(run.trials, by)
     details = method_details(run.trials, by)
     setting = {"segmenter": run.config.segmenter}
@@ -190,9 +201,13 @@ def write_report(
         (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", extra + imgs))
         run.trials.to_csv(tmp / "trials.csv", index=False)
         if with_rerun:
-            trial_rrds(run.inputs, rig, run.steps, run.config, tmp / "rrd")
+            skip = failed_paths(run.failed)
+            run.failed += trial_rrds(
+                run.inputs, rig, run.steps, run.config, tmp / "rrd", skip=skip
+            )[1]
+        write_failures(tmp, run.failed)
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
-        write_json(tmp / "run.json", {**meta, "failed": run.failed})
+        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)
     return md
@@ -248,6 +263,7 @@ def write_sweep(
     def fill(tmp: Path) -> None:
         rows.to_csv(tmp / "sweep_trials.csv", index=False)
         summary.to_csv(tmp / "sweep.csv", index=False)
+        write_failures(tmp, failed)
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
         doc = {**meta, "failed": failed, "best": best_doc, "warnings": warnings or []}
@@ -258,28 +274,43 @@ def write_sweep(
 
 def save_rrds(
     run: ReplayRun, rig: Any, save: Path | None, trial_id: str | None, force: bool
-) -> list[Path]:
-    """One .rrd per trial into the folder ``save`` (a new temporary folder when None),
-    or, when ``save`` ends in .rrd, the one trial's recording there (written beside it,
-    then renamed into place)."""
+) -> tuple[list[Path], list[dict[str, str]]]:
+    """The .rrd of every trial that replayed: into the folder ``save`` (written whole, then
+    renamed into place, with failures.csv when some failed), or into a new temporary folder
+    when None; when ``save`` ends in .rrd, the one trial's recording there. Returns the
+    files written and the failures (the replay's and the recordings')."""
     one_file = save is not None and save.suffix == ".rrd"
-    if save is not None and one_file and save.exists() and not force:
-        raise MtsError(f"{save} exists; use --force to overwrite it")
+    if save is not None and save.exists() and not force:
+        raise MtsError(f"{save} exists; use --force to replace it")
     if one_file and trial_id is None and len(run.inputs) > 1:
         raise MtsError(f"{len(run.inputs)} trials: give --trial ID, or a folder to --save")
-    if save is None or one_file:
-        where = save.parent if save is not None else None
-        out_dir = Path(tempfile.mkdtemp(prefix=".mts-eval-view-", dir=where))
-    else:
-        out_dir = save
-    try:
-        files = trial_rrds(run.inputs, rig, run.steps, run.config, out_dir, trial_id)
+    failed = list(run.failed)
+
+    def fill(tmp: Path) -> list[Path]:
+        files, bad = trial_rrds(
+            run.inputs, rig, run.steps, run.config, tmp, trial_id, failed_paths(failed)
+        )
+        failed.extend(bad)
         if not files:
-            raise MtsError(f"no trial {trial_id!r} among {len(run.inputs)} trial(s)")
-        if save is not None and one_file:
-            os.replace(files[0], save)
-            files = [save]
-    finally:
-        if one_file:
-            shutil.rmtree(out_dir, ignore_errors=True)
-    return files
+            raise MtsError(
+                f"no trial {trial_id!r} among {len(run.inputs)} trial(s)"
+                if trial_id is not None and not failed
+                else f"no trial could be viewed ({len(failed)} failed); nothing written"
+            )
+        write_failures(tmp, failed)
+        return files
+
+    if save is None:
+        tmp = Path(tempfile.mkdtemp(prefix=".mts-eval-view-"))
+        return fill(tmp), failed
+    if one_file:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{save.name}.", dir=save.parent))
+        try:
+            os.replace(fill(tmp)[0], save)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return [save], failed
+    names: list[str] = []
+    write_dir(save, force, lambda tmp: names.extend(f.name for f in fill(tmp)))
+    return [save / n for n in names], failed
