@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +15,9 @@ import pandas as pd
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
-from mts_eval.fileio import atomic_write_text
+from mts_eval.fileio import atomic_write_text, refuse_overlap
 from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import RigProfile, expand_inputs, get_rig, rig_names
+from mts_eval.importers import RigProfile, TrialInput, expand_inputs, get_rig, rig_names
 from mts_eval.importers.inspect import checks_json, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
@@ -45,7 +46,29 @@ from mts_eval.sweep import best_setting, parse_sweep_grid, run_sweep, summarise
 
 
 class _Group(click.Group):
-    """A click group that turns MtsError into one ``error:`` line and exit code 2."""
+    """A click group that turns MtsError and usage errors into one ``error:`` line and
+    exit code 2, and an interruption (Ctrl-C, SIGTERM) into one line and exit code 130."""
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except click.exceptions.NoArgsIsHelpError as err:
+            click.echo(err.format_message())
+            sys.exit(2)
+        except click.UsageError as err:
+            where = f" (see '{err.ctx.command_path} --help')" if err.ctx else ""
+            click.echo(f"error: {err.format_message()}{where}", err=True)
+            sys.exit(2)
+        except click.ClickException as err:
+            click.echo(f"error: {err.format_message()}", err=True)
+            sys.exit(err.exit_code)
+        except click.Abort:
+            click.echo("error: interrupted; no output written", err=True)
+            sys.exit(130)
+        if standalone_mode:
+            sys.exit(rv if isinstance(rv, int) else 0)
+        return rv
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -53,6 +76,11 @@ class _Group(click.Group):
         except MtsError as err:
             click.echo(f"error: {err}", err=True)
             sys.exit(2)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    """SIGTERM unwinds like Ctrl-C, so that temporary outputs are removed."""
+    raise KeyboardInterrupt
 
 
 @click.group(cls=_Group)
@@ -325,6 +353,12 @@ def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     type=click.Choice(["3dmts", "naive"]),
     help="Run only these methods (default both, on the same scenes).",
 )
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Finish an interrupted simulation of OUT (same options): recordings that read "
+    "back whole are kept.",
+)
 def simulate(
     out: str,
     grid: str,
@@ -335,23 +369,36 @@ def simulate(
     seg_spec: str,
     compressed: bool,
     methods: tuple[str, ...],
+    resume: bool,
 ) -> None:
     """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
     out_dir = Path(out)
     bar, progress = _progress_bar("simulating")
-    with bar:
-        rows = simulate_dataset(
-            out_dir,
-            grid,
-            trials,
-            fmt,
-            seed,
-            jobs,
-            seg_spec,
-            compressed,
-            methods or ("3dmts", "naive"),
-            progress,
+    try:
+        with bar:
+            rows, kept = simulate_dataset(
+                out_dir,
+                grid,
+                trials,
+                fmt,
+                seed,
+                jobs,
+                seg_spec,
+                compressed,
+                methods or ("3dmts", "naive"),
+                progress,
+                resume,
+            )
+    except KeyboardInterrupt:
+        done = len(list((out_dir / "recordings").glob("t*")))
+        click.echo(
+            f"error: interrupted; {done} finished recording(s) kept in {out_dir}: run the same "
+            "command with --resume to finish it",
+            err=True,
         )
+        sys.exit(130)
+    if kept:
+        click.echo(f"resumed: {kept} of {len(rows)} recordings were finished and read back")
     table = pd.DataFrame(rows)
     atomic_write_text(out_dir / "summary.csv", table.to_csv(index=False))
     means = table.groupby("method")[["delta_area_pct", "f_N", "steps"]].mean()
@@ -489,27 +536,35 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
     )
 
 
-def _check_settings(config: ReplayConfig, kw: dict[str, Any]) -> None:
-    """Fail once, before any trial is read, on settings that would fail every trial."""
+def _check_settings(
+    config: ReplayConfig, kw: dict[str, Any], inputs: tuple[str, ...]
+) -> list[TrialInput]:
+    """The trials to read; fails once, before any trial is read, on settings that would
+    fail every trial (and on an --out that would replace an input)."""
+    trial_inputs = expand_inputs(list(inputs))
+    if not trial_inputs:
+        raise MtsError("no trials given")
     if kw["jobs"] < 1:
         raise MtsError(f"--jobs must be at least 1, got {kw['jobs']}")
     out = kw.get("out")
-    if out and Path(out).exists() and not kw["force"]:
-        raise MtsError(f"{out} exists; use --force to replace it")
+    if out:
+        refuse_overlap(Path(out), [Path(i) for i in inputs] + [i.path for i in trial_inputs])
+        if Path(out).exists() and not kw["force"]:
+            raise MtsError(f"{out} exists; use --force to replace it")
     if config.segmenter != LOGGED:
         get_segmenter(config.segmenter)
     if config.geometry:
         get_geometry(config.geometry)
-    _rig(kw)
+    if _rig(kw) is None:  # each trial's own rig: every one named is read now
+        for name in dict.fromkeys(i.rig for i in trial_inputs if i.rig):
+            get_rig(name)
+    return trial_inputs
 
 
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     """Replay the inputs; each failed trial is one line on stderr."""
-    trial_inputs = expand_inputs(list(inputs))
-    if not trial_inputs:
-        raise MtsError("no trials given")
     config = _config(kw)
-    _check_settings(config, kw)
+    trial_inputs = _check_settings(config, kw, inputs)
     result = replay_batch(
         trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"], kw["strict"]
     )
@@ -524,6 +579,8 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     """A replay folder read back, or the inputs replayed now. Replay settings given with a
     replay folder change nothing (it is reported as it was replayed): one warning says so."""
     if len(inputs) == 1 and is_replay_dir(Path(inputs[0])):
+        if kw.get("out"):
+            refuse_overlap(Path(kw["out"]), [Path(inputs[0])])
         ctx = click.get_current_context()
         ignored = [
             p.opts[0]
@@ -631,8 +688,7 @@ def sweep(
 ) -> None:
     """Metrics for every combination of the grid's parameters, and the best setting."""
     grid = parse_sweep_grid(list(grid_items))
-    _check_settings(_config(kw), {**kw, "out": out})
-    trial_inputs = expand_inputs(list(inputs))
+    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
     rows, failed = run_sweep(trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"])
     _print_failures(failed)
     if rows.empty:
@@ -684,7 +740,7 @@ def view(
     """Inspect trials in Rerun: INPUTS are recordings, manifests, datasets or a replay folder."""
     if not (save or spawn or serve):
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
-    run = _replayed(inputs, kw)
+    run = _replayed(inputs, {**kw, "out": save})
     target = Path(save) if save else None
     printed = len(run.failed)
     files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"])

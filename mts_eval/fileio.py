@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from mts_eval.errors import MtsError
 
 
 def atomic_write_bytes(path: Path, data: bytes, force: bool = False) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    """Write ``data`` to ``path`` through a temporary file and a rename; without
+    ``force`` the rename never replaces a file (one made meanwhile by another process)."""
     path = Path(path)
     if path.exists() and not force:
         raise MtsError(f"{path} exists; use --force to overwrite it")
@@ -19,12 +23,53 @@ def atomic_write_bytes(path: Path, data: bytes, force: bool = False) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
+        if force:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)  # fails if path exists: a rename that does not replace
+    except FileExistsError:
+        raise MtsError(f"{path} exists; use --force to overwrite it") from None
+    finally:
         Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def atomic_write_text(path: Path, text: str, force: bool = False) -> None:
     """Text form of ``atomic_write_bytes`` (UTF-8)."""
     atomic_write_bytes(path, text.encode(), force)
+
+
+@contextmanager
+def exclusive(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` against other processes (and threads) that ask
+    for it, through the sibling ``.<name>.lock`` file, which is removed when released.
+    The lock dies with its process, so a killed run leaves none in force."""
+    path = Path(path)
+    lock = path.with_name(f".{path.name}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        try:
+            if os.fstat(fd).st_ino == os.stat(lock).st_ino:
+                break  # still the file on disk: not unlinked by a holder that just left
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+        os.close(fd)
+
+
+def refuse_overlap(out: Path, inputs: list[Path]) -> None:
+    """An output that is, lies inside or contains an input is refused: replacing it would
+    delete what it was computed from."""
+    o = Path(out).resolve()
+    for p in inputs:
+        i = Path(p).resolve()
+        if o == i or o.is_relative_to(i) or i.is_relative_to(o):
+            raise MtsError(
+                f"the output {out} {'is' if o == i else 'overlaps'} the input {p}: "
+                "choose an output folder outside the inputs"
+            )

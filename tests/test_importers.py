@@ -607,11 +607,12 @@ def test_a_manifests_own_rig_is_honoured(tmp_path):
         {"name": "mine", "rig": "custom.toml"},
         [{"recording": "t.bag", "trial_id": "t", "method": "3dmts"}],
     )
+    manifest = str(tmp_path / "manifest.toml")
     res = CliRunner().invoke(
-        main, ["replay", str(tmp_path), "--segmenter", "logged", "--out", str(tmp_path / "a")]
+        main, ["replay", manifest, "--segmenter", "logged", "--out", str(tmp_path / "a")]
     )
     assert res.exit_code == 0, res.output
-    args = ["replay", str(tmp_path), "--segmenter", "logged", "--rig", "harvey-2019"]
+    args = ["replay", manifest, "--segmenter", "logged", "--rig", "harvey-2019"]
     res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "b")])
     assert res.exit_code != 0 and "camera(s) [0, 1, 2, 3, 4, 5, 6, 7, 8] missing" in res.output
 

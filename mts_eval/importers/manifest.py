@@ -20,8 +20,24 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
+from mts_eval.schema import check_keys, matches, type_name
 
 MANIFEST = "manifest.toml"
+# header fields, and per trial what it may set (each overrides the recording's metadata)
+HEADER: dict[str, Any] = {"name": str, "rig": str, "grid": str, "seed": int, "format": str}
+HEADER |= {"about": str, "description": str, "trials": list}
+TRIAL: dict[str, Any] = {"recording": str, "trial_id": str, "method": str, "condition": dict}
+TRIAL |= {"geometry": str, "segmenter": str, "params": dict, "stop_reason": str, "notes": list}
+TRIAL |= {"scene": dict, "seed": int}
+METHODS = ("3dmts", "naive")
+
+
+def _check(where: str, doc: dict[str, Any], schema: dict[str, Any]) -> None:
+    """Known keys only, each of its type."""
+    check_keys(where, doc, schema)
+    for key, value in doc.items():
+        if not matches(value, schema[key]):
+            raise MtsError(f"{where}: {key!r} must be {type_name(schema[key])}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -39,16 +55,21 @@ def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:
         doc = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as err:
         raise MtsError(f"manifest {path}: {type(err).__name__}: {err}") from None
+    _check(f"manifest {path}", doc, HEADER)
     trials = doc.pop("trials", [])
     rig = doc.get("rig")
     if isinstance(rig, str) and rig.endswith(".toml") and not Path(rig).is_absolute():
         rig = str(path.parent / rig)  # a profile file beside the manifest
-    if not isinstance(trials, list):
-        raise MtsError(f"manifest {path}: 'trials' must be an array of tables")
     out = []
     for n, entry in enumerate(trials):
+        where = f"manifest {path}: trial #{n}"
+        if not isinstance(entry, dict):
+            raise MtsError(f"{where}: must be a table ([[trials]])")
+        _check(where, entry, TRIAL)
         if "recording" not in entry:
-            raise MtsError(f"manifest {path}: trial #{n} has no 'recording'")
+            raise MtsError(f"{where} has no 'recording'")
+        if entry.get("method", METHODS[0]) not in METHODS:
+            raise MtsError(f"{where}: method must be one of {METHODS}, got {entry['method']!r}")
         rec = path.parent / entry.pop("recording")
         out.append(TrialInput(rec, entry, rig))
     return doc, out

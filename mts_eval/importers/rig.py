@@ -6,6 +6,8 @@ name or a path. Every topic field may use ``{i}`` for the camera index.
 
 from __future__ import annotations
 
+import math
+import string
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -13,8 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import MtsError
+from mts_eval.geometry import get_geometry
+from mts_eval.schema import check_fields
 
 RIG_DIR = "importers/rigs"
+TOPIC_FIELDS = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
+TOPIC_FIELDS += ("truth_topic", "label_topic", "depth_topic")
 
 
 @dataclass(frozen=True)
@@ -55,6 +61,29 @@ class RigProfile:
             raise MtsError(f"{where}: a topic pose source needs topic")
         if src not in ("tf", "topic"):
             raise MtsError(f"{where}: pose source must be 'tf' or 'topic', got {src!r}")
+        if not (math.isfinite(self.sync_tolerance) and self.sync_tolerance >= 0):
+            raise MtsError(f"{where}: sync_tolerance must be >= 0 s, got {self.sync_tolerance}")
+        self._check_topics(where)
+        n = get_geometry(self.geometry).n_cameras
+        if n != self.n_cameras:
+            raise MtsError(
+                f"{where}: geometry {self.geometry!r} has {n} cameras, n_cameras is "
+                f"{self.n_cameras}"
+            )
+
+    def _check_topics(self, where: str) -> None:
+        """Topic fields may use ``{i}`` (the camera index) and no other field."""
+        if not self.camera_topics:
+            raise MtsError(f"{where}: camera_topics is empty")
+        named = [("camera_topics", t) for t in self.camera_topics]
+        named += [(k, getattr(self, k)) for k in TOPIC_FIELDS if getattr(self, k)]
+        for key, topic in named:
+            fields = {f for _, f, _, _ in string.Formatter().parse(topic) if f is not None}
+            if fields - {"i"}:
+                raise MtsError(
+                    f"{where}: {key} {topic!r} uses {{{sorted(fields - {'i'})[0]}}}; "
+                    "only {i} (the camera index) is filled in"
+                )
 
     def camera_candidates(self, i: int) -> list[str]:
         """Topics that may carry camera i, in order of preference."""
@@ -82,12 +111,16 @@ def load_rig(path: Path) -> RigProfile:
     """Read a rig profile TOML file."""
     try:
         doc = tomllib.loads(Path(path).read_text())
-        for key in ("camera_topics", "bgr_encodings", "msg_packages", "msg_files"):
-            if key in doc:
-                doc[key] = tuple(doc[key])
-        return RigProfile(**doc, source_file=str(path))
-    except (OSError, tomllib.TOMLDecodeError, TypeError, ValueError) as err:
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise MtsError(f"rig profile {path}: {type(err).__name__}: {err}") from None
+    check_fields(f"rig profile {path}", doc, RigProfile, skip=("source_file",))
+    for key in ("camera_topics", "bgr_encodings", "msg_packages", "msg_files"):
+        if key in doc:
+            doc[key] = tuple(doc[key])
+    try:
+        return RigProfile(**doc, source_file=str(path))
+    except MtsError as err:
+        raise MtsError(f"rig profile {path}: {err}") from None
 
 
 def get_rig(name_or_path: str) -> RigProfile:

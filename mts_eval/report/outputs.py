@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import MtsError
+from mts_eval.fileio import exclusive
 
 PACKAGES = (
     "mts-eval",
@@ -73,7 +74,9 @@ def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
 
 def write_dir(out: Path, force: bool, fill: Callable[[Path], None]) -> None:
     """Create ``out`` atomically: ``fill`` writes into a temporary sibling folder, which
-    then replaces ``out``. An existing ``out`` is refused without ``force``."""
+    then replaces ``out``. An existing ``out`` is refused without ``force``; the check and
+    the rename happen under one lock, so of two runs writing one ``out`` exactly one wins
+    (without ``force``) and nothing is mixed."""
     out = Path(out)
     if out.exists() and not force:
         raise MtsError(f"{out} exists; use --force to replace it")
@@ -81,17 +84,24 @@ def write_dir(out: Path, force: bool, fill: Callable[[Path], None]) -> None:
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
         fill(tmp)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
+        with exclusive(out):
+            _move_into_place(tmp, out, force)
+    finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+
+def _move_into_place(tmp: Path, out: Path, force: bool) -> None:
+    if not out.exists():
+        os.rename(tmp, out)
+    elif not force:
+        raise MtsError(
+            f"{out} exists (written meanwhile by another run); use --force to replace it"
+        )
+    else:
+        old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old."))
+        os.replace(out, old / out.name)
+        os.rename(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_json(path: Path, doc: Any) -> None:

@@ -7,6 +7,9 @@ scenes, runs and bytes. Both methods run on the same scene (a paired comparison)
 from __future__ import annotations
 
 import itertools
+import json
+import os
+import shutil
 import tomllib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -19,7 +22,9 @@ import numpy as np
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
+from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import get_geometry
+from mts_eval.importers import open_trial
 from mts_eval.importers.manifest import MANIFEST, write_manifest
 from mts_eval.importers.rig import get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
@@ -215,13 +220,72 @@ def simulate_trial(
 
 
 def _job(args: tuple[TrialSpec, str, str, Path, str, bool]) -> dict[str, Any]:
+    """Simulate one trial and record it: written under a temporary name, renamed into
+    place when whole (so a recording that exists is complete)."""
     spec, method, segmenter, out, fmt, compressed = args
     trial, meta = simulate_trial(spec, method, segmenter)
     path = out / "recordings" / f"{trial.trial_id}{EXT[fmt]}"
-    write_trial(
-        path, fmt, trial, get_rig("harvey-2019"), get_geometry(spec.geometry), meta, compressed
-    )
+    tmp = path.with_name(f".{path.name}{PARTIAL}")
+    try:
+        geometry = get_geometry(spec.geometry)
+        write_trial(tmp, fmt, trial, get_rig("harvey-2019"), geometry, meta, compressed)
+        os.rename(tmp, path)
+    finally:
+        _remove(tmp)
     return {**meta["summary"], "recording": str(path.relative_to(out))}
+
+
+PARTIAL = ".partial"
+SETTINGS = "simulation.json"  # the options of the run, so that --resume continues it
+
+
+def _remove(path: Path) -> None:
+    shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+
+
+def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
+    """The summary of a task's recording when it exists and reads back whole, else None
+    (a recording that does not read back is removed, to be simulated again)."""
+    spec, method, _, _, fmt, _ = task
+    path = out / "recordings" / f"t{spec.index:04d}-{method}{EXT[fmt]}"
+    if not path.exists():
+        return None
+    try:
+        src = open_trial(path, get_rig("harvey-2019"))
+        try:
+            src.load()
+            summary = dict(src.meta["summary"])
+        finally:
+            src.close()
+    except (MtsError, KeyError, TypeError):
+        _remove(path)
+        return None
+    return {**summary, "recording": str(path.relative_to(out))}
+
+
+def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
+    """A new OUT (absent or empty), or with ``resume`` one begun with the same settings."""
+    saved = out / SETTINGS
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            hint = " (interrupted: --resume finishes it)" if saved.exists() else ""
+            raise MtsError(f"{out} exists and is not empty{hint}; choose a new folder")
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(saved, json.dumps(settings, indent=2) + "\n")
+        return
+    if (out / MANIFEST).exists():
+        raise MtsError(f"{out / MANIFEST} exists: that simulation finished; nothing to resume")
+    if not saved.exists():
+        raise MtsError(f"{out}: no {SETTINGS}, so nothing to resume")
+    before = json.loads(saved.read_text())
+    for key in settings:
+        if before.get(key) != settings[key]:
+            raise MtsError(
+                f"--resume: {key} was {before.get(key)!r} in {saved}, now {settings[key]!r}; "
+                "resume with the options the simulation began with"
+            )
+    for stale in (out / "recordings").glob(f".*{PARTIAL}"):
+        _remove(stale)  # left by a run that was killed
 
 
 def simulate_dataset(
@@ -235,17 +299,24 @@ def simulate_dataset(
     compressed: bool = False,
     methods: tuple[str, ...] = ("3dmts", "naive"),
     progress: Callable[[int, int], None] | None = None,
-) -> list[dict[str, Any]]:
-    """Simulate a grid into ``out``: recordings/, manifest.toml and summary.csv."""
+    resume: bool = False,
+) -> tuple[list[dict[str, Any]], int]:
+    """Simulate a grid into ``out``: recordings/, manifest.toml (written last: a folder
+    without it is unfinished) and simulation.json. With ``resume``, recordings that read
+    back whole are kept. Returns the summary rows and how many recordings were kept."""
     if fmt not in EXT:
         raise MtsError(f"unknown format {fmt!r}; known: {', '.join(EXT)}")
-    if (out / MANIFEST).exists():
-        raise MtsError(f"{out / MANIFEST} exists; choose a new folder or remove it")
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
+    settings = {"grid": grid_name, "trials": n_trials, "format": fmt, "seed": seed}
+    settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
+    _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed) for s in specs for m in methods]
-    rows = run_tasks(_job, tasks, jobs, progress)
+    done = {n: r for n, t in enumerate(tasks) if (r := _finished(out, t)) is not None}
+    todo = [t for n, t in enumerate(tasks) if n not in done]
+    fresh = iter(run_tasks(_job, todo, jobs, progress))
+    rows = [done[n] if n in done else next(fresh) for n in range(len(tasks))]
     write_manifest(
         out / MANIFEST,
         {"name": out.name, "rig": "harvey-2019", "grid": grid_name, "seed": seed, "format": fmt},
@@ -259,7 +330,7 @@ def simulate_dataset(
             for task, r in zip(tasks, rows, strict=True)
         ],
     )
-    return rows
+    return rows, len(done)
 
 
 def run_tasks(

@@ -1,0 +1,5 @@
+"""``python -m mts_eval``: the mts-eval command line."""
+
+from mts_eval.cli import main
+
+main()

@@ -1,0 +1,226 @@
+"""What the user already has is safe: outputs never replace inputs, concurrent runs never
+mix, interruptions leave nothing half-written, and bad settings fail in one line first."""
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from mts_eval.cli import main
+from mts_eval.errors import MtsError
+from mts_eval.importers import get_rig
+from mts_eval.importers.manifest import read_manifest
+from mts_eval.report.outputs import write_dir
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("safety") / "ds"
+    res = run("simulate", out, "--grid", "real", "--trials", "2", "--seed", "5", "--jobs", "2")
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.mark.parametrize(
+    "given, out",
+    [(".", "."), (".", "recordings"), (".", ".."), ("recordings/t0000-3dmts.bag", "recordings")],
+)
+def test_an_output_over_an_input_is_refused(dataset, given, out):
+    """--out that is, lies inside or contains an input: refused even with --force, and
+    nothing is touched."""
+    before = sorted(p.name for p in (dataset / "recordings").iterdir())
+    res = run("replay", dataset / given, "--segmenter", "logged", "--out", dataset / out, "--force")
+    assert res.exit_code == 2 and "choose an output folder outside the inputs" in res.output
+    assert len(res.output.strip().splitlines()) == 1, res.output
+    assert sorted(p.name for p in (dataset / "recordings").iterdir()) == before
+
+
+def test_a_report_into_its_replay_folder_is_refused(dataset, tmp_path):
+    assert run("replay", dataset, "--segmenter", "logged", "--out", tmp_path / "r").exit_code == 0
+    for command in (["report", "--by", "theta", "--out"], ["view", "--save"]):
+        res = run(command[0], tmp_path / "r", *command[1:], tmp_path / "r" / "x", "--force")
+        assert res.exit_code == 2 and "outside the inputs" in res.output, res.output
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [
+        "run.json",
+        "steps.parquet",
+        "trials.csv",
+    ]
+
+
+def test_concurrent_writers_one_wins_nothing_mixed(tmp_path):
+    """Eight writers of one folder at once, without force: exactly one succeeds, the
+    others fail with one line, and the folder holds the winner's files only."""
+    out, results = tmp_path / "out", {}
+
+    def writer(n: int) -> None:
+        def fill(tmp: Path) -> None:
+            (tmp / f"from-{n}").write_text(str(n))
+            time.sleep(0.05)
+            (tmp / "who").write_text(str(n))
+
+        try:
+            write_dir(out, False, fill)
+            results[n] = "won"
+        except MtsError as err:
+            results[n] = str(err)
+
+    threads = [threading.Thread(target=writer, args=(n,)) for n in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    winners = [n for n, r in results.items() if r == "won"]
+    assert len(winners) == 1, results
+    assert all("exists" in r for n, r in results.items() if n not in winners)
+    w = winners[0]
+    assert sorted(p.name for p in out.iterdir()) == sorted(["who", f"from-{w}"])
+    assert (out / "who").read_text() == str(w)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no lock or temp left
+
+
+def test_two_replays_of_one_out(dataset, tmp_path):
+    """Two real replay processes started together: one writes, the other exits 2."""
+    cmd = [sys.executable, "-m", "mts_eval", "replay", str(dataset), "--segmenter"]
+    cmd += ["logged", "--out", str(tmp_path / "r")]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in "ab"]
+    codes = sorted(p.wait(timeout=120) for p in procs)
+    assert codes == [0, 2]
+    assert len(pd.read_csv(tmp_path / "r" / "trials.csv")) == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+def test_sigterm_during_simulate_then_resume(tmp_path):
+    """SIGTERM mid-run leaves finished recordings and no partial file; --resume finishes
+    with the numbers of an uninterrupted run (the seed fixes every scene)."""
+    out = tmp_path / "s"
+    args = ["simulate", str(out), "--grid", "real", "--trials", "3", "--seed", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mts_eval", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    rec = out / "recordings"
+    deadline = time.time() + 120
+    while not (rec.exists() and any(rec.glob("t*"))) and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "--resume" in err and "Traceback" not in err, err
+    assert not (out / "manifest.toml").exists()
+    assert not list(rec.glob(".*"))  # no partial recording
+    kept = len(list(rec.glob("t*")))
+    assert 1 <= kept < 6
+    (rec / ".t0002-naive.bag.partial").write_bytes(b"left by a killed run")
+    res = run(*args, "--resume")
+    assert res.exit_code == 0 and f"resumed: {kept} of 6" in res.output, res.output
+    assert not list(rec.glob(".*"))
+    fresh = tmp_path / "fresh"
+    assert run("simulate", fresh, *args[2:]).exit_code == 0
+    resumed, direct = (pd.read_csv(d / "summary.csv") for d in (out, fresh))
+    pd.testing.assert_frame_equal(resumed, direct)
+    res = run(*args, "--resume")
+    assert res.exit_code == 2 and "nothing to resume" in res.output
+
+
+def test_simulate_refuses_a_used_folder(tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "mine.txt").write_text("keep")
+    res = run("simulate", tmp_path / "x", "--grid", "real", "--trials", "1")
+    assert res.exit_code == 2 and "not empty" in res.output
+    assert sorted(p.name for p in (tmp_path / "x").iterdir()) == ["mine.txt"]
+
+
+RIG = """name = "mine"
+geometry = "harvey-2019"
+n_cameras = 9
+camera_topics = ["/cam_{i}/image"]
+[pose]
+source = "tf"
+parent = "a"
+child = "b"
+"""
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("n_cameras = 9", 'n_cameras = "nine"'), "'n_cameras' must be an integer"),
+        (('["/cam_{i}/image"]', '"/cam_{i}/image"'), "'camera_topics' must be a list of strings"),
+        (("{i}", "{j}"), "uses {j}; only {i}"),
+        (("n_cameras = 9", "n_cameras = 5"), "has 9 cameras, n_cameras is 5"),
+        (("n_cameras = 9", "n_cameras = 9\nsync_tolerence = 0.1"), "did you mean 'sync_tolerance'"),
+        (("n_cameras = 9", "n_cameras = 9\nsync_tolerance = -1"), "sync_tolerance must be >= 0"),
+        (('"harvey-2019"', '"harvy-2019"'), "harvy-2019"),
+        (("n_cameras = 9\n", ""), "'n_cameras' is missing"),
+    ],
+)
+def test_rig_profile_errors_name_the_key(tmp_path, edit, message):
+    path = tmp_path / "mine.toml"
+    path.write_text(RIG.replace(*edit))
+    with pytest.raises(MtsError, match=r"rig profile .*mine\.toml") as err:
+        get_rig(str(path))
+    assert message in str(err.value)
+
+
+def test_a_bad_manifest_rig_fails_before_any_trial(dataset, tmp_path):
+    """Every trial takes the manifest's rig: a bad one is one error, not one per trial."""
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "bad-rig.toml").write_text(RIG.replace("n_cameras = 9", "n_cameras = 5"))
+    text = (dataset / "manifest.toml").read_text().replace('"harvey-2019"', '"bad-rig.toml"')
+    text = text.replace('recording = "', f'recording = "{dataset}/')
+    (tmp_path / "m" / "manifest.toml").write_text(text)
+    res = run("replay", tmp_path / "m", "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 2 and res.output.count("n_cameras is 5") == 1, res.output
+    assert "failed:" not in res.output and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ('nmae = "x"', "unknown key 'nmae'; did you mean 'name'?"),
+        ("seed = 1.5", "'seed' must be an integer"),
+    ],
+)
+def test_manifest_header_errors(tmp_path, line, message):
+    (tmp_path / "manifest.toml").write_text(f'{line}\n[[trials]]\nrecording = "a.bag"\n')
+    with pytest.raises(MtsError, match=message):
+        read_manifest(tmp_path / "manifest.toml")
+
+
+@pytest.mark.parametrize(
+    "entry, message",
+    [
+        (
+            'recording = "a.bag"\nmethd = "naive"',
+            "trial #0: unknown key 'methd'; did you mean 'method'",
+        ),
+        ('recording = "a.bag"\nmethod = "greedy"', "method must be one of"),
+        ('recording = "a.bag"\ncondition = 3', "'condition' must be a table"),
+        ('trial_id = "x"', "has no 'recording'"),
+    ],
+)
+def test_manifest_trial_errors(tmp_path, entry, message):
+    (tmp_path / "manifest.toml").write_text(f'name = "x"\n[[trials]]\n{entry}\n')
+    with pytest.raises(MtsError, match=message):
+        read_manifest(tmp_path / "manifest.toml")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["replay", "--bogus"], ["nope"], ["report", "x", "--by", "zz", "--out", "y"]],
+)
+def test_usage_errors_are_one_line(args):
+    res = subprocess.run([sys.executable, "-m", "mts_eval", *args], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stdout == ""
+    assert res.stderr.startswith("error: ") and len(res.stderr.splitlines()) == 1, res.stderr
