@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench install demo table2 calibration accuracy table2-authors clean
+.PHONY: test lint bench fuzz install demo table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,11 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# Every mutant of the fuzz suite (>= 300 recordings) through every command; make test runs
+# a seeded subset of them.
+fuzz: $(STAMP)
+	MTS_FUZZ=full $(BIN)/python -m pytest tests/test_fuzz.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check mts_eval tests

@@ -18,7 +18,7 @@ from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text, refuse_overlap
 from mts_eval.geometry import GEOMETRIES, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, expand_inputs, get_rig, rig_names
-from mts_eval.importers.inspect import checks_json, recording_info
+from mts_eval.importers.inspect import checks_json, disagreement_text, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
 from mts_eval.model import LABEL_TARGET
@@ -278,6 +278,10 @@ def info(recordings: tuple[str, ...], as_json: bool) -> None:
     for path in recordings:
         try:
             results.append(recording_info(path))
+            if results[-1]["count_disagreements"]:
+                d = results[-1]["count_disagreements"]
+                said = [(x["topic"], x["said"], x["counted"]) for x in d]
+                click.echo(f"warning: {path}: {disagreement_text(said)}", err=True)
         except MtsError as err:
             failed.append(str(err))
             click.echo(f"error: {err}", err=True)
@@ -541,7 +545,7 @@ def _check_settings(
 ) -> list[TrialInput]:
     """The trials to read; fails once, before any trial is read, on settings that would
     fail every trial (and on an --out that would replace an input)."""
-    trial_inputs = expand_inputs(list(inputs))
+    trial_inputs = expand_inputs(list(inputs), kw["trust_pickle"])
     if not trial_inputs:
         raise MtsError("no trials given")
     if kw["jobs"] < 1:
@@ -565,9 +569,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     """Replay the inputs; each failed trial is one line on stderr."""
     config = _config(kw)
     trial_inputs = _check_settings(config, kw, inputs)
-    result = replay_batch(
-        trial_inputs, _rig(kw), config, kw["jobs"], kw["trust_pickle"], kw["dask"], kw["strict"]
-    )
+    result = replay_batch(trial_inputs, _rig(kw), config, kw["jobs"], kw["dask"], kw["strict"])
     _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
@@ -594,7 +596,7 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
                 f"{', '.join(ignored)} ignored (replay the recordings to apply them)",
                 err=True,
             )
-        return load_replay_dir(Path(inputs[0]))
+        return load_replay_dir(Path(inputs[0]), kw["trust_pickle"])
     return _run_replay(inputs, kw)
 
 

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, get_geometry
-from mts_eval.importers import RigProfile, TrialInput, input_rig, open_trial
+from mts_eval.importers import RigProfile, TrialInput, open_input
 from mts_eval.kinematics import Robot, default_robot
 from mts_eval.method import (
     StoppingRule,
@@ -201,7 +201,6 @@ def extract(
     rig: RigProfile,
     segmenter: str,
     taus: tuple[float, ...] = (),
-    trust_pickle: bool = False,
     strict: bool = False,
 ) -> TrialData:
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
@@ -209,8 +208,8 @@ def extract(
     ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter. A capture
     the synchroniser dropped (a camera without an image for it) is noted in the trial
     (``dropped``), or with ``strict`` is an error."""
-    rig = input_rig(inp, rig)
-    src = open_trial(inp.path, rig, inp.overrides, trust_pickle)
+    src = open_input(inp, rig)
+    rig = src.rig
     recorded = recorded_params(src.meta)
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
@@ -540,10 +539,10 @@ class BatchResult:
     failed: list[dict[str, str]]
 
 
-def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool, bool]) -> Any:
-    inp, rig, config, trust, strict = args
+def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) -> Any:
+    inp, rig, config, strict = args
     try:
-        data = extract(inp, rig, config.segmenter, trust_pickle=trust, strict=strict)
+        data = extract(inp, rig, config.segmenter, strict=strict)
     except MtsError as err:
         return failure(inp.path, "read", err)
     try:
@@ -619,14 +618,13 @@ def replay_batch(
     rig: RigProfile | None,
     config: ReplayConfig,
     jobs: int = 1,
-    trust_pickle: bool = False,
     dask: str | None = None,
     strict: bool = False,
 ) -> BatchResult:
     """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
     is listed and the others go on. ``strict``: a dropped capture fails its trial."""
     out = BatchResult([], [], [])
-    tasks = [(i, rig, config, trust_pickle, strict) for i in inputs]
+    tasks = [(i, rig, config, strict) for i in inputs]
     for res in parallel_map(_replay_one, tasks, jobs, dask):
         if isinstance(res, dict):
             out.failed.append(res)

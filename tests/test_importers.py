@@ -20,7 +20,7 @@ from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.importers.inspect import doctor, recording_info
 from mts_eval.importers.manifest import write_manifest
 from mts_eval.sim.recorder import FORMATS, write_trial
-from tests.trials import make_trial
+from tests.trials import authors_fields, make_trial
 
 FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
 needs_fixtures = pytest.mark.skipif(not FIXTURES.exists(), reason="../shared/fixtures absent")
@@ -289,31 +289,11 @@ def test_cli_rig_list_show_and_info(tmp_path):
     assert info["storage"] == "sqlite3" and info["metadata"]["trial_id"] == "embedded-id"
 
 
-def _authors_fields(trial):
-    n = len(trial.steps)
-    poses = np.array([np.r_[s.ee_pose[:3, 3], 0, 0, 0, 1] for s in trial.steps])
-    imgs = np.empty((9, n), dtype=object)
-    for k, s in enumerate(trial.steps):
-        for i in range(9):
-            imgs[i, k] = s.image(i).rgb[..., ::-1].copy()
-    return {
-        "count": n,
-        "ref_pixel_size": np.linspace(0.1, 0.2, n),
-        "ee_pose": poses,
-        "gradient": np.ones((n, 3)),
-        "pose_deltas": np.zeros((n, 3)),
-        "images": imgs,
-        "end_image": imgs[4, -1],
-        "weights": np.array([0.8, 0.2]),
-        "occlusion_angle": 45.0,
-    }
-
-
 def test_authors_mat_and_pickle(tmp_path):
     from scipy.io import savemat
 
     trial = make_trial(n_steps=3, labels=False)
-    fields = _authors_fields(trial)
+    fields = authors_fields(trial)
     savemat(tmp_path / "trial.mat", fields)
     back = open_trial(tmp_path / "trial.mat", RIG).load()
     assert len(back) == 4  # 3 measured steps + the end image
@@ -326,6 +306,22 @@ def test_authors_mat_and_pickle(tmp_path):
         open_trial(tmp_path / "trial.pickle", RIG)
     back = open_trial(tmp_path / "trial.pickle", RIG, trust_pickle=True).load()
     assert np.array_equal(back.steps[0].image(0).rgb, trial.steps[0].image(0).rgb)
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["replay", "--out"], ["sweep", "--grid", "w1=1,0.5", "--out"], ["view", "--save"]],
+)
+def test_every_command_that_reads_trials_takes_trust_pickle(tmp_path, command):
+    """sweep and view refused a .pickle although --trust-pickle was given."""
+    with (tmp_path / "trial.pickle").open("wb") as fh:
+        pickle.dump(authors_fields(make_trial(n_steps=3, labels=False)), fh, protocol=2)
+    args = [command[0], str(tmp_path / "trial.pickle"), *command[1:]]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "a")])
+    assert res.exit_code == 2 and "--trust-pickle" in res.output and not (tmp_path / "a").exists()
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "b"), "--trust-pickle"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "b").is_dir()
 
 
 def test_logged_steps_mode_keeps_only_logged_captures(tmp_path):
@@ -679,7 +675,7 @@ def test_the_authors_trial_field_does_not_replace_the_trial_id(tmp_path):
     import pandas as pd
     from scipy.io import savemat
 
-    fields = {**_authors_fields(make_trial(n_steps=2, labels=False)), "trial": 7}
+    fields = {**authors_fields(make_trial(n_steps=2, labels=False)), "trial": 7}
     savemat(tmp_path / "run-a.mat", fields)
     res = CliRunner().invoke(
         main,
@@ -697,3 +693,29 @@ def test_the_authors_trial_field_does_not_replace_the_trial_id(tmp_path):
     assert row["trial"] == "run-a" and row["authors_trial"] == 7
     steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
     assert set(steps["trial"]) == {"run-a"}
+
+
+def test_info_and_doctor_count_what_is_there(tmp_path):
+    """A metadata.yaml with doubled counts was shown as the truth: count the messages,
+    and say where the metadata disagrees."""
+    path = write(tmp_path, "ros2-sqlite3", make_trial(n_steps=3))
+    meta = path / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("message_count: 3\n", "message_count: 6\n"))
+    res = CliRunner().invoke(main, ["info", "--json", str(path)])
+    (info,) = json.loads(res.stdout)
+    assert {t["count"] for t in info["topics"] if "pi_camera" in t["topic"]} == {3}
+    assert info["count_disagreements"] and {d["said"] for d in info["count_disagreements"]} == {6}
+    assert "warning:" in res.stderr and "it holds 3" in res.stderr
+    checks = {c.name: c for c in doctor(path, RIG)}
+    assert checks["counts"].status == "WARN" and "images each" in checks["cameras"].detail
+    assert "(3-3 images each)" in checks["cameras"].detail
+
+
+@pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-sqlite3"])
+def test_a_bag_folder_without_metadata_says_how_to_repair_it(tmp_path, fmt):
+    path = write(tmp_path, fmt, make_trial(n_steps=2))
+    (path / "metadata.yaml").unlink()
+    for arg in (path, *path.glob("*.db3")):
+        res = CliRunner().invoke(main, ["info", str(arg)])
+        assert res.exit_code == 2 and "ros2 bag reindex" in res.output, res.output
+        assert len(res.output.splitlines()) == 1

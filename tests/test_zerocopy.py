@@ -117,10 +117,10 @@ def test_recordings_with_the_same_definitions_share_one_typestore(recordings, tm
     a = open_recording(recordings["ros1"], {})
     b = open_recording(recordings["ros1-LZ4"], {})
     try:
-        assert a.reader.typestore is b.reader.typestore
+        assert a.recording.reader.typestore is b.recording.reader.typestore
         assert typestore_of.cache_info().misses == 1
         with AnyReader([recordings["ros1"]]) as plain:  # rosbags' own, for comparison
-            assert set(plain.typestore.fielddefs) <= set(a.reader.typestore.fielddefs)
+            assert set(plain.typestore.fielddefs) <= set(a.recording.reader.typestore.fielddefs)
     finally:
         a.close()
         b.close()

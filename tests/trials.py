@@ -53,3 +53,24 @@ def make_trial(
         )
         steps.append(Step(k, t, imgs, pose, robot.joint_names, q, lv, gt))
     return Trial(f"trial-{seed}", method, tuple(steps), {"theta": 45.0}, "", "harvey-2019")
+
+
+def authors_fields(trial):
+    """The fields of an authors' trial file (.mat / .pickle) holding ``trial``."""
+    n = len(trial.steps)
+    poses = np.array([np.r_[s.ee_pose[:3, 3], 0, 0, 0, 1] for s in trial.steps])
+    imgs = np.empty((9, n), dtype=object)
+    for k, s in enumerate(trial.steps):
+        for i in range(9):
+            imgs[i, k] = s.image(i).rgb[..., ::-1].copy()
+    return {
+        "count": n,
+        "ref_pixel_size": np.linspace(0.1, 0.2, n),
+        "ee_pose": poses,
+        "gradient": np.ones((n, 3)),
+        "pose_deltas": np.zeros((n, 3)),
+        "images": imgs,
+        "end_image": imgs[4, -1],
+        "weights": np.array([0.8, 0.2]),
+        "occlusion_angle": 45.0,
+    }

@@ -22,6 +22,7 @@ __all__ = [
     "expand_inputs",
     "get_rig",
     "input_rig",
+    "open_input",
     "open_trial",
     "read_manifest",
     "rig_names",
@@ -35,6 +36,11 @@ def input_rig(inp: TrialInput, rig: RigProfile | None) -> RigProfile:
     """The rig a trial is read with: ``rig`` when one was chosen, else the one its
     manifest names, else the default (harvey-2019)."""
     return rig if rig is not None else get_rig(inp.rig or DEFAULT_RIG)
+
+
+def open_input(inp: TrialInput, rig: RigProfile | None) -> RecordingTrial | AuthorsTrial:
+    """``open_trial`` for one input: its rig (see ``input_rig``), overrides and trust."""
+    return open_trial(inp.path, input_rig(inp, rig), inp.overrides, inp.trust_pickle)
 
 
 def open_trial(

@@ -19,6 +19,7 @@ Unpickling runs code, so ``.pickle`` files are read only when the caller trusts 
 
 from __future__ import annotations
 
+import multiprocessing
 import pickle
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,18 +47,55 @@ CONDITION_FIELDS = (
 )
 
 
+def _loadmat(path: str) -> dict[str, Any]:
+    """The variables of a .mat file (scipy.io.loadmat, which reads data and runs no code)."""
+    from scipy.io import loadmat
+
+    return {k: v for k, v in loadmat(path, squeeze_me=True).items() if not k.startswith("__")}
+
+
+def _loadmat_child(path: str, conn: Any) -> None:
+    try:
+        conn.send((True, _loadmat(path)))
+    except Exception as err:  # noqa: BLE001 - any reader failure is one line in the parent
+        conn.send((False, f"{type(err).__name__}: {err}"))
+    conn.close()
+
+
+def _loadmat_isolated(path: Path) -> dict[str, Any]:
+    """``_loadmat`` in a forked child: scipy's reader crashes the process (SIGSEGV) on
+    some corrupt files, which must be one error line, not the end of a batch. (Inside a
+    daemonic worker, which may not fork, it runs in place.)"""
+    if multiprocessing.current_process().daemon:
+        try:
+            return _loadmat(str(path))
+        except Exception as err:  # noqa: BLE001
+            raise MtsError(f"{path}: not a readable .mat file: {err}") from None
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_loadmat_child, args=(str(path), send), daemon=True)
+    child.start()
+    send.close()
+    try:
+        ok, value = receive.recv()
+    except EOFError:
+        ok, value = False, None
+    finally:
+        receive.close()
+        child.join()
+    if value is None:
+        raise MtsError(
+            f"{path}: not a readable .mat file: scipy's reader crashed on it "
+            f"(exit code {child.exitcode}); the file is corrupt"
+        )
+    if not ok:
+        raise MtsError(f"{path}: not a readable .mat file: {value}")
+    return value
+
+
 def _load(path: Path, trust_pickle: bool) -> dict[str, Any]:
     if path.suffix == ".mat":
-        from scipy.io import loadmat
-
-        try:
-            return {
-                k: v
-                for k, v in loadmat(str(path), squeeze_me=True).items()
-                if not k.startswith("__")
-            }
-        except (OSError, ValueError, NotImplementedError, TypeError) as err:
-            raise MtsError(f"{path}: not a readable .mat file: {err}") from None
+        return _loadmat_isolated(path)
     if not trust_pickle:
         raise MtsError(
             f"{path}: .pickle files run code when loaded; pass --trust-pickle "

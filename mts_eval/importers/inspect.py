@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mts_eval.errors import MtsError
+from mts_eval.importers.base import RecordingInfo
 from mts_eval.importers.build import RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.open import open_recording
@@ -16,35 +17,75 @@ from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.tf import TfBuffer
 
 
+@dataclass(frozen=True)
+class Counted:
+    """What a recording holds, counted message by message (an index or metadata.yaml may
+    say otherwise: ``disagree`` lists each topic as (topic, said, counted))."""
+
+    info: RecordingInfo
+    first_ns: dict[str, int]
+    last_ns: dict[str, int]
+    disagree: list[tuple[str, int, int]]
+
+
+def count_messages(rec: Any) -> Counted:
+    """Count every topic's messages; the returned info holds those counts and times."""
+    first: dict[str, int] = {}
+    last: dict[str, int] = {}
+    counts: dict[str, int] = {}
+    for topic, t in rec.times():
+        first.setdefault(topic, t)
+        last[topic] = t
+        counts[topic] = counts.get(topic, 0) + 1
+    said = rec.info.topics
+    disagree = [
+        (k, ti.count, counts.get(k, 0)) for k, ti in said.items() if ti.count != counts.get(k, 0)
+    ]
+    topics = {k: replace(ti, count=counts.get(k, 0)) for k, ti in said.items()}
+    start, end = (min(first.values()), max(last.values())) if first else (0, 0)
+    info = replace(rec.info, topics=topics, start_ns=start, end_ns=end)
+    return Counted(info, first, last, disagree)
+
+
+def disagreement_text(disagree: list[tuple[str, int, int]]) -> str:
+    k, said, counted = disagree[0]
+    more = f" (and {len(disagree) - 1} more topics)" if len(disagree) > 1 else ""
+    return (
+        f"the recording's index/metadata says {said} messages on {k}, it holds {counted}"
+        f"{more}: counts shown are what is there"
+    )
+
+
 def recording_info(path: str | Path, rig: RigProfile | None = None) -> dict[str, Any]:
-    """Container, storage, compression, duration and per topic: type, count, rate (Hz)."""
+    """Container, storage, compression, duration and per topic: type, count, rate (Hz),
+    every count as found in the messages (``count_disagreements`` when the recording's
+    own index or metadata.yaml says otherwise)."""
     rec = open_recording(path, msg_texts(rig) if rig else None)
     try:
-        first: dict[str, int] = {}
-        last: dict[str, int] = {}
-        for topic, t in rec.times():
-            first.setdefault(topic, t)
-            last[topic] = t
-        i = rec.info
-        topics = []
-        for name, ti in sorted(i.topics.items()):
-            span = (last.get(name, 0) - first.get(name, 0)) / 1e9
-            rate = (ti.count - 1) / span if ti.count > 1 and span > 0 else None
-            topics.append({"topic": name, "type": ti.msgtype, "count": ti.count, "rate_hz": rate})
-        return {
-            "path": str(i.path),
-            "container": i.container,
-            "storage": i.storage,
-            "compression": i.compression,
-            "messages": i.message_count,
-            "start_ns": i.start_ns,
-            "end_ns": i.end_ns,
-            "duration_s": i.duration_s,
-            "metadata": i.metadata,
-            "topics": topics,
-        }
+        c = count_messages(rec)
     finally:
         rec.close()
+    i = c.info
+    topics = []
+    for name, ti in sorted(i.topics.items()):
+        span = (c.last_ns.get(name, 0) - c.first_ns.get(name, 0)) / 1e9
+        rate = (ti.count - 1) / span if ti.count > 1 and span > 0 else None
+        topics.append({"topic": name, "type": ti.msgtype, "count": ti.count, "rate_hz": rate})
+    return {
+        "path": str(i.path),
+        "container": i.container,
+        "storage": i.storage,
+        "compression": i.compression,
+        "messages": i.message_count,
+        "start_ns": i.start_ns,
+        "end_ns": i.end_ns,
+        "duration_s": i.duration_s,
+        "metadata": i.metadata,
+        "topics": topics,
+        "count_disagreements": [
+            {"topic": k, "said": said, "counted": n} for k, said, n in c.disagree
+        ],
+    }
 
 
 @dataclass
@@ -159,6 +200,12 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
         rec = open_recording(path, msg_texts(rig))
     except MtsError as err:
         return [Check("open", "FAIL", str(err))]
+    try:
+        counted = count_messages(rec)
+    except MtsError as err:
+        rec.close()
+        return [Check("open", "FAIL", str(err))]
+    rec.info = counted.info  # what is there, not what an index says
     checks = [
         Check(
             "open",
@@ -168,6 +215,8 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
             f"{rec.info.duration_s:.2f} s",
         )
     ]
+    if counted.disagree:
+        checks.append(Check("counts", "WARN", disagreement_text(counted.disagree)))
     if "mcap" not in rec.info.storage:
         checks.append(
             Check(

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.images import contiguous_rgb
-from mts_eval.importers import TrialInput, open_trial
+from mts_eval.importers import TrialInput, open_input
 from mts_eval.importers.rig import RigProfile
 
 
@@ -19,7 +19,7 @@ def labelled_images(
     """(rgb, labels) for every camera image of every step that has ground-truth labels."""
     found = 0
     for inp in inputs:
-        src = open_trial(inp.path, rig, inp.overrides)
+        src = open_input(inp, rig)
         try:
             for step in src.steps():
                 if step.ground_truth is None:

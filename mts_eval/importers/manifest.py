@@ -14,7 +14,7 @@ Manifest values override metadata embedded in the recording.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ class TrialInput:
     path: Path
     overrides: dict[str, Any] = field(default_factory=dict)
     rig: str | None = None
+    trust_pickle: bool = False  # the user allowed .pickle files (they run code when loaded)
 
 
 def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:
@@ -100,8 +101,9 @@ def _toml(v: Any) -> str:
     raise MtsError(f"cannot write {type(v).__name__} value {v!r} to a manifest")
 
 
-def expand_inputs(args: list[str]) -> list[TrialInput]:
-    """Recordings, manifests and dataset folders (holding manifest.toml) as TrialInputs."""
+def expand_inputs(args: list[str], trust_pickle: bool = False) -> list[TrialInput]:
+    """Recordings, manifests and dataset folders (holding manifest.toml) as TrialInputs;
+    ``trust_pickle`` allows .pickle trial files among them."""
     out: list[TrialInput] = []
     for a in args:
         p = Path(a)
@@ -111,4 +113,4 @@ def expand_inputs(args: list[str]) -> list[TrialInput]:
             out += read_manifest(p / MANIFEST)[1]
         else:
             out.append(TrialInput(p))
-    return out
+    return [replace(i, trust_pickle=trust_pickle) for i in out] if trust_pickle else out

@@ -2,20 +2,73 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
+from typing import Any, TypeVar
 
 from mts_eval.errors import MtsError
-from mts_eval.importers.base import Recording
+from mts_eval.importers.base import Message, Recording, RecordingInfo
 from mts_eval.importers.mcap_reader import McapRos1Recording, mcap_profile, mcap_trial_metadata
 from mts_eval.importers.rosbags_reader import RosbagsRecording
 
+T = TypeVar("T")
+
+
+def _unreadable(path: Path, err: Exception) -> MtsError:
+    return MtsError(f"{path}: cannot be read (corrupt?): {type(err).__name__}: {err}")
+
+
+def _guard(path: Path, fn: Callable[[], T]) -> T:
+    """``fn()``; any error of the parsers below (zstd, lz4, the type system, struct, an
+    allocation a corrupt length asks for) becomes one MtsError naming the file."""
+    try:
+        return fn()
+    except MtsError:
+        raise
+    except Exception as err:  # noqa: BLE001 - corrupt bytes fail in any library's way
+        raise _unreadable(path, err) from None
+
+
+class _Guarded:
+    """A Recording whose every call fails as one MtsError naming the file."""
+
+    def __init__(self, rec: Recording, path: Path) -> None:
+        self.recording, self._path = rec, path  # the reader inside
+        self.info: RecordingInfo = rec.info
+
+    def _iterate(self, it: Iterator[Any]) -> Iterator[Any]:
+        while True:
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            except MtsError:
+                raise
+            except Exception as err:  # noqa: BLE001 - see _guard
+                raise _unreadable(self._path, err) from None
+            yield item
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        return self._iterate(_guard(self._path, lambda: iter(self.recording.messages(topics))))
+
+    def times(self) -> Iterator[tuple[str, int]]:
+        return self._iterate(_guard(self._path, lambda: iter(self.recording.times())))
+
+    def close(self) -> None:
+        _guard(self._path, self.recording.close)
+
 
 def open_recording(path: str | Path, msg_texts: dict[str, str] | None = None) -> Recording:
-    """A ROS 1 bag, a ROS 2 bag folder or an MCAP file, as a Recording.
+    """A ROS 1 bag, a ROS 2 bag folder or an MCAP file, as a Recording whose failures on
+    corrupt bytes are each one MtsError naming the file.
 
     ``msg_texts`` are custom message definitions to fall back on when the recording
     embeds none (the rig profile's .msg files)."""
     p = Path(path)
+    return _Guarded(_guard(p, lambda: _open(p, msg_texts)), p)
+
+
+def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
     if not p.exists():
         raise MtsError(f"{p}: no such file or folder")
     if p.is_file() and p.stat().st_size == 0:
@@ -23,6 +76,22 @@ def open_recording(path: str | Path, msg_texts: dict[str, str] | None = None) ->
     texts = msg_texts or {}
     if p.suffix in (".db3", ".mcap") and (p.parent / "metadata.yaml").exists():
         p = p.parent  # a file of a ROS 2 bag folder: the folder, so its metadata is read
+    elif p.suffix == ".db3":
+        raise MtsError(
+            f"{p}: a ROS 2 sqlite3 file without the metadata.yaml of its bag folder, which "
+            f"rosbags needs to read it: rebuild it with `ros2 bag reindex {p.parent}`"
+        )
+    if p.is_dir() and not (p / "metadata.yaml").exists():
+        files = sorted(f.name for f in p.iterdir() if f.suffix in (".mcap", ".db3"))
+        if not files:
+            raise MtsError(
+                f"{p}: a folder that is not a recording (no metadata.yaml, no bag files)"
+            )
+        raise MtsError(
+            f"{p}: a ROS 2 bag folder without metadata.yaml (it holds {', '.join(files)}): "
+            f"rebuild it with `ros2 bag reindex {p}`"
+            + (", or give the .mcap file itself" if files[0].endswith(".mcap") else "")
+        )
     if p.is_dir():
         meta = {}
         for f in sorted(p.glob("*.mcap")):

@@ -8,7 +8,7 @@ from typing import Any
 
 import pandas as pd
 
-from mts_eval.importers import TrialInput, input_rig, open_trial
+from mts_eval.importers import TrialInput, open_input
 from mts_eval.replay import trial_geometry
 from mts_eval.report.plots import overlay_plot, start_end_plot, trial_plot
 
@@ -16,7 +16,7 @@ START_END_ROWS = 8
 
 
 def _start_end(inp: TrialInput, rig: Any, config: Any, n_final: int) -> tuple[str, Any, Any]:
-    src = open_trial(inp.path, input_rig(inp, rig), inp.overrides)
+    src = open_input(inp, rig)
     try:
         ref = trial_geometry(src.meta, src.rig, config.geometry).ref_index
         start = end = None

@@ -214,7 +214,7 @@ def trial_rrds(
     """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table), except
     the recordings in ``skip`` (failed already). A trial that fails here is listed and the
     others go on: returns the files written and the failures."""
-    from mts_eval.importers import input_rig, open_trial
+    from mts_eval.importers import open_input
     from mts_eval.replay import LOGGED, failure
     from mts_eval.segment import get_segmenter
 
@@ -229,7 +229,7 @@ def trial_rrds(
         try:
             path = _trial_rrd(
                 inp,
-                open_trial(inp.path, input_rig(inp, rig), inp.overrides),
+                open_input(inp, rig),
                 steps,
                 config,
                 seg,

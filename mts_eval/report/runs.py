@@ -101,12 +101,13 @@ def is_replay_dir(path: Path) -> bool:
     return (path / "run.json").exists() and (path / "trials.csv").exists()
 
 
-def load_replay_dir(path: Path) -> ReplayRun:
-    """A folder written by ``write_replay_dir``."""
+def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
+    """A folder written by ``write_replay_dir`` (``trust_pickle``: its inputs may be
+    .pickle files, read again for plots and .rrd files)."""
     doc = json.loads((path / "run.json").read_text())
     fields = ReplayConfig.__dataclass_fields__
     config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
-    inputs = expand_inputs([i["path"] for i in doc["inputs"]])
+    inputs = expand_inputs([i["path"] for i in doc["inputs"]], trust_pickle)
     steps_file = path / "steps.parquet"
     steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
     trials = pd.read_csv(path / "trials.csv")
