@@ -41,7 +41,7 @@ from mts_eval.segment import fit, get_segmenter, segmenter_names
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 from mts_eval.segment.pngs import image_mask_pairs
-from mts_eval.sim.run import simulate_dataset
+from mts_eval.sim.run import load_grid, simulate_dataset
 from mts_eval.sweep import best_setting, parse_sweep_grid, run_sweep, summarise
 
 
@@ -377,6 +377,7 @@ def simulate(
 ) -> None:
     """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
     out_dir = Path(out)
+    load_grid(grid)  # a bad grid is one line before anything starts
     bar, progress = _progress_bar("simulating")
     try:
         with bar:

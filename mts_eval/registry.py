@@ -43,9 +43,15 @@ def parse_grid(text: str) -> NDArray[np.float64]:
     try:
         if ":" in text:
             start, stop, count = text.split(":")
-            return np.linspace(float(start), float(stop), int(count))
-        return np.array([float(v) for v in text.split(",")])
+            values = np.linspace(float(start), float(stop), int(count))
+        else:
+            values = np.array([float(v) for v in text.split(",")])
     except ValueError:
         raise MtsError(
             f"grid {text!r}: expected START:STOP:COUNT or comma-separated numbers"
         ) from None
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise MtsError(
+            f"grid {text!r}: {'no values' if values.size == 0 else 'a value is not finite'}"
+        )
+    return values

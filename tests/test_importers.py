@@ -719,3 +719,41 @@ def test_a_bag_folder_without_metadata_says_how_to_repair_it(tmp_path, fmt):
         res = CliRunner().invoke(main, ["info", str(arg)])
         assert res.exit_code == 2 and "ros2 bag reindex" in res.output, res.output
         assert len(res.output.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("ref_pixel_size", "abc", "field 'ref_pixel_size' is not numeric"),
+        ("ee_pose", np.ones((4, 2)), "field 'ee_pose' must have rows of 6 or 7 values"),
+        ("weights", "x", "field 'weights' is not numeric"),
+        ("gradient", "x", "field 'gradient' is not numeric"),
+        ("images", np.ones((2, 2)), "field 'images' must hold 9 cameras x 4 steps"),
+    ],
+)
+def test_a_malformed_mat_field_is_one_line_naming_it(tmp_path, field, value, message):
+    from scipy.io import savemat
+
+    savemat(
+        tmp_path / "t.mat", {**authors_fields(make_trial(n_steps=4, labels=False)), field: value}
+    )
+    with pytest.raises(MtsError, match=message):
+        open_trial(tmp_path / "t.mat", RIG).load()
+
+
+def test_a_mat_file_that_crashes_scipy_is_one_line(tmp_path):
+    """scipy.io.loadmat segfaults on some corrupt files (found by the fuzz suite: 100
+    flipped bits): the file is read in a child process, so the crash is an error line."""
+    from scipy.io import savemat
+
+    from mts_eval.importers.authors import _loadmat_isolated
+
+    savemat(tmp_path / "t.mat", authors_fields(make_trial(n_steps=3, size=(32, 24), labels=False)))
+    data = bytearray((tmp_path / "t.mat").read_bytes())
+    rng = np.random.default_rng(0)  # the fuzz suite's flip100-0 mutant
+    for pos in rng.integers(0, len(data), 100):
+        data[pos] ^= 1 << int(rng.integers(8))
+    (tmp_path / "bad.mat").write_bytes(bytes(data))
+    with pytest.raises(MtsError, match=r"bad\.mat: not a readable \.mat file"):
+        _loadmat_isolated(tmp_path / "bad.mat")
+    assert set(_loadmat_isolated(tmp_path / "t.mat")) >= {"images", "ee_pose"}

@@ -224,3 +224,47 @@ def test_usage_errors_are_one_line(args):
     res = subprocess.run([sys.executable, "-m", "mts_eval", *args], capture_output=True, text=True)
     assert res.returncode == 2 and res.stdout == ""
     assert res.stderr.startswith("error: ") and len(res.stderr.splitlines()) == 1, res.stderr
+
+
+GRID = """geometry = "harvey-2019"
+theta = [0.0]
+w = [[1.0, 0.0]]
+r = [0.05]
+sigma = [0.0]
+target_y = [0.0]
+target_z = [0.0]
+occluder_y = [0.0]
+occluder_z = [0.02]
+"""
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("trials = [\n", "TOMLDecodeError"),
+        (GRID.replace('geometry = "harvey-2019"\n', ""), "'geometry' is missing"),
+        (GRID.replace("occluder_z = [0.02]", "occluder_z = []"), "'occluder_z' is empty"),
+        (GRID + "trails = 3\n", "unknown key 'trails'; did you mean 'trials'?"),
+        (GRID.replace("theta = [0.0]", 'theta = "0"'), "'theta' must be an array"),
+    ],
+)
+def test_a_bad_grid_file_is_one_line_and_nothing_is_made(tmp_path, text, message):
+    (tmp_path / "g.toml").write_text(text)
+    res = run("simulate", tmp_path / "out", "--grid", tmp_path / "g.toml")
+    assert res.exit_code == 2 and message in res.output, res.output
+    assert res.output.count("error:") == 1 and not (tmp_path / "out").exists()
+
+
+def test_sweep_refuses_an_empty_grid(dataset, tmp_path):
+    """log_tau=-10:-5:0 swept nothing and ranked a setting with log_tau NaN."""
+    res = run("sweep", dataset, "--grid", "log_tau=-10:-5:0", "--out", tmp_path / "s")
+    assert res.exit_code == 2 and "no values" in res.output and not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize("content", ["", "trial,method\n"])
+def test_report_on_a_replay_folder_without_trials(dataset, tmp_path, content):
+    assert run("replay", dataset, "--segmenter", "logged", "--out", tmp_path / "r").exit_code == 0
+    (tmp_path / "r" / "trials.csv").write_text(content)
+    res = run("report", tmp_path / "r", "--by", "theta", "--out", tmp_path / "rep")
+    assert res.exit_code == 2 and "replay folder" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "rep").exists()

@@ -19,6 +19,7 @@ Unpickling runs code, so ``.pickle`` files are read only when the caller trusts 
 
 from __future__ import annotations
 
+import faulthandler
 import multiprocessing
 import pickle
 from collections.abc import Iterator
@@ -55,6 +56,7 @@ def _loadmat(path: str) -> dict[str, Any]:
 
 
 def _loadmat_child(path: str, conn: Any) -> None:
+    faulthandler.disable()  # a crash is reported by the parent, in one line
     try:
         conn.send((True, _loadmat(path)))
     except Exception as err:  # noqa: BLE001 - any reader failure is one line in the parent
@@ -161,7 +163,7 @@ class AuthorsTrial(TrialSource):
         if "trial" in cond:  # the file's own trial number, beside the trial id
             cond["authors_trial"] = cond.pop("trial")
         if "weights" in self.doc:
-            w = np.atleast_1d(np.asarray(self.doc["weights"], float))
+            w = self._field("weights")
             cond.update(w1=float(w[0]), w2=float(w[1]) if w.size > 1 else 0.0)
         self.condition = {**cond, **over.get("condition", {})}
         self.meta = {
@@ -180,18 +182,39 @@ class AuthorsTrial(TrialSource):
             )
         self.report = None
 
-    def _field(self, name: str) -> NDArray[np.float64]:
+    def _field(self, name: str, cols: tuple[int, ...] = ()) -> NDArray[np.float64]:
+        """Field ``name`` as floats: a vector, or with ``cols`` (the row lengths allowed)
+        a matrix of one row per step; a malformed field is one line naming it."""
         if name not in self.doc:
             raise MtsError(f"{self.path}: field {name!r} missing")
-        return np.atleast_1d(np.asarray(self.doc[name], dtype=np.float64))
+        try:
+            a = np.asarray(self.doc[name], dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise MtsError(f"{self.path}: field {name!r} is not numeric: {err}") from None
+        if not cols:
+            return np.atleast_1d(a)
+        a = np.atleast_2d(a)
+        if a.ndim != 2 or a.shape[1] not in cols:
+            raise MtsError(
+                f"{self.path}: field {name!r} must have rows of {' or '.join(map(str, cols))} "
+                f"values, got shape {a.shape}"
+            )
+        return a
 
     def steps(self) -> Iterator[Step]:
         p_ref = self._field("ref_pixel_size")
         n = p_ref.size
-        poses = np.atleast_2d(self._field("ee_pose"))
-        grads = np.atleast_2d(self.doc.get("gradient", np.full((n, 3), np.nan)))
-        deltas = np.atleast_2d(self.doc.get("pose_deltas", np.full((n, 3), np.nan)))
+        poses = self._field("ee_pose", cols=(6, 7))
+        none = np.full((n, 3), np.nan)
+        grads = self._field("gradient", cols=(3,)) if "gradient" in self.doc else none
+        deltas = self._field("pose_deltas", cols=(3, 6)) if "pose_deltas" in self.doc else none
         images = self.doc.get("images")
+        if images is not None and not _holds_images(images, self.geometry.n_cameras, n):
+            shape = getattr(images, "shape", type(images).__name__)
+            raise MtsError(
+                f"{self.path}: field 'images' must hold {self.geometry.n_cameras} cameras x "
+                f"{n} steps of images, got {shape}"
+            )
         start, end = self._start_end(n)
         if poses.shape[0] < n:
             raise MtsError(f"{self.path}: ee_pose has {poses.shape[0]} rows for {n} steps")
@@ -233,6 +256,13 @@ class AuthorsTrial(TrialSource):
             raise MtsError(f"{self.path}: a naive file holds 2 entries (start, end), not {n}")
         where = f"{self.path}: start_end_images"
         return _bgr_to_rgb(pair[0], where), _bgr_to_rgb(pair[1], where)
+
+
+def _holds_images(images: Any, n_cameras: int, n_steps: int) -> bool:
+    try:
+        return len(images) == n_cameras and all(len(row) >= n_steps for row in images)
+    except TypeError:
+        return False
 
 
 def _plain(v: Any) -> Any:

@@ -104,13 +104,21 @@ def is_replay_dir(path: Path) -> bool:
 def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
     """A folder written by ``write_replay_dir`` (``trust_pickle``: its inputs may be
     .pickle files, read again for plots and .rrd files)."""
-    doc = json.loads((path / "run.json").read_text())
-    fields = ReplayConfig.__dataclass_fields__
-    config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
-    inputs = expand_inputs([i["path"] for i in doc["inputs"]], trust_pickle)
-    steps_file = path / "steps.parquet"
-    steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
-    trials = pd.read_csv(path / "trials.csv")
+    try:
+        doc = json.loads((path / "run.json").read_text())
+        fields = ReplayConfig.__dataclass_fields__
+        config = ReplayConfig(**{k: v for k, v in doc["parameters"].items() if k in fields})
+        sources = [i["path"] for i in doc["inputs"]]
+        steps_file = path / "steps.parquet"
+        steps = pd.read_parquet(steps_file) if steps_file.exists() else pd.DataFrame()
+        trials = pd.read_csv(path / "trials.csv")
+    except MtsError as err:
+        raise MtsError(f"replay folder {path}: {err}") from None
+    except Exception as err:  # noqa: BLE001 - a damaged file of the folder is one line
+        raise MtsError(f"replay folder {path}: unreadable: {type(err).__name__}: {err}") from None
+    if trials.empty:
+        raise MtsError(f"replay folder {path}: trials.csv holds no trials")
+    inputs = expand_inputs(sources, trust_pickle)
     return ReplayRun(
         config, inputs, steps, trials, doc.get("failed", []), [path / "trials.csv", steps_file]
     )

@@ -29,6 +29,7 @@ from mts_eval.importers.manifest import MANIFEST, write_manifest
 from mts_eval.importers.rig import get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import Trial
+from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
 from mts_eval.sim.controllers import (
     STEP_NS,
@@ -81,17 +82,55 @@ class TrialSpec:
         }
 
 
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise MtsError(f"grid file {path}: {type(err).__name__}: {err}") from None
+
+
 def load_grid(name_or_path: str) -> dict[str, Any]:
-    """A grid by name from datasets/grids.toml, or a TOML file holding one grid."""
+    """A grid by name from datasets/grids.toml, or a TOML file holding one grid; checked
+    (see ``check_grid``)."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
-        return tomllib.loads(p.read_text())
-    if not GRIDS_FILE.exists():
-        raise MtsError(f"grid definitions {GRIDS_FILE} not found; pass a grid .toml file")
-    grids = tomllib.loads(GRIDS_FILE.read_text())
-    if name_or_path not in grids:
-        raise MtsError(f"unknown grid {name_or_path!r}; known: {', '.join(grids)}")
-    return grids[name_or_path]
+    if p.suffix == ".toml":
+        if not p.exists():
+            raise MtsError(f"grid file {p}: no such file")
+        grid, where = _read_toml(p), f"grid file {p}"
+    else:
+        if not GRIDS_FILE.exists():
+            raise MtsError(f"grid definitions {GRIDS_FILE} not found; pass a grid .toml file")
+        grids = _read_toml(GRIDS_FILE)
+        if name_or_path not in grids:
+            raise MtsError(f"unknown grid {name_or_path!r}; known: {', '.join(grids)}")
+        grid, where = grids[name_or_path], f"grid {name_or_path!r}"
+    check_grid(where, grid)
+    return grid
+
+
+# every key a grid may hold, with its type (lists: the values cycled or combined)
+GRID_KEYS: dict[str, Any] = {"about": str, "geometry": str, "theta": list, "w": list}
+GRID_KEYS |= {"r": list, "sigma": list, "target_y": list, "target_z": list, "target_yz": list}
+GRID_KEYS |= {"occluder_y": list, "occluder_z": list, "occluder_relative": bool}
+GRID_KEYS |= {"alpha": float, "eps": float, "p_max": float, "trials": int, "jitter": float}
+GRID_KEYS |= {"random": bool, "factorial": bool, "k_max": int, "queue_init": float}
+GRID_KEYS |= {"centring": str, "naive_move": str, "noise": str, "final_move": bool}
+GRID_KEYS |= {"truth_h": float, "truth_h_fine": float, "gradient": str}
+GRID_REQUIRED = ("geometry", "theta", "w", "r", "sigma", "occluder_y", "occluder_z")
+
+
+def check_grid(where: str, grid: dict[str, Any]) -> None:
+    """Known keys of the right types, the required ones present, no empty list."""
+    check_keys(where, grid, GRID_KEYS)
+    for key, value in grid.items():
+        if not matches(value, GRID_KEYS[key]):
+            raise MtsError(f"{where}: {key!r} must be {type_name(GRID_KEYS[key])}, got {value!r}")
+        if isinstance(value, list) and not value:
+            raise MtsError(f"{where}: {key!r} is empty")
+    targets = ("target_yz",) if "target_yz" in grid else ("target_y", "target_z")
+    for key in (*GRID_REQUIRED, *targets):
+        if key not in grid:
+            raise MtsError(f"{where}: {key!r} is missing")
 
 
 LOOP_KEYS = ("k_max", "queue_init", "centring", "naive_move", "noise", "final_move")
