@@ -42,7 +42,18 @@ from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 from mts_eval.segment.pngs import image_mask_pairs
 from mts_eval.sim.run import load_grid, simulate_dataset
-from mts_eval.sweep import best_setting, parse_sweep_grid, run_sweep, summarise
+from mts_eval.sweep import (
+    best_setting,
+    best_text,
+    compact,
+    inert_parameters,
+    inert_text,
+    parse_sweep_grid,
+    replay_command,
+    run_sweep,
+    setting_keys,
+    summarise,
+)
 
 
 class _Group(click.Group):
@@ -672,7 +683,10 @@ def report(
     "grid_items",
     multiple=True,
     required=True,
-    help="NAME=VALUES, e.g. 'tau=1e-9,1e-8' or 'w1=0.8,1.0' (repeatable).",
+    help="NAME=VALUES (repeatable): comma-separated values or START:STOP:COUNT (COUNT "
+    "values from START to STOP inclusive), e.g. 'log_tau=-30:-10:21' or 'w1=0.8,1.0'. "
+    "Names: tau, log_tau, w1, w2, eps, p_max, k_max, gradient, geometry, segmenter. The "
+    "default log tau of rotated-hsv-gaussian is about -17.1 (Mahalanobis distance 3).",
 )
 @click.option(
     "--best-by",
@@ -696,19 +710,23 @@ def sweep(
     _print_failures(failed)
     if rows.empty:
         raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")
-    summary = summarise(rows, grid)
+    summary = summarise(rows, grid, best_by)
     best = best_setting(summary, best_by)
+    inert = inert_parameters(rows, grid, best_by)
+    command = None if best is None else replay_command(best, setting_keys(rows, grid), list(inputs))
     params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
     warnings = _warn(replay_warnings(rows))
-    write_sweep(Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"], warnings)
-    click.echo(summary.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if inert:
+        warnings += _warn([inert_text(inert, best_by)])
+    extra = {"inert": inert, "replay_command": command}
+    write_sweep(
+        Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"], warnings, extra
+    )
+    shown = compact(summary, setting_keys(rows, grid), best_by)
+    click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if best is not None:
-        click.echo(
-            f"best by {'median' if best_by == 'angle_to_true_deg' else 'mean'} 3DMTS {best_by}: "
-            + ", ".join(
-                f"{k}={v}" for k, v in best.items() if not str(k).startswith(("3dmts_", "naive_"))
-            )
-        )
+        click.echo(best_text(best, best_by, setting_keys(rows, grid), summary))
+        click.echo(f"reproduce it: {command}")
     click.echo(
         f"wrote {out}/sweep.csv, sweep_trials.csv, run.json" + (", failures.csv" if failed else "")
     )

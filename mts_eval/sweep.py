@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import shlex
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +24,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, failure, parallel_map
+from mts_eval.report.stats import bootstrap_ci, paired_differences
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 
@@ -137,39 +139,162 @@ def run_sweep(
     return pd.DataFrame(rows), failed
 
 
-def summarise(rows: pd.DataFrame, grid: SweepGrid) -> pd.DataFrame:
-    """Metrics by setting and method: mean delta-A, mean f_N, trials, censored."""
-    keys = [
-        "segmenter",
-        "geometry",
-        "log_tau",
-        *[k for k in (*NUMERIC, "gradient") if k in rows.columns and k in {*grid.values, "w2"}],
-    ]
-    keys = list(dict.fromkeys(k for k in keys if k in rows.columns))
-    used = rows.assign(_used=~rows["censored"].astype(bool))
-    out = []
-    for setting, grp in used.groupby(keys, dropna=False, sort=True):
-        row = dict(zip(keys, setting if isinstance(setting, tuple) else (setting,), strict=True))
-        for method, g in grp.groupby("method"):
-            u = g[g["_used"]]
-            row[f"{method}_n"] = len(u)
-            row[f"{method}_censored"] = int((~g["_used"]).sum())
-            row[f"{method}_delta_area_pct"] = u["delta_area_pct"].mean() if len(u) else math.nan
-            row[f"{method}_f_N"] = u["f_N"].mean() if len(u) else math.nan
-            if "angle_to_true_deg" in g.columns:  # over all trials: censoring moves no angle
-                row[f"{method}_angle_to_true_deg"] = g["angle_to_true_deg"].median()
-        out.append(row)
-    return pd.DataFrame(out)
+def setting_keys(rows: pd.DataFrame, grid: SweepGrid) -> list[str]:
+    """The columns that name a setting of the sweep."""
+    swept = [k for k in (*NUMERIC, "gradient") if k in {*grid.values, "w2"}]
+    keys = ["segmenter", "geometry", "log_tau", *swept]
+    return list(dict.fromkeys(k for k in keys if k in rows.columns))
 
 
 LOWER_IS_BETTER = ("angle_to_true_deg",)
+# the statistic over trials that ranks each metric: censoring moves no angle, so the angle
+# is taken over every trial; dA and f_N over the trials the rule stopped in the recording
+STATISTIC = {"delta_area_pct": "mean", "f_N": "mean", "angle_to_true_deg": "median"}
+
+
+def _scored(rows: pd.DataFrame, by: str) -> pd.Series:
+    """Per row: whether its trial counts for ``by`` (not censored; any trial for angles)."""
+    if by == "angle_to_true_deg":
+        return rows[by].notna()
+    return ~rows["censored"].astype(bool)
+
+
+def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -> pd.DataFrame:
+    """One row per setting, ranked by the 3DMTS ``by`` (best first): per method n,
+    censored, mean dA and f_N (median angle); the ranking statistic's 95 % bootstrap
+    interval; the paired difference to the best setting on the trials both score, with its
+    interval and the number of trials it pairs (``vs_best_n``), and ``tie_with_best`` when
+    that interval holds 0 (the data cannot tell the two apart); and the paired 3DMTS -
+    naive dA with its interval and dropped pairs. A setting that scores no trial ranks
+    last."""
+    keys = setting_keys(rows, grid)
+    stat = STATISTIC[by]
+    out = []
+    for setting, grp in rows.groupby(keys, dropna=False, sort=True):
+        row = dict(zip(keys, setting if isinstance(setting, tuple) else (setting,), strict=True))
+        for method, g in grp.groupby("method"):
+            used = g[~g["censored"].astype(bool)]
+            row[f"{method}_n"] = len(used)
+            row[f"{method}_censored"] = len(g) - len(used)
+            row[f"{method}_delta_area_pct"] = (
+                used["delta_area_pct"].mean() if len(used) else math.nan
+            )
+            row[f"{method}_f_N"] = used["f_N"].mean() if len(used) else math.nan
+            if "angle_to_true_deg" in g.columns:
+                row[f"{method}_angle_to_true_deg"] = g["angle_to_true_deg"].median()
+        mine = grp[(grp["method"] == "3dmts") & _scored(grp, by)] if by in grp else grp[:0]
+        _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
+        diffs, row["pairs_dropped"] = paired_differences(grp, "delta_area_pct")
+        row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(diffs)
+        row["pairs"] = len(diffs)
+        out.append(row)
+    summary = pd.DataFrame(out)
+    col = f"3dmts_{by}"
+    if col not in summary or summary[col].isna().all():
+        return summary
+    summary = summary.sort_values(col, ascending=by in LOWER_IS_BETTER, kind="stable")
+    summary.insert(len(keys), "rank", range(1, len(summary) + 1))
+    return _versus_best(rows, summary.reset_index(drop=True), keys, by)
+
+
+def _setting_id(table: pd.DataFrame, keys: list[str]) -> pd.Series:
+    ids = ["|".join(map(str, r)) for r in table[keys].itertuples(index=False, name=None)]
+    return pd.Series(ids, index=table.index)
+
+
+def _versus_best(
+    rows: pd.DataFrame, summary: pd.DataFrame, keys: list[str], by: str
+) -> pd.DataFrame:
+    """vs_best (and its interval) and tie_with_best for every setting: paired on the
+    3DMTS trials that both it and the best setting score."""
+    mine = rows[(rows["method"] == "3dmts") & _scored(rows, by)]
+    wide = mine.assign(_sid=_setting_id(mine, keys)).pivot(index="trial", columns="_sid", values=by)
+    sids = _setting_id(summary, keys)
+    best = wide[sids[0]]
+    vs, lo, hi, n, tie = [], [], [], [], []
+    for sid in sids:
+        d = (wide[sid] - best).dropna() if sid in wide else pd.Series(dtype=float)
+        m, a, b = bootstrap_ci(d, STATISTIC[by])
+        vs.append(m), lo.append(a), hi.append(b), n.append(len(d))
+        tie.append(bool(len(d)) and a <= 0 <= b and sid != sids[0])
+    return summary.assign(vs_best=vs, vs_best_lo=lo, vs_best_hi=hi, vs_best_n=n, tie_with_best=tie)
+
+
+def inert_parameters(rows: pd.DataFrame, grid: SweepGrid, by: str) -> list[str]:
+    """The swept parameters (more than one value) whose values change no trial's 3DMTS
+    ``by`` nor its censoring, at any setting of the others."""
+    keys = setting_keys(rows, grid)
+    mine = rows[rows["method"] == "3dmts"]
+    out = []
+    coupled = {"w1": "w2", "w2": "w1"} if "w2" not in grid.values else {}
+    for k in keys:
+        if mine[k].nunique(dropna=False) < 2 or (k == "w2" and "w2" not in grid.values):
+            continue  # a w2 derived from w1 is judged with w1
+        others = [o for o in keys if o not in (k, coupled.get(k))] + ["trial"]
+        g = mine.groupby(others, dropna=False)
+        if (g[by].nunique(dropna=False) <= 1).all() and (g["censored"].nunique() <= 1).all():
+            out.append(k)
+    return out
+
+
+def compact(summary: pd.DataFrame, keys: list[str], by: str) -> pd.DataFrame:
+    """The columns of ``summary`` to print: setting, rank, n, the ranking statistic with
+    its interval, the paired difference to the best and the tie flag."""
+    col = f"3dmts_{by}"
+    cols = [*keys, "rank", "3dmts_n", "3dmts_censored", col, f"{col}_lo", f"{col}_hi"]
+    cols += ["vs_best", "vs_best_n", "tie_with_best"]
+    return summary[[c for c in cols if c in summary]]
 
 
 def best_setting(summary: pd.DataFrame, by: str) -> pd.Series | None:
-    """The setting with the best 3DMTS ``by``: the highest mean delta_area_pct or f_N,
-    or the lowest median (over trials of each trial's median) angle_to_true_deg."""
-    col = f"3dmts_{by}"
-    if col not in summary or summary[col].isna().all():
+    """The first-ranked setting (see ``summarise``), or None when no setting scored."""
+    if "rank" not in summary:
         return None
-    best = summary[col].idxmin() if by in LOWER_IS_BETTER else summary[col].idxmax()
-    return summary.loc[best]
+    return summary.loc[0]
+
+
+def inert_text(inert: list[str], by: str) -> str:
+    """One line naming the swept parameters that change nothing."""
+    weights = {"w1", "w2"} & set(inert)
+    why = (
+        ": replayed offline, weights re-score the recorded path (f) and the stopping rule "
+        "but cannot move the arm"
+        if weights
+        else ""
+    )
+    return (
+        f"{', '.join(inert)} change{'s' if len(inert) == 1 else ''} nothing over this grid "
+        f"(every trial's 3DMTS {by} and censoring are the same at each value){why}"
+    )
+
+
+def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) -> str:
+    """The best setting, its statistic with interval, and how many settings tie with it."""
+    stat, col = STATISTIC[by], f"3dmts_{by}"
+    setting = ", ".join(f"{k}={best[k]}" for k in keys if not pd.isna(best[k]))
+    ties = int(summary["tie_with_best"].sum())
+    tied = (
+        f"; {ties} other setting(s) tie with it (the paired difference's 95 % interval holds 0)"
+        if ties
+        else "; no other setting ties with it"
+    )
+    return (
+        f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} "
+        f"[{best[col + '_lo']:.4g}, {best[col + '_hi']:.4g}], n={int(best['3dmts_n'])}" + tied
+    )
+
+
+def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
+    """The ``mts-eval replay`` command line that reproduces ``best``."""
+    seg = str(best["segmenter"])
+    if "log_tau" in keys and not pd.isna(best["log_tau"]):
+        seg += ("," if ":" in seg else ":") + f"log_tau={best['log_tau']:.6g}"
+    args = ["mts-eval", "replay", *inputs, "--segmenter", seg]
+    if best.get("geometry") not in (None, "recorded"):
+        args += ["--geometry", str(best["geometry"])]
+    for k in (*NUMERIC, "gradient"):
+        if k in keys:
+            value = best[k]
+            flag = "--" + k.replace("_", "-")
+            args += [flag, f"{value:.6g}" if isinstance(value, float) else str(value)]
+    return " ".join(shlex.quote(a) for a in args) + " --out REPLAY_DIR"

@@ -164,7 +164,9 @@ def test_batch_with_a_corrupt_recording(dataset, tmp_path, command):
     bad.write_bytes(good.read_bytes()[:5000])
     res = _batch(command, [good, bad], tmp_path / "b")
     assert res.exit_code == 1, res.output
-    assert res.output.count("broken.bag") == 1 and "Traceback" not in res.output
+    failed_lines = [ln for ln in res.output.splitlines() if ln.startswith("failed:")]
+    assert len(failed_lines) == 1 and "broken.bag" in failed_lines[0]
+    assert "Traceback" not in res.output
     failures = pd.read_csv(tmp_path / "b" / "failures.csv")
     assert failures.to_dict("records") == [
         {
@@ -215,6 +217,37 @@ def test_sweep_recombines_and_names_the_best(dataset, tmp_path):
     for tid, row in replayed.iterrows():
         assert one.loc[tid, "delta_area_pct"] == pytest.approx(row["delta_area_pct"], abs=1e-12)
         assert one.loc[tid, "steps"] == row["steps"]
+
+
+def test_sweep_ranks_flags_ties_and_names_what_changes_nothing(dataset, tmp_path):
+    """Replayed from logged p, weights cannot move the recorded path: every w1 gives the
+    same dA, so all settings tie, w1 is named as changing nothing, and the printed replay
+    command reproduces the best setting's numbers."""
+    args = ["sweep", dataset, "--segmenter", "logged", "--grid", "w1=1,0.9,0.8"]
+    res = run(*args, "--grid", "p_max=0.2,0.4", "--out", tmp_path / "s")
+    assert res.exit_code == 0, res.output
+    summary = pd.read_csv(tmp_path / "s" / "sweep.csv")
+    assert list(summary["rank"]) == [1, 2, 3, 4, 5, 6]
+    scored = summary.dropna(subset=["3dmts_delta_area_pct"])
+    col = scored["3dmts_delta_area_pct"]
+    assert col.is_monotonic_decreasing and len(scored) == 3  # no trial scored: last
+    assert (scored["3dmts_delta_area_pct_lo"] <= col).all() and (
+        col <= scored["3dmts_delta_area_pct_hi"]
+    ).all()
+    for _, g in summary.groupby("p_max"):
+        assert g["3dmts_delta_area_pct"].nunique(dropna=False) == 1  # w1 changes nothing
+    top = summary[summary["p_max"] == summary.loc[0, "p_max"]]
+    assert list(top["tie_with_best"]) == [False, True, True]
+    assert "w1 changes nothing over this grid" in res.output
+    doc = json.loads((tmp_path / "s" / "run.json").read_text())
+    assert doc["inert"] == ["w1"] and doc["replay_command"] in res.output
+    command = doc["replay_command"].split()[1:]  # mts-eval replay ...
+    assert command[-1] == "REPLAY_DIR"
+    res = run(*command[:-1], tmp_path / "best")
+    assert res.exit_code == 0, res.output
+    best = pd.read_csv(tmp_path / "best" / "trials.csv")
+    used = best[(best["method"] == "3dmts") & ~best["censored"]]
+    assert used["delta_area_pct"].mean() == pytest.approx(summary.loc[0, "3dmts_delta_area_pct"])
 
 
 def _trial_rows_seg(dataset, tmp_path, seg):

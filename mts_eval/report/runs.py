@@ -265,9 +265,10 @@ def write_sweep(
     best: pd.Series | None,
     force: bool,
     warnings: list[str] | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> None:
-    """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting) and
-    run.json with the best setting."""
+    """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting, ranked)
+    and run.json with the best setting (and ``extra``: inert parameters, the command)."""
 
     def fill(tmp: Path) -> None:
         rows.to_csv(tmp / "sweep_trials.csv", index=False)
@@ -276,6 +277,7 @@ def write_sweep(
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
         doc = {**meta, "failed": failed, "best": best_doc, "warnings": warnings or []}
+        doc |= extra or {}
         write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)

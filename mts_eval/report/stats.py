@@ -27,13 +27,21 @@ def bootstrap_mean_ci(
     >>> bootstrap_mean_ci([1.0, 1.0, 1.0])
     (1.0, 1.0, 1.0)
     """
+    return bootstrap_ci(x, "mean", level, n_boot, seed)
+
+
+def bootstrap_ci(
+    x: ArrayLike, statistic: str = "mean", level: float = LEVEL, n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, float, float]:
+    """``statistic`` ("mean" or "median") of ``x`` and its percentile bootstrap interval."""
     a = np.asarray(x, dtype=np.float64)
     if a.size == 0:
         return math.nan, math.nan, math.nan
+    fn = {"mean": np.mean, "median": np.median}[statistic]
     rng = np.random.default_rng(seed)
-    means = a[rng.integers(0, a.size, (n_boot, a.size))].mean(axis=1)
-    lo, hi = np.percentile(means, [50 * (1 - level), 50 * (1 + level)])
-    return float(a.mean()), float(lo), float(hi)
+    stats = fn(a[rng.integers(0, a.size, (n_boot, a.size))], axis=1)
+    lo, hi = np.percentile(stats, [50 * (1 - level), 50 * (1 + level)])
+    return float(fn(a)), float(lo), float(hi)
 
 
 def pair_keys(trials: pd.DataFrame) -> pd.Series:
