@@ -23,7 +23,7 @@ from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch
+from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch, rig_robot
 from mts_eval.report.plots import precision_recall_plot
 from mts_eval.report.runs import (
     ReplayRun,
@@ -571,9 +571,14 @@ def _check_settings(
         get_segmenter(config.segmenter)
     if config.geometry:
         get_geometry(config.geometry)
-    if _rig(kw) is None:  # each trial's own rig: every one named is read now
-        for name in dict.fromkeys(i.rig for i in trial_inputs if i.rig):
-            get_rig(name)
+    rigs = (
+        [_rig(kw)]
+        if kw["rig_name"]
+        else [get_rig(n) for n in {i.rig for i in trial_inputs if i.rig}]
+    )
+    for profile in rigs:  # every rig's robot loads, once, before any trial
+        if profile is not None:
+            rig_robot(profile)
     return trial_inputs
 
 

@@ -4,6 +4,7 @@ least-squares IK that places the array's frame at each camera offset (Algorithm 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -161,4 +162,10 @@ def default_urdf() -> Path:
 
 def default_robot() -> Robot:
     """The shipped UR5-on-lift robot with the array at ``camera_link``."""
-    return Robot(default_urdf(), DEFAULT_FRAME)
+    return load_robot(str(default_urdf()), DEFAULT_FRAME)
+
+
+@functools.lru_cache(maxsize=8)
+def load_robot(urdf: str, frame: str) -> Robot:
+    """A URDF robot with its reference-camera frame, loaded once per process."""
+    return Robot(urdf, frame)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
-from mts_eval.kinematics import Robot, default_robot
+from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.method import (
     StoppingRule,
     angle_deg,
@@ -146,6 +146,15 @@ class TrialData:
     recorded: dict[str, Any] = field(default_factory=dict)
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    robot: Robot | None = None  # the rig's robot, whose joints ``q`` are
+
+
+def rig_robot(rig: RigProfile) -> Robot:
+    """The rig's robot: its profile's URDF and reference-camera frame, else the shipped
+    UR5-on-lift."""
+    if rig.urdf is None:
+        return default_robot()
+    return load_robot(str(rig.resolve(rig.urdf)), rig.robot_frame)
 
 
 LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
@@ -215,7 +224,7 @@ def extract(
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
-    robot = default_robot()
+    robot = rig_robot(rig)
     try:
         for step in src.steps():
             if seg is None:
@@ -280,6 +289,7 @@ def extract(
         dropped,
         recorded,
         dict(src.meta.get("assumed") or {}),
+        robot=robot,
     )
 
 
@@ -304,7 +314,7 @@ def manipulability(data: TrialData, geometry: ArrayGeometry) -> NDArray[np.float
             data.notes.append("no joint states of the rig's robot: m = 0")
             data.m_cache[key] = np.zeros(data.p.shape[:2])
         else:
-            robot = default_robot()
+            robot = data.robot or default_robot()
             m = np.array(
                 [
                     robot.camera_manipulabilities(q, geometry.offsets, unreachable="zero")
@@ -445,6 +455,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     if config.moving_average:
         p = moving_average(p, config.window)
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
+    if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
+        assumed["m"] = "0 (no joint states of the rig's robot)"
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
     f = w1 * p + w2 * m
     grad, residual, diffs = _gradients(config.gradient, g, p, m, w1, w2)

@@ -3,9 +3,11 @@
 import json
 import pickle
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 from hypothesis import given, settings
@@ -757,3 +759,101 @@ def test_a_mat_file_that_crashes_scipy_is_one_line(tmp_path):
     with pytest.raises(MtsError, match=r"bad\.mat: not a readable \.mat file"):
         _loadmat_isolated(tmp_path / "bad.mat")
     assert set(_loadmat_isolated(tmp_path / "t.mat")) >= {"images", "ee_pose"}
+
+
+def _gantry_urdf(path):
+    """A 6-joint gantry (x, y, z slides, then z, y, x rotations) with the array 5 cm out."""
+    joints = [
+        ("px", "prismatic", "1 0 0"),
+        ("py", "prismatic", "0 1 0"),
+        ("pz", "prismatic", "0 0 1"),
+        ("rz", "revolute", "0 0 1"),
+        ("ry", "revolute", "0 1 0"),
+        ("rx", "revolute", "1 0 0"),
+    ]
+    links = ["base"] + [f"l{k}" for k in range(len(joints))] + ["cam"]
+    xml = ['<?xml version="1.0"?>', '<robot name="gantry">']
+    xml += [f'  <link name="{n}"/>' for n in links]
+    for k, (name, kind, axis) in enumerate(joints):
+        xml.append(
+            f'  <joint name="{name}" type="{kind}"><parent link="{links[k]}"/>'
+            f'<child link="{links[k + 1]}"/><origin xyz="0 0 0" rpy="0 0 0"/>'
+            f'<axis xyz="{axis}"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        )
+    xml.append(
+        '  <joint name="mount" type="fixed"><parent link="l5"/><child link="cam"/>'
+        '<origin xyz="0.05 0 0" rpy="0 0 0"/></joint>'
+    )
+    path.write_text("\n".join([*xml, "</robot>"]) + "\n")
+
+
+def test_a_rig_with_its_own_robot(tmp_path):
+    """m(q) comes from the robot the rig names (a URDF beside the profile), not from the
+    shipped UR5; with the UR5, the gantry's joints give no m, which is said, not silent."""
+    from importlib import resources
+
+    from mts_eval.kinematics import Robot
+
+    _gantry_urdf(tmp_path / "gantry.urdf")
+    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = text.replace('name = "harvey-2019"', 'name = "gantry"')
+    text = text.replace(
+        'joint_states = "/joint_states"',
+        'joint_states = "/joint_states"\nurdf = "gantry.urdf"\nrobot_frame = "cam"',
+    )
+    (tmp_path / "gantry.toml").write_text(text)
+    rig = get_rig(str(tmp_path / "gantry.toml"))
+    names = ("px", "py", "pz", "rz", "ry", "rx")
+    base = make_trial(n_steps=3, labels=False)
+    steps = tuple(
+        replace(
+            s,
+            joint_names=names,
+            joint_positions=np.array([0.5, 0.1 * k, 0.2, 0.1, 0.2 + 0.1 * k, 0.3]),
+        )
+        for k, s in enumerate(base.steps)
+    )
+    write_trial(tmp_path / "t.bag", "ros1", replace(base, steps=steps), rig, GEOM, META)
+    out = tmp_path / "r"
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(tmp_path / "t.bag"),
+            "--rig",
+            str(tmp_path / "gantry.toml"),
+            "--segmenter",
+            "logged",
+            "--w1",
+            "1",
+            "--w2",
+            "0.5",
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "no joint states" not in res.output
+    got = pd.read_parquet(out / "steps.parquet").sort_values("step")
+    robot = Robot(tmp_path / "gantry.urdf", "cam")
+    for k, s in enumerate(steps):
+        want = robot.camera_manipulabilities(s.joint_positions, GEOM.offsets, unreachable="zero")
+        assert got.iloc[k]["m_ref"] == pytest.approx(want[GEOM.ref_index], rel=1e-9)
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(tmp_path / "t.bag"),
+            "--segmenter",
+            "logged",
+            "--w1",
+            "1",
+            "--w2",
+            "0.5",
+            "--out",
+            str(tmp_path / "ur5"),
+        ],
+    )
+    assert res.exit_code == 0 and "m 0 (no joint states of the rig's robot)" in res.output, (
+        res.output
+    )

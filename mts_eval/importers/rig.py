@@ -45,6 +45,9 @@ class RigProfile:
     depth_topic: str | None = None
     msg_packages: tuple[str, ...] = ()
     msg_files: tuple[str, ...] = ()
+    msg_dir: str | None = None  # folder of msg_files (default: the shipped definitions)
+    urdf: str | None = None  # the rig's robot (default: the shipped UR5-on-lift)
+    robot_frame: str = "camera_link"  # the URDF frame of the reference camera
     pose: dict[str, str] = field(default_factory=dict)
     source_file: str = ""
 
@@ -64,6 +67,10 @@ class RigProfile:
         if not (math.isfinite(self.sync_tolerance) and self.sync_tolerance >= 0):
             raise MtsError(f"{where}: sync_tolerance must be >= 0 s, got {self.sync_tolerance}")
         self._check_topics(where)
+        for key in ("urdf", "msg_dir"):
+            value = getattr(self, key)
+            if value is not None and not self.resolve(value).exists():
+                raise MtsError(f"{where}: {key} {self.resolve(value)} does not exist")
         n = get_geometry(self.geometry).n_cameras
         if n != self.n_cameras:
             raise MtsError(
@@ -84,6 +91,11 @@ class RigProfile:
                     f"{where}: {key} {topic!r} uses {{{sorted(fields - {'i'})[0]}}}; "
                     "only {i} (the camera index) is filled in"
                 )
+
+    def resolve(self, name: str) -> Path:
+        """A path the profile names: relative to the profile's own folder."""
+        p = Path(name)
+        return p if p.is_absolute() or not self.source_file else Path(self.source_file).parent / p
 
     def camera_candidates(self, i: int) -> list[str]:
         """Topics that may carry camera i, in order of preference."""
@@ -135,9 +147,13 @@ def get_rig(name_or_path: str) -> RigProfile:
 
 def msg_texts(rig: RigProfile) -> dict[str, str]:
     """The rig's custom message definitions, under every package name it lists."""
-    folder = resources.files("mts_eval") / "importers" / "msg"
+    folder: Any = resources.files("mts_eval") / "importers" / "msg"
+    if rig.msg_dir is not None:
+        folder = rig.resolve(rig.msg_dir)
     texts = {}
     for fname in rig.msg_files:
+        if not (folder / fname).is_file():
+            raise MtsError(f"rig {rig.name!r}: message definition {folder / fname} not found")
         text = (folder / fname).read_text()
         for pkg in rig.msg_packages:
             texts[f"{pkg}/msg/{Path(fname).stem}"] = text

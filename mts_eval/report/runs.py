@@ -90,7 +90,7 @@ def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     mts = trials[trials["method"] == "3dmts"] if len(trials) else trials
     if not len(mts) or (mts["stop_reason"] == "gradient").any():
         return None
-    text = f"the eps rule stopped none of {len(mts)} 3DMTS trial(s)"
+    text = f"the eps rule stopped none of {mts['trial'].nunique()} 3DMTS trial(s)"
     if steps is not None and len(steps) and "grad_norm" in steps.columns:
         norms = steps.loc[steps["method"] == "3dmts", "grad_norm"]
         text += f" (median |grad f| {norms.median():.3g}): eps may be far below the gradient scale"
