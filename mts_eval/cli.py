@@ -652,7 +652,13 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
 
 @main.command()
 @click.argument("inputs", nargs=-1, required=True)
-@click.option("--by", "by", type=click.Choice(["theta", "w", "r", "sigma"]), required=True)
+@click.option(
+    "--by",
+    "by",
+    required=True,
+    help="The condition that makes the rows: theta, w, r, sigma (the paper's), or any "
+    "condition key the trials record (a manifest's condition table, e.g. a leaf density).",
+)
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 @click.option("--rerun", "with_rerun", is_flag=True, help="Also one .rrd per trial (rrd/).")

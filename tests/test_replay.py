@@ -250,6 +250,45 @@ def test_sweep_ranks_flags_ties_and_names_what_changes_nothing(dataset, tmp_path
     assert used["delta_area_pct"].mean() == pytest.approx(summary.loc[0, "3dmts_delta_area_pct"])
 
 
+def test_report_by_any_condition_of_a_manifest(dataset, tmp_path):
+    """--by takes any condition key the trials record, e.g. one a manifest adds."""
+    from mts_eval.importers.manifest import read_manifest, write_manifest
+
+    _, inputs = read_manifest(dataset / "manifest.toml")
+    trials = [
+        {
+            "recording": str(i.path),
+            "trial_id": i.overrides["trial_id"],
+            "method": i.overrides["method"],
+            "condition": {"leaf": "dense" if n % 4 < 2 else "sparse"},
+        }
+        for n, i in enumerate(inputs)
+    ]
+    (tmp_path / "m").mkdir()
+    write_manifest(tmp_path / "m" / "manifest.toml", {"name": "leaves"}, trials)
+    res = run(
+        "report",
+        tmp_path / "m",
+        "--by",
+        "leaf",
+        "--segmenter",
+        "logged",
+        "--max-trial-plots",
+        "0",
+        "--out",
+        tmp_path / "rep",
+    )
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(tmp_path / "rep" / "table.csv")
+    assert list(table["leaf"]) == ["dense", "sparse"]
+    assert list(table["3dmts_n"] + table["3dmts_censored"]) == [2, 2]
+    res = run(
+        "report", tmp_path / "m", "--by", "leef", "--segmenter", "logged", "--out", tmp_path / "x"
+    )
+    assert res.exit_code == 2 and "no such condition" in res.output and "leaf" in res.output
+    assert not (tmp_path / "x").exists()
+
+
 def _trial_rows_seg(dataset, tmp_path, seg):
     res = run(
         "replay", dataset, "--segmenter", seg, "--w1", "1", "--w2", "0", "--out", tmp_path / "seg"

@@ -18,10 +18,19 @@ METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
 
 
+# trials.csv columns that are results or bookkeeping, not conditions to group by
+NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
+NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "dropped_captures"}
+NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
+
+
 def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     """One row per value of ``by``: n, censored, mean f_N and mean delta-A per method."""
     if by not in trials.columns:
-        raise MtsError(f"trials have no condition {by!r}; columns: {', '.join(trials.columns)}")
+        raise MtsError(
+            f"grouping by {by!r}: the trials record no such condition; they have: "
+            f"{', '.join(c for c in trials.columns if c not in NOT_CONDITIONS)}"
+        )
     rows = []
     for value, grp in trials.groupby(by, sort=True, dropna=False):
         row: dict[str, object] = {by: value}
