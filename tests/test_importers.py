@@ -857,3 +857,25 @@ def test_a_rig_with_its_own_robot(tmp_path):
     assert res.exit_code == 0 and "m 0 (no joint states of the rig's robot)" in res.output, (
         res.output
     )
+
+
+def test_doctor_suggests_the_recordings_own_topics(tmp_path):
+    """A recording with renamed topics: doctor names the camera pattern and the joint
+    states it does have, in the spelling a rig profile takes."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = text.replace('name = "harvey-2019"', 'name = "renamed"')
+    text = text.replace(
+        '["/pi_camera_{i}/rgb_image", "/pi_camera_{i}/image_raw/compressed"]',
+        '["/array/cam{i}/image_raw"]',
+    ).replace('joint_states = "/joint_states"', 'joint_states = "/arm/joint_states"')
+    (tmp_path / "renamed.toml").write_text(text)
+    renamed = get_rig(str(tmp_path / "renamed.toml"))
+    write_trial(tmp_path / "t.bag", "ros1", make_trial(n_steps=2), renamed, GEOM, META)
+    checks = {c.name: c for c in doctor(tmp_path / "t.bag", RIG)}
+    assert checks["cameras"].status == "FAIL"
+    assert 'camera_topics = ["/array/cam{i}/image_raw"]' in checks["cameras"].detail
+    assert "(i = 0..8)" in checks["cameras"].detail
+    assert "JointState topics here: /arm/joint_states" in checks["joints"].detail
+    assert all(c.status in ("PASS", "INFO") for c in doctor(tmp_path / "t.bag", renamed))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,40 @@ def _first(rec: Any, topic: str) -> Any:
     return None
 
 
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+
+
+def camera_suggestion(topics: dict[str, Any], rig: RigProfile) -> str:
+    """The recording's image topics that look like one camera per index (the rig's label
+    and depth topics aside), as a ``camera_topics`` pattern."""
+    labels = {rig.topic("label_topic", i) for i in range(rig.n_cameras)} | {rig.depth_topic}
+    families: dict[tuple[str, str], list[int]] = {}
+    for name, ti in topics.items():
+        if ti.msgtype not in IMAGE_TYPES or name in labels:
+            continue
+        for m in re.finditer(r"\d+", name):  # each number in the name may be the index
+            pattern = name[: m.start()] + "{i}" + name[m.end() :]
+            families.setdefault((pattern, ti.msgtype), []).append(int(m.group()))
+    if not families:
+        images = [n for n, ti in topics.items() if ti.msgtype in IMAGE_TYPES]
+        return f"; image topics here: {', '.join(images)}" if images else "; no image topics here"
+    (pattern, msgtype), idx = max(families.items(), key=lambda kv: len(kv[1]))
+    return (
+        f"; this recording has {len(idx)} {msgtype.rsplit('/', 1)[-1]} topics "
+        f"{pattern} (i = {min(idx)}..{max(idx)}): in a rig profile, "
+        f'camera_topics = ["{pattern}"]'
+    )
+
+
+def joint_suggestion(topics: dict[str, Any]) -> str:
+    found = [n for n, ti in topics.items() if ti.msgtype == "sensor_msgs/msg/JointState"]
+    return (
+        f"; JointState topics here: {', '.join(found)} (joint_states in a rig profile)"
+        if found
+        else ""
+    )
+
+
 def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
     topics = rec.info.topics
     chosen, missing = {}, []
@@ -124,7 +159,8 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
                 "cameras",
                 "FAIL",
                 f"{len(chosen)} of {rig.n_cameras} camera topics "
-                f"present; missing camera(s) {missing} (e.g. {cands}): {what}",
+                f"present; missing camera(s) {missing} (e.g. {cands}): {what}"
+                + camera_suggestion(topics, rig),
             )
         )
     else:
@@ -236,7 +272,11 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
         checks.append(
             Check("joints", "PASS", f"{js} ({rec.info.topics[js].count} states)")
             if js and js in rec.info.topics
-            else Check("joints", "WARN", f"no {js}: m(q) cannot be recomputed")
+            else Check(
+                "joints",
+                "WARN",
+                f"no {js}: m(q) cannot be recomputed" + joint_suggestion(rec.info.topics),
+            )
         )
         if cams_ok and all(c.status != "FAIL" for c in checks):
             checks += _import_checks(path, rig)
