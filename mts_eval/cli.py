@@ -21,6 +21,7 @@ from mts_eval.importers import RigProfile, TrialInput, expand_inputs, get_rig, r
 from mts_eval.importers.inspect import checks_json, disagreement_text, recording_info
 from mts_eval.importers.inspect import doctor as run_doctor
 from mts_eval.importers.labelled import labelled_images
+from mts_eval.importers.rig import rig_template, rig_toml
 from mts_eval.model import LABEL_TARGET
 from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch, rig_robot
@@ -256,13 +257,18 @@ def rig_list() -> None:
 @click.argument("name")
 @click.option("--json", "as_json", is_flag=True)
 def rig_show(name: str, as_json: bool) -> None:
-    """Show a rig profile (a built-in name or a .toml file)."""
-    d = get_rig(name).to_dict()
-    if as_json:
-        click.echo(json.dumps(d, indent=2))
-        return
-    for key, value in d.items():
-        click.echo(f"{key:18s} {value}")
+    """Show a rig profile (a built-in name or a .toml file) as TOML that --rig reads."""
+    profile = get_rig(name)
+    click.echo(
+        json.dumps(profile.to_dict(), indent=2) if as_json else rig_toml(profile), nl=as_json
+    )
+
+
+@rig.command("init")
+@click.argument("name")
+def rig_init(name: str) -> None:
+    """Print a commented profile template: mts-eval rig init my-rig > my-rig.toml"""
+    click.echo(rig_template(name), nl=False)
 
 
 def _progress_bar(label: str) -> tuple[Any, Any]:

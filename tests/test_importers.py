@@ -879,3 +879,24 @@ def test_doctor_suggests_the_recordings_own_topics(tmp_path):
     assert "(i = 0..8)" in checks["cameras"].detail
     assert "JointState topics here: /arm/joint_states" in checks["joints"].detail
     assert all(c.status in ("PASS", "INFO") for c in doctor(tmp_path / "t.bag", renamed))
+
+
+def test_rig_init_and_show_round_trip(tmp_path):
+    """rig init writes a template that loads as it is, and every commented optional line
+    loads when uncommented; rig show prints TOML that --rig reads back unchanged."""
+    runner = CliRunner()
+    text = runner.invoke(main, ["rig", "init", "mine"]).output
+    (tmp_path / "mine.toml").write_text(text)
+    assert get_rig(str(tmp_path / "mine.toml")).name == "mine"
+    optional = [ln[2:] for ln in text.splitlines() if ln.startswith("# ") and " = " in ln]
+    assert len(optional) >= 15
+    for line in optional:
+        key = line.split(" = ")[0]
+        if key in ("urdf", "msg_dir"):
+            continue  # name files that a real rig would have
+        (tmp_path / "one.toml").write_text(text.replace("# " + line, line))
+        get_rig(str(tmp_path / "one.toml"))
+    shown = runner.invoke(main, ["rig", "show", "harvey-2019"]).output
+    (tmp_path / "h.toml").write_text(shown)
+    again = get_rig(str(tmp_path / "h.toml"))
+    assert {**again.to_dict(), "source_file": ""} == {**RIG.to_dict(), "source_file": ""}

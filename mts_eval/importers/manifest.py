@@ -80,14 +80,15 @@ def write_manifest(
     path: Path, header: dict[str, Any], trials: list[dict[str, Any]], force: bool = False
 ) -> None:
     """Write a manifest (a small TOML writer: strings, numbers, bools, flat tables)."""
-    lines = [f"{k} = {_toml(v)}" for k, v in header.items()]
+    lines = [f"{k} = {toml_value(v)}" for k, v in header.items()]
     for t in trials:
         lines += ["", "[[trials]]"]
-        lines += [f"{k} = {_toml(v)}" for k, v in t.items()]
+        lines += [f"{k} = {toml_value(v)}" for k, v in t.items()]
     atomic_write_text(path, "\n".join(lines) + "\n", force)
 
 
-def _toml(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """``v`` as a TOML value (strings, numbers, bools, lists, flat tables)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
@@ -95,9 +96,9 @@ def _toml(v: Any) -> str:
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
+        return "{ " + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + " }"
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise MtsError(f"cannot write {type(v).__name__} value {v!r} to a manifest")
 
 

@@ -158,3 +158,57 @@ def msg_texts(rig: RigProfile) -> dict[str, str]:
         for pkg in rig.msg_packages:
             texts[f"{pkg}/msg/{Path(fname).stem}"] = text
     return texts
+
+
+def rig_toml(rig: RigProfile) -> str:
+    """The profile as TOML that ``load_rig`` reads back (unset optional fields left out)."""
+    from mts_eval.importers.manifest import toml_value
+
+    d = {k: v for k, v in rig.to_dict().items() if k not in ("source_file", "pose")}
+    lines = [f"{k} = {toml_value(v)}" for k, v in d.items() if v is not None]
+    lines += ["", "[pose]", *(f"{k} = {toml_value(v)}" for k, v in rig.pose.items())]
+    return "\n".join(lines) + "\n"
+
+
+TEMPLATE = """# mts-eval rig profile: where a recording keeps each camera, the pose, joints and
+# logged values. Use it with --rig {name}.toml. Paths are relative to this file. Topics
+# may use {{i}}, the camera index 0..n_cameras-1.
+
+# --- required ---
+name = "{name}"
+geometry = "harvey-2019"       # the array: a preset (mts-eval geometry list) or a .toml file
+n_cameras = 9                  # must equal the geometry's camera count
+camera_topics = ["/pi_camera_{{i}}/rgb_image", "/pi_camera_{{i}}/image_raw/compressed"]
+                               # candidates per camera, the first present wins
+
+# --- optional (the defaults; uncomment to change) ---
+# about = ""                   # one line shown by `mts-eval rig list`
+# bgr_encodings = ["8UC3"]     # image encodings whose bytes are BGR, not RGB
+# rotate = 0                   # degrees (0, 90, 180, 270) applied to images before segmenting
+# sync_tolerance = 0.025       # seconds: one image per camera per capture, spread at most this
+# steps = "captures"           # or "logged": only captures the controller logged are steps
+# joint_states = "/joint_states"          # sensor_msgs/JointState, for m(q)
+# urdf = "robot.urdf"          # the rig's robot (default: the shipped UR5-on-lift)
+# robot_frame = "camera_link"  # the URDF frame of the reference camera
+# logged_topic = "/move_to_see_data"      # move_to_see_msgs/moveToSee: logged p, gradient
+# controller_topic = "/mts/controller"    # std_msgs/String JSON: gradient, pose_delta
+# trial_topic = "/mts/trial"              # std_msgs/String JSON: trial metadata
+# truth_topic = "/mts/ground_truth"       # std_msgs/String JSON: the true gradient (sim)
+# label_topic = "/pi_camera_{{i}}/labels"  # mono8 ground-truth labels per camera
+# depth_topic = "/realsense/depth/image_raw"   # the naive baseline's depth image (metres)
+# msg_packages = ["move_to_see_msgs"]     # package names of custom messages
+# msg_files = ["moveToSee.msg"]           # their .msg files
+# msg_dir = "msg"              # folder of msg_files (default: the shipped definitions)
+
+# --- required: the reference camera's pose in the base frame ---
+[pose]
+source = "tf"                  # "tf" (parent, child) or "topic" (topic = a PoseStamped)
+parent = "harvey_base_link"
+child = "pi_camera_link"
+"""
+
+
+def rig_template(name: str) -> str:
+    """A commented profile with every field: the required ones set (loadable as it is),
+    the optional ones with their defaults, commented out."""
+    return TEMPLATE.format(name=name)
