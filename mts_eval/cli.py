@@ -347,7 +347,8 @@ def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     "--grid",
     default="table2",
     show_default=True,
-    help="table2, real, random (datasets/grids.toml) or a grid .toml file.",
+    help="A built-in grid (table2, real, random, authors-vrep, spheres: "
+    "mts_eval/sim/grids.toml) or a grid .toml file.",
 )
 @click.option("--trials", type=int, default=None, help="Scenes to simulate (default: the grid's).")
 @click.option(

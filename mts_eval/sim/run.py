@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,7 @@ from mts_eval.sim.controllers import (
 from mts_eval.sim.recorder import write_trial
 from mts_eval.sim.scene import make_scene
 
-GRIDS_FILE = Path(__file__).resolve().parents[2] / "datasets" / "grids.toml"
+GRIDS = "sim/grids.toml"  # the built-in grids, package data
 T0_NS = 1_546_300_800_000_000_000  # 2019-01-01, the rig's year
 EXT = {"ros1": ".bag", "ros2-mcap": "", "ros2-sqlite3": "", "mcap": ".mcap", "mcap-ros1": ".mcap"}
 
@@ -90,7 +91,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
 
 
 def load_grid(name_or_path: str) -> dict[str, Any]:
-    """A grid by name from datasets/grids.toml, or a TOML file holding one grid; checked
+    """A built-in grid by name (``mts_eval/sim/grids.toml``), or a TOML file holding one
+    grid; checked
     (see ``check_grid``)."""
     p = Path(name_or_path)
     if p.suffix == ".toml":
@@ -98,9 +100,7 @@ def load_grid(name_or_path: str) -> dict[str, Any]:
             raise MtsError(f"grid file {p}: no such file")
         grid, where = _read_toml(p), f"grid file {p}"
     else:
-        if not GRIDS_FILE.exists():
-            raise MtsError(f"grid definitions {GRIDS_FILE} not found; pass a grid .toml file")
-        grids = _read_toml(GRIDS_FILE)
+        grids = tomllib.loads((resources.files("mts_eval") / GRIDS).read_text())
         if name_or_path not in grids:
             raise MtsError(f"unknown grid {name_or_path!r}; known: {', '.join(grids)}")
         grid, where = grids[name_or_path], f"grid {name_or_path!r}"
