@@ -7,54 +7,17 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-import numpy as np
-import pandas as pd
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
-from mts_eval.fileio import atomic_write_text, refuse_overlap
-from mts_eval.geometry import GEOMETRIES, get_geometry
-from mts_eval.importers import RigProfile, TrialInput, expand_inputs, get_rig, rig_names
-from mts_eval.importers.inspect import checks_json, disagreement_text, recording_info
-from mts_eval.importers.inspect import doctor as run_doctor
-from mts_eval.importers.labelled import labelled_images
-from mts_eval.importers.rig import rig_template, rig_toml
-from mts_eval.model import LABEL_TARGET
-from mts_eval.registry import parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, config_dict, replay_batch, rig_robot
-from mts_eval.report.plots import precision_recall_plot
-from mts_eval.report.runs import (
-    ReplayRun,
-    is_replay_dir,
-    load_replay_dir,
-    replay_warnings,
-    save_rrds,
-    summary_text,
-    write_calibration,
-    write_replay_dir,
-    write_report,
-    write_sweep,
-)
-from mts_eval.segment import fit, get_segmenter, segmenter_names
-from mts_eval.segment.evaluate import evaluate_tau_grid
-from mts_eval.segment.gaussian import RotatedHsvGaussian
-from mts_eval.segment.pngs import image_mask_pairs
-from mts_eval.sim.run import load_grid, simulate_dataset
-from mts_eval.sweep import (
-    best_setting,
-    best_text,
-    compact,
-    inert_parameters,
-    inert_text,
-    parse_sweep_grid,
-    replay_command,
-    run_sweep,
-    setting_keys,
-    summarise,
-)
+
+if TYPE_CHECKING:  # the library is imported where a command uses it: --help stays fast
+    from mts_eval.importers import RigProfile, TrialInput
+    from mts_eval.replay import ReplayConfig
+    from mts_eval.report.runs import ReplayRun
 
 
 class _Group(click.Group):
@@ -95,7 +58,7 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-@click.group(cls=_Group)
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="mts-eval")
 def main() -> None:
     """Replay, tune and report 3D Move to See camera-array trials."""
@@ -109,6 +72,8 @@ def geometry() -> None:
 @geometry.command("list")
 def geometry_list() -> None:
     """List the geometry presets and their parameters."""
+    from mts_eval.geometry import GEOMETRIES
+
     for name, (_, defaults, about) in GEOMETRIES.items():
         params = ",".join(f"{k}={v:g}" for k, v in defaults.items())
         click.echo(f"{name + (':' + params if params else ''):28s} {about}")
@@ -119,6 +84,10 @@ def geometry_list() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def geometry_show(spec: str, as_json: bool) -> None:
     """Show a geometry: SPEC is a preset (``sphere:r=0.06``) or a .toml file."""
+    import numpy as np
+
+    from mts_eval.geometry import get_geometry
+
     d = get_geometry(spec).to_dict()
     if as_json:
         click.echo(json.dumps(d, indent=2))
@@ -148,6 +117,8 @@ def segment() -> None:
 @segment.command("list")
 def segment_list() -> None:
     """List the registered segmenters (built-ins and plugins)."""
+    from mts_eval.segment import segmenter_names
+
     for name in segmenter_names():
         click.echo(name)
 
@@ -161,6 +132,10 @@ def _stack(fn: Any, opts: list[Any]) -> Any:
 
 def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str):
     """Labelled images from trials (DATASET...) or from PNG image/mask folders."""
+    from mts_eval.importers import expand_inputs, get_rig
+    from mts_eval.importers.labelled import labelled_images
+    from mts_eval.segment.pngs import image_mask_pairs
+
     if dataset:
         return labelled_images(expand_inputs(list(dataset)), get_rig(rig_name))
     if not (images and masks):
@@ -199,6 +174,11 @@ def segment_fit(
     out: str,
 ) -> None:
     """Estimate mu and sigma^2 of the rotated-HSV Gaussian from labelled pixels."""
+    import numpy as np
+
+    from mts_eval.model import LABEL_TARGET
+    from mts_eval.segment import fit
+
     pairs = list(_pairs(dataset, images, masks, rig_name))
     model = fit([rgb for rgb, _ in pairs], [lab == LABEL_TARGET for _, lab in pairs])
     model.save(Path(out), force)
@@ -230,6 +210,13 @@ def segment_eval(
     out: str,
 ) -> None:
     """IoU, precision, recall and p error per tau against ground truth; table and PR PNG."""
+    from mts_eval.fileio import atomic_write_text
+    from mts_eval.registry import parse_grid
+    from mts_eval.report.plots import precision_recall_plot
+    from mts_eval.segment import get_segmenter
+    from mts_eval.segment.evaluate import evaluate_tau_grid
+    from mts_eval.segment.gaussian import RotatedHsvGaussian
+
     seg = get_segmenter(spec)
     if not isinstance(seg, RotatedHsvGaussian):
         raise MtsError(f"segment eval sweeps tau of rotated-hsv-gaussian, not {seg.name!r}")
@@ -249,6 +236,8 @@ def rig() -> None:
 @rig.command("list")
 def rig_list() -> None:
     """List the built-in rig profiles."""
+    from mts_eval.importers import get_rig, rig_names
+
     for name in rig_names():
         click.echo(f"{name:16s} {get_rig(name).about}")
 
@@ -258,6 +247,9 @@ def rig_list() -> None:
 @click.option("--json", "as_json", is_flag=True)
 def rig_show(name: str, as_json: bool) -> None:
     """Show a rig profile (a built-in name or a .toml file) as TOML that --rig reads."""
+    from mts_eval.importers import get_rig
+    from mts_eval.importers.rig import rig_toml
+
     profile = get_rig(name)
     click.echo(
         json.dumps(profile.to_dict(), indent=2) if as_json else rig_toml(profile), nl=as_json
@@ -268,6 +260,8 @@ def rig_show(name: str, as_json: bool) -> None:
 @click.argument("name")
 def rig_init(name: str) -> None:
     """Print a commented profile template: mts-eval rig init my-rig > my-rig.toml"""
+    from mts_eval.importers.rig import rig_template
+
     click.echo(rig_template(name), nl=False)
 
 
@@ -291,6 +285,8 @@ def _fmt_rate(rate: float | None) -> str:
 @click.option("--json", "as_json", is_flag=True)
 def info(recordings: tuple[str, ...], as_json: bool) -> None:
     """Container, storage, compression, duration; per topic its type, count and rate."""
+    from mts_eval.importers.inspect import disagreement_text, recording_info
+
     results, failed = [], []
     for path in recordings:
         try:
@@ -324,6 +320,10 @@ def info(recordings: tuple[str, ...], as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     """Check that each recording can be replayed as a trial of the rig; exit 1 if not."""
+    from mts_eval.importers import get_rig
+    from mts_eval.importers.inspect import checks_json
+    from mts_eval.importers.inspect import doctor as run_doctor
+
     profile = get_rig(rig_name)
     report, bad = {}, 0
     for path in recordings:
@@ -394,6 +394,11 @@ def simulate(
     resume: bool,
 ) -> None:
     """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
+    import pandas as pd
+
+    from mts_eval.fileio import atomic_write_text
+    from mts_eval.sim.run import load_grid, simulate_dataset
+
     out_dir = Path(out)
     load_grid(grid)  # a bad grid is one line before anything starts
     bar, progress = _progress_bar("simulating")
@@ -447,6 +452,8 @@ def calibrate(
 ) -> None:
     """Which modelling choice explains the gap to the paper: the authors-vrep grid under
     each option (calibration.md/.csv, runs.csv, run.json)."""
+    from mts_eval.report.runs import write_calibration
+
     bar, progress = _progress_bar("calibrating")
     params = {"scenes": scenes, "options": list(options), "seed": seed}
     with bar:
@@ -542,10 +549,14 @@ def _warn(lines: list[str]) -> list[str]:
 
 def _rig(kw: dict[str, Any]) -> RigProfile | None:
     """The --rig profile, or None: each trial then takes its manifest's rig."""
+    from mts_eval.importers import get_rig
+
     return get_rig(kw["rig_name"]) if kw["rig_name"] else None
 
 
 def _config(kw: dict[str, Any]) -> ReplayConfig:
+    from mts_eval.replay import ReplayConfig
+
     return ReplayConfig(
         segmenter=kw["seg_spec"],
         geometry=kw["geom_spec"],
@@ -564,6 +575,12 @@ def _check_settings(
 ) -> list[TrialInput]:
     """The trials to read; fails once, before any trial is read, on settings that would
     fail every trial (and on an --out that would replace an input)."""
+    from mts_eval.fileio import refuse_overlap
+    from mts_eval.geometry import get_geometry
+    from mts_eval.importers import expand_inputs, get_rig
+    from mts_eval.replay import LOGGED, rig_robot
+    from mts_eval.segment import get_segmenter
+
     trial_inputs = expand_inputs(list(inputs), kw["trust_pickle"])
     if not trial_inputs:
         raise MtsError("no trials given")
@@ -591,6 +608,11 @@ def _check_settings(
 
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     """Replay the inputs; each failed trial is one line on stderr."""
+    import pandas as pd
+
+    from mts_eval.replay import replay_batch
+    from mts_eval.report.runs import ReplayRun, replay_warnings
+
     config = _config(kw)
     trial_inputs = _check_settings(config, kw, inputs)
     result = replay_batch(trial_inputs, _rig(kw), config, kw["jobs"], kw["dask"], kw["strict"])
@@ -604,6 +626,9 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     """A replay folder read back, or the inputs replayed now. Replay settings given with a
     replay folder change nothing (it is reported as it was replayed): one warning says so."""
+    from mts_eval.fileio import refuse_overlap
+    from mts_eval.report.runs import is_replay_dir, load_replay_dir
+
     if len(inputs) == 1 and is_replay_dir(Path(inputs[0])):
         if kw.get("out"):
             refuse_overlap(Path(kw["out"]), [Path(inputs[0])])
@@ -647,6 +672,8 @@ def _exit_if_failed(failed: list[dict[str, str]]) -> None:
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
+    from mts_eval.report.runs import summary_text, write_replay_dir
+
     run = _run_replay(inputs, {**kw, "out": out})
     if run.trials.empty:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
@@ -680,6 +707,8 @@ def report(
     inputs: tuple[str, ...], by: str, out: str, with_rerun: bool, max_trial_plots: int, **kw: Any
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
+    from mts_eval.report.runs import summary_text, write_report
+
     run = _replayed(inputs, {**kw, "out": out})
     printed = len(run.failed)
     md = write_report(Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots)
@@ -722,6 +751,21 @@ def sweep(
     inputs: tuple[str, ...], grid_items: tuple[str, ...], best_by: str, out: str, **kw: Any
 ) -> None:
     """Metrics for every combination of the grid's parameters, and the best setting."""
+    from mts_eval.replay import config_dict
+    from mts_eval.report.runs import replay_warnings, write_sweep
+    from mts_eval.sweep import (
+        best_setting,
+        best_text,
+        compact,
+        inert_parameters,
+        inert_text,
+        parse_sweep_grid,
+        replay_command,
+        run_sweep,
+        setting_keys,
+        summarise,
+    )
+
     grid = parse_sweep_grid(list(grid_items))
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
     rows, failed = run_sweep(trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"])
@@ -777,6 +821,8 @@ def view(
     **kw: Any,
 ) -> None:
     """Inspect trials in Rerun: INPUTS are recordings, manifests, datasets or a replay folder."""
+    from mts_eval.report.runs import save_rrds
+
     if not (save or spawn or serve):
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
     run = _replayed(inputs, {**kw, "out": save})

@@ -218,7 +218,7 @@ def test_manifest_trial_errors(tmp_path, entry, message):
 
 @pytest.mark.parametrize(
     "args",
-    [["replay", "--bogus"], ["nope"], ["report", "x", "--by", "zz", "--out", "y"]],
+    [["replay", "--bogus"], ["nope"], ["replay", "x", "--gradient", "zz", "--out", "y"]],
 )
 def test_usage_errors_are_one_line(args):
     res = subprocess.run([sys.executable, "-m", "mts_eval", *args], capture_output=True, text=True)
@@ -268,3 +268,18 @@ def test_report_on_a_replay_folder_without_trials(dataset, tmp_path, content):
     res = run("report", tmp_path / "r", "--by", "theta", "--out", tmp_path / "rep")
     assert res.exit_code == 2 and "replay folder" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "rep").exists()
+
+
+def test_help_imports_no_heavy_library():
+    """--help answers without importing numpy, pandas, rerun or the replay engine (which
+    took seconds); the speed itself is measured by make bench (cli_help_ms)."""
+    code = (
+        "import sys; from click.testing import CliRunner; from mts_eval.cli import main; "
+        "r = CliRunner().invoke(main, ['--help']); "
+        "r2 = CliRunner().invoke(main, ['replay', '-h']); "
+        "assert r.exit_code == 0 and r2.exit_code == 0, (r.output, r2.output); "
+        "heavy = {'numpy', 'pandas', 'rerun', 'matplotlib', 'mts_eval.replay', 'pinocchio'}; "
+        "print(sorted(heavy & set(sys.modules)))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip() == "[]", (res.stdout, res.stderr)

@@ -51,9 +51,15 @@ def test_pairs_are_scenes_and_censoring_drops_both_sides():
 
 
 def test_eps_warning_only_when_the_rule_never_fired():
-    t = pd.DataFrame({"method": ["3dmts", "naive"], "stop_reason": ["p_max", "recorded end"]})
+    t = pd.DataFrame(
+        {
+            "trial": ["a", "b", "a"],  # a sweep: trial a at two settings counts once
+            "method": ["3dmts", "naive", "3dmts"],
+            "stop_reason": ["p_max", "recorded end", "p_max"],
+        }
+    )
     assert "stopped none of 1 3DMTS" in eps_never_fired(t)
-    t.loc[0, "stop_reason"] = "gradient"
+    t.loc[2, "stop_reason"] = "gradient"
     assert eps_never_fired(t) is None
 
 

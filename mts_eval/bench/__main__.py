@@ -6,11 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from mts_eval.bench import imports, kinematics, pipeline, segment
+from mts_eval.bench import cli, imports, kinematics, pipeline, segment
 from mts_eval.bench.common import Figures
 from mts_eval.fileio import atomic_write_text
 
-BENCHMARKS = [kinematics.run, segment.run, imports.run, pipeline.run]
+BENCHMARKS = [cli.run, kinematics.run, segment.run, imports.run, pipeline.run]
 
 
 def main() -> None:
