@@ -376,6 +376,13 @@ def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     help="Run only these methods (default both, on the same scenes).",
 )
 @click.option(
+    "--geometry",
+    "geom_spec",
+    default=None,
+    help="The array the controllers use instead of the grid's, e.g. a camera subset "
+    "(harvey-2019:cameras=plus); every camera is still recorded.",
+)
+@click.option(
     "--resume",
     is_flag=True,
     help="Finish an interrupted simulation of OUT (same options): recordings that read "
@@ -391,6 +398,7 @@ def simulate(
     seg_spec: str,
     compressed: bool,
     methods: tuple[str, ...],
+    geom_spec: str | None,
     resume: bool,
 ) -> None:
     """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
@@ -416,6 +424,7 @@ def simulate(
                 methods or ("3dmts", "naive"),
                 progress,
                 resume,
+                geom_spec,
             )
     except KeyboardInterrupt:
         done = len(list((out_dir / "recordings").glob("t*")))
@@ -594,7 +603,9 @@ def _check_settings(
     if config.segmenter != LOGGED:
         get_segmenter(config.segmenter)
     if config.geometry:
-        get_geometry(config.geometry)
+        get_geometry(
+            config.geometry, get_geometry("harvey-2019")
+        )  # a subset alone: checked on a 3 x 3 array
     rigs = (
         [_rig(kw)]
         if kw["rig_name"]

@@ -7,9 +7,10 @@ spec (``name:key=value,...``) or read from a TOML file; see ``GEOMETRIES``.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +35,13 @@ class ArrayGeometry:
     image_size: tuple[int, int] = (224, 224)
     fov_deg: tuple[float, float] = (62.2, 48.8)
     params: dict[str, float] = field(default_factory=dict)
+    cameras: tuple[int, ...] | None = None  # the subset whose differences are used; None: all
+    subset: str = ""  # the subset as given ("plus", "1,3,4,5,7"), for the spec
+    planar: bool = False  # a subset spanning 2-D: the least-squares gradient in its plane
 
     def __post_init__(self) -> None:
         v = np.array(self.offsets, dtype=np.float64)
-        where = f"geometry {self.name!r}"
+        where = f"geometry {self.name!r}" + (f" with cameras={self.subset}" if self.subset else "")
         if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
             raise MtsError(f"{where}: offsets must be n x 3 with n >= 4, got {v.shape}")
         if not np.all(np.isfinite(v)):
@@ -52,16 +56,39 @@ class ArrayGeometry:
             raise MtsError(f"{where}: camera(s) {coincident} sit on the reference camera")
         v.setflags(write=False)
         object.__setattr__(self, "offsets", v)
+        if self.cameras is not None:
+            bad = [i for i in self.cameras if not 0 <= i < len(v)]
+            if bad or self.ref_index not in self.cameras or len(self.cameras) < 2:
+                raise MtsError(
+                    f"{where}: camera subset {self.subset!r} must hold the reference camera "
+                    f"{self.ref_index} and others among 0..{len(v) - 1}"
+                )
         sv = np.linalg.svd(self.U, compute_uv=False)
-        if sv[-1] <= sv[0] / MAX_CONDITION:
-            rank = int(np.sum(sv > sv[0] / MAX_CONDITION))
-            raise MtsError(f"{where}: camera directions span only {rank}-D; the gradient needs 3-D")
+        rank = int(np.sum(sv > sv[0] / MAX_CONDITION))
+        if rank < 3 and not (self.planar and rank == 2):
+            subset = rank == 2 and self.cameras is not None
+            hint = " (cameras=...,planar=true: the gradient in their plane)" if subset else ""
+            raise MtsError(
+                f"{where}: camera directions span only {rank}-D; the gradient needs 3-D{hint}"
+            )
 
     @property
     def spec(self) -> str:
-        """The geometry as a spec string (``sphere:r=0.06,polar=30``; a file's name)."""
-        params = ",".join(f"{k}={v:g}" for k, v in self.params.items())
-        return f"{self.name}:{params}" if params else self.name
+        """The geometry as a spec string (``sphere:r=0.06,polar=30``, a file's name; with a
+        subset ``harvey-2019:cameras=plus``)."""
+        items = [f"{k}={v:g}" for k, v in self.params.items()]
+        items += [f"cameras={self.subset}"] if self.cameras is not None else []
+        items += ["planar=true"] if self.planar else []
+        return f"{self.name}:{','.join(items)}" if items else self.name
+
+    def full(self) -> ArrayGeometry:
+        """The whole array (no camera subset)."""
+        return replace(self, cameras=None, subset="", planar=False)
+
+    @property
+    def used(self) -> tuple[int, ...]:
+        """The cameras whose p the gradient uses (reference included)."""
+        return tuple(range(self.n_cameras)) if self.cameras is None else self.cameras
 
     @property
     def n_cameras(self) -> int:
@@ -70,17 +97,17 @@ class ArrayGeometry:
     @property
     def U(self) -> NDArray[np.float64]:
         """Unit directions of the non-reference cameras (rows), eq. 7."""
-        return directions(self.offsets, self.ref_index)[0]
+        return directions(self.offsets, self.ref_index, self.cameras)[0]
 
     @property
     def h(self) -> NDArray[np.float64]:
         """Finite-difference steps ``h_i = |v_i|`` of the non-reference cameras."""
-        return directions(self.offsets, self.ref_index)[1]
+        return directions(self.offsets, self.ref_index, self.cameras)[1]
 
     @property
     def others(self) -> NDArray[np.intp]:
         """Indices of the non-reference cameras, in the order of ``U`` and ``h``."""
-        return directions(self.offsets, self.ref_index)[2]
+        return directions(self.offsets, self.ref_index, self.cameras)[2]
 
     @property
     def condition_number(self) -> float:
@@ -119,6 +146,8 @@ class ArrayGeometry:
                 for i in range(self.n_cameras)
             ],
             "condition_number": self.condition_number,
+            "cameras_used": list(self.used),
+            "planar": self.planar,
         }
 
 
@@ -194,8 +223,63 @@ def from_toml(path: Path) -> ArrayGeometry:
         raise MtsError(f"geometry file {path}: {type(err).__name__}: {err}") from None
 
 
-def get_geometry(spec: str) -> ArrayGeometry:
-    """A preset by spec (``sphere:r=0.06``) or a ``.toml`` geometry file."""
+# named camera subsets of a 3 x 3 array numbered row by row with the reference at 4
+SUBSETS = {
+    "all": (0, 1, 2, 3, 4, 5, 6, 7, 8),
+    "plus": (1, 3, 4, 5, 7),
+    "corners": (0, 2, 4, 6, 8),
+    "row": (3, 4, 5),
+    "column": (1, 4, 7),
+}
+_SUBSET = re.compile(r"(?:^|(?<=[:,]))cameras=([A-Za-z]+|\d+(?:,\d+)*)(?=,|$)")
+_PLANAR = re.compile(r"(?:^|(?<=[:,]))planar=(true|false)(?=,|$)")
+
+
+def _take(pattern: re.Pattern[str], spec: str) -> tuple[str | None, str]:
+    """The value of one ``key=value`` of ``spec`` matched by ``pattern``, and the spec
+    without it."""
+    m = pattern.search(spec)
+    if m is None:
+        return None, spec
+    rest = (spec[: m.start()] + spec[m.end() :]).replace(",,", ",").rstrip(",:")
+    return m.group(1), rest.replace(":,", ":")
+
+
+def with_subset(g: ArrayGeometry, subset: str, planar: bool) -> ArrayGeometry:
+    """``g`` using only the cameras ``subset`` names: a name of SUBSETS (for a 3 x 3
+    array with the reference at 4) or indices ``1,3,4,5,7``."""
+    if subset in SUBSETS:
+        if g.n_cameras != 9 or g.ref_index != 4:
+            raise MtsError(f"cameras={subset}: named subsets need a 3 x 3 array, reference 4")
+        cams = SUBSETS[subset]
+    elif subset.replace(",", "").isdigit():
+        cams = tuple(sorted({int(i) for i in subset.split(",")}))
+    else:
+        raise MtsError(f"cameras={subset}: a subset name ({', '.join(SUBSETS)}) or indices")
+    if cams == tuple(range(g.n_cameras)) and not planar:
+        return replace(g, cameras=None)  # all cameras: the whole array
+    return replace(g, cameras=cams, subset=subset, planar=planar)
+
+
+def get_geometry(spec: str, base: ArrayGeometry | None = None) -> ArrayGeometry:
+    """A preset by spec (``sphere:r=0.06``) or a ``.toml`` geometry file, with an optional
+    camera subset (``harvey-2019:cameras=plus``, ``...:cameras=1,3,4,5,7``, and
+    ``planar=true`` for a subset spanning only a plane). A spec of a subset alone
+    (``cameras=plus``) applies it to ``base`` (a trial's own array)."""
+    subset, rest = _take(_SUBSET, spec)
+    planar, rest = _take(_PLANAR, rest)
+    if planar is not None and subset is None:
+        raise MtsError(f"geometry {spec!r}: planar=true applies to a camera subset (cameras=...)")
+    if not rest:
+        if base is None:
+            raise MtsError(f"geometry {spec!r}: a camera subset of which array?")
+        array = base.full()
+    else:
+        array = _get_geometry(rest)
+    return array if subset is None else with_subset(array, subset, planar == "true")
+
+
+def _get_geometry(spec: str) -> ArrayGeometry:
     if spec.endswith(".toml"):
         return from_toml(Path(spec))
     name, params = parse_spec(spec)

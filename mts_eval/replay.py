@@ -334,7 +334,7 @@ def _geometry(data: TrialData, spec: str | None) -> ArrayGeometry:
     """The setting's geometry; it must number the cameras as the recording does."""
     if not spec:
         return data.geometry
-    g = get_geometry(spec)
+    g = get_geometry(spec, data.geometry)  # "cameras=plus": a subset of the recorded array
     if (g.n_cameras, g.ref_index) != (data.geometry.n_cameras, data.geometry.ref_index):
         raise MtsError(
             f"geometry {spec!r} has {g.n_cameras} cameras with reference "
@@ -347,7 +347,8 @@ def _geometry(data: TrialData, spec: str | None) -> ArrayGeometry:
 def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = None) -> ArrayGeometry:
     """The array a trial was taken with: ``spec`` if given, else the one it recorded
     (simulator metadata), else the rig's."""
-    return get_geometry(spec or meta.get("geometry") or rig.geometry)
+    recorded = get_geometry(meta.get("geometry") or rig.geometry)
+    return get_geometry(spec, recorded) if spec else recorded
 
 
 def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:
@@ -378,7 +379,7 @@ def _gradients(
         diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
     else:
         raise MtsError(f"gradient form must be 'paper' or 'relative', got {form!r}")
-    valid = np.all(np.isfinite(p), axis=1)  # the relative form maps a NaN p to 0
+    valid = np.all(np.isfinite(p[:, list(g.used)]), axis=1)  # relative maps NaN p to 0
     diffs = np.where(valid[:, None], diffs, np.nan)
     est = least_squares_gradient(U, np.where(valid[:, None], diffs, 0.0))
     grad = np.where(valid[:, None], np.atleast_2d(est.grad_f), np.nan)
@@ -409,6 +410,21 @@ def _truth_columns(
         "length_ratio_true": length_ratio(est, scaled),
         "true_noise_floor_deg": angle_deg(true, fine),
     }
+
+
+def _subset_columns(
+    config: ReplayConfig,
+    g: ArrayGeometry,
+    p: NDArray[np.float64],
+    m: NDArray[np.float64],
+    grad: NDArray[np.float64],
+) -> dict[str, NDArray[Any]]:
+    """With a camera subset: the angle between its gradient and the whole array's (same
+    form and weights, same captures)."""
+    if g.cameras is None:
+        return {}
+    full, _, _ = _gradients(config.gradient, g.full(), p, m, float(config.w1), float(config.w2))  # type: ignore[arg-type]
+    return {"angle_to_full_deg": angle_deg(grad, full)}
 
 
 def _censor_note(config: ReplayConfig, found: tuple[int, str] | None, n: int) -> str:
@@ -494,6 +510,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "logged_p_ref": data.logged_p_ref,
         "angle_to_logged_deg": angle_deg(grad, logged_dir),
         **_truth_columns(data, config, g, p),
+        **_subset_columns(config, g, p, m, grad),
         "x": data.position[:, 0],
         "y": data.position[:, 1],
         "z": data.position[:, 2],
@@ -518,6 +535,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "dropped_captures": len(data.dropped),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
+        "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),
         "notes": "; ".join(
             [
                 *data.notes,

@@ -5,8 +5,9 @@ gradient forms and stopping rules are recombined from the same per-camera p and 
 Grid syntax (one ``--grid`` per parameter): ``tau=1e-9,1e-8`` or ``log_tau=-30:-10:16``
 (rotated-hsv-gaussian thresholds), ``w1=0.8,1.0`` (w2 = 1 - w1 unless a w2 grid is given),
 ``w2=...``, ``eps=...``, ``p_max=...``, ``k_max=...``, ``gradient=paper,relative``,
-``geometry=harvey-2019;sphere:r=0.06`` and ``segmenter=a;b`` (semicolons, since specs hold
-commas).
+``geometry=harvey-2019;sphere:r=0.06``, ``segmenter=a;b`` (semicolons, since specs hold
+commas) and ``cameras=all,plus,corners`` (camera subsets of each array; index lists with
+semicolons: ``cameras=1,3,4,5,7;plus``).
 """
 
 from __future__ import annotations
@@ -76,11 +77,22 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
         elif key in TEXT:
             sep = "," if key == "gradient" else ";"
             values[key] = [v.strip() for v in text.split(sep) if v.strip()]
+        elif key == "cameras":
+            sep = ";" if ";" in text else ","  # index lists: 'cameras=1,3,4,5,7;plus'
+            values[key] = [v.strip() for v in text.split(sep) if v.strip()]
         else:
             raise MtsError(
                 f"--grid {item!r}: unknown parameter {key!r}; known: tau, log_tau, "
-                f"{', '.join(NUMERIC + TEXT)}"
+                f"{', '.join(NUMERIC + TEXT)}, cameras"
             )
+    if "cameras" in values:  # camera subsets are geometries: of each one swept, else recorded
+        subsets = values.pop("cameras")
+        arrays = values.get("geometry", [""])
+        values["geometry"] = [
+            f"{a}{',' if ':' in a else ':'}cameras={c}" if a else f"cameras={c}"
+            for a in arrays
+            for c in subsets
+        ]
     return SweepGrid(tuple(sorted(set(log_taus))), values)
 
 

@@ -1,14 +1,18 @@
 """Geometry presets, TOML files, refusal of degenerate arrays, and the CLI."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mts_eval.cli import main
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, get_geometry
+from mts_eval.method.gradient import estimate_gradient
 
 
 def test_harvey_matches_rig_table():
@@ -101,3 +105,69 @@ def test_cli_degenerate_geometry_is_one_line():
     assert res.output.strip().splitlines() == [
         "error: geometry 'sphere': camera directions span only 2-D; the gradient needs 3-D"
     ]
+
+
+SUBSET_SPECS = [
+    "harvey-2019:cameras=plus",
+    "harvey-2019:cameras=corners",
+    "harvey-2019:cameras=1,3,4,5,7",
+    "sphere:r=0.06,cameras=plus",
+    "pyrep-grid:cameras=0,2,4,7",
+    "harvey-2019:cameras=row,planar=true",
+]
+
+
+@pytest.mark.parametrize("spec", SUBSET_SPECS)
+def test_a_subset_spec_round_trips(spec):
+    g = get_geometry(spec)
+    again = get_geometry(g.spec)
+    assert again.cameras == g.cameras and again.planar == g.planar
+    assert np.array_equal(again.offsets, g.offsets) and g.n_cameras == 9
+    assert set(g.others) == set(g.used) - {g.ref_index}
+
+
+def test_named_subsets():
+    assert get_geometry("harvey-2019:cameras=plus").used == (1, 3, 4, 5, 7)
+    assert get_geometry("harvey-2019:cameras=corners").used == (0, 2, 4, 6, 8)
+    assert get_geometry("harvey-2019:cameras=column,planar=true").used == (1, 4, 7)
+    assert get_geometry("harvey-2019:cameras=all").cameras is None  # the whole array
+    base = get_geometry("sphere:r=0.12")
+    assert get_geometry("cameras=plus", base).spec == "sphere:r=0.12,polar=30,cameras=plus"
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("harvey-2019:cameras=row", "span only 2-D; the gradient needs 3-D (cameras=...,planar"),
+        ("harvey-2019:cameras=0,1,2", "must hold the reference camera 4"),
+        ("harvey-2019:cameras=4,12", "must hold the reference camera 4 and others among 0..8"),
+        ("harvey-2019:cameras=star", "a subset name"),
+        ("harvey-2019:planar=true", "planar=true applies to a camera subset"),
+        ("cameras=plus", "a camera subset of which array"),
+    ],
+)
+def test_bad_subsets_are_one_line(spec, message):
+    with pytest.raises(MtsError, match=re.escape(message)):
+        get_geometry(spec)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    g=st.lists(st.floats(-50, 50), min_size=3, max_size=3),
+    c=st.floats(0.05, 0.5),
+    spec=st.sampled_from(SUBSET_SPECS),
+)
+def test_a_subset_gives_the_exact_gradient_of_a_linear_field(g, c, spec):
+    """p linear in the camera offset: every subset spanning 3-D gives the exact gradient
+    (eq. 8 on its own cameras); a planar one gives the gradient's projection on its plane."""
+    geom = get_geometry(spec)
+    grad = np.array(g)
+    p = c + geom.offsets @ grad
+    est = estimate_gradient(geom.offsets, geom.ref_index, p, use=geom.cameras).grad_f
+    if geom.planar:
+        U = geom.U
+        want = U.T @ np.linalg.lstsq(U @ U.T, U @ grad, rcond=None)[0]  # projection on span
+        assert np.allclose(est, want, atol=1e-9)
+        assert abs(np.cross(U[0], U[1]) @ est) < 1e-9  # nothing across the plane
+    else:
+        assert np.allclose(est, grad, atol=1e-9 * max(1, np.abs(grad).max()))

@@ -472,3 +472,52 @@ def test_sweep_over_geometries_and_a_mismatched_one(dataset, tmp_path):
     )
     assert res.exit_code == 2 and "has 4 cameras with reference 0" in res.output
     assert "no trial could be replayed" in res.output and not (tmp_path / "m").exists()
+
+
+def test_camera_subsets_closed_loop_replay_and_sweep(tmp_path):
+    """simulate --geometry with a subset runs the controller on those cameras (every camera
+    is still recorded); a logged replay reproduces its steps and dA exactly; replaying the
+    full array's recording with the subset adds angle_to_full_deg; sweep takes cameras=."""
+    out = tmp_path / "plus"
+    args = ["simulate", out, "--grid", "real", "--trials", "2", "--seed", "4", "--method", "3dmts"]
+    res = run(*args, "--geometry", "harvey-2019:cameras=plus")
+    assert res.exit_code == 0, res.output
+    res = run("replay", out, "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    sim = pd.read_csv(out / "summary.csv").set_index("trial")
+    rep = pd.read_csv(tmp_path / "r" / "trials.csv").set_index("trial")
+    assert set(rep["array"]) == {"harvey-2019:cameras=plus"}
+    for tid, row in rep.iterrows():
+        assert row["steps"] == sim.loc[tid, "steps"]
+        assert row["delta_area_pct"] == pytest.approx(sim.loc[tid, "delta_area_pct"], abs=1e-12)
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
+    assert steps["angle_to_full_deg"].notna().all() and steps["angle_to_true_deg"].notna().any()
+    res = run(
+        "replay",
+        out,
+        "--segmenter",
+        "logged",
+        "--geometry",
+        "cameras=all",
+        "--out",
+        tmp_path / "all",
+    )
+    assert res.exit_code == 0
+    assert "angle_to_full_deg" not in pd.read_parquet(tmp_path / "all" / "steps.parquet")
+    res = run(
+        "sweep",
+        out,
+        "--segmenter",
+        "logged",
+        "--grid",
+        "cameras=all,plus,corners",
+        "--metric",
+        "angle_to_true_deg",
+        "--out",
+        tmp_path / "s",
+    )
+    assert res.exit_code == 0, res.output
+    summary = pd.read_csv(tmp_path / "s" / "sweep.csv")
+    assert set(summary["geometry"]) == {"cameras=all", "cameras=plus", "cameras=corners"}
+    plus = summary.set_index("geometry").loc["cameras=plus", "3dmts_angle_to_true_deg"]
+    assert plus == pytest.approx(rep["angle_to_true_deg"].median())

@@ -10,6 +10,7 @@ Two forms, both named in every output:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -35,12 +36,14 @@ class GradientEstimate:
 
 
 def directions(
-    offsets: ArrayLike, ref_index: int
+    offsets: ArrayLike, ref_index: int, use: Sequence[int] | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
     """Unit directions ``U`` (rows ``u_i = v_i/|v_i|``, eq. 7), step sizes ``h_i = |v_i|``
-    and the indices of the non-reference cameras, in camera order."""
+    and the indices of the non-reference cameras, in camera order (only those in ``use``,
+    a camera subset, when given)."""
     v = np.asarray(offsets, dtype=np.float64)
-    others = np.array([i for i in range(v.shape[0]) if i != ref_index], dtype=np.intp)
+    pool = range(v.shape[0]) if use is None else sorted(use)
+    others = np.array([i for i in pool if i != ref_index], dtype=np.intp)
     rel = v[others] - v[ref_index]
     h = np.linalg.norm(rel, axis=1)
     return rel / h[:, None], h, others
@@ -111,12 +114,14 @@ def estimate_gradient(
     w1: float = 1.0,
     w2: float = 0.0,
     form: GradientForm = "paper",
+    use: Sequence[int] | None = None,
 ) -> GradientEstimate:
     """Gradient of ``f = w1 p + w2 m`` at the reference camera from one capture.
 
-    ``p`` and ``m`` hold one value per camera (camera order, reference included).
+    ``p`` and ``m`` hold one value per camera (camera order, reference included);
+    ``use`` restricts the differences to a camera subset.
     """
-    U, h, others = directions(offsets, ref_index)
+    U, h, others = directions(offsets, ref_index, use)
     pa = np.asarray(p, dtype=np.float64)
     if form == "paper":
         ma = np.zeros_like(pa) if m is None else np.asarray(m, dtype=np.float64)

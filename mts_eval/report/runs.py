@@ -68,6 +68,11 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
         ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
+    if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
+        lines.append(
+            "a planar camera subset: its gradient is the least-squares one in the plane its "
+            "cameras span (no component across it)"
+        )
     return [*lines, *filter(None, [eps_never_fired(trials, steps)])]
 
 

@@ -194,7 +194,16 @@ def run_3dmts(
             if params.w2
             else np.zeros(len(p))
         )
-        est = estimate_gradient(g.offsets, g.ref_index, p, m, params.w1, params.w2, params.gradient)  # type: ignore[arg-type]
+        est = estimate_gradient(
+            g.offsets,
+            g.ref_index,
+            p,
+            m,
+            params.w1,
+            params.w2,
+            params.gradient,
+            g.cameras,  # type: ignore[arg-type]
+        )
         norms.append(est.norm)
         p_ref = float(p[g.ref_index])
         decision = rule.decide(norms, p_ref, bool(np.all(est.differences == 0)))

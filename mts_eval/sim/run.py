@@ -339,6 +339,7 @@ def simulate_dataset(
     methods: tuple[str, ...] = ("3dmts", "naive"),
     progress: Callable[[int, int], None] | None = None,
     resume: bool = False,
+    geometry: str | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
     """Simulate a grid into ``out``: recordings/, manifest.toml (written last: a folder
     without it is unfinished) and simulation.json. With ``resume``, recordings that read
@@ -347,7 +348,11 @@ def simulate_dataset(
         raise MtsError(f"unknown format {fmt!r}; known: {', '.join(EXT)}")
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
+    if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
+        get_geometry(geometry)
+        specs = [replace(s, geometry=geometry) for s in specs]
     settings = {"grid": grid_name, "trials": n_trials, "format": fmt, "seed": seed}
+    settings |= {"geometry": geometry}
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
