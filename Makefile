@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench fuzz install demo table2 calibration accuracy table2-authors clean
+.PHONY: test lint bench fuzz install demo cameras table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -89,3 +89,16 @@ accuracy: datasets/accuracy-harvey/manifest.toml datasets/accuracy-spheres/manif
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+# Fewer cameras (#16): the real-rig grid run closed loop with each camera subset (both
+# methods, the same 24 scenes), reported by array: dA, paired intervals, and the angle of
+# 3DMTS's gradient to the true one (median, p90), as reports/cameras/table.md and a plot.
+CAMERA_SUBSETS := all plus corners
+datasets/cameras-%/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/cameras-$* --grid real --trials 24 --seed 0 \
+		--geometry harvey-2019:cameras=$* --jobs $(JOBS)
+
+cameras: $(foreach s,$(CAMERA_SUBSETS),datasets/cameras-$(s)/manifest.toml)
+	$(BIN)/mts-eval report $(foreach s,$(CAMERA_SUBSETS),datasets/cameras-$(s)) --by array \
+		--segmenter logged --max-trial-plots 0 --out reports/cameras --force
+

@@ -655,10 +655,18 @@ def replay_batch(
     is listed and the others go on. ``strict``: a dropped capture fails its trial."""
     out = BatchResult([], [], [])
     tasks = [(i, rig, config, strict) for i in inputs]
-    for res in parallel_map(_replay_one, tasks, jobs, dask):
+    where: dict[str, str] = {}
+    for inp, res in zip(inputs, parallel_map(_replay_one, tasks, jobs, dask), strict=True):
         if isinstance(res, dict):
             out.failed.append(res)
-        else:
-            out.trials.append(res[0])
-            out.steps += res[1]
+            continue
+        tid = str(res[0]["trial"])
+        if tid in where:  # two recordings under one id would be merged in every table
+            raise MtsError(
+                f"trial id {tid!r} is both {where[tid]} and {inp.path}: give them distinct "
+                "trial_id values (in a manifest), or replay them apart"
+            )
+        where[tid] = str(inp.path)
+        out.trials.append(res[0])
+        out.steps += res[1]
     return out

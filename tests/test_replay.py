@@ -521,3 +521,46 @@ def test_camera_subsets_closed_loop_replay_and_sweep(tmp_path):
     assert set(summary["geometry"]) == {"cameras=all", "cameras=plus", "cameras=corners"}
     plus = summary.set_index("geometry").loc["cameras=plus", "3dmts_angle_to_true_deg"]
     assert plus == pytest.approx(rep["angle_to_true_deg"].median())
+
+
+def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
+    """Every simulated dataset names its trials t0000-3dmts, ...: reported together, their
+    trials were merged (steps of two runs under one id) and paired across datasets. Now
+    each becomes <dataset>/<id>, pairs stay within a dataset, and two recordings given
+    directly under one id are refused."""
+    import shutil
+
+    other = tmp_path / "copy"
+    shutil.copytree(dataset, other)
+    res = run("replay", dataset, other, "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    assert len(trials) == 16 and trials["trial"].is_unique
+    assert set(trials["trial"].str.split("/").str[0]) == {dataset.name, "copy"}
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
+    assert (steps.groupby("trial")["step"].nunique() == steps.groupby("trial").size()).all()
+    res = run(
+        "report",
+        tmp_path / "r",
+        "--by",
+        "theta",
+        "--max-trial-plots",
+        "0",
+        "--out",
+        tmp_path / "rep",
+    )
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(tmp_path / "rep" / "table.csv")
+    assert table["pairs"].sum() == 8  # 4 scenes x 2 datasets, none across them
+    one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
+    res = run(
+        "replay",
+        one,
+        other / "recordings" / one.name,
+        "--segmenter",
+        "logged",
+        "--out",
+        tmp_path / "dup",
+    )
+    assert res.exit_code == 2 and "distinct trial_id" in res.output
+    assert not (tmp_path / "dup").exists()

@@ -10,7 +10,7 @@ import pandas as pd
 
 from mts_eval.importers import TrialInput, open_input
 from mts_eval.replay import trial_geometry
-from mts_eval.report.plots import overlay_plot, start_end_plot, trial_plot
+from mts_eval.report.plots import condition_plot, overlay_plot, start_end_plot, trial_plot
 
 START_END_ROWS = 8
 
@@ -40,10 +40,17 @@ def write_figures(
     steps: pd.DataFrame,
     by: str,
     max_trial_plots: int,
+    table: pd.DataFrame | None = None,
+    errors: pd.DataFrame | None = None,
 ) -> list[str]:
-    """Write the PNGs into ``out`` (a fresh folder); returns their names in page order."""
+    """Write the PNGs into ``out`` (a fresh folder); returns their names in page order:
+    the paper table and gradient error by condition (when ``table`` is given), the
+    trajectories, start/end views and per-trial plots."""
     names = [f"overlay_by_{by}.png"]
     overlay_plot(steps, trials, by, out / names[0])
+    if table is not None:
+        names.insert(0, f"summary_by_{by}.png")
+        condition_plot(table, errors, by, out / names[0])
     by_id = {str(t["trial"]): int(t["steps"]) for _, t in trials.iterrows()}
     chosen = []
     for inp in inputs:  # pairs of the same scene first: both methods side by side

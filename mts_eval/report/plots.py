@@ -102,3 +102,59 @@ def start_end_plot(pairs: list[tuple[str, Any, Any]], path: Path, force: bool = 
             ax.set_title(f"{trial}: {name}", fontsize=8)
             ax.axis("off")
     save_figure(fig, path, force)
+
+
+def condition_plot(
+    table: pd.DataFrame,
+    errors: pd.DataFrame | None,
+    by: str,
+    path: Path,
+    force: bool = False,
+) -> None:
+    """Per value of ``by``: mean dA of both methods and the paired 3DMTS - naive
+    difference with its 95 % interval (the paper table); beside it, where the steps carry
+    a true gradient, the median and 90th-percentile angle of 3DMTS's gradient to it."""
+    panels = 2 if errors is not None and len(errors) else 1
+    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4), squeeze=False)
+    labels = [_fmt(v) for v in table[by]]
+    x = range(len(labels))
+    ax = axes[0][0]
+    for dx, method in ((-0.2, "naive"), (0.2, "3dmts")):
+        ax.bar([i + dx for i in x], table[f"{method}_delta_area_pct"], 0.4, label=method)
+    mid, lo, hi = (table[f"paired_delta_area_pct{s}"] for s in ("", "_lo", "_hi"))
+    ax.errorbar(
+        list(x),
+        mid,
+        yerr=[mid - lo, hi - mid],
+        fmt="ko",
+        capsize=4,
+        label="paired 3DMTS - naive (95 %)",
+    )
+    ax.set_xticks(list(x), labels, rotation=20, ha="right")
+    ax.set(xlabel=by, ylabel="dA [percentage points]", title=f"mean dA by {by}")
+    ax.axhline(0, color="0.6", lw=0.8)
+    ax.legend(fontsize=8)
+    if panels == 2:
+        ax = axes[0][1]
+        assert errors is not None
+        keys = [by] + [  # the other grouping keys, where they vary
+            k
+            for k in ("sigma", "gradient_form", "array")
+            if k in errors and k != by and errors[k].nunique() > 1
+        ]
+        names = [" / ".join(_fmt(r[k]) for k in keys) for _, r in errors.iterrows()]
+        ax.plot(names, errors["angle_median_deg"], "o-", label="median")
+        ax.plot(names, errors["angle_p90_deg"], "s--", label="90th percentile")
+        ax.plot(
+            names, errors["noise_floor_median_deg"], ":", color="0.5", label="truth's noise floor"
+        )
+        ax.tick_params(axis="x", labelrotation=20)
+        ax.set(
+            xlabel=" / ".join(keys),
+            ylabel="angle to the true gradient [deg]",
+            title="3DMTS gradient error",
+        )
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, force)

@@ -197,7 +197,16 @@ def write_report(
 
     def fill(tmp: Path) -> None:
         figures = write_figures(
-            tmp, run.inputs, rig, run.config, run.trials, run.steps, by, max_trial_plots
+            tmp,
+            run.inputs,
+            rig,
+            run.config,
+            run.trials,
+            run.steps,
+            by,
+            max_trial_plots,
+            table,
+            errors,
         )
         imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
         extra = f"<p>{DEFINITIONS}</p>" + "".join(

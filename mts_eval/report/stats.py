@@ -49,9 +49,10 @@ def pair_keys(trials: pd.DataFrame) -> pd.Series:
     id without its ``-3dmts`` / ``-naive`` suffix (the simulator's naming)."""
     ids = trials["trial"].astype(str)
     stripped = ids.str.replace(r"-(3dmts|naive)$", "", regex=True)
-    if "scene" in trials.columns:
-        scene = trials["scene"]
-        return scene.where(scene.notna(), stripped).astype(str)
+    if "scene" in trials.columns:  # scenes are numbered per dataset: "<dataset>/" kept
+        dataset = ids.str.extract(r"^(.*/)", expand=False).fillna("")
+        scene = dataset + trials["scene"].astype(str)
+        return scene.where(trials["scene"].notna(), stripped).astype(str)
     return stripped
 
 
