@@ -792,16 +792,34 @@ def sweep(
     if inert:
         warnings += _warn([inert_text(inert, best_by)])
     extra = {"inert": inert, "replay_command": command}
-    write_sweep(
-        Path(out), rows, summary, params, trial_inputs, failed, best, kw["force"], warnings, extra
+    keys = setting_keys(rows, grid)
+    shown = compact(summary, keys, best_by)
+    lines = (
+        []
+        if best is None
+        else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
     )
-    shown = compact(summary, setting_keys(rows, grid), best_by)
+    swept = [k for k in keys if k != "w2" and summary[k].nunique(dropna=False) > 1]
+    page = (best_by, swept, lines, shown)
+    write_sweep(
+        Path(out),
+        rows,
+        summary,
+        params,
+        trial_inputs,
+        failed,
+        best,
+        kw["force"],
+        warnings,
+        extra,
+        page,
+    )
     click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    if best is not None:
-        click.echo(best_text(best, best_by, setting_keys(rows, grid), summary))
-        click.echo(f"reproduce it: {command}")
+    for line in lines:
+        click.echo(line)
     click.echo(
-        f"wrote {out}/sweep.csv, sweep_trials.csv, run.json" + (", failures.csv" if failed else "")
+        f"wrote {out}/sweep.csv, sweep_trials.csv, sweep.html, sweep.png, run.json"
+        + (", failures.csv" if failed else "")
     )
     _exit_if_failed(failed)
 

@@ -564,3 +564,24 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     )
     assert res.exit_code == 2 and "distinct trial_id" in res.output
     assert not (tmp_path / "dup").exists()
+
+
+def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
+    res = run(
+        "sweep",
+        dataset,
+        "--segmenter",
+        "logged",
+        "--grid",
+        "w1=1,0.8",
+        "--grid",
+        "p_max=0.2,0.3,0.4",
+        "--out",
+        tmp_path / "s",
+    )
+    assert res.exit_code == 0, res.output
+    page = (tmp_path / "s" / "sweep.html").read_text()
+    assert "<img src='sweep.png'" in page and "reproduce it: mts-eval replay" in page
+    assert "w1 changes nothing" in page  # the warning, on the page too
+    png = (tmp_path / "s" / "sweep.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

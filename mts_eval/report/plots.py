@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 
 from mts_eval.fileio import atomic_write_bytes
@@ -158,3 +159,47 @@ def condition_plot(
         ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, force)
+
+
+def sweep_plot(
+    summary: pd.DataFrame, swept: list[str], by: str, lower_is_better: bool, path: Path
+) -> None:
+    """The sweep's 3DMTS ``by`` over its swept parameters: a curve with the 95 % interval
+    for one parameter; for several, one heatmap per pair, each cell the best value over
+    the other parameters (annotated)."""
+    col = f"3dmts_{by}"
+    pairs = [(a, b) for i, a in enumerate(swept) for b in swept[i + 1 :]]
+    panels = max(len(pairs), 1)
+    fig, axes = plt.subplots(1, panels, figsize=(5.2 * panels, 4.2), squeeze=False)
+    if len(swept) == 1:
+        (k,) = swept
+        s = summary.sort_values(k) if summary[k].dtype.kind in "if" else summary
+        x = s[k] if s[k].dtype.kind in "if" else [_fmt(v) for v in s[k]]
+        ax = axes[0][0]
+        ax.plot(x, s[col], "o-", label=f"3DMTS {by}")
+        ax.fill_between(x, s[f"{col}_lo"], s[f"{col}_hi"], alpha=0.25, label="95 % interval")
+        ax.set(xlabel=k, ylabel=by, title=f"3DMTS {by} by {k}")
+        ax.tick_params(axis="x", labelrotation=20)
+        ax.legend(fontsize=8)
+    for ax, (a, b) in zip(axes[0], pairs, strict=False):
+        best = summary.groupby([a, b], dropna=False)[col]
+        grid = (best.min() if lower_is_better else best.max()).unstack(b)
+        im = ax.imshow(
+            grid.to_numpy(dtype=float),
+            aspect="auto",
+            origin="lower",
+            cmap="viridis_r" if lower_is_better else "viridis",
+        )
+        ax.set_xticks(range(grid.shape[1]), [_fmt(v) for v in grid.columns], rotation=30)
+        ax.set_yticks(range(grid.shape[0]), [_fmt(v) for v in grid.index])
+        values = grid.to_numpy(dtype=float)
+        low, top = (np.nanmin(values), np.nanmax(values)) if np.isfinite(values).any() else (0, 1)
+        for (i, j), v in np.ndenumerate(values):
+            light = (v - low) / ((top - low) or 1.0) > 0.6  # viridis is light at its top
+            light = not light if lower_is_better else light
+            text = "-" if np.isnan(v) else f"{v:.3g}"
+            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="k" if light else "w")
+        ax.set(xlabel=b, ylabel=a, title=f"{'min' if lower_is_better else 'max'} 3DMTS {by}")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    save_figure(fig, path)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import html
 import json
 import os
 import shutil
@@ -18,6 +19,7 @@ from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
+from mts_eval.report.plots import sweep_plot
 from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.tables import (
     ERROR_COLUMNS,
@@ -280,13 +282,18 @@ def write_sweep(
     force: bool,
     warnings: list[str] | None = None,
     extra: dict[str, Any] | None = None,
+    page: tuple[str, list[str], list[str], pd.DataFrame] | None = None,
 ) -> None:
-    """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting, ranked)
-    and run.json with the best setting (and ``extra``: inert parameters, the command)."""
+    """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting, ranked),
+    run.json with the best setting (and ``extra``: inert parameters, the command), and
+    with ``page`` (metric, swept parameters, summary lines, the table to show) sweep.png
+    and sweep.html."""
 
     def fill(tmp: Path) -> None:
         rows.to_csv(tmp / "sweep_trials.csv", index=False)
         summary.to_csv(tmp / "sweep.csv", index=False)
+        if page is not None and "rank" in summary:
+            _sweep_page(tmp, summary, *page, warnings or [])
         write_failures(tmp, failed)
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
@@ -295,6 +302,33 @@ def write_sweep(
         write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)
+
+
+def _sweep_page(
+    tmp: Path,
+    summary: pd.DataFrame,
+    by: str,
+    swept: list[str],
+    lines: list[str],
+    shown: pd.DataFrame,
+    warnings: list[str],
+) -> None:
+    """sweep.html: what the sweep found (best setting, ties, the replay command, the
+    warnings), sweep.png and the ranked table."""
+    from mts_eval.sweep import LOWER_IS_BETTER
+
+    image = ""
+    if swept:
+        sweep_plot(summary, swept, by, by in LOWER_IS_BETTER, tmp / "sweep.png")
+        image = "<img src='sweep.png' style='max-width:100%'>"
+    notes = "".join(f"<p>{html.escape(t)}</p>" for t in lines)
+    notes += "".join(f"<p><i>warning: {html.escape(w)}</i></p>" for w in warnings)
+    (tmp / "sweep.html").write_text(
+        "<!doctype html><html><head><meta charset='utf-8'><title>sweep</title><style>"
+        "table{border-collapse:collapse}td,th{border:1px solid #999;padding:3px 6px}"
+        f"</style></head><body><h1>Sweep: 3DMTS {html.escape(by)}</h1>{notes}{image}"
+        f"{shown.to_html(index=False, float_format=lambda v: f'{v:.4g}')}</body></html>\n"
+    )
 
 
 def save_rrds(
