@@ -708,6 +708,9 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 @click.option("--rerun", "with_rerun", is_flag=True, help="Also one .rrd per trial (rrd/).")
 @click.option(
+    "--raw-images", is_flag=True, help="Raw colour images in the .rrd files (default: JPEG)."
+)
+@click.option(
     "--max-trial-plots",
     type=int,
     default=40,
@@ -715,14 +718,22 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     help="Per-trial trajectory plots to draw (the first N trials).",
 )
 def report(
-    inputs: tuple[str, ...], by: str, out: str, with_rerun: bool, max_trial_plots: int, **kw: Any
+    inputs: tuple[str, ...],
+    by: str,
+    out: str,
+    with_rerun: bool,
+    raw_images: bool,
+    max_trial_plots: int,
+    **kw: Any,
 ) -> None:
     """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
     from mts_eval.report.runs import summary_text, write_report
 
     run = _replayed(inputs, {**kw, "out": out})
     printed = len(run.failed)
-    md = write_report(Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots)
+    md = write_report(
+        Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots, raw_images
+    )
     _print_failures(run.failed[printed:])  # those of the .rrd files
     click.echo(md)
     click.echo(summary_text(run.trials))
@@ -836,6 +847,9 @@ def sweep(
 )
 @click.option("--spawn", is_flag=True, help="Open a Rerun viewer (needs a display).")
 @click.option(
+    "--raw-images", is_flag=True, help="Raw colour images (default: JPEG, about 10x smaller)."
+)
+@click.option(
     "--serve",
     is_flag=True,
     help="Serve the recordings to a web viewer (rerun --serve-web; Ctrl-C stops).",
@@ -846,6 +860,7 @@ def view(
     trial_id: str | None,
     save: str | None,
     spawn: bool,
+    raw_images: bool,
     serve: bool,
     **kw: Any,
 ) -> None:
@@ -857,7 +872,7 @@ def view(
     run = _replayed(inputs, {**kw, "out": save})
     target = Path(save) if save else None
     printed = len(run.failed)
-    files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"])
+    files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"], raw_images)
     _print_failures(failed[printed:])  # those of the .rrd files
     for f in files:
         click.echo(f"wrote {f}")

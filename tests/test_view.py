@@ -2,6 +2,7 @@
 
 from collections import defaultdict
 
+import pandas as pd
 import pytest
 import rerun.chunk as rc
 from click.testing import CliRunner
@@ -38,13 +39,15 @@ def one_trial(tmp_path_factory):
 def read_rrd(path):
     reader = rc.RrdReader(str(path))
     rows = defaultdict(list)  # entity -> (step, capture_time ns)
-    widths = {}
+    widths = {}  # raw images: (width, height); JPEG ones: their media type
     for chunk in reader.stream():
-        if chunk.is_static:
-            rows[chunk.entity_path] += []
-            continue
         rb = chunk.to_record_batch()
         names = rb.schema.names
+        if chunk.is_static:
+            rows[chunk.entity_path] += []
+            if chunk.entity_path == "/__properties/trial":
+                widths["properties"] = {n: rb.column(names.index(n)).to_pylist()[0] for n in names}
+            continue
         steps = rb.column(names.index("step")).to_pylist() if "step" in names else []
         stamps = (
             rb.column(names.index("capture_time")).cast("int64").to_pylist()
@@ -55,6 +58,10 @@ def read_rrd(path):
         if "Image:format" in names:
             fmt = rb.column(names.index("Image:format")).to_pylist()[0][0]
             widths[chunk.entity_path] = (fmt["width"], fmt["height"])
+        if "EncodedImage:media_type" in names:
+            widths[chunk.entity_path] = rb.column(
+                names.index("EncodedImage:media_type")
+            ).to_pylist()[0][0]
     return reader, rows, widths
 
 
@@ -73,7 +80,8 @@ def test_view_rrd_contents(one_trial, tmp_path):
         for kind in ("image", "segmentation"):
             entity = f"/world/array/cam_{i}/{kind}"
             assert sorted(rows[entity]) == expected  # one row per step, ns exact
-        assert widths[f"/world/array/cam_{i}/image"] == (224, 224)
+        assert widths[f"/world/array/cam_{i}/image"] == "image/jpeg"  # the default
+        assert sorted(rows[f"/plots/p/cam_{i}"]) == expected  # each camera's p
         assert f"/world/array/cam_{i}" in rows  # Transform3D + Pinhole (static)
     for entity in (
         "/world/array",
@@ -85,6 +93,40 @@ def test_view_rrd_contents(one_trial, tmp_path):
     ):
         assert [s for s, _ in sorted(rows[entity])] == [k for k, _ in expected], entity
     assert "/world/scene/target" in rows and "/world/scene/leaf_0" in rows
+    assert "/plots/m_ref" not in rows  # w2 = 0: m is not weighted, so not plotted
+    props = widths["properties"]
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(one_trial.path),
+            "--segmenter",
+            "ground-truth",
+            "--out",
+            str(tmp_path / "r"),
+        ],
+    )
+    replayed = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert props["method"][0] == "3dmts" and props["stop_reason"][0] == replayed["stop_reason"]
+    assert props["delta_area_pct"][0] == pytest.approx(replayed["delta_area_pct"])
+    assert props["setting_segmenter"][0] == "ground-truth"
+    assert "theta" in props
+    raw = tmp_path / "raw.rrd"
+    res = CliRunner().invoke(
+        main,
+        [
+            "view",
+            str(one_trial.path),
+            "--segmenter",
+            "ground-truth",
+            "--raw-images",
+            "--save",
+            str(raw),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert read_rrd(raw)[2]["/world/array/cam_0/image"] == (224, 224)
+    assert out.stat().st_size < raw.stat().st_size / 5
 
 
 def test_physical_layout_of_harvey_array():

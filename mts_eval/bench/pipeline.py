@@ -91,12 +91,13 @@ def replay_figures() -> Figures:
 
 
 def rrd_figures() -> Figures:
-    """Writing one 9-camera capture to an .rrd: raw pixels vs JPEG bytes passed through.
+    """Writing one 9-camera capture to an .rrd: raw pixels, the default (pixels JPEG-encoded
+    by view) and a recording's JPEG bytes passed through.
     Each capture's images differ (shifted and noisy), so the file cannot deduplicate."""
     import cv2
 
     from mts_eval.model import CameraImage, Step
-    from mts_eval.report.rerun_view import save_rrd
+    from mts_eval.report.rerun_view import JPEG_QUALITY, save_rrd
 
     step0 = bench_trial(1).steps[0]
     rng = np.random.default_rng(0)
@@ -115,17 +116,20 @@ def rrd_figures() -> Figures:
         jpeg_steps.append(Step(k, step0.t_ns + k, tuple(jpg), step0.ee_pose))
     out: Figures = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for kind, steps in (("raw", raw_steps), ("jpeg", jpeg_steps)):
+        kinds = (("raw", raw_steps, None), ("default", raw_steps, JPEG_QUALITY))
+        kinds += (("jpeg", jpeg_steps, JPEG_QUALITY),)  # the recording's JPEG passed through
+        for kind, steps, quality in kinds:
             path = Path(tmp) / f"{kind}.rrd"
 
-            def write(p: Path = path, s: list = steps, name: str = kind) -> None:
-                save_rrd(p, name, s, geom, None, {})
+            def write(
+                p: Path = path, s: list = steps, name: str = kind, q: int | None = quality
+            ) -> None:
+                save_rrd(p, name, s, geom, None, {}, None, q)
 
             spent = min(_timed(write) for _ in range(2))
+            goal = "<= 0.2" if kind == "default" else "none set"
             out[f"rrd_ms_per_capture_{kind}"] = figure(spent / n * 1e3, "ms", "none set")
-            out[f"rrd_mb_per_capture_{kind}"] = figure(
-                path.stat().st_size / n / 1e6, "MB", "none set"
-            )
+            out[f"rrd_mb_per_capture_{kind}"] = figure(path.stat().st_size / n / 1e6, "MB", goal)
     return out
 
 

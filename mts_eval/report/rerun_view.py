@@ -29,7 +29,8 @@ CLASSES = [
     (LABEL_OCCLUDER, "occluder", (40, 200, 60)),
     (LABEL_STEM, "stem", (160, 120, 40)),
 ]
-SCALARS = ("f_ref", "p_ref", "m_ref", "grad_norm", "angle_to_logged_deg")
+SCALARS = ("f_ref", "p_ref", "m_ref", "grad_norm", "angle_to_logged_deg", "angle_to_true_deg")
+JPEG_QUALITY = 90  # colour images are JPEG-encoded unless raw images are asked for
 
 
 def physical_order(geometry: ArrayGeometry) -> list[int]:
@@ -42,12 +43,13 @@ def physical_order(geometry: ArrayGeometry) -> list[int]:
     )
 
 
-def blueprint(geometry: ArrayGeometry) -> rrb.Blueprint:
+def blueprint(geometry: ArrayGeometry, scalars: Iterable[str] = SCALARS) -> rrb.Blueprint:
     views = [
         rrb.Spatial2DView(origin=f"world/array/cam_{i}", name=f"camera {i}")
         for i in physical_order(geometry)
     ]
-    plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in SCALARS]
+    plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in scalars]
+    plots.append(rrb.TimeSeriesView(origin="plots/p", name="p per camera"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Grid(*views, grid_columns=3, name="array views"),
@@ -121,8 +123,12 @@ def write_trial(
     geometry: ArrayGeometry,
     segmenter: Segmenter | None,
     rows: dict[int, dict[str, Any]],
+    scalars: Iterable[str] = SCALARS,
+    jpeg_quality: int | None = JPEG_QUALITY,
 ) -> int:
-    """Log every step of one trial into ``rec``; ``rows`` are replay values by step."""
+    """Log every step of one trial into ``rec``; ``rows`` are replay values by step.
+    Colour images are JPEG-encoded at ``jpeg_quality`` (None: raw); each camera's p goes
+    to ``plots/p/cam_<i>``."""
     positions: list[np.ndarray] = []
     scene_done = False
     n = 0
@@ -143,7 +149,10 @@ def write_trial(
                     f"{path}/image", rr.EncodedImage(contents=im.encoded, media_type="image/jpeg")
                 )
             else:
-                rec.log(f"{path}/image", rr.Image(contiguous_rgb(im.rgb)))
+                image = rr.Image(contiguous_rgb(im.rgb))
+                rec.log(
+                    f"{path}/image", image if jpeg_quality is None else image.compress(jpeg_quality)
+                )
             labels = _segmentation(step, im, segmenter)
             if labels is not None:
                 rec.log(f"{path}/segmentation", rr.SegmentationImage(labels, opacity=0.5))
@@ -159,9 +168,13 @@ def write_trial(
                     colors=[(60, 120, 250)],
                 ),
             )
-            for name in SCALARS:
+            for name in scalars:
                 if name in row and np.isfinite(row[name]):
                     rec.log(f"plots/{name}", rr.Scalars(float(row[name])))
+            for i in range(geometry.n_cameras):
+                value = row.get(f"p_{i}")
+                if value is not None and np.isfinite(value):
+                    rec.log(f"plots/p/cam_{i}", rr.Scalars(float(value)))
         lv = step.logged
         if lv is not None and lv.pose_delta is not None and np.all(np.isfinite(lv.pose_delta)):
             rec.log(
@@ -192,14 +205,30 @@ def save_rrd(
     geometry: ArrayGeometry,
     segmenter: Segmenter | None,
     rows: dict[int, dict[str, Any]],
+    properties: dict[str, Any] | None = None,
+    jpeg_quality: int | None = JPEG_QUALITY,
 ) -> int:
-    """Write one trial to ``path`` (.rrd) with the default blueprint; returns steps logged."""
+    """Write one trial to ``path`` (.rrd) with the default blueprint and the trial's
+    ``properties`` (method, condition, dA, stop reason, settings) as recording properties;
+    returns steps logged. m is plotted only where the replay weighted it (some m != 0)."""
+    m = [r.get("m_ref", 0.0) for r in rows.values()]
+    scalars = [s for s in SCALARS if s != "m_ref" or any(v and np.isfinite(v) for v in m)]
     rec = rr.RecordingStream("mts-eval", recording_id=trial_id)
-    rec.save(str(path), default_blueprint=blueprint(geometry))
-    n = write_trial(rec, steps, geometry, segmenter, rows)
+    rec.save(str(path), default_blueprint=blueprint(geometry, scalars))
+    rec.send_recording_name(trial_id)
+    if properties:
+        rec.send_property("trial", rr.AnyValues(**{k: _plain(v) for k, v in properties.items()}))
+    n = write_trial(rec, steps, geometry, segmenter, rows, scalars, jpeg_quality)
     rec.flush()
     rec.disconnect()
     return n
+
+
+def _plain(v: Any) -> Any:
+    """A value AnyValues takes: numbers and text (a missing value as the text "nan")."""
+    if isinstance(v, bool | int | float | str):
+        return v
+    return str(v)
 
 
 def trial_rrds(
@@ -210,10 +239,13 @@ def trial_rrds(
     out_dir: Path,
     only: str | None = None,
     skip: frozenset[str] = frozenset(),
+    trials: Any = None,
+    raw_images: bool = False,
 ) -> tuple[list[Path], list[dict[str, str]]]:
-    """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table), except
-    the recordings in ``skip`` (failed already). A trial that fails here is listed and the
-    others go on: returns the files written and the failures."""
+    """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table;
+    ``trials``: its per-trial table, for the recording properties), except the recordings
+    in ``skip`` (failed already). A trial that fails here is listed and the others go on:
+    returns the files written and the failures."""
     from mts_eval.importers import open_input
     from mts_eval.replay import LOGGED, failure
     from mts_eval.segment import get_segmenter
@@ -223,18 +255,14 @@ def trial_rrds(
     out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     failed: list[dict[str, str]] = []
+    records = [] if trials is None or not len(trials) else trials.to_dict("records")
+    by_id = {str(r["trial"]): r for r in records}
     for inp in inputs:
         if str(inp.path) in skip:
             continue
         try:
             path = _trial_rrd(
-                inp,
-                open_input(inp, rig),
-                steps,
-                config,
-                seg,
-                out_dir,
-                only,
+                open_input(inp, rig), steps, config, seg, out_dir, only, by_id, raw_images
             )
         except MtsError as err:
             failed.append(failure(inp.path, "rerun", err))
@@ -245,9 +273,18 @@ def trial_rrds(
 
 
 def _trial_rrd(
-    inp: Any, src: Any, steps: Any, config: Any, seg: Any, out_dir: Path, only: str | None
+    src: Any,
+    steps: Any,
+    config: Any,
+    seg: Any,
+    out_dir: Path,
+    only: str | None,
+    by_id: dict[str, dict[str, Any]],
+    raw_images: bool,
 ) -> Path | None:
     """The .rrd of one opened trial (None when ``only`` names another trial)."""
+    from dataclasses import asdict
+
     from mts_eval.replay import trial_geometry
 
     try:
@@ -256,8 +293,11 @@ def _trial_rrd(
         geometry = trial_geometry(src.meta, src.rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
-        path = out_dir / f"{src.trial_id}.rrd"
-        save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows)
+        path = out_dir / f"{src.trial_id.replace('/', '__')}.rrd"
+        settings = {f"setting_{k}": v for k, v in asdict(config).items() if v is not None}
+        properties = {**by_id.get(src.trial_id, {}), **settings}
+        quality = None if raw_images else JPEG_QUALITY
+        save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows, properties, quality)
         return path
     finally:
         src.close()

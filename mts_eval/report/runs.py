@@ -182,6 +182,7 @@ def write_report(
     force: bool,
     with_rerun: bool = False,
     max_trial_plots: int = 40,
+    raw_images: bool = False,
 ) -> str:
     """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
     optionally one .rrd per trial, and run.json. Returns the table as Markdown."""
@@ -228,7 +229,15 @@ def write_report(
         if with_rerun:
             skip = failed_paths(run.failed)
             run.failed += trial_rrds(
-                run.inputs, rig, run.steps, run.config, tmp / "rrd", skip=skip
+                run.inputs,
+                rig,
+                run.steps,
+                run.config,
+                tmp / "rrd",
+                None,
+                skip,
+                run.trials,
+                raw_images,
             )[1]
         write_failures(tmp, run.failed)
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
@@ -332,7 +341,12 @@ def _sweep_page(
 
 
 def save_rrds(
-    run: ReplayRun, rig: Any, save: Path | None, trial_id: str | None, force: bool
+    run: ReplayRun,
+    rig: Any,
+    save: Path | None,
+    trial_id: str | None,
+    force: bool,
+    raw_images: bool = False,
 ) -> tuple[list[Path], list[dict[str, str]]]:
     """The .rrd of every trial that replayed: into the folder ``save`` (written whole, then
     renamed into place, with failures.csv when some failed), or into a new temporary folder
@@ -347,7 +361,15 @@ def save_rrds(
 
     def fill(tmp: Path) -> list[Path]:
         files, bad = trial_rrds(
-            run.inputs, rig, run.steps, run.config, tmp, trial_id, failed_paths(failed)
+            run.inputs,
+            rig,
+            run.steps,
+            run.config,
+            tmp,
+            trial_id,
+            failed_paths(failed),
+            run.trials,
+            raw_images,
         )
         failed.extend(bad)
         if not files:
