@@ -6,6 +6,8 @@ import json
 import signal
 import subprocess
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -265,15 +267,28 @@ def rig_init(name: str) -> None:
     click.echo(rig_template(name), nl=False)
 
 
-def _progress_bar(label: str) -> tuple[Any, Any]:
-    """A progress bar on stderr and the callback that advances it by one task."""
-    bar = click.progressbar(length=1, label=label, file=sys.stderr)
+@contextmanager
+def _progress(label: str) -> Iterator[Callable[[int, int], None]]:
+    """Progress of a batch on stderr: a bar on a terminal; elsewhere (make, CI, a log) one
+    line at each tenth of the tasks."""
+    if sys.stderr.isatty():
+        with click.progressbar(length=1, label=label, file=sys.stderr) as bar:
 
-    def progress(done: int, total: int) -> None:
-        bar.length = total
-        bar.update(1)
+            def advance(done: int, total: int) -> None:
+                bar.length = total
+                bar.update(1)
 
-    return bar, progress
+            yield advance
+        return
+    shown: set[int] = set()
+
+    def line(done: int, total: int) -> None:
+        tenth = done * 10 // max(total, 1)
+        if tenth not in shown:
+            shown.add(tenth)
+            click.echo(f"{label}: {done}/{total}", err=True)
+
+    yield line
 
 
 def _fmt_rate(rate: float | None) -> str:
@@ -409,9 +424,8 @@ def simulate(
 
     out_dir = Path(out)
     load_grid(grid)  # a bad grid is one line before anything starts
-    bar, progress = _progress_bar("simulating")
     try:
-        with bar:
+        with _progress("simulating") as progress:
             rows, kept = simulate_dataset(
                 out_dir,
                 grid,
@@ -463,9 +477,8 @@ def calibrate(
     each option (calibration.md/.csv, runs.csv, run.json)."""
     from mts_eval.report.runs import write_calibration
 
-    bar, progress = _progress_bar("calibrating")
     params = {"scenes": scenes, "options": list(options), "seed": seed}
-    with bar:
+    with _progress("calibrating") as progress:
         table = write_calibration(
             Path(out), scenes, seed, jobs, list(options), params, force, progress
         )
@@ -626,7 +639,10 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 
     config = _config(kw)
     trial_inputs = _check_settings(config, kw, inputs)
-    result = replay_batch(trial_inputs, _rig(kw), config, kw["jobs"], kw["dask"], kw["strict"])
+    with _progress("replaying") as progress:
+        result = replay_batch(
+            trial_inputs, _rig(kw), config, kw["jobs"], kw["dask"], kw["strict"], progress
+        )
     _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
@@ -790,7 +806,10 @@ def sweep(
 
     grid = parse_sweep_grid(list(grid_items))
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
-    rows, failed = run_sweep(trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"])
+    with _progress("sweeping") as progress:
+        rows, failed = run_sweep(
+            trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"], progress
+        )
     _print_failures(failed)
     if rows.empty:
         raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")

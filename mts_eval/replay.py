@@ -33,6 +33,7 @@ from mts_eval.method.gradient import (
     least_squares_gradient,
     relative_differences,
 )
+from mts_eval.parallel import Progress, parallel_map
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 
@@ -608,41 +609,6 @@ def _scalar(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def parallel_map(fn: Any, tasks: list[Any], jobs: int, dask: str | None = None) -> list[Any]:
-    """``fn`` over ``tasks`` in processes, results in task order. With ``dask`` (a
-    scheduler address, or "local" for a local cluster of ``jobs`` worker processes) the same
-    tasks run on Dask distributed instead."""
-    if dask:
-        return _dask_map(fn, tasks, jobs, dask)
-    if jobs <= 1 or len(tasks) <= 1:
-        return [fn(t) for t in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(fn, tasks, chunksize=1))
-
-
-def _dask_map(fn: Any, tasks: list[Any], jobs: int, address: str) -> list[Any]:
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise MtsError("--dask needs Dask distributed: pip install 'mts-eval[dask]'") from None
-    if address == "local":
-        with (
-            LocalCluster(
-                n_workers=max(jobs, 1), threads_per_worker=1, processes=True, dashboard_address=None
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            return client.gather(client.map(fn, tasks, pure=False))
-    try:
-        client = Client(address, timeout=10)
-    except OSError as err:
-        raise MtsError(f"Dask scheduler {address}: {err}") from None
-    with client:
-        return client.gather(client.map(fn, tasks, pure=False))
-
-
 def replay_batch(
     inputs: list[TrialInput],
     rig: RigProfile | None,
@@ -650,13 +616,16 @@ def replay_batch(
     jobs: int = 1,
     dask: str | None = None,
     strict: bool = False,
+    progress: Progress | None = None,
 ) -> BatchResult:
     """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
     is listed and the others go on. ``strict``: a dropped capture fails its trial."""
     out = BatchResult([], [], [])
     tasks = [(i, rig, config, strict) for i in inputs]
     where: dict[str, str] = {}
-    for inp, res in zip(inputs, parallel_map(_replay_one, tasks, jobs, dask), strict=True):
+    for inp, res in zip(
+        inputs, parallel_map(_replay_one, tasks, jobs, dask, progress), strict=True
+    ):
         if isinstance(res, dict):
             out.failed.append(res)
             continue

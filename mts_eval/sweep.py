@@ -23,8 +23,9 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
+from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, failure, parallel_map
+from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, failure
 from mts_eval.report.stats import bootstrap_ci, paired_differences
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -135,6 +136,7 @@ def run_sweep(
     base: ReplayConfig,
     jobs: int = 1,
     dask: str | None = None,
+    progress: Progress | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
     """One tidy row per (trial, setting), in input order; and the failed trials. Every
     setting is checked before any trial is read."""
@@ -143,7 +145,7 @@ def run_sweep(
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]
-    for res in parallel_map(_sweep_one, tasks, jobs, dask):
+    for res in parallel_map(_sweep_one, tasks, jobs, dask, progress):
         if isinstance(res, dict):
             failed.append(res)
         else:

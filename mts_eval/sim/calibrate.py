@@ -17,8 +17,9 @@ from typing import Any
 import pandas as pd
 
 from mts_eval.errors import MtsError
+from mts_eval.parallel import parallel_map
 from mts_eval.report.stats import bootstrap_mean_ci
-from mts_eval.sim.run import grid_specs, load_grid, run_tasks, simulate_trial
+from mts_eval.sim.run import grid_specs, load_grid, simulate_trial
 
 OURS = {"centring": "full", "naive_move": "standoff", "noise": "clipped", "final_move": False}
 # option name -> (what it changes, grid overrides, segmenter of the controllers)
@@ -114,7 +115,7 @@ def run_calibration(
             for method in ("3dmts", "naive"):
                 tasks.append((spec, method, segmenter))
                 labels.append(name)
-    rows = run_tasks(_summary, tasks, jobs, progress)
+    rows = parallel_map(_summary, tasks, jobs, progress=progress)
     return pd.DataFrame([{"option": n, **r} for n, r in zip(labels, rows, strict=True)])
 
 

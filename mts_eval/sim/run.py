@@ -11,9 +11,7 @@ import json
 import os
 import shutil
 import tomllib
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -30,6 +28,7 @@ from mts_eval.importers.manifest import MANIFEST, write_manifest
 from mts_eval.importers.rig import get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import Trial
+from mts_eval.parallel import parallel_map
 from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
 from mts_eval.sim.controllers import (
@@ -359,7 +358,7 @@ def simulate_dataset(
     tasks = [(s, m, segmenter, out, fmt, compressed) for s in specs for m in methods]
     done = {n: r for n, t in enumerate(tasks) if (r := _finished(out, t)) is not None}
     todo = [t for n, t in enumerate(tasks) if n not in done]
-    fresh = iter(run_tasks(_job, todo, jobs, progress))
+    fresh = iter(parallel_map(_job, todo, jobs, progress=progress))
     rows = [done[n] if n in done else next(fresh) for n in range(len(tasks))]
     write_manifest(
         out / MANIFEST,
@@ -375,22 +374,3 @@ def simulate_dataset(
         ],
     )
     return rows, len(done)
-
-
-def run_tasks(
-    fn: Callable[[Any], dict[str, Any]],
-    tasks: list[Any],
-    jobs: int,
-    progress: Callable[[int, int], None] | None = None,
-) -> list[dict[str, Any]]:
-    """``fn`` over ``tasks`` in ``jobs`` processes, results in task order."""
-    out: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else nullcontext() as pool:
-        results: Iterator[dict[str, Any]] = (
-            pool.map(fn, tasks, chunksize=1) if pool is not None else map(fn, tasks)
-        )
-        for r in results:
-            out.append(r)
-            if progress:
-                progress(len(out), len(tasks))
-    return out
