@@ -866,6 +866,13 @@ def sweep(
 )
 @click.option("--spawn", is_flag=True, help="Open a Rerun viewer (needs a display).")
 @click.option(
+    "--bind",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address --serve listens on (0.0.0.0: every interface).",
+)
+@click.option("--port", type=int, default=9090, show_default=True, help="Web viewer port.")
+@click.option(
     "--raw-images", is_flag=True, help="Raw colour images (default: JPEG, about 10x smaller)."
 )
 @click.option(
@@ -881,24 +888,52 @@ def view(
     spawn: bool,
     raw_images: bool,
     serve: bool,
+    bind: str,
+    port: int,
     **kw: Any,
 ) -> None:
-    """Inspect trials in Rerun: INPUTS are recordings, manifests, datasets or a replay folder."""
+    """Inspect trials in Rerun: INPUTS are recordings, manifests, datasets, a replay folder,
+    or .rrd files written before (--spawn, --serve)."""
     from mts_eval.report.runs import save_rrds
 
     if not (save or spawn or serve):
         raise MtsError("say where: --save OUT.rrd (or a folder), --spawn or --serve")
+    if all(i.endswith(".rrd") for i in inputs):  # recordings written before: open them
+        if save:
+            raise MtsError("the inputs are .rrd files already: --spawn or --serve them")
+        _open_viewer([Path(i) for i in inputs], spawn, serve, bind, port, None)
+        return
     run = _replayed(inputs, {**kw, "out": save})
     target = Path(save) if save else None
     printed = len(run.failed)
     files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"], raw_images)
     _print_failures(failed[printed:])  # those of the .rrd files
-    for f in files:
-        click.echo(f"wrote {f}")
+    if target is not None:
+        for f in files:
+            click.echo(f"wrote {f}")
+    _open_viewer(files, spawn, serve, bind, port, None if target else files[0].parent)
+    _exit_if_failed(failed)
+
+
+def _open_viewer(
+    files: list[Path], spawn: bool, serve: bool, bind: str, port: int, temporary: Path | None
+) -> None:
+    """Show ``files`` in a Rerun viewer (``spawn``) or serve them to a web viewer on
+    ``bind``:``port`` (``serve``, until Ctrl-C); a ``temporary`` folder of them is removed
+    when the viewer is done with it."""
+    import shutil
+
     viewer = Path(sys.executable).with_name("rerun")
     command = [str(viewer if viewer.exists() else "rerun"), *map(str, files)]
-    if spawn:
-        subprocess.Popen(command)
-    if serve:
-        subprocess.call([command[0], "--serve-web", *command[1:]])
-    _exit_if_failed(failed)
+    try:
+        if spawn:
+            proc = subprocess.Popen(command)
+            if temporary is not None and not serve:
+                proc.wait()  # the files must outlive the viewer that reads them
+        if serve:
+            click.echo(f"serving on http://{bind}:{port} (Ctrl-C stops)", err=True)
+            web = ["--serve-web", "--bind", bind, "--web-viewer-port", str(port)]
+            subprocess.call([command[0], *web, *command[1:]])
+    finally:
+        if temporary is not None:
+            shutil.rmtree(temporary, ignore_errors=True)

@@ -1,6 +1,7 @@
 """Rerun recordings read back with Rerun's own reader."""
 
 from collections import defaultdict
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -163,4 +164,19 @@ def test_view_serve_and_spawn_call_the_viewer(one_trial, tmp_path, monkeypatch):
     (kind1, spawned), (kind2, served) = calls
     assert (kind1, kind2) == ("popen", "call") and served[1] == "--serve-web"
     assert spawned[0].endswith("rerun") and spawned[1].endswith(".rrd")
-    assert served[2:] == spawned[1:]
+    assert served[2:6] == ["--bind", "127.0.0.1", "--web-viewer-port", "9090"]
+    assert served[6:] == spawned[1:]
+    # .rrd files written before open as they are; a temporary folder is removed after
+    rrd = sorted((tmp_path / "v").glob("*.rrd"))
+    calls.clear()
+    res = CliRunner().invoke(main, ["view", *map(str, rrd), "--serve", "--bind", "0.0.0.0"])
+    assert res.exit_code == 0, res.output
+    assert calls[0][1][1:5] == ["--serve-web", "--bind", "0.0.0.0", "--web-viewer-port"]
+    assert calls[0][1][6:] == [str(p) for p in rrd]
+    calls.clear()
+    res = CliRunner().invoke(
+        main, ["view", str(one_trial.path), "--segmenter", "ground-truth", "--serve"]
+    )
+    assert res.exit_code == 0, res.output
+    served_file = Path(calls[0][1][-1])
+    assert served_file.suffix == ".rrd" and not served_file.parent.exists()
