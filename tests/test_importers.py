@@ -815,23 +815,9 @@ def test_a_rig_with_its_own_robot(tmp_path):
     )
     write_trial(tmp_path / "t.bag", "ros1", replace(base, steps=steps), rig, GEOM, META)
     out = tmp_path / "r"
-    res = CliRunner().invoke(
-        main,
-        [
-            "replay",
-            str(tmp_path / "t.bag"),
-            "--rig",
-            str(tmp_path / "gantry.toml"),
-            "--segmenter",
-            "logged",
-            "--w1",
-            "1",
-            "--w2",
-            "0.5",
-            "--out",
-            str(out),
-        ],
-    )
+    replay = ["replay", str(tmp_path / "t.bag"), "--segmenter", "logged", "--w1", "1", "--w2"]
+    rig_args = ["--rig", str(tmp_path / "gantry.toml")]
+    res = CliRunner().invoke(main, [*replay, "0.5", *rig_args, "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "no joint states" not in res.output
     got = pd.read_parquet(out / "steps.parquet").sort_values("step")
@@ -839,21 +825,7 @@ def test_a_rig_with_its_own_robot(tmp_path):
     for k, s in enumerate(steps):
         want = robot.camera_manipulabilities(s.joint_positions, GEOM.offsets, unreachable="zero")
         assert got.iloc[k]["m_ref"] == pytest.approx(want[GEOM.ref_index], rel=1e-9)
-    res = CliRunner().invoke(
-        main,
-        [
-            "replay",
-            str(tmp_path / "t.bag"),
-            "--segmenter",
-            "logged",
-            "--w1",
-            "1",
-            "--w2",
-            "0.5",
-            "--out",
-            str(tmp_path / "ur5"),
-        ],
-    )
+    res = CliRunner().invoke(main, [*replay, "0.5", "--out", str(tmp_path / "ur5")])
     assert res.exit_code == 0 and "m 0 (no joint states of the rig's robot)" in res.output, (
         res.output
     )
