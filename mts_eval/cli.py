@@ -615,18 +615,11 @@ def _check_settings(
             raise MtsError(f"{out} exists; use --force to replace it")
     if config.segmenter != LOGGED:
         get_segmenter(config.segmenter)
-    if config.geometry:
-        get_geometry(
-            config.geometry, get_geometry("harvey-2019")
-        )  # a subset alone: checked on a 3 x 3 array
-    rigs = (
-        [_rig(kw)]
-        if kw["rig_name"]
-        else [get_rig(n) for n in {i.rig for i in trial_inputs if i.rig}]
-    )
-    for profile in rigs:  # every rig's robot loads, once, before any trial
-        if profile is not None:
-            rig_robot(profile)
+    if config.geometry:  # a subset alone ("cameras=plus") is checked on a 3 x 3 array
+        get_geometry(config.geometry, get_geometry("harvey-2019"))
+    names = [kw["rig_name"]] if kw["rig_name"] else sorted({i.rig for i in trial_inputs if i.rig})
+    for name in names:  # every rig named, and its robot, loads once before any trial
+        rig_robot(get_rig(name))
     return trial_inputs
 
 
