@@ -849,6 +849,58 @@ def sweep(
 
 @main.command()
 @click.argument("inputs", nargs=-1, required=True)
+@_replay_options
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+@click.option(
+    "--format",
+    "formats",
+    type=click.Choice(["parquet", "mat"]),
+    multiple=True,
+    help="Parquet (Hugging Face datasets, Image feature) and/or the authors' .mat layout [both].",
+)
+@click.option(
+    "--split",
+    default="0.7,0.15,0.15",
+    show_default=True,
+    help="Fractions of the scenes for train, val and test (no scene in two splits).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the scene split.")
+def export(
+    inputs: tuple[str, ...], out: str, formats: tuple[str, ...], split: str, seed: int, **kw: Any
+) -> None:
+    """Training data for single-view estimators: one example per step (the reference
+    image, the array's gradient direction, |grad f|, the centring corrections, the true
+    gradient where recorded, every camera's p, pose, trial, condition), split by scene."""
+    from mts_eval.report.runs import write_export
+
+    try:
+        fractions = tuple(float(f) for f in split.split(","))
+    except ValueError:
+        raise MtsError(f"--split {split!r}: three numbers, e.g. 0.7,0.15,0.15") from None
+    run = _replayed(inputs, {**kw, "out": out})
+    table = write_export(
+        Path(out),
+        run,
+        _rig(kw),
+        fractions,
+        seed,
+        formats or ("parquet", "mat"),
+        kw["force"],  # type: ignore[arg-type]
+    )
+    counts = table.groupby("split").size().to_dict()
+    click.echo(f"{len(table)} examples: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    click.echo(
+        f"wrote {out}/: README.md (dataset card), run.json, "
+        + ", ".join(
+            ["data/<split>.parquet"] * ("parquet" in (formats or ("parquet",)))
+            + ["MTSdataset.mat"] * ("mat" in (formats or ("mat",)))
+        )
+    )
+    _exit_if_failed(run.failed)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
 @click.option("--trial", "trial_id", default=None, help="Only this trial.")
 @click.option(
     "--save",

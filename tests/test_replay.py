@@ -585,3 +585,46 @@ def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     assert "w1 changes nothing" in page  # the warning, on the page too
     png = (tmp_path / "s" / "sweep.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_export_training_data(dataset, tmp_path):
+    """One example per step: the reference image as replayed, the replay's gradient
+    direction and centring corrections; split by scene (none in two splits); the Parquet
+    loads in Hugging Face datasets with its Image feature, the .mat in scipy in the
+    authors' layout (BGR images H x W x 3 x N, targets N x 5)."""
+    from scipy.io import loadmat
+
+    import datasets
+
+    out = tmp_path / "ex"
+    res = run("export", dataset, "--segmenter", "logged", "--split", "0.5,0.25,0.25", "--out", out)
+    assert res.exit_code == 0, res.output
+    res = run("replay", dataset, "--segmenter", "logged", "--out", tmp_path / "r")
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet").set_index(["trial", "step"])
+    loaded = datasets.load_dataset(
+        "parquet",
+        data_files={s: str(out / "data" / f"{s}.parquet") for s in ("train", "val", "test")},
+    )
+    assert isinstance(loaded["train"].features["image"], datasets.Image)
+    scenes = {s: set(loaded[s]["scene"]) for s in loaded}
+    assert [len(scenes[s]) for s in ("train", "val", "test")] == [2, 1, 1]
+    assert not (scenes["train"] & scenes["val"]) and not (scenes["val"] & scenes["test"])
+    assert sum(len(loaded[s]) for s in loaded) == len(steps)
+    rig = get_rig("harvey-2019")
+    inputs = {i.overrides["trial_id"]: i for i in expand_inputs([str(dataset)])}
+    ex = loaded["train"][0]
+    trial = open_trial(inputs[ex["trial"]].path, rig, inputs[ex["trial"]].overrides).load()
+    ref = trial.steps[ex["step"]].image(4).rgb
+    assert np.array_equal(np.asarray(ex["image"].convert("RGB")), ref)  # lossless
+    row = steps.loc[(ex["trial"], ex["step"])]
+    grad = row[["grad_x", "grad_y", "grad_z"]].to_numpy(float)
+    got = [ex["grad_dir_x"], ex["grad_dir_y"], ex["grad_dir_z"]]
+    assert np.allclose(got, grad / np.linalg.norm(grad), atol=1e-12)
+    assert ex["d_pitch"] == pytest.approx(row["d_pitch"]) and ex["p_4"] == row["p_4"]
+    mat = loadmat(out / "MTSdataset.mat")
+    assert mat["Xtrain"].shape == (224, 224, 3, len(loaded["train"]))
+    assert np.array_equal(mat["Xtrain"][..., 0], ref[..., ::-1])  # BGR, as the authors'
+    assert np.allclose(mat["Ytrain"][0], [*got, ex["d_pitch"], ex["d_roll"]])
+    card = (out / "README.md").read_text()
+    assert all(f"`{c}`" in card for c in loaded["train"].column_names)
+    assert "mts-eval export" in card

@@ -7,6 +7,7 @@ import html
 import json
 import os
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -311,6 +312,37 @@ def write_sweep(
         write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)
+
+
+def write_export(
+    out: Path,
+    run: ReplayRun,
+    rig: Any,
+    fractions: tuple[float, float, float],
+    seed: int,
+    formats: tuple[str, ...],
+    force: bool,
+) -> pd.DataFrame:
+    """Training examples into ``out``: data/<split>.parquet and/or MTSdataset.mat, the
+    dataset card README.md, run.json (and failures.csv). Returns the examples' table
+    without the images."""
+    from mts_eval.report import export
+
+    table = export.examples(run, rig, fractions, seed)
+
+    def fill(tmp: Path) -> None:
+        files = export.write_parquet(table, tmp / "data") if "parquet" in formats else []
+        if "mat" in formats:
+            export.write_mat(table, tmp / "MTSdataset.mat")
+            files.append("MTSdataset.mat")
+        (tmp / "README.md").write_text(export.card(table, files, ["mts-eval", *sys.argv[1:]]))
+        write_failures(tmp, run.failed)
+        params = {**config_dict(run.config), "split": list(fractions), "seed": seed}
+        meta = provenance({**params, "formats": list(formats)}, run.sources)
+        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
+
+    write_dir(out, force, fill)
+    return table.drop(columns=["image"])
 
 
 def _sweep_page(
