@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench fuzz install demo cameras table2 calibration accuracy table2-authors clean
+.PHONY: test lint bench fuzz install demo cameras array-size table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -101,4 +101,14 @@ datasets/cameras-%/manifest.toml: | $(STAMP)
 cameras: $(foreach s,$(CAMERA_SUBSETS),datasets/cameras-$(s)/manifest.toml)
 	$(BIN)/mts-eval report $(foreach s,$(CAMERA_SUBSETS),datasets/cameras-$(s)) --by array \
 		--segmenter logged --max-trial-plots 0 --out reports/cameras --force
+
+# The array's radius (#16): sphere arrays r = 0.01 .. 0.12 m closed loop (84 scenes, both
+# methods, sigma 0.001 and 0.01), reported by r: dA with paired intervals and the gradient's
+# angle to the true one, as reports/array-size/table.md and summary_by_r.png.
+datasets/array-size/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/array-size --grid array-size --jobs $(JOBS) --seed 0
+
+array-size: datasets/array-size/manifest.toml
+	$(BIN)/mts-eval report datasets/array-size --by r --segmenter logged --max-trial-plots 0 \
+		--out reports/array-size --force
 

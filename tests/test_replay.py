@@ -628,3 +628,23 @@ def test_export_training_data(dataset, tmp_path):
     card = (out / "README.md").read_text()
     assert all(f"`{c}`" in card for c in loaded["train"].column_names)
     assert "mts-eval export" in card
+
+
+def test_a_geometry_override_is_the_condition_r(tmp_path):
+    """simulate --geometry sphere:r=0.03 on a grid of other radii records r = 0.03: the
+    condition names the array the controllers used."""
+    out = tmp_path / "s"
+    res = run(
+        "simulate",
+        out,
+        "--grid",
+        "table2",
+        "--trials",
+        "2",
+        "--method",
+        "naive",
+        "--geometry",
+        "sphere:r=0.03,polar=30",
+    )
+    assert res.exit_code == 0, res.output
+    assert set(pd.read_csv(out / "summary.csv")["r"]) == {0.03}

@@ -348,8 +348,8 @@ def simulate_dataset(
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
-        get_geometry(geometry)
-        specs = [replace(s, geometry=geometry) for s in specs]
+        r = get_geometry(geometry).params.get("r")  # the condition r names the array's radius
+        specs = [replace(s, geometry=geometry, r=s.r if r is None else r) for s in specs]
     settings = {"grid": grid_name, "trials": n_trials, "format": fmt, "seed": seed}
     settings |= {"geometry": geometry}
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
