@@ -136,29 +136,41 @@ def condition_plot(
     ax.axhline(0, color="0.6", lw=0.8)
     ax.legend(fontsize=8)
     if panels == 2:
-        ax = axes[0][1]
         assert errors is not None
-        keys = [by] + [  # the other grouping keys, where they vary
-            k
-            for k in ("sigma", "gradient_form", "array")
-            if k in errors and k != by and errors[k].nunique() > 1
-        ]
-        names = [" / ".join(_fmt(r[k]) for k in keys) for _, r in errors.iterrows()]
-        ax.plot(names, errors["angle_median_deg"], "o-", label="median")
-        ax.plot(names, errors["angle_p90_deg"], "s--", label="90th percentile")
-        ax.plot(
-            names, errors["noise_floor_median_deg"], ":", color="0.5", label="truth's noise floor"
-        )
-        ax.tick_params(axis="x", labelrotation=20)
-        ax.set(
-            xlabel=" / ".join(keys),
-            ylabel="angle to the true gradient [deg]",
-            title="3DMTS gradient error",
-        )
-        ax.set_ylim(bottom=0)
-        ax.legend(fontsize=8)
+        _error_panel(axes[0][1], errors, by, labels)
     fig.tight_layout()
     save_figure(fig, path, force)
+
+
+def _error_panel(ax: Any, errors: pd.DataFrame, by: str, labels: list[str]) -> None:
+    """Median (solid) and 90th-percentile (dashed) angle to the true gradient by ``by``,
+    one colour per value of the other keys that vary on their own (e.g. sigma)."""
+    others = [
+        k
+        for k in ("sigma", "gradient_form", "array")
+        if k in errors
+        and k != by
+        and errors[k].nunique() > 1
+        and errors.groupby(by)[k].nunique().max() > 1  # not a mere alias of ``by``
+    ]
+    groups = errors.groupby(others, dropna=False) if others else [((), errors)]
+    for n, (key, g) in enumerate(groups):
+        name = ", ".join(f"{k} {_fmt(v)}" for k, v in zip(others, np.atleast_1d(key), strict=False))
+        x = [labels.index(_fmt(v)) for v in g[by]]
+        color = f"C{n}"
+        ax.plot(x, g["angle_median_deg"], "o-", color=color, label=f"median {name}".strip())
+        ax.plot(x, g["angle_p90_deg"], "s--", color=color, label=f"p90 {name}".strip())
+    ax.plot(
+        [labels.index(_fmt(v)) for v in errors[by]],
+        errors["noise_floor_median_deg"],
+        "k:",
+        lw=0.8,
+        label="truth's noise floor",
+    )
+    ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
+    ax.set(xlabel=by, ylabel="angle to the true gradient [deg]", title="3DMTS gradient error")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7)
 
 
 def sweep_plot(
