@@ -878,24 +878,13 @@ def export(
     except ValueError:
         raise MtsError(f"--split {split!r}: three numbers, e.g. 0.7,0.15,0.15") from None
     run = _replayed(inputs, {**kw, "out": out})
-    table = write_export(
-        Path(out),
-        run,
-        _rig(kw),
-        fractions,
-        seed,
-        formats or ("parquet", "mat"),
-        kw["force"],  # type: ignore[arg-type]
-    )
+    formats = formats or ("parquet", "mat")
+    table = write_export(Path(out), run, _rig(kw), fractions, seed, formats, kw["force"])  # type: ignore[arg-type]
     counts = table.groupby("split").size().to_dict()
     click.echo(f"{len(table)} examples: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    click.echo(
-        f"wrote {out}/: README.md (dataset card), run.json, "
-        + ", ".join(
-            ["data/<split>.parquet"] * ("parquet" in (formats or ("parquet",)))
-            + ["MTSdataset.mat"] * ("mat" in (formats or ("mat",)))
-        )
-    )
+    files = {"parquet": "data/<split>.parquet", "mat": "MTSdataset.mat"}
+    names = ", ".join(files[f] for f in formats)
+    click.echo(f"wrote {out}/: README.md (dataset card), run.json, {names}")
     _exit_if_failed(run.failed)
 
 
@@ -918,7 +907,7 @@ def export(
 )
 @click.option("--port", type=int, default=9090, show_default=True, help="Web viewer port.")
 @click.option(
-    "--raw-images", is_flag=True, help="Raw colour images (default: JPEG, about 10x smaller)."
+    "--raw-images", is_flag=True, help="Raw colour images (default: JPEG, about 18x smaller)."
 )
 @click.option(
     "--serve",
