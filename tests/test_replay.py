@@ -648,3 +648,24 @@ def test_a_geometry_override_is_the_condition_r(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert set(pd.read_csv(out / "summary.csv")["r"]) == {0.03}
+
+
+def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeypatch):
+    """report and view of a replay folder read the trials with the manifest's ids and
+    conditions (they re-read the bare recordings, so <dataset>/<id> trials lost their plots
+    and .rrd scalars), from any working directory (paths were relative)."""
+    import shutil
+
+    shutil.copytree(dataset, tmp_path / "copy")
+    monkeypatch.chdir(tmp_path)
+    res = run("replay", "copy", dataset, "--segmenter", "logged", "--out", "r")
+    assert res.exit_code == 0, res.output
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    res = run("view", tmp_path / "r", "--trial", "copy/t0000-3dmts", "--save", "t.rrd")
+    assert res.exit_code == 0, res.output
+    from tests.test_view import read_rrd
+
+    rows = read_rrd(elsewhere / "t.rrd")[1]
+    assert rows["/plots/p_ref"] and rows["/world/gradient"]  # the replay's values, matched

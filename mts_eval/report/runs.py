@@ -126,7 +126,13 @@ def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
         raise MtsError(f"replay folder {path}: unreadable: {type(err).__name__}: {err}") from None
     if trials.empty:
         raise MtsError(f"replay folder {path}: trials.csv holds no trials")
-    inputs = expand_inputs(sources, trust_pickle)
+    if "trial_inputs" in doc:  # as replayed: the manifest's ids, conditions and rig kept
+        inputs = [
+            TrialInput(Path(d["path"]), d["overrides"], d["rig"], trust_pickle, d["dataset"])
+            for d in doc["trial_inputs"]
+        ]
+    else:  # written before run.json kept them
+        inputs = expand_inputs(sources, trust_pickle)
     return ReplayRun(
         config, inputs, steps, trials, doc.get("failed", []), [path / "trials.csv", steps_file]
     )
@@ -141,9 +147,24 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
         run.trials.to_csv(tmp / "trials.csv", index=False)
         write_failures(tmp, run.failed)
         meta = provenance(config_dict(run.config), run.sources)
-        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
+        doc = {**meta, "failed": run.failed, "warnings": run.warnings}
+        write_json(tmp / "run.json", {**doc, "trial_inputs": [_input_doc(i) for i in run.inputs]})
 
     write_dir(out, force, fill)
+
+
+def _input_doc(inp: TrialInput) -> dict[str, Any]:
+    """A trial input as run.json keeps it: absolute paths, so that the folder is read
+    back from anywhere with the manifest's ids, conditions and rig."""
+    rig = inp.rig
+    if rig is not None and rig.endswith(".toml"):
+        rig = str(Path(rig).resolve())
+    return {
+        "path": str(inp.path.resolve()),
+        "overrides": inp.overrides,
+        "rig": rig,
+        "dataset": inp.dataset,
+    }
 
 
 FAILURE_COLUMNS = ["recording", "stage", "error"]
