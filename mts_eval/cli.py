@@ -691,7 +691,15 @@ def _exit_if_failed(failed: list[dict[str, str]]) -> None:
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
-    """Recompute p, m, f, gradients and stopping for recorded trials (or manifests)."""
+    """Recompute p, m, f, gradients and stopping for recorded trials (or manifests).
+
+    \b
+    Examples:
+      mts-eval replay datasets/demo --segmenter logged --out replays/demo
+      mts-eval replay trial.bag --segmenter rotated-hsv-gaussian:log_tau=-20 \\
+          --w1 0.8 --w2 0.2 --eps 1.5 --out replays/t
+      mts-eval replay datasets/demo --geometry cameras=plus --out replays/plus
+    """
     from mts_eval.report.runs import summary_text, write_replay_dir
 
     run = _run_replay(inputs, {**kw, "out": out})
@@ -735,7 +743,13 @@ def report(
     max_trial_plots: int,
     **kw: Any,
 ) -> None:
-    """The paper-style table (mean f_N and delta-A per method, by condition), plots."""
+    """The paper-style table (mean f_N and delta-A per method, by condition), plots.
+
+    \b
+    Examples:
+      mts-eval report replays/demo --by theta --out reports/demo-theta
+      mts-eval report datasets/demo --by sigma --segmenter logged --rerun --out reports/s
+    """
     from mts_eval.report.runs import summary_text, write_report
 
     run = _replayed(inputs, {**kw, "out": out})
@@ -781,7 +795,15 @@ def report(
 def sweep(
     inputs: tuple[str, ...], grid_items: tuple[str, ...], best_by: str, out: str, **kw: Any
 ) -> None:
-    """Metrics for every combination of the grid's parameters, and the best setting."""
+    """Metrics for every combination of the grid's parameters, and the best setting.
+
+    \b
+    Examples:
+      mts-eval sweep datasets/demo --grid 'log_tau=-30:-10:21' --grid 'w1=1,0.8' \\
+          --out sweeps/tau-w1
+      mts-eval sweep datasets/demo --segmenter logged --grid 'cameras=all,plus,corners' \\
+          --metric angle_to_true_deg --out sweeps/cameras
+    """
     from mts_eval.replay import config_dict
     from mts_eval.report.runs import replay_warnings, write_sweep
     from mts_eval.sweep import (

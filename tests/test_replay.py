@@ -669,3 +669,28 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
 
     rows = read_rrd(elsewhere / "t.rrd")[1]
     assert rows["/plots/p_ref"] and rows["/world/gradient"]  # the replay's values, matched
+
+
+@pytest.mark.parametrize("command", ["replay", "report", "sweep"])
+def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
+    """Every example in the help of replay, report and sweep runs as written (on the test
+    dataset in place of datasets/demo and of trial.bag)."""
+    import shlex
+
+    text = run(command, "--help").output
+    block = text.split("Examples:")[1].split("Options:")[0].replace("\\\n", " ")
+    examples = [ln.strip() for ln in block.splitlines() if ln.strip().startswith("mts-eval")]
+    assert examples
+    monkeypatch.chdir(tmp_path)
+    bag = sorted((dataset / "recordings").glob("*3dmts*"))[0]
+    for line in examples:
+        args = shlex.split(
+            line.replace("datasets/demo", str(dataset)).replace("trial.bag", str(bag))
+        )
+        if command == "report" and "replays/demo" in line:  # the folder replay's example makes
+            assert (
+                run("replay", dataset, "--segmenter", "logged", "--out", "replays/demo").exit_code
+                == 0
+            )
+        res = run(*args[1:])
+        assert res.exit_code == 0, (line, res.output)
