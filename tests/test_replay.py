@@ -182,6 +182,10 @@ def test_batch_with_a_corrupt_recording(dataset, tmp_path, command):
             tmp_path / "b" / ("sweep_trials.csv" if command == "sweep" else "trials.csv")
         )
         assert set(written["trial"]) == {good.stem}
+        if command == "report":  # the per-trial table links the .rrd that was written
+            page = (tmp_path / "b" / "table.html").read_text()
+            assert f"<a href='rrd/{good.stem}.rrd'>" in page
+            assert (tmp_path / "b" / "rrd" / f"{good.stem}.rrd").exists()
     else:
         assert sorted(p.name for p in (tmp_path / "b").iterdir()) == [
             "failures.csv",

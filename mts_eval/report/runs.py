@@ -33,6 +33,7 @@ from mts_eval.report.tables import (
     to_html,
     to_latex,
     to_markdown,
+    trials_html,
 )
 from mts_eval.sim.calibrate import calibration_table, run_calibration
 
@@ -246,7 +247,6 @@ def write_report(
             f"\n% {t}\n" + plain_latex(d, n) for t, d, n in sections
         )
         (tmp / "table.tex").write_text(tex)
-        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", extra + imgs))
         run.trials.to_csv(tmp / "trials.csv", index=False)
         if with_rerun:
             skip = failed_paths(run.failed)
@@ -261,6 +261,9 @@ def write_report(
                 run.trials,
                 raw_images,
             )[1]
+        rrds = {p.name for p in (tmp / "rrd").glob("*.rrd")} if with_rerun else set()
+        page = extra + imgs + trials_html(run.trials, by, rrds)
+        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", page))
         write_failures(tmp, run.failed)
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})

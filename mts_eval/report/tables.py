@@ -234,6 +234,27 @@ def plain_latex(table: pd.DataFrame, names: dict[str, str]) -> str:
     )
 
 
+TRIAL_COLUMNS = ["trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "stop_reason"]
+
+
+def trials_html(trials: pd.DataFrame, by: str, rrd_files: set[str]) -> str:
+    """One row per trial (method, condition, steps, p_0, p_N, dA, stop reason), with a
+    link to its .rrd where one was written (``rrd_files``: names under rrd/)."""
+    cols = [c for c in [TRIAL_COLUMNS[0], TRIAL_COLUMNS[1], by, *TRIAL_COLUMNS[2:]] if c in trials]
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in [*cols, "censored", "rerun"])
+    rows = []
+    for t in trials.to_dict("records"):
+        name = str(t["trial"]).replace("/", "__") + ".rrd"
+        link = (
+            f"<a href='rrd/{html.escape(name)}'>{html.escape(name)}</a>"
+            if name in rrd_files
+            else "-"
+        )
+        cells = "".join(f"<td>{html.escape(_fmt(t[c]))}</td>" for c in cols)
+        rows.append(f"<tr>{cells}<td>{'yes' if t['censored'] else ''}</td><td>{link}</td></tr>")
+    return f"<h2>Trials</h2><table><tr>{head}</tr>{''.join(rows)}</table>"
+
+
 def plain_html(table: pd.DataFrame, names: dict[str, str]) -> str:
     head = "".join(f"<th>{html.escape(names.get(c, c))}</th>" for c in table.columns)
     body = "".join(
