@@ -50,6 +50,19 @@ def _raw_read(path: Path) -> None:
             pass
 
 
+def _rosbags_plain(path: Path) -> None:
+    """What a user would write with rosbags alone: AnyReader, deserialise every message
+    (``deserialize_ros1``/``deserialize_cdr`` via ``reader.deserialize``), and a numpy view
+    of each image."""
+    import numpy as np
+
+    with AnyReader([path]) as reader:
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.msgtype.endswith("/Image"):
+                np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, -1)
+
+
 def cold() -> None:
     """Forget the typestores parsed so far: each timed run pays for its own, as the raw
     read (a fresh AnyReader) does."""
@@ -90,10 +103,18 @@ def run() -> Figures:
         ):
             path = write_trial(Path(tmp) / name, fmt, trial, rig, geom, {})
             t = interleaved_best(
-                {"raw": (lambda p=path: _raw_read(p), 1), "imp": (lambda p=path: _import(p), 1)}, 3
+                {
+                    "raw": (lambda p=path: _raw_read(p), 1),
+                    "imp": (lambda p=path: _import(p), 1),
+                    "plain": (lambda p=path: _rosbags_plain(p), 1),
+                },
+                3,
             )
             raw, imp = t["raw"], t["imp"]
             out[key] = figure(raw / imp, "ratio", ">= 0.7")
+            # captures/s of our import over rosbags alone (deserialising, images as arrays)
+            vs = key.replace("_vs_raw", "_vs_rosbags")
+            out[vs] = figure(t["plain"] / imp, "ratio", ">= 2")
             if fmt == "ros2-mcap":  # the chunk CRC pass: import with it / without it
                 out["import_mcap_crc_cost"] = figure(_crc_cost(path), "x", "<= 1.1")
             out[key.replace("_vs_raw", "_captures_per_s")] = figure(
