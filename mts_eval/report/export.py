@@ -24,6 +24,9 @@ from mts_eval.replay import trial_geometry
 from mts_eval.report.stats import pair_keys
 
 SPLITS = ("train", "val", "test")
+# the trial conditions each example carries
+CONDITION_KEYS = ("theta", "w1", "w2", "r", "sigma", "target_y", "target_z", "occluder_y")
+CONDITION_KEYS += ("occluder_z", "array", "gradient_form")
 # column -> (meaning, unit) for the dataset card; p_<i> and the condition are added
 COLUMNS = {
     "image": ("the reference camera's image as replayed (rig rotation applied), PNG", "RGB"),
@@ -86,10 +89,6 @@ def examples(run: Any, rig: Any, fractions: tuple[float, ...], seed: int) -> pd.
     return pd.DataFrame(out)
 
 
-CONDITION_KEYS = ("theta", "w1", "w2", "r", "sigma", "target_y", "target_z", "occluder_y")
-CONDITION_KEYS += ("occluder_z", "array", "gradient_form")
-
-
 def _example(row: dict[str, Any], png: bytes, split: str) -> dict[str, Any]:
     grad = np.array([row["grad_x"], row["grad_y"], row["grad_z"]], dtype=float)
     norm = float(np.linalg.norm(grad))
@@ -143,16 +142,16 @@ def write_mat(table: pd.DataFrame, path: Path) -> None:
     from scipy.io import savemat
 
     doc: dict[str, Any] = {}
-    for name, key in zip(SPLITS, ("train", "val", "test"), strict=True):
+    for name in SPLITS:
         part = table[table["split"] == name]
         if part.empty:
             continue
         images = [cv2.imdecode(np.frombuffer(b["bytes"], np.uint8), 1) for b in part["image"]]
         if len({im.shape for im in images}) != 1:
             raise MtsError(".mat export needs images of one size; the recordings mix sizes")
-        doc[f"X{key}"] = np.stack(images, axis=-1)  # cv2 decodes to BGR, as the authors'
+        doc[f"X{name}"] = np.stack(images, axis=-1)  # cv2 decodes to BGR, as the authors'
         targets = ["grad_dir_x", "grad_dir_y", "grad_dir_z", "d_pitch", "d_roll"]
-        doc[f"Y{key}"] = part[targets].to_numpy(dtype=np.float64)
+        doc[f"Y{name}"] = part[targets].to_numpy(dtype=np.float64)
     savemat(path, doc, do_compression=True)
 
 

@@ -224,6 +224,11 @@ def save_rrd(
     return n
 
 
+def rrd_name(trial_id: str) -> str:
+    """The .rrd file name of a trial (a ``<dataset>/<id>`` id without its slash)."""
+    return f"{trial_id.replace('/', '__')}.rrd"
+
+
 def _plain(v: Any) -> Any:
     """A value AnyValues takes: numbers and text (a missing value as the text "nan")."""
     if isinstance(v, bool | int | float | str):
@@ -293,7 +298,7 @@ def _trial_rrd(
         geometry = trial_geometry(src.meta, src.rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
-        path = out_dir / f"{src.trial_id.replace('/', '__')}.rrd"
+        path = out_dir / rrd_name(src.trial_id)
         settings = {f"setting_{k}": v for k, v in asdict(config).items() if v is not None}
         properties = {**by_id.get(src.trial_id, {}), **settings}
         quality = None if raw_images else JPEG_QUALITY

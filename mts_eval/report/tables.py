@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
+from mts_eval.report.rerun_view import rrd_name
 from mts_eval.report.stats import bootstrap_mean_ci, paired_differences
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
@@ -244,7 +245,7 @@ def trials_html(trials: pd.DataFrame, by: str, rrd_files: set[str]) -> str:
     head = "".join(f"<th>{html.escape(c)}</th>" for c in [*cols, "censored", "rerun"])
     rows = []
     for t in trials.to_dict("records"):
-        name = str(t["trial"]).replace("/", "__") + ".rrd"
+        name = rrd_name(str(t["trial"]))
         link = (
             f"<a href='rrd/{html.escape(name)}'>{html.escape(name)}</a>"
             if name in rrd_files
