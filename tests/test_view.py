@@ -180,3 +180,23 @@ def test_view_serve_and_spawn_call_the_viewer(one_trial, tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     served_file = Path(calls[0][1][-1])
     assert served_file.suffix == ".rrd" and not served_file.parent.exists()
+
+
+def test_a_property_empty_in_one_trial_is_kept_in_the_next(tmp_path):
+    """Rerun fixes a property's type at its first use in a process: 'notes' missing (NaN,
+    as read from a CSV) in the first trial and text in the second was dropped from the
+    second .rrd with only a RerunWarning. Each property now keeps one type."""
+    from mts_eval.report.rerun_view import save_rrd
+
+    geometry = get_geometry("harvey-2019")
+    first = {"notes": float("nan"), "delta_area_pct": 1, "assumed": ""}
+    second = {"notes": "censored: the rule did not stop", "delta_area_pct": float("nan")}
+    second["assumed"] = "eps 1.5"
+    for name, props in (("a", first), ("b", second)):
+        save_rrd(tmp_path / f"{name}.rrd", f"t-{name}", [], geometry, None, {}, props)
+    a = read_rrd(tmp_path / "a.rrd")[2]["properties"]
+    b = read_rrd(tmp_path / "b.rrd")[2]["properties"]
+    assert a["notes"] == ["-"] and a["delta_area_pct"] == [1.0]
+    assert b["notes"] == ["censored: the rule did not stop"] and b["assumed"] == ["eps 1.5"]
+    assert a["assumed"] == ["-"]
+    assert b["delta_area_pct"][0] != b["delta_area_pct"][0]  # NaN, as a number

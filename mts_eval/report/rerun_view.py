@@ -8,6 +8,7 @@ array is physically, beside a 3-D view and time-series plots.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -217,7 +218,7 @@ def save_rrd(
     rec.save(str(path), default_blueprint=blueprint(geometry, scalars))
     rec.send_recording_name(trial_id)
     if properties:
-        rec.send_property("trial", rr.AnyValues(**{k: _plain(v) for k, v in properties.items()}))
+        rec.send_property("trial", rr.AnyValues(**{k: _plain(k, v) for k, v in properties.items()}))
     n = write_trial(rec, steps, geometry, segmenter, rows, scalars, jpeg_quality)
     rec.flush()
     rec.disconnect()
@@ -229,11 +230,34 @@ def rrd_name(trial_id: str) -> str:
     return f"{trial_id.replace('/', '__')}.rrd"
 
 
-def _plain(v: Any) -> Any:
-    """A value AnyValues takes: numbers and text (a missing value as the text "nan")."""
-    if isinstance(v, bool | int | float | str):
-        return v
-    return str(v)
+# Recording properties sent as numbers; every other property is text. Rerun fixes the type
+# of a property name at its first use in a process, so a name must never change type: a
+# text field that is empty in one trial (NaN from a CSV) and set in the next was dropped.
+NUMERIC_PROPERTIES = frozenset(
+    (
+        "steps",
+        "recorded_steps",
+        "p_0",
+        "p_N",
+        "delta_area_pct",
+        "area_ratio",
+        "f_N",
+        "path_length",
+        "dropped_captures",
+        "angle_to_true_deg",
+        "angle_to_full_deg",
+    )
+)
+
+
+def _plain(key: str, v: Any) -> Any:
+    """The value of property ``key`` as AnyValues takes it: a float for the numeric
+    properties (NaN when missing), else text ("-" when missing or empty: Rerun drops an
+    empty text)."""
+    missing = v is None or (isinstance(v, float) and math.isnan(v))
+    if key in NUMERIC_PROPERTIES:
+        return math.nan if missing else float(v)
+    return "-" if missing or v == "" else str(v)
 
 
 def trial_rrds(
