@@ -804,20 +804,7 @@ def sweep(
       mts-eval sweep datasets/demo --segmenter logged --grid 'cameras=all,plus,corners' \\
           --metric angle_to_true_deg --out sweeps/cameras
     """
-    from mts_eval.replay import config_dict
-    from mts_eval.report.runs import replay_warnings, write_sweep
-    from mts_eval.sweep import (
-        best_setting,
-        best_text,
-        compact,
-        inert_parameters,
-        inert_text,
-        parse_sweep_grid,
-        replay_command,
-        run_sweep,
-        setting_keys,
-        summarise,
-    )
+    from mts_eval.sweep import parse_sweep_grid, run_sweep
 
     grid = parse_sweep_grid(list(grid_items))
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
@@ -828,23 +815,166 @@ def sweep(
     _print_failures(failed)
     if rows.empty:
         raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")
+    params = {"grid": list(grid_items), "best_by": best_by}
+    _rank_and_write(rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
+@click.option(
+    "--space",
+    "space_items",
+    multiple=True,
+    required=True,
+    help="NAME=LOW:HIGH (a range) or NAME=A,B,... (choices), repeatable, e.g. "
+    "'log_tau=-30:-10', 'w1=0.5:1', 'eps=0.5:3', 'gradient=paper,relative', "
+    "'cameras=all,plus'. Names as for sweep --grid; k_max ranges are whole numbers.",
+)
+@click.option(
+    "--n-trials",
+    type=click.IntRange(min=1),
+    default=50,
+    show_default=True,
+    help="Optuna trials the study holds when done (a study continued counts its earlier ones).",
+)
+@click.option(
+    "--metric",
+    "best_by",
+    type=click.Choice(["delta_area_pct", "f_N", "angle_to_true_deg"]),
+    default="delta_area_pct",
+    show_default=True,
+    help="The objective, as sweep --metric ranks it.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the TPE sampler.")
+@click.option(
+    "--tau-levels",
+    type=int,
+    default=201,
+    show_default=True,
+    help="Thresholds a log tau range is segmented on, evenly spaced (at most 255).",
+)
+@click.option(
+    "--study",
+    "study_path",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="SQLite file of the Optuna study [OUT.study.db beside --out]. Finished trials are "
+    "kept there as they finish; the same command run again continues the study.",
+)
+@_replay_options
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+def tune(
+    inputs: tuple[str, ...],
+    space_items: tuple[str, ...],
+    n_trials: int,
+    best_by: str,
+    seed: int,
+    tau_levels: int,
+    study_path: str | None,
+    out: str,
+    **kw: Any,
+) -> None:
+    """Search the settings with Optuna (TPE) where a sweep grid would be too large.
+
+    Each trial is read and segmented once; each Optuna trial scores one setting on all of
+    them. The settings tried are ranked as sweep ranks a grid, and the best is printed as
+    the replay command that reproduces it. The second example continues the study of the
+    first (kept in tunes/tau-w1.study.db) to 60 trials. Needs the tune extra: pip install
+    'mts-eval[tune]'.
+
+    \b
+    Examples:
+      mts-eval tune datasets/demo --space 'log_tau=-30:-10' --space 'w1=0.5:1' \\
+          --n-trials 40 --out tunes/tau-w1
+      mts-eval tune datasets/demo --space 'log_tau=-30:-10' --space 'w1=0.5:1' \\
+          --n-trials 60 --out tunes/tau-w1 --force
+    """
+    from mts_eval.tune import optimise, parse_space, prepare, require_optuna, setup_doc, study_table
+    from mts_eval.tune import sweep_grid as grid_of
+
+    require_optuna()  # the extra is installed, before any trial is read
+    space = parse_space(list(space_items), tau_levels)
+    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
+    if Path(out).exists() and not kw["force"]:
+        raise MtsError(f"{out} exists; use --force to replace it")
+    with _progress("reading") as progress:
+        tuning, failed = prepare(
+            trial_inputs,
+            _rig(kw),
+            space,
+            _config(kw),
+            best_by,
+            kw["strict"],
+            kw["jobs"],
+            kw["dask"],
+            progress,
+        )
+    _print_failures(failed)
+    if not tuning.data:
+        raise MtsError(f"no trial could be read ({len(failed)} failed); nothing written")
+    db = Path(study_path or f"{Path(out)}.study.db")
+    setup = setup_doc(trial_inputs, list(space_items), tau_levels, tuning)
+    with _progress("tuning") as progress:
+        study, rows = optimise(tuning, db, setup, n_trials, seed, progress)
+    if rows.empty:
+        raise MtsError(f"{db}: no Optuna trial scored a setting; nothing written")
+    params = {"space": list(space_items), "best_by": best_by, "n_trials": n_trials}
+    params |= {"seed": seed, "tau_levels": tau_levels}
+    extra = {"study": str(db.resolve()), "optuna_trials": len(study.trials)}
+    table = study_table(study)
+    _rank_and_write(
+        rows, grid_of(space), best_by, inputs, trial_inputs, failed, params, out, kw, table, extra
+    )
+
+
+def _rank_and_write(
+    rows: Any,
+    grid: Any,
+    best_by: str,
+    inputs: tuple[str, ...],
+    trial_inputs: list[TrialInput],
+    failed: list[dict[str, str]],
+    params: dict[str, Any],
+    out: str,
+    kw: dict[str, Any],
+    study: Any = None,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Rank the settings of a sweep (or a tune's ``study``), print the best with the
+    command that reproduces it, and write the output folder."""
+    from mts_eval.replay import config_dict
+    from mts_eval.report.runs import replay_warnings, write_sweep
+    from mts_eval.sweep import (
+        best_setting,
+        best_text,
+        compact,
+        inert_parameters,
+        inert_text,
+        replay_command,
+        setting_keys,
+        summarise,
+    )
+
     summary = summarise(rows, grid, best_by)
     best = best_setting(summary, best_by)
-    inert = inert_parameters(rows, grid, best_by)
-    command = None if best is None else replay_command(best, setting_keys(rows, grid), list(inputs))
-    params = {"grid": list(grid_items), "best_by": best_by, **config_dict(_config(kw))}
+    # which parameter changes nothing is read off a full grid, not off a tune's samples
+    inert = inert_parameters(rows, grid, best_by) if study is None else []
+    keys = setting_keys(rows, grid)
+    command = None if best is None else replay_command(best, keys, list(inputs))
+    params = {**params, **config_dict(_config(kw))}
     warnings = _warn(replay_warnings(rows))
     if inert:
         warnings += _warn([inert_text(inert, best_by)])
-    extra = {"inert": inert, "replay_command": command}
-    keys = setting_keys(rows, grid)
+    extra = {"inert": inert, "replay_command": command, **(extra or {})}
     shown = compact(summary, keys, best_by)
     lines = (
         []
         if best is None
         else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
     )
-    swept = [k for k in keys if k != "w2" and summary[k].nunique(dropna=False) > 1]
+    derived = "w2" not in grid.values  # w2 = 1 - w1: shown with w1
+    swept = [k for k in keys if summary[k].nunique(dropna=False) > 1]
+    swept = [k for k in swept if k != "w2" or not derived]
     page = (best_by, swept, lines, shown)
     write_sweep(
         Path(out),
@@ -858,12 +988,15 @@ def sweep(
         warnings,
         extra,
         page,
+        study,
     )
     click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     for line in lines:
         click.echo(line)
+    kind = "sweep" if study is None else "tune"
     click.echo(
-        f"wrote {out}/sweep.csv, sweep_trials.csv, sweep.html, sweep.png, run.json"
+        f"wrote {out}/{kind}.csv, {kind}_trials.csv, {kind}.html, {kind}.png, run.json"
+        + (", study.csv" if study is not None else "")
         + (", failures.csv" if failed else "")
     )
     _exit_if_failed(failed)

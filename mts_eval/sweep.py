@@ -25,7 +25,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, evaluate, extract, failure
+from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.report.stats import bootstrap_ci, paired_differences
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -97,6 +97,19 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
     return SweepGrid(tuple(sorted(set(log_taus))), values)
 
 
+def setting_row(
+    data: TrialData, config: ReplayConfig, t_index: int, log_tau: float, swept: dict[str, Any]
+) -> dict[str, Any]:
+    """One trial's metrics at one setting, the setting's values beside them."""
+    return {
+        "segmenter": config.segmenter,
+        "geometry": config.geometry or "recorded",
+        "log_tau": log_tau,
+        **evaluate(data, config, t_index).metrics,  # holds the recorded condition ...
+        **swept,  # ... which the swept values override
+    }
+
+
 def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> Any:
     inp, rig, grid, base = args
     rows = []
@@ -113,17 +126,8 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
                         config = ReplayConfig(
                             **{**base.__dict__, "segmenter": seg_spec, "geometry": geom, **s}
                         )
-                        ev = evaluate(data, config, t_index)
                         log_tau = grid.log_taus[t_index] if grid.log_taus else math.nan
-                        rows.append(
-                            {
-                                "segmenter": seg_spec,
-                                "geometry": geom or "recorded",
-                                "log_tau": log_tau,
-                                **ev.metrics,  # holds the recorded condition ...
-                                **s,  # ... which the swept values override
-                            }
-                        )
+                        rows.append(setting_row(data, config, t_index, log_tau, s))
     except MtsError as err:
         return failure(inp.path, "sweep", err)
     return rows
@@ -166,7 +170,7 @@ LOWER_IS_BETTER = ("angle_to_true_deg",)
 STATISTIC = {"delta_area_pct": "mean", "f_N": "mean", "angle_to_true_deg": "median"}
 
 
-def _scored(rows: pd.DataFrame, by: str) -> pd.Series:
+def counts_for(rows: pd.DataFrame, by: str) -> pd.Series:
     """Per row: whether its trial counts for ``by`` (not censored; any trial for angles)."""
     if by == "angle_to_true_deg":
         return rows[by].notna()
@@ -180,7 +184,9 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
     interval and the number of trials it pairs (``vs_best_n``), and ``tie_with_best`` when
     that interval holds 0 (the data cannot tell the two apart); and the paired 3DMTS -
     naive dA with its interval and dropped pairs. A setting that scores no trial ranks
-    last."""
+    last; one that scores fewer than half of its 3DMTS trials, or fewer than 2
+    (``few_scored``: its statistic comes from the few trials the rule stopped within the
+    recording), ranks after every setting that scores more."""
     keys = setting_keys(rows, grid)
     stat = STATISTIC[by]
     out = []
@@ -196,7 +202,7 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
             row[f"{method}_f_N"] = used["f_N"].mean() if len(used) else math.nan
             if "angle_to_true_deg" in g.columns:
                 row[f"{method}_angle_to_true_deg"] = g["angle_to_true_deg"].median()
-        mine = grp[(grp["method"] == "3dmts") & _scored(grp, by)] if by in grp else grp[:0]
+        mine = grp[(grp["method"] == "3dmts") & counts_for(grp, by)] if by in grp else grp[:0]
         _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
         diffs, row["pairs_dropped"] = paired_differences(grp, "delta_area_pct")
         row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(diffs)
@@ -206,7 +212,12 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
     col = f"3dmts_{by}"
     if col not in summary or summary[col].isna().all():
         return summary
-    summary = summary.sort_values(col, ascending=by in LOWER_IS_BETTER, kind="stable")
+    summary["few_scored"] = summary["3dmts_n"] < np.maximum(
+        2, np.ceil((summary["3dmts_n"] + summary["3dmts_censored"]) / 2)
+    )
+    summary = summary.sort_values(
+        ["few_scored", col], ascending=[True, by in LOWER_IS_BETTER], kind="stable"
+    )
     summary.insert(len(keys), "rank", range(1, len(summary) + 1))
     return _versus_best(rows, summary.reset_index(drop=True), keys, by)
 
@@ -221,7 +232,7 @@ def _versus_best(
 ) -> pd.DataFrame:
     """vs_best (and its interval) and tie_with_best for every setting: paired on the
     3DMTS trials that both it and the best setting score."""
-    mine = rows[(rows["method"] == "3dmts") & _scored(rows, by)]
+    mine = rows[(rows["method"] == "3dmts") & counts_for(rows, by)]
     wide = mine.assign(_sid=_setting_id(mine, keys)).pivot(index="trial", columns="_sid", values=by)
     sids = _setting_id(summary, keys)
     best = wide[sids[0]]
@@ -256,7 +267,7 @@ def compact(summary: pd.DataFrame, keys: list[str], by: str) -> pd.DataFrame:
     its interval, the paired difference to the best and the tie flag."""
     col = f"3dmts_{by}"
     cols = [*keys, "rank", "3dmts_n", "3dmts_censored", col, f"{col}_lo", f"{col}_hi"]
-    cols += ["vs_best", "vs_best_n", "tie_with_best"]
+    cols += ["vs_best", "vs_best_n", "tie_with_best", "few_scored"]
     return summary[[c for c in cols if c in summary]]
 
 
@@ -292,9 +303,16 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
         if ties
         else "; no other setting ties with it"
     )
+    few = (
+        f"; it scores only {int(best['3dmts_n'])} of "
+        f"{int(best['3dmts_n'] + best['3dmts_censored'])} 3DMTS trials (the others censored), "
+        "as does every setting"
+        if best.get("few_scored")
+        else ""
+    )
     return (
         f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} "
-        f"[{best[col + '_lo']:.4g}, {best[col + '_hi']:.4g}], n={int(best['3dmts_n'])}" + tied
+        f"[{best[col + '_lo']:.4g}, {best[col + '_hi']:.4g}], n={int(best['3dmts_n'])}" + tied + few
     )
 
 
@@ -310,5 +328,5 @@ def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
         if k in keys:
             value = best[k]
             flag = "--" + k.replace("_", "-")
-            args += [flag, f"{value:.6g}" if isinstance(value, float) else str(value)]
+            args += [flag, f"{value:.12g}" if isinstance(value, float) else str(value)]
     return " ".join(shlex.quote(a) for a in args) + " --out REPLAY_DIR"

@@ -675,10 +675,10 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
     assert rows["/plots/p_ref"] and rows["/world/gradient"]  # the replay's values, matched
 
 
-@pytest.mark.parametrize("command", ["replay", "report", "sweep"])
+@pytest.mark.parametrize("command", ["replay", "report", "sweep", "tune"])
 def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
-    """Every example in the help of replay, report and sweep runs as written (on the test
-    dataset in place of datasets/demo and of trial.bag)."""
+    """Every example in the help of replay, report, sweep and tune runs as written (on the
+    test dataset in place of datasets/demo and of trial.bag)."""
     import shlex
 
     text = run(command, "--help").output
@@ -698,3 +698,64 @@ def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
             )
         res = run(*args[1:])
         assert res.exit_code == 0, (line, res.output)
+
+
+def test_tune_finds_a_setting_within_the_grid_best_interval(dataset, tmp_path):
+    """TPE over log tau (the grid's ladder of thresholds) and w1 (the grid's choices) on
+    the demo data: the best setting it finds lies within the full grid's best interval,
+    and its numbers are the grid's for the same setting, to the last digit."""
+    grid = run(
+        "sweep", dataset, "--grid", "log_tau=-24:-12:13", "--grid", "w1=1,0.75,0.5",
+        "--out", tmp_path / "grid",
+    )  # fmt: skip
+    assert grid.exit_code == 0, grid.output
+    args = ["tune", dataset, "--space", "log_tau=-24:-12", "--tau-levels", "13"]
+    res = run(*args, "--space", "w1=1,0.75,0.5", "--n-trials", "20", "--out", tmp_path / "t")
+    assert res.exit_code == 0, res.output
+    swept = pd.read_csv(tmp_path / "grid" / "sweep.csv")
+    tuned = pd.read_csv(tmp_path / "t" / "tune.csv")
+    col = "3dmts_delta_area_pct"
+    assert swept.loc[0, f"{col}_lo"] <= tuned.loc[0, col] <= swept.loc[0, col]
+    same = swept.set_index(["log_tau", "w1"]).loc[(tuned.loc[0, "log_tau"], tuned.loc[0, "w1"])]
+    assert same[col] == tuned.loc[0, col] and same["3dmts_n"] == tuned.loc[0, "3dmts_n"]
+    study = pd.read_csv(tmp_path / "t" / "study.csv")
+    assert len(study) == 20 and set(study["state"]) <= {"COMPLETE", "PRUNED"}
+    doc = json.loads((tmp_path / "t" / "run.json").read_text())
+    assert doc["replay_command"] in res.output and doc["optuna_trials"] == 20
+    assert (tmp_path / "t.study.db").is_file()  # beside --out, kept for a continuation
+    command = doc["replay_command"].split()[1:-1]
+    best = run(*command, tmp_path / "best")
+    assert best.exit_code == 0, best.output
+    replayed = pd.read_csv(tmp_path / "best" / "trials.csv")
+    used = replayed[(replayed["method"] == "3dmts") & ~replayed["censored"]]
+    assert used["delta_area_pct"].mean() == pytest.approx(tuned.loc[0, col], abs=1e-9)
+
+
+def test_tune_continues_its_study_and_refuses_another(dataset, tmp_path):
+    """The same command with more --n-trials continues the study in the SQLite file (the
+    earlier trials unchanged); another space on that file is refused with one line and
+    writes nothing."""
+    args = ["tune", dataset, "--segmenter", "logged", "--space", "eps=0.5:3"]
+    out = tmp_path / "t"
+    assert run(*args, "--n-trials", "5", "--out", out).exit_code == 0
+    first = pd.read_csv(out / "study.csv")
+    res = run(*args, "--n-trials", "8", "--out", out, "--force")
+    assert res.exit_code == 0, res.output
+    study = pd.read_csv(out / "study.csv")
+    assert len(study) == 8
+    pd.testing.assert_frame_equal(study.iloc[:5], first)
+    other = ["tune", dataset, "--segmenter", "logged", "--space", "p_max=0.2:0.6"]
+    res = run(
+        *other, "--n-trials", "3", "--study", tmp_path / "t.study.db", "--out", tmp_path / "o"
+    )
+    assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_tune_without_optuna_says_how_to_install_it(dataset, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "optuna", None)  # import optuna raises ImportError
+    res = run("tune", dataset, "--space", "w1=0.5:1", "--out", tmp_path / "t")
+    assert res.exit_code != 0 and "pip install 'mts-eval[tune]'" in res.output
+    assert not (tmp_path / "t").exists()

@@ -126,3 +126,27 @@ def test_a_trial_without_the_condition_is_a_row_not_dropped():
     t.loc[t["trial"].str.startswith("t0001"), "theta"] = np.nan
     table = paper_table(t, "theta")
     assert len(table) == 2 and table["3dmts_n"].sum() == 2
+
+
+def test_one_value_has_no_interval():
+    """Resampling one value gave the interval [x, x], a width of zero that read as
+    certainty (a paired cell of one pair, a sweep setting that scores one trial)."""
+    from mts_eval.report.stats import bootstrap_ci
+
+    mean, lo, hi = bootstrap_ci([3.5])
+    assert mean == 3.5 and np.isnan(lo) and np.isnan(hi)
+
+
+def test_a_setting_that_scores_few_trials_ranks_after_those_that_score_most():
+    """Setting a stops one 3DMTS trial of four within the recording (three censored) at
+    dA 50; setting b stops all four at dA 30. a's mean comes from one trial and ranked
+    first; it now ranks after b, flagged few_scored."""
+    from mts_eval.sweep import SweepGrid, summarise
+
+    rows = []
+    for w1, values, censored in ((1.0, [50, 0, 0, 0], (1, 2, 3)), (0.8, [30] * 4, ())):
+        t = _trials(values, [0] * 4, {(k, "3dmts") for k in censored})
+        rows.append(t.assign(w1=w1, w2=round(1 - w1, 12), segmenter="s", geometry="g"))
+    summary = summarise(pd.concat(rows), SweepGrid((), {"w1": [1.0, 0.8]}))
+    assert list(summary["w1"]) == [0.8, 1.0] and list(summary["few_scored"]) == [False, True]
+    assert summary.loc[1, "3dmts_delta_area_pct"] == 50 and summary.loc[1, "3dmts_n"] == 1

@@ -32,6 +32,7 @@ PACKAGES = (
     "pyarrow",
     "matplotlib",
     "scipy",
+    "optuna",
 )
 
 

@@ -215,3 +215,26 @@ def sweep_plot(
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def tune_plot(
+    study: pd.DataFrame, searched: list[str], by: str, lower_is_better: bool, path: Path
+) -> None:
+    """A tune's 3DMTS ``by`` per Optuna trial with the best so far, and one panel per
+    searched parameter: the value against the parameter (pruned trials left out)."""
+    done = study[study["state"] == "COMPLETE"]
+    panels = 1 + len(searched)
+    fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 3.8), squeeze=False)
+    ax = axes[0][0]
+    best = done["value"].cummin() if lower_is_better else done["value"].cummax()
+    ax.plot(done["number"], done["value"], "o", ms=3, alpha=0.6, label="trial")
+    ax.step(done["number"], best, where="post", color="C3", label="best so far")
+    ax.set(xlabel="Optuna trial", ylabel=by, title=f"3DMTS {by} per trial")
+    ax.legend(fontsize=8)
+    for ax, k in zip(axes[0][1:], searched, strict=True):
+        x = done[k] if done[k].dtype.kind in "if" else [_fmt(v) for v in done[k]]
+        ax.scatter(x, done["value"], c=done["number"], cmap="viridis", s=12)
+        ax.set(xlabel=k, ylabel=by, title=f"{by} against {k}")
+        ax.tick_params(axis="x", labelrotation=20)
+    fig.tight_layout()
+    save_figure(fig, path)

@@ -20,7 +20,7 @@ from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
-from mts_eval.report.plots import sweep_plot
+from mts_eval.report.plots import sweep_plot, tune_plot
 from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.tables import (
     ERROR_COLUMNS,
@@ -317,17 +317,22 @@ def write_sweep(
     warnings: list[str] | None = None,
     extra: dict[str, Any] | None = None,
     page: tuple[str, list[str], list[str], pd.DataFrame] | None = None,
+    study: pd.DataFrame | None = None,
 ) -> None:
     """sweep_trials.csv (one row per trial and setting), sweep.csv (per setting, ranked),
     run.json with the best setting (and ``extra``: inert parameters, the command), and
     with ``page`` (metric, swept parameters, summary lines, the table to show) sweep.png
-    and sweep.html."""
+    and sweep.html. With ``study`` (one row per Optuna trial) the files of ``tune``:
+    tune_trials.csv, tune.csv, study.csv, tune.png and tune.html."""
+    kind = "sweep" if study is None else "tune"
 
     def fill(tmp: Path) -> None:
-        rows.to_csv(tmp / "sweep_trials.csv", index=False)
-        summary.to_csv(tmp / "sweep.csv", index=False)
+        rows.to_csv(tmp / f"{kind}_trials.csv", index=False)
+        summary.to_csv(tmp / f"{kind}.csv", index=False)
+        if study is not None:
+            study.to_csv(tmp / "study.csv", index=False)
         if page is not None and "rank" in summary:
-            _sweep_page(tmp, summary, *page, warnings or [])
+            _sweep_page(tmp, summary, *page, warnings or [], study)
         write_failures(tmp, failed)
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
@@ -377,21 +382,27 @@ def _sweep_page(
     lines: list[str],
     shown: pd.DataFrame,
     warnings: list[str],
+    study: pd.DataFrame | None = None,
 ) -> None:
     """sweep.html: what the sweep found (best setting, ties, the replay command, the
-    warnings), sweep.png and the ranked table."""
+    warnings), sweep.png and the ranked table; for a tune, tune.html with tune.png (the
+    objective per Optuna trial and against each parameter)."""
     from mts_eval.sweep import LOWER_IS_BETTER
 
-    image = ""
-    if swept:
+    kind, image = ("sweep" if study is None else "tune"), ""
+    if study is not None:
+        tune_plot(study, swept, by, by in LOWER_IS_BETTER, tmp / "tune.png")
+    elif swept:
         sweep_plot(summary, swept, by, by in LOWER_IS_BETTER, tmp / "sweep.png")
-        image = "<img src='sweep.png' style='max-width:100%'>"
+    if study is not None or swept:
+        image = f"<img src='{kind}.png' style='max-width:100%'>"
     notes = "".join(f"<p>{html.escape(t)}</p>" for t in lines)
     notes += "".join(f"<p><i>warning: {html.escape(w)}</i></p>" for w in warnings)
-    (tmp / "sweep.html").write_text(
-        "<!doctype html><html><head><meta charset='utf-8'><title>sweep</title><style>"
+    (tmp / f"{kind}.html").write_text(
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{kind}</title><style>"
         "table{border-collapse:collapse}td,th{border:1px solid #999;padding:3px 6px}"
-        f"</style></head><body><h1>Sweep: 3DMTS {html.escape(by)}</h1>{notes}{image}"
+        f"</style></head><body><h1>{kind.capitalize()}: 3DMTS {html.escape(by)}</h1>"
+        f"{notes}{image}"
         f"{shown.to_html(index=False, float_format=lambda v: f'{v:.4g}')}</body></html>\n"
     )
 

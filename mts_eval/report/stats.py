@@ -33,11 +33,14 @@ def bootstrap_mean_ci(
 def bootstrap_ci(
     x: ArrayLike, statistic: str = "mean", level: float = LEVEL, n_boot: int = N_BOOT, seed: int = 0
 ) -> tuple[float, float, float]:
-    """``statistic`` ("mean" or "median") of ``x`` and its percentile bootstrap interval."""
+    """``statistic`` ("mean" or "median") of ``x`` and its percentile bootstrap interval.
+    One value has no interval (NaN bounds): resampling it would give a width of zero."""
     a = np.asarray(x, dtype=np.float64)
     if a.size == 0:
         return math.nan, math.nan, math.nan
     fn = {"mean": np.mean, "median": np.median}[statistic]
+    if a.size == 1:
+        return float(fn(a)), math.nan, math.nan
     rng = np.random.default_rng(seed)
     stats = fn(a[rng.integers(0, a.size, (n_boot, a.size))], axis=1)
     lo, hi = np.percentile(stats, [50 * (1 - level), 50 * (1 + level)])

@@ -1,0 +1,338 @@
+"""Search the replay settings with Optuna's TPE sampler where a full ``sweep`` grid is too
+large.
+
+Every trial is read and segmented once, for a ladder of thresholds over the log tau range
+(one level lookup per image, as in ``sweep``); each Optuna trial is then arithmetic on those
+p values. The objective is the sweep's ranking statistic (``sweep.STATISTIC``: the mean
+3DMTS dA or f_N over the trials the rule stopped, or the median angle to the true gradient),
+and the settings tried are ranked by ``sweep.summarise``, with the same intervals, paired
+differences to the best and tie flags as a sweep of the same data.
+
+Space syntax (one ``--space`` per parameter): ``log_tau=-30:-10`` or ``tau=1e-13:1e-4`` (a
+range), ``w1=0.5:1``, ``eps=0.5:3``, ``p_max=0.2:0.6``, ``k_max=50:200`` (ranges, k_max whole
+numbers), or a list of choices: ``w1=1,0.8``, ``gradient=paper,relative``,
+``geometry=harvey-2019;sphere:r=0.06``, ``cameras=all,plus``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mts_eval.errors import MtsError
+from mts_eval.importers import RigProfile, TrialInput
+from mts_eval.parallel import Progress, parallel_map
+from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
+from mts_eval.sweep import (
+    LOWER_IS_BETTER,
+    NUMERIC,
+    STATISTIC,
+    SweepGrid,
+    counts_for,
+    parse_sweep_grid,
+    setting_row,
+)
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One searched parameter: a range [low, high] or a list of choices."""
+
+    name: str
+    low: float = math.nan
+    high: float = math.nan
+    choices: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True)
+class Space:
+    """The searched parameters, and the ladder of log thresholds segmented once."""
+
+    dims: tuple[Dimension, ...]
+    log_taus: tuple[float, ...]
+
+    def names(self) -> list[str]:
+        return [d.name for d in self.dims]
+
+
+def _range(name: str, text: str) -> tuple[float, float]:
+    lo, hi = (float(v) for v in text.split(":"))
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError
+    if name == "tau":
+        if lo <= 0:
+            raise MtsError(f"--space tau={text}: tau must be > 0")
+        return math.log(lo), math.log(hi)
+    return lo, hi
+
+
+def parse_space(items: list[str], tau_levels: int = 201) -> Space:
+    """The ``--space`` items (see the module's docstring). A log tau range is segmented on
+    ``tau_levels`` evenly spaced thresholds (at most 255)."""
+    dims: list[Dimension] = []
+    log_taus: tuple[float, ...] = ()
+    choices: list[str] = []
+    for item in items:
+        name, eq, text = (part.strip() for part in item.partition("="))
+        ranged = text.count(":") == 1 and name in ("tau", "log_tau", *NUMERIC)
+        if not eq or not ranged:
+            choices.append(item)  # a list of choices, parsed (and checked) as a sweep grid
+            continue
+        try:
+            lo, hi = _range(name, text)
+        except ValueError:
+            raise MtsError(f"--space {item!r}: expected {name}=LOW:HIGH with LOW < HIGH") from None
+        if name in ("tau", "log_tau"):
+            if not 2 <= tau_levels <= 255:
+                raise MtsError(f"--tau-levels {tau_levels}: must be from 2 to 255")
+            log_taus = tuple(np.round(np.linspace(lo, hi, tau_levels), 10).tolist())
+            dims.append(Dimension("log_tau", lo, hi))
+        else:
+            dims.append(Dimension(name, lo, hi))
+    grid = parse_sweep_grid(choices)
+    if grid.log_taus:
+        log_taus = grid.log_taus
+        dims.append(Dimension("log_tau", choices=grid.log_taus))
+    dims += [Dimension(k, choices=tuple(v)) for k, v in grid.values.items()]
+    names = [d.name for d in dims]
+    if len(set(names)) < len(names):
+        raise MtsError(f"--space: a parameter is given twice in {items}")
+    if not dims:
+        raise MtsError("--space: give at least one parameter to search")
+    return Space(tuple(dims), log_taus)
+
+
+def _suggest(trial: Any, space: Space) -> tuple[dict[str, Any], int]:
+    """The setting Optuna proposes, and its index in the threshold ladder."""
+    s: dict[str, Any] = {}
+    t_index = 0
+    for d in space.dims:
+        if d.name == "log_tau" and not d.choices:  # a range: a rung of the ladder
+            t_index = trial.suggest_int("log_tau_index", 0, len(space.log_taus) - 1)
+            trial.set_user_attr("log_tau", space.log_taus[t_index])
+        elif d.name == "log_tau":
+            value = trial.suggest_categorical("log_tau", list(d.choices))
+            t_index = space.log_taus.index(value)
+        elif d.choices:
+            s[d.name] = trial.suggest_categorical(d.name, list(d.choices))
+        elif d.name == "k_max":
+            s[d.name] = trial.suggest_int(d.name, math.ceil(d.low), math.floor(d.high))
+        else:
+            s[d.name] = trial.suggest_float(d.name, d.low, d.high)
+    if "w1" in s and "w2" not in space.names():
+        s["w2"] = round(1.0 - s["w1"], 12)
+    return s, t_index
+
+
+def _extract_one(args: tuple[TrialInput, RigProfile, str, tuple[float, ...], bool]) -> Any:
+    inp, rig, segmenter, log_taus, strict = args
+    try:
+        return extract(inp, rig, segmenter, log_taus, strict)
+    except MtsError as err:
+        return failure(inp.path, "read", err)
+
+
+@dataclass
+class Tuning:
+    """The extracted trials and the setting every Optuna trial is scored at."""
+
+    data: list[TrialData]
+    space: Space
+    base: ReplayConfig
+    by: str
+
+    def rows(self, swept: dict[str, Any], t_index: int) -> list[dict[str, Any]]:
+        """One row per trial at this setting, as ``sweep`` writes them."""
+        config = ReplayConfig(**{**self.base.__dict__, **swept})
+        log_tau = self.space.log_taus[t_index] if self.space.log_taus else math.nan
+        return [setting_row(d, config, t_index, log_tau, swept) for d in self.data]
+
+    def score(self, rows: list[dict[str, Any]]) -> tuple[float, int, int]:
+        """The sweep's statistic of the 3DMTS ``by`` over the trials it scores; n; censored."""
+        table = pd.DataFrame(rows)
+        mine = table[table["method"] == "3dmts"]
+        used = mine[counts_for(mine, self.by)]
+        value = float(getattr(used[self.by], STATISTIC[self.by])()) if len(used) else math.nan
+        return value, len(used), int(mine["censored"].astype(bool).sum())
+
+
+def prepare(
+    inputs: list[TrialInput],
+    rig: RigProfile,
+    space: Space,
+    base: ReplayConfig,
+    by: str,
+    strict: bool = False,
+    jobs: int = 1,
+    dask: str | None = None,
+    progress: Progress | None = None,
+) -> tuple[Tuning, list[dict[str, str]]]:
+    """Read and segment every trial once (for the whole threshold ladder), and check each
+    at every geometry and gradient form of the space; the trials that fail are listed."""
+    if space.log_taus and base.segmenter.partition(":")[0] != "rotated-hsv-gaussian":
+        raise MtsError(f"a tau space needs rotated-hsv-gaussian, not {base.segmenter!r}")
+    tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
+    data, failed = [], []
+    for inp, res in zip(
+        inputs, parallel_map(_extract_one, tasks, jobs, dask, progress), strict=True
+    ):
+        if isinstance(res, dict):
+            failed.append(res)
+            continue
+        try:
+            for d in space.dims:
+                for choice in d.choices if d.name in ("geometry", "gradient") else ():
+                    Tuning([res], space, base, by).rows({d.name: choice}, 0)
+        except MtsError as err:
+            failed.append(failure(inp.path, "evaluate", err))
+            continue
+        data.append(res)
+    return Tuning(data, space, base, by), failed
+
+
+def setup_doc(inputs: list[TrialInput], items: list[str], tau_levels: int, t: Tuning) -> str:
+    """What a study was run on: a study is continued only with the same."""
+    doc = {
+        "inputs": sorted(str(Path(i.path).resolve()) for i in inputs),
+        "space": list(items),
+        "tau_levels": tau_levels,
+        "metric": t.by,
+        "config": config_dict(t.base),
+    }
+    return json.dumps(doc, sort_keys=True, default=str)
+
+
+def require_optuna() -> Any:
+    try:
+        import optuna
+    except ImportError:
+        raise MtsError("tune needs Optuna: pip install 'mts-eval[tune]'") from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna
+
+
+def optimise(
+    tuning: Tuning,
+    study_path: Path,
+    setup: str,
+    n_trials: int,
+    seed: int,
+    progress: Progress | None = None,
+) -> tuple[Any, pd.DataFrame]:
+    """Run the study in ``study_path`` (SQLite) until it holds ``n_trials`` trials (finished,
+    or pruned where no 3DMTS trial scored);
+    a study already there is continued when it was run on the same ``setup``, else refused.
+    Returns the study and one row per (recorded trial, setting tried)."""
+    optuna = require_optuna()
+    study_path.parent.mkdir(parents=True, exist_ok=True)
+    direction = "minimize" if tuning.by in LOWER_IS_BETTER else "maximize"
+    storage = f"sqlite:///{study_path.resolve()}"
+    names = optuna.study.get_all_study_names(storage)
+    study = optuna.load_study(study_name="mts-eval", storage=storage) if names else None
+    if study is not None and study.user_attrs.get("setup") != setup:
+        raise MtsError(
+            f"{study_path}: holds a study of other inputs or settings (see its 'setup'); "
+            "give another --study or delete that file"
+        )
+    done = 0 if study is None else len(_counted(study))
+    sampler = optuna.samplers.TPESampler(seed=seed + done)  # a resumed study samples anew
+    study = optuna.create_study(
+        study_name="mts-eval",
+        storage=storage,
+        direction=direction,
+        sampler=sampler,
+        load_if_exists=True,
+    )
+    study.set_user_attr("setup", setup)
+    cache: dict[str, list[dict[str, Any]]] = {}
+
+    def objective(trial: Any) -> float:
+        swept, t_index = _suggest(trial, tuning.space)
+        try:
+            rows = tuning.rows(swept, t_index)
+        except MtsError as err:  # e.g. w1 = w2 = 0: no objective
+            trial.set_user_attr("error", str(err))
+            raise optuna.TrialPruned(str(err)) from None
+        value, n, censored = tuning.score(rows)
+        trial.set_user_attr("n", n)
+        trial.set_user_attr("censored", censored)
+        cache[_key(trial.params)] = rows
+        if math.isnan(value):
+            trial.set_user_attr("error", "no 3DMTS trial scored at this setting")
+            raise optuna.TrialPruned("no 3DMTS trial scored")
+        return value
+
+    left = max(n_trials - done, 0)
+    ran = iter(range(1, left + 1))
+    callbacks = [] if progress is None else [lambda *_: progress(next(ran), left)]
+    if left:
+        study.optimize(objective, n_trials=left, callbacks=callbacks)
+    return study, _all_rows(study, tuning, cache)
+
+
+def _counted(study: Any) -> list[Any]:
+    """The trials that count towards --n-trials: finished or pruned (not running)."""
+    from optuna.trial import TrialState
+
+    return [t for t in study.trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+
+
+def _finished(study: Any) -> list[Any]:
+    from optuna.trial import TrialState
+
+    return [t for t in study.trials if t.state == TrialState.COMPLETE]
+
+
+def _key(params: dict[str, Any]) -> str:
+    return json.dumps(params, sort_keys=True, default=str)
+
+
+def _all_rows(study: Any, tuning: Tuning, cache: dict[str, list[dict[str, Any]]]) -> pd.DataFrame:
+    """The rows of every distinct setting the study finished (those of a resumed study's
+    earlier runs recomputed), each with the number of the first Optuna trial that tried it."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for t in _finished(study):
+        key = _key(t.params)
+        if key in out:
+            continue
+        rows = cache.get(key)
+        if rows is None:
+            rows = tuning.rows(*_setting(t.params, tuning.space))
+        out[key] = [{**r, "optuna_trial": t.number} for r in rows]
+    return pd.DataFrame([r for rows in out.values() for r in rows])
+
+
+def _setting(params: dict[str, Any], space: Space) -> tuple[dict[str, Any], int]:
+    """The setting and ladder index of finished params (the inverse of ``_suggest``)."""
+    s = {k: v for k, v in params.items() if k not in ("log_tau", "log_tau_index")}
+    if "w1" in s and "w2" not in space.names():
+        s["w2"] = round(1.0 - s["w1"], 12)
+    if "log_tau_index" in params:
+        return s, int(params["log_tau_index"])
+    return s, space.log_taus.index(params["log_tau"]) if "log_tau" in params else 0
+
+
+def sweep_grid(space: Space) -> SweepGrid:
+    """The space as a sweep grid, so ``sweep.summarise`` ranks the settings tried."""
+    return SweepGrid(space.log_taus, {d.name: list(d.choices) for d in space.dims})
+
+
+def study_table(study: Any) -> pd.DataFrame:
+    """One row per Optuna trial: number, state, value, parameters, n, censored."""
+    rows = []
+    for t in study.trials:
+        row = {"number": t.number, "state": t.state.name, "value": t.value}
+        row |= {k: v for k, v in t.params.items() if k != "log_tau_index"}
+        row |= t.user_attrs
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def space_doc(space: Space) -> list[dict[str, Any]]:
+    return [asdict(d) for d in space.dims]
