@@ -966,12 +966,15 @@ def _rank_and_write(
     if inert:
         warnings += _warn([inert_text(inert, best_by)])
     extra = {"inert": inert, "replay_command": command, **(extra or {})}
-    shown = compact(summary, keys, best_by)
+    fixed = [k for k in keys if len(summary) > 1 and summary[k].nunique(dropna=False) == 1]
+    shown = compact(summary, keys, best_by).drop(columns=fixed)
     lines = (
         []
         if best is None
         else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
     )
+    if fixed:
+        lines.append("in every setting: " + ", ".join(f"{k}={summary.loc[0, k]}" for k in fixed))
     derived = "w2" not in grid.values  # w2 = 1 - w1: shown with w1
     swept = [k for k in keys if summary[k].nunique(dropna=False) > 1]
     swept = [k for k in swept if k != "w2" or not derived]

@@ -303,6 +303,8 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
         if ties
         else "; no other setting ties with it"
     )
+    lo, hi = best[col + "_lo"], best[col + "_hi"]
+    interval = "(one trial: no interval)" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
     few = (
         f"; it scores only {int(best['3dmts_n'])} of "
         f"{int(best['3dmts_n'] + best['3dmts_censored'])} 3DMTS trials (the others censored), "
@@ -311,8 +313,8 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
         else ""
     )
     return (
-        f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} "
-        f"[{best[col + '_lo']:.4g}, {best[col + '_hi']:.4g}], n={int(best['3dmts_n'])}" + tied + few
+        f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} {interval}, "
+        f"n={int(best['3dmts_n'])}" + tied + few
     )
 
 

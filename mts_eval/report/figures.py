@@ -1,21 +1,29 @@
-"""The report's figures: per-trial trajectory + objective, the overlay by condition, and
-start / end images of both methods; listed for the HTML page."""
+"""The report's figures: the summary by condition, the trajectories overlaid, per-trial
+trajectory + objective, and a thumbnail grid of the start and end views; listed with
+their captions for the HTML page."""
 
 from __future__ import annotations
 
+import html
 from pathlib import Path
 from typing import Any
 
+import cv2
+import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from mts_eval.importers import TrialInput, open_input
 from mts_eval.replay import trial_geometry
-from mts_eval.report.plots import condition_plot, overlay_plot, start_end_plot, trial_plot
+from mts_eval.report.plots import condition_plot, overlay_plot, trial_plot
+from mts_eval.report.rerun_view import rrd_name
 
-START_END_ROWS = 8
+MAX_THUMBNAILS = 24  # trials whose start and end views the page shows
+THUMB_WIDTH = 112  # pixels
 
 
 def _start_end(inp: TrialInput, rig: Any, config: Any, n_final: int) -> tuple[str, Any, Any]:
+    """The trial's id and its reference camera's first and final (step N) images."""
     src = open_input(inp, rig)
     try:
         ref = trial_geometry(src.meta, src.rig, config.geometry).ref_index
@@ -31,42 +39,81 @@ def _start_end(inp: TrialInput, rig: Any, config: Any, n_final: int) -> tuple[st
         src.close()
 
 
+def _jpeg(rgb: NDArray[np.uint8], path: Path) -> None:
+    h, w = rgb.shape[:2]
+    small = cv2.resize(rgb, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError(f"{path}: JPEG encoding failed")
+    path.write_bytes(buf.tobytes())
+
+
+def thumbnails(
+    out: Path, inputs: list[TrialInput], rig: Any, config: Any, trials: pd.DataFrame
+) -> str:
+    """thumbs/<trial>_start.jpg and _end.jpg for the first MAX_THUMBNAILS trials (in input
+    order: both methods of a scene side by side), and their grid as HTML, each captioned
+    with the trial's method, dA and stop reason; "" when no trial has both images."""
+    by_id = {str(t["trial"]): t for t in trials.to_dict("records")}
+    cards = []
+    for inp in inputs:
+        if len(cards) == MAX_THUMBNAILS:
+            break
+        stem = str(inp.overrides.get("trial_id", inp.path.stem))
+        if stem not in by_id:
+            continue
+        t = by_id[stem]
+        trial, start, end = _start_end(inp, rig, config, int(t["steps"]))
+        if start is None or end is None:
+            continue
+        (out / "thumbs").mkdir(exist_ok=True)
+        name = rrd_name(trial).removesuffix(".rrd")
+        for kind, rgb in (("start", start), ("end", end)):
+            _jpeg(rgb, out / "thumbs" / f"{name}_{kind}.jpg")
+        caption = f"{t['method']}, dA {t['delta_area_pct']:.1f}, {t['stop_reason']}"
+        cards.append(
+            f"<figure><img src='thumbs/{html.escape(name)}_start.jpg' alt='start'>"
+            f"<img src='thumbs/{html.escape(name)}_end.jpg' alt='end (step N)'>"
+            f"<figcaption><b>{html.escape(trial)}</b><br>{html.escape(caption)}</figcaption>"
+            "</figure>"
+        )
+    if not cards:
+        return ""
+    shown = f"{len(cards)} of {len(trials)} trials" if len(cards) < len(trials) else "all trials"
+    return (
+        f"<h2>Start and end views</h2><p>The reference camera at step 0 and at the final "
+        f"step N ({shown}, in input order).</p><div class='thumbs'>{''.join(cards)}</div>"
+    )
+
+
 def write_figures(
     out: Path,
-    inputs: list[TrialInput],
-    rig: Any,
-    config: Any,
     trials: pd.DataFrame,
     steps: pd.DataFrame,
     by: str,
     max_trial_plots: int,
     table: pd.DataFrame | None = None,
     errors: pd.DataFrame | None = None,
-) -> list[str]:
-    """Write the PNGs into ``out`` (a fresh folder); returns their names in page order:
-    the paper table and gradient error by condition (when ``table`` is given), the
-    trajectories, start/end views and per-trial plots."""
-    names = [f"overlay_by_{by}.png"]
-    overlay_plot(steps, trials, by, out / names[0])
-    if table is not None:
-        names.insert(0, f"summary_by_{by}.png")
-        condition_plot(table, errors, by, out / names[0])
-    by_id = {str(t["trial"]): int(t["steps"]) for _, t in trials.iterrows()}
-    chosen = []
-    for inp in inputs:  # pairs of the same scene first: both methods side by side
-        stem = inp.overrides.get("trial_id", inp.path.stem)
-        if stem in by_id and len(chosen) < 2 * (START_END_ROWS // 2):
-            chosen.append(inp)
-    pairs = [
-        _start_end(inp, rig, config, by_id[inp.overrides.get("trial_id", inp.path.stem)])
-        for inp in chosen
+) -> list[tuple[str, str]]:
+    """Write the PNGs into ``out`` (a fresh folder); returns (name, caption) in page
+    order: the paper table and gradient error by condition (when ``table`` is given), the
+    trajectories and the per-trial plots (trials with at least one step)."""
+    figures = [
+        (
+            f"overlay_by_{by}.png",
+            f"3DMTS end-effector trajectories relative to their start, by {by}.",
+        )
     ]
-    pairs = [p for p in pairs if p[1] is not None and p[2] is not None]
-    if pairs:
-        start_end_plot(pairs, out / "start_end.png")
-        names.append("start_end.png")
-    for trial in list(by_id)[:max_trial_plots]:
-        name = f"trial_{trial}.png"
+    overlay_plot(steps, trials, by, out / figures[0][0])
+    if table is not None:
+        what = "mean dA of both methods with the paired 3DMTS - naive difference"
+        if errors is not None:
+            what += ", and the array's gradient error against the true gradient"
+        figures.insert(0, (f"summary_by_{by}.png", f"By {by}: {what}."))
+        condition_plot(table, errors, by, out / figures[0][0])
+    moved = trials[trials["steps"] > 0]
+    for trial in list(moved["trial"].astype(str))[:max_trial_plots]:
+        name = f"trial_{rrd_name(trial).removesuffix('.rrd')}.png"
         trial_plot(steps, trial, out / name)
-        names.append(name)
-    return names
+        figures.append((name, f"{trial}: trajectory and objective."))
+    return figures

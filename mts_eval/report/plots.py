@@ -48,60 +48,76 @@ def precision_recall_plot(table: pd.DataFrame, path: Path, title: str, force: bo
     save_figure(fig, path, force)
 
 
+def _equal_3d(ax: Any, xyz: np.ndarray) -> None:
+    """Equal scale on the three axes of a 3-D plot (a metre is as long on each), with
+    room between the tick labels and the axis labels."""
+    lo, hi = (xyz.min(axis=0), xyz.max(axis=0)) if len(xyz) else (np.zeros(3), np.ones(3))
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-3) * 1.05
+    ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half))
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(matplotlib.ticker.MaxNLocator(4))
+        axis.labelpad = 10
+    ax.tick_params(labelsize=7)
+
+
 def trial_plot(steps: pd.DataFrame, trial: str, path: Path, force: bool = False) -> None:
-    """The end-effector trajectory in 3-D with the gradient directions (paper Figs. 5, 7)
+    """The end-effector trajectory in 3-D, equal scale on every axis (paper Figs. 5, 7),
     and f, p_ref over the steps."""
     s = steps[steps["trial"] == trial].sort_values("step")
-    fig = plt.figure(figsize=(10, 4))
+    fig = plt.figure(figsize=(11, 4.4))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax.plot(s["x"], s["y"], s["z"], "r-", lw=2)
+    ax.plot(s["x"], s["y"], s["z"], "r-", lw=2, label="end effector")
     ax.scatter(s["x"].iloc[:1], s["y"].iloc[:1], s["z"].iloc[:1], c="k", s=20, label="start")
     stop = s[s["stop"].astype(bool)]
     if len(stop):
         ax.scatter(stop["x"], stop["y"], stop["z"], c="b", marker="*", s=80, label="stop (N)")
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title=f"{trial}: trajectory")
+    _equal_3d(ax, s[["x", "y", "z"]].to_numpy())
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)
     ax2.plot(s["step"], s["f_ref"], "k-", label="f")
     ax2.plot(s["step"], s["p_ref"], "r--", label="p_ref")
-    ax2.set(xlabel="step k", ylabel="value", title="objective")
+    ax2.set(xlabel="step k", ylabel="f, p_ref", title="objective at the reference camera")
     ax2.grid(alpha=0.3)
     ax2.legend()
+    fig.subplots_adjust(left=0.02, right=0.97, wspace=0.3)
     save_figure(fig, path, force)
 
 
 def overlay_plot(
     steps: pd.DataFrame, trials: pd.DataFrame, by: str, path: Path, force: bool = False
 ) -> None:
-    """3DMTS trajectories relative to their start, coloured by condition (paper Fig. 8)."""
-    fig = plt.figure(figsize=(6, 5))
+    """3DMTS trajectories relative to their start, coloured by condition (paper Fig. 8),
+    equal scale on every axis; the legend in the conditions' order."""
+    fig = plt.figure(figsize=(7.5, 5.5))
     ax = fig.add_subplot(projection="3d")
     values = sorted(trials[by].dropna().unique())
     cmap = plt.get_cmap("viridis", max(len(values), 1))
-    shown = set()
+    drawn: dict[int, Any] = {}
+    ends = [np.zeros((1, 3))]
     for _, t in trials[trials["method"] == "3dmts"].iterrows():
         s = steps[steps["trial"] == t["trial"]].sort_values("step")
         if s.empty or pd.isna(t[by]):
             continue
         k = values.index(t[by])
         xyz = s[["x", "y", "z"]].to_numpy() - s[["x", "y", "z"]].to_numpy()[0]
-        ax.plot(*xyz.T, color=cmap(k), label=f"{by} = {_fmt(t[by])}" if k not in shown else None)
-        shown.add(k)
+        (drawn[k],) = ax.plot(*xyz.T, color=cmap(k))
+        ends.append(xyz)
     ax.set(xlabel="dx [m]", ylabel="dy [m]", zlabel="dz [m]", title=f"3DMTS trajectories by {by}")
-    if shown:
-        ax.legend(fontsize=8)
-    save_figure(fig, path, force)
-
-
-def start_end_plot(pairs: list[tuple[str, Any, Any]], path: Path, force: bool = False) -> None:
-    """Start and end reference images side by side, one row per trial (paper Fig. 9)."""
-    n = max(len(pairs), 1)
-    fig, axes = plt.subplots(n, 2, figsize=(5, 2.4 * n), squeeze=False)
-    for row, (trial, start, end) in zip(axes, pairs, strict=False):
-        for ax, img, name in ((row[0], start, "start"), (row[1], end, "end")):
-            ax.imshow(img)
-            ax.set_title(f"{trial}: {name}", fontsize=8)
-            ax.axis("off")
+    _equal_3d(ax, np.concatenate(ends))
+    if drawn:
+        order = sorted(drawn)
+        labels = [f"{by} = {_fmt(values[k])}" for k in order]
+        ax.legend(
+            [drawn[k] for k in order],
+            labels,
+            fontsize=8,
+            loc="center left",
+            bbox_to_anchor=(1.08, 0.5),
+        )
+    fig.subplots_adjust(left=0.0, right=0.78)
     save_figure(fig, path, force)
 
 
@@ -134,7 +150,7 @@ def condition_plot(
     ax.set_xticks(list(x), labels, rotation=20, ha="right")
     ax.set(xlabel=by, ylabel="dA [percentage points]", title=f"mean dA by {by}")
     ax.axhline(0, color="0.6", lw=0.8)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3)
     if panels == 2:
         assert errors is not None
         _error_panel(axes[0][1], errors, by, labels)

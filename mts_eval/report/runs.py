@@ -18,13 +18,14 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
-from mts_eval.report.figures import write_figures
+from mts_eval.report.figures import thumbnails, write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import sweep_plot, tune_plot
 from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.tables import (
     ERROR_COLUMNS,
     gradient_error_table,
+    header_html,
     method_details,
     paper_table,
     plain_html,
@@ -222,19 +223,17 @@ def write_report(
     md += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
 
     def fill(tmp: Path) -> None:
-        figures = write_figures(
-            tmp,
-            run.inputs,
-            rig,
-            run.config,
-            run.trials,
-            run.steps,
-            by,
-            max_trial_plots,
-            table,
-            errors,
-        )
-        imgs = "".join(f"<h3>{f}</h3><img src='{f}' style='max-width:100%'>" for f in figures)
+        figures = write_figures(tmp, run.trials, run.steps, by, max_trial_plots, table, errors)
+        shown = [
+            f"<figure><img src='{f}' style='max-width:100%'><figcaption>{html.escape(c)}"
+            "</figcaption></figure>"
+            for f, c in figures
+        ]
+        per_trial = sum(f.startswith("trial_") for f, _ in figures)
+        imgs = "<h2>Figures</h2>" + "".join(shown[: len(shown) - per_trial])
+        trial_imgs = "<h2>Per trial</h2>" + "".join(shown[len(shown) - per_trial :])
+        thumbs = thumbnails(tmp, run.inputs, rig, run.config, run.trials)
+        meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         extra = f"<p>{DEFINITIONS}</p>" + "".join(
             f"<h2>{t}</h2>" + plain_html(d, n) for t, d, n in sections
         )
@@ -262,10 +261,11 @@ def write_report(
                 raw_images,
             )[1]
         rrds = {p.name for p in (tmp / "rrd").glob("*.rrd")} if with_rerun else set()
-        page = extra + imgs + trials_html(run.trials, by, rrds)
-        (tmp / "table.html").write_text(to_html(table, by, f"3DMTS vs naive by {by}", page))
+        page = extra + imgs + thumbs + trials_html(run.trials, by, rrds)
+        page += trial_imgs if per_trial else ""
+        title = f"3DMTS vs naive by {by}"
+        (tmp / "table.html").write_text(to_html(table, by, title, page, header_html(meta)))
         write_failures(tmp, run.failed)
-        meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)

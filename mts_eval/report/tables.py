@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import html
 import math
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -76,10 +77,14 @@ def method_details(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _best(row: pd.Series, metric: str) -> str | None:
+def _best(row: pd.Series, metric: str, fmt: str) -> str | None:
+    """The method with the higher ``metric``; None when either is missing or both read
+    the same as printed (a tie is not marked)."""
     vals = {m: row[f"{m}_{metric}"] for m in ("naive", "3dmts")}
     vals = {m: v for m, v in vals.items() if not pd.isna(v)}
-    return max(vals, key=vals.get) if len(vals) == 2 else None  # type: ignore[arg-type]
+    if len(vals) < 2 or len({fmt.format(v) for v in vals.values()}) == 1:
+        return None
+    return max(vals, key=vals.get)  # type: ignore[arg-type]
 
 
 def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str]]:
@@ -93,11 +98,12 @@ def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str
             for metric, fmt in (("f_N", "{:.3f}"), ("delta_area_pct", "{:.1f}")):
                 v = row[f"{method}_{metric}"]
                 text = "-" if pd.isna(v) else fmt.format(v)
-                if _best(row, metric) == method:
+                if _best(row, metric, fmt) == method:
                     text = f"{mark[0]}{text}{mark[1]}"
                 cells.append(text)
         d, lo, hi = (row[f"paired_delta_area_pct{s}"] for s in ("", "_lo", "_hi"))
-        cells.append("-" if pd.isna(d) else f"{d:+.1f} [{lo:+.1f}, {hi:+.1f}]")
+        interval = "(one pair: no interval)" if pd.isna(lo) else f"[{lo:+.1f}, {hi:+.1f}]"
+        cells.append("-" if pd.isna(d) else f"{d:+.1f} {interval}")
         cells.append(
             " / ".join(
                 f"{int(row[f'{m}_n'])}"
@@ -144,7 +150,18 @@ def to_latex(table: pd.DataFrame, by: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "") -> str:
+STYLE = (
+    "body{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 1em}"
+    "table{border-collapse:collapse}td,th{border:1px solid #999;padding:4px 8px;"
+    "text-align:center}figure{margin:1em 0}figcaption{font-size:90%;color:#333}"
+    ".thumbs{display:flex;flex-wrap:wrap;gap:8px}.thumbs figure{margin:0;width:232px}"
+    ".thumbs img{width:112px;margin-right:4px}.meta td{text-align:left}"
+    ".meta{font-size:85%}"
+)
+
+
+def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "", header: str = "") -> str:
+    """The report page: ``header`` (how it was made), the paper table, then ``extra``."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in [by, *HEADER])
     body = "".join(
         "<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>"
@@ -152,11 +169,28 @@ def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "") -> str:
     )
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-        "</title><style>table{border-collapse:collapse}td,th{border:1px solid #999;"
-        "padding:4px 8px;text-align:center}</style></head><body>"
-        f"<h1>{html.escape(title)}</h1><table><tr>{head}</tr>{body}</table>{extra}"
+        f"</title><style>{STYLE}</style></head><body>"
+        f"<h1>{html.escape(title)}</h1>{header}<table><tr>{head}</tr>{body}</table>{extra}"
         "</body></html>\n"
     )
+
+
+def header_html(meta: dict[str, Any]) -> str:
+    """How a report was made, from its run.json: the command, the settings that are set,
+    the inputs and the versions."""
+    command = " ".join(meta["command"])
+    settings = ", ".join(
+        f"{k}={v}" for k, v in meta["parameters"].items() if v is not None and v != ""
+    )
+    versions = ", ".join(f"{k} {v}" for k, v in meta["versions"].items() if v)
+    rows = (
+        ("command", command),
+        ("settings", settings),
+        ("inputs", f"{len(meta['inputs'])} (paths, sizes and sha256 in run.json)"),
+        ("versions", f"{versions}; Python {meta['python']}"),
+    )
+    cells = "".join(f"<tr><th>{k}</th><td><code>{html.escape(v)}</code></td></tr>" for k, v in rows)
+    return f"<table class='meta'>{cells}</table><p></p>"
 
 
 ERROR_COLUMNS = {
