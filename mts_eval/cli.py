@@ -231,6 +231,54 @@ def segment_eval(
 
 
 @main.group(cls=_Group)
+def estimator() -> None:
+    """Single-view estimators of the gradient direction: list them, fit mask-moments."""
+
+
+@estimator.command("list")
+def estimator_list() -> None:
+    """List the registered estimators (built-ins and plugins)."""
+    from mts_eval.estimators import estimator_names
+
+    for name in estimator_names():
+        click.echo(name)
+
+
+@estimator.command("fit")
+@click.argument("export_dir", type=click.Path(file_okay=False))
+@click.option(
+    "--segmenter",
+    "seg_spec",
+    default="rotated-hsv-gaussian",
+    show_default=True,
+    help="The segmenter whose mask the features come from (used again when estimating).",
+)
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="model.toml")
+@click.option("--force", is_flag=True, help="Replace an existing --out.")
+def estimator_fit(export_dir: str, seg_spec: str, out: str, force: bool) -> None:
+    """Fit mask-moments on an export folder's train split (mts-eval export).
+
+    Least squares of the unit gradient direction and the centring's pitch and roll on
+    the reference mask's moments (centroid offset, sqrt p, p). Use the model as
+    --estimator mask-moments:model=OUT.
+    """
+    from mts_eval.estimators.moments import fit
+
+    if Path(out).exists() and not force:
+        raise MtsError(f"{out} exists; use --force to replace it")
+    model = fit(Path(export_dir), seg_spec)
+    model.save(Path(out), force)
+    stats = model.fit
+    for split in ("train", "val", "test"):
+        if f"n_{split}" in stats:
+            click.echo(
+                f"{split}: {stats[f'n_{split}']} examples, median angle to the array's "
+                f"direction {stats[f'median_angle_{split}_deg']:.2f} deg"
+            )
+    click.echo(f"wrote {out}")
+
+
+@main.group(cls=_Group)
 def rig() -> None:
     """Rig profiles: where a recording keeps cameras, pose, joints and logged values."""
 
@@ -589,7 +637,20 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
         p_max=kw["p_max"],
         k_max=kw["k_max"],
         queue_init=kw["queue_init"],
+        estimator=kw.get("estimator"),
     )
+
+
+def _estimator_option(fn: Any) -> Any:
+    """--estimator: a single-view estimator scored against the array at every step."""
+    return click.option(
+        "--estimator",
+        default=None,
+        metavar="SPEC",
+        help="Also score a single-view estimator at every step (mts-eval estimator list), "
+        "e.g. mask-moments:model=model.toml or onnx:model=net.onnx: its direction's angle "
+        "to the whole array's gradient and to the true one (est_* columns).",
+    )(fn)
 
 
 def _check_settings(
@@ -617,6 +678,10 @@ def _check_settings(
         get_segmenter(config.segmenter)
     if config.geometry:  # a subset alone ("cameras=plus") is checked on a 3 x 3 array
         get_geometry(config.geometry, get_geometry("harvey-2019"))
+    if config.estimator:
+        from mts_eval.estimators import get_estimator
+
+        get_estimator(config.estimator)
     names = [kw["rig_name"]] if kw["rig_name"] else sorted({i.rig for i in trial_inputs if i.rig})
     for name in names:  # every rig named, and its robot, loads once before any trial
         rig_robot(get_rig(name))
@@ -689,6 +754,7 @@ def _exit_if_failed(failed: list[dict[str, str]]) -> None:
 @main.command()
 @click.argument("inputs", nargs=-1, required=True)
 @_replay_options
+@_estimator_option
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     """Recompute p, m, f, gradients and stopping for recorded trials (or manifests).
@@ -722,6 +788,7 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
     "condition key the trials record (a manifest's condition table, e.g. a leaf density).",
 )
 @_replay_options
+@_estimator_option
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 @click.option("--rerun", "with_rerun", is_flag=True, help="Also one .rrd per trial (rrd/).")
 @click.option(

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
+from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
 from mts_eval.kinematics import Robot, default_robot, load_robot
@@ -76,6 +77,7 @@ class ReplayConfig:
     stop_on_zero: bool = True
     moving_average: bool = False
     dead_band: float = 0.01
+    estimator: str | None = None  # a single-view estimator scored at every step
 
     def __post_init__(self) -> None:
         """Refuse settings that would give numbers without meaning (NaN f_N, no steps)."""
@@ -148,6 +150,10 @@ class TrialData:
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
     robot: Robot | None = None  # the rig's robot, whose joints ``q`` are
+    # a single-view estimator's output per step: direction (steps, 3), pitch and roll
+    # (steps, 2); NaN at steps without a reference image or without pitch and roll
+    est_dir: NDArray[np.float64] | None = None
+    est_pitch_roll: NDArray[np.float64] | None = None
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -212,12 +218,14 @@ def extract(
     segmenter: str,
     taus: tuple[float, ...] = (),
     strict: bool = False,
+    estimator: str | None = None,
 ) -> TrialData:
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
 
     ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter. A capture
     the synchroniser dropped (a camera without an image for it) is noted in the trial
-    (``dropped``), or with ``strict`` is an error."""
+    (``dropped``), or with ``strict`` is an error. ``estimator`` (a spec) runs a
+    single-view estimator on every step's reference image."""
     src = open_input(inp, rig)
     rig = src.rig
     recorded = recorded_params(src.meta)
@@ -225,7 +233,9 @@ def extract(
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
+    rows["est"] = []
     robot = rig_robot(rig)
+    single = None if estimator is None else get_estimator(estimator)
     try:
         for step in src.steps():
             if seg is None:
@@ -247,6 +257,8 @@ def extract(
             rows["ld"].append(
                 lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan)
             )
+            if single is not None:
+                rows["est"].append(_single_view(single, step, geometry.ref_index))
             truth = step.ground_truth.true_gradient if step.ground_truth else None
             rows["gt"].append(
                 np.full((2, 3), np.nan) if truth is None else [truth.grad_p, truth.grad_p_fine]
@@ -291,7 +303,21 @@ def extract(
         recorded,
         dict(src.meta.get("assumed") or {}),
         robot=robot,
+        est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
+        est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
     )
+
+
+def _single_view(est: Any, step: Any, ref: int) -> list[float]:
+    """The estimator on the step's reference image: direction, pitch, roll (NaN where the
+    step has no reference image or the estimator gives no pitch and roll)."""
+    image = step.image(ref) if step.images else None
+    if image is None:
+        return [math.nan] * 5
+    out = est.estimate(image.rgb)
+    pitch = math.nan if out.pitch is None else out.pitch
+    roll = math.nan if out.roll is None else out.roll
+    return [*np.asarray(out.direction, dtype=float).tolist(), pitch, roll]
 
 
 def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | None:
@@ -428,6 +454,35 @@ def _subset_columns(
     return {"angle_to_full_deg": angle_deg(grad, full)}
 
 
+def _estimator_columns(
+    data: TrialData,
+    config: ReplayConfig,
+    g: ArrayGeometry,
+    p: NDArray[np.float64],
+    m: NDArray[np.float64],
+    grad: NDArray[np.float64],
+) -> dict[str, NDArray[Any]]:
+    """A single-view estimator's direction, pitch and roll per step, and its angle to the
+    whole array's gradient (same form and weights) and, where recorded, to the true one."""
+    if data.est_dir is None:
+        return {}
+    full = grad
+    if g.cameras is not None:
+        w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
+        full, _, _ = _gradients(config.gradient, g.full(), p, m, w1, w2)
+    out = {
+        "est_x": data.est_dir[:, 0],
+        "est_y": data.est_dir[:, 1],
+        "est_z": data.est_dir[:, 2],
+        "est_pitch": data.est_pitch_roll[:, 0],  # type: ignore[index]
+        "est_roll": data.est_pitch_roll[:, 1],  # type: ignore[index]
+        "est_angle_to_full_deg": angle_deg(data.est_dir, full),
+    }
+    if data.grad_true is not None:
+        out["est_angle_to_true_deg"] = angle_deg(data.est_dir, data.grad_true[:, 0])
+    return out
+
+
 def _censor_note(config: ReplayConfig, found: tuple[int, str] | None, n: int) -> str:
     """Why a trial is censored, in one phrase."""
     if found is not None:  # the final move's view would lie past the recording
@@ -512,6 +567,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "angle_to_logged_deg": angle_deg(grad, logged_dir),
         **_truth_columns(data, config, g, p),
         **_subset_columns(config, g, p, m, grad),
+        **_estimator_columns(data, config, g, p, m, grad),
         "x": data.position[:, 0],
         "y": data.position[:, 1],
         "z": data.position[:, 2],
@@ -537,6 +593,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),
+        "est_angle_to_full_deg": _median(steps.get("est_angle_to_full_deg")),
+        "est_angle_to_true_deg": _median(steps.get("est_angle_to_true_deg")),
         "notes": "; ".join(
             [
                 *data.notes,
@@ -573,7 +631,7 @@ class BatchResult:
 def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) -> Any:
     inp, rig, config, strict = args
     try:
-        data = extract(inp, rig, config.segmenter, strict=strict)
+        data = extract(inp, rig, config.segmenter, strict=strict, estimator=config.estimator)
     except MtsError as err:
         return failure(inp.path, "read", err)
     try:
