@@ -435,8 +435,16 @@ def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
     "--method",
     "methods",
     multiple=True,
-    type=click.Choice(["3dmts", "naive"]),
-    help="Run only these methods (default both, on the same scenes).",
+    type=click.Choice(["3dmts", "naive", "single-view"]),
+    help="Run only these methods (default 3dmts and naive, on the same scenes); "
+    "single-view needs --estimator.",
+)
+@click.option(
+    "--estimator",
+    default=None,
+    metavar="SPEC",
+    help="The single-view estimator that steers --method single-view, e.g. "
+    "mask-moments:model=model.toml (mts-eval estimator fit) or onnx:model=net.onnx.",
 )
 @click.option(
     "--geometry",
@@ -461,10 +469,12 @@ def simulate(
     seg_spec: str,
     compressed: bool,
     methods: tuple[str, ...],
+    estimator: str | None,
     geom_spec: str | None,
     resume: bool,
 ) -> None:
-    """Run 3DMTS and the naive baseline closed-loop; record trials like the real rig."""
+    """Run 3DMTS and the naive baseline (and a single-view estimator) closed-loop; record
+    trials like the real rig."""
     import pandas as pd
 
     from mts_eval.fileio import atomic_write_text
@@ -487,6 +497,7 @@ def simulate(
                 progress,
                 resume,
                 geom_spec,
+                estimator,
             )
     except KeyboardInterrupt:
         done = len(list((out_dir / "recordings").glob("t*")))

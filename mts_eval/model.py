@@ -18,8 +18,9 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 
-Method = Literal["3dmts", "naive"]
-METHODS: tuple[str, ...] = ("3dmts", "naive")
+Method = Literal["3dmts", "naive", "single-view"]
+# single-view: the 3DMTS loop on one camera, its direction from a single-view estimator
+METHODS: tuple[str, ...] = ("3dmts", "naive", "single-view")
 
 # Label values of ground-truth label images (the simulator writes these).
 LABEL_BACKGROUND = 0

@@ -52,6 +52,9 @@ DEFAULTS: dict[str, Any] = {
 # Stop reasons of a recorded run that mean the arm could not go on: such a trial is scored
 # at its last step with that reason (not censored) when the rule has not stopped it before.
 ARM_STOPS = ("unreachable",)
+# Methods whose stop the array's rule does not decide: naive moves once; single-view stops
+# by its own rule on p_ref. Replay scores them at their recorded end.
+RECORDED_STOP = ("naive", "single-view")
 
 
 @dataclass(frozen=True)
@@ -499,7 +502,9 @@ def _final_step(
     """The final view's step and the stop reason: the rule's first stop (one step later
     with the authors' final move); a recorded run the arm could not continue is scored at
     its last step with its reason; past the recorded end the trial is censored."""
-    if data.method == "naive":
+    if data.method == "single-view":  # its own rule's stop, as recorded
+        return n - 1, str(data.recorded.get("stop_reason") or "recorded end")
+    if data.method in RECORDED_STOP:
         return n - 1, "recorded end"
     if found is not None:
         k = found[0] + (1 if config.final_move else 0)
@@ -540,7 +545,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     zero = np.all(diffs == 0, axis=1)
     windows = window_means(rule, norms)
     method = data.method
-    found = None if method == "naive" else first_stop(rule, norms, p_ref, zero, windows)
+    found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
     stop_at, reason = _final_step(data, config, found, len(p_ref))
     angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
     if config.centring == "half":

@@ -20,6 +20,7 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
+from mts_eval.model import METHODS
 from mts_eval.schema import check_keys, matches, type_name
 
 MANIFEST = "manifest.toml"
@@ -29,7 +30,6 @@ HEADER |= {"about": str, "description": str, "trials": list}
 TRIAL: dict[str, Any] = {"recording": str, "trial_id": str, "method": str, "condition": dict}
 TRIAL |= {"geometry": str, "segmenter": str, "params": dict, "stop_reason": str, "notes": list}
 TRIAL |= {"scene": dict, "seed": int}
-METHODS = ("3dmts", "naive")
 
 
 def _check(where: str, doc: dict[str, Any], schema: dict[str, Any]) -> None:

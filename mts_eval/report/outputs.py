@@ -33,6 +33,7 @@ PACKAGES = (
     "matplotlib",
     "scipy",
     "optuna",
+    "onnxruntime",
 )
 
 

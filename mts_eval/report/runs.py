@@ -24,6 +24,7 @@ from mts_eval.report.plots import sweep_plot, tune_plot
 from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.tables import (
     ERROR_COLUMNS,
+    SINGLE_VIEW_COLUMNS,
     gradient_error_table,
     header_html,
     method_details,
@@ -31,6 +32,7 @@ from mts_eval.report.tables import (
     plain_html,
     plain_latex,
     plain_markdown,
+    single_view_table,
     to_html,
     to_latex,
     to_markdown,
@@ -217,6 +219,9 @@ def write_report(
     setting = {"segmenter": run.config.segmenter}
     errors = gradient_error_table(run.steps, run.trials, by, setting) if len(run.steps) else None
     sections = [("Per method", details, {})]
+    single = single_view_table(run.trials, by)
+    if single is not None:
+        sections.append(("Single view against the array", single, SINGLE_VIEW_COLUMNS))
     if errors is not None:
         sections.append(("Gradient error: angle to the true gradient", errors, ERROR_COLUMNS))
     md = to_markdown(table, by) + "\n" + DEFINITIONS + "\n"

@@ -51,7 +51,7 @@ def pair_keys(trials: pd.DataFrame) -> pd.Series:
     """The scene each trial ran on: the ``scene`` condition where recorded, else the trial
     id without its ``-3dmts`` / ``-naive`` suffix (the simulator's naming)."""
     ids = trials["trial"].astype(str)
-    stripped = ids.str.replace(r"-(3dmts|naive)$", "", regex=True)
+    stripped = ids.str.replace(r"-(3dmts|naive|single-view)$", "", regex=True)
     if "scene" in trials.columns:  # scenes are numbered per dataset: "<dataset>/" kept
         dataset = ids.str.extract(r"^(.*/)", expand=False).fillna("")
         scene = dataset + trials["scene"].astype(str)
@@ -59,14 +59,17 @@ def pair_keys(trials: pd.DataFrame) -> pd.Series:
     return stripped
 
 
-def paired_differences(trials: pd.DataFrame, metric: str) -> tuple[pd.Series, int]:
-    """Per scene with both methods: ``metric`` of 3DMTS minus that of naive, and the
-    number of such pairs dropped because either side is censored."""
+def paired_differences(
+    trials: pd.DataFrame, metric: str, a: str = "3dmts", b: str = "naive"
+) -> tuple[pd.Series, int]:
+    """Per scene with both methods: ``metric`` of method ``a`` minus that of ``b`` (3DMTS
+    minus naive by default), and the number of such pairs dropped because either side is
+    censored."""
     t = trials.assign(_pair=pair_keys(trials), _cens=trials["censored"].astype(bool))
     wide = t.pivot_table(index="_pair", columns="method", values=[metric, "_cens"], aggfunc="first")
-    if ("_cens", "3dmts") not in wide.columns or ("_cens", "naive") not in wide.columns:
+    if ("_cens", a) not in wide.columns or ("_cens", b) not in wide.columns:
         return pd.Series(dtype=float), 0
-    both = wide.dropna(subset=[(metric, "3dmts"), (metric, "naive")])
-    cens = both[("_cens", "3dmts")].astype(bool) | both[("_cens", "naive")].astype(bool)
+    both = wide.dropna(subset=[(metric, a), (metric, b)])
+    cens = both[("_cens", a)].astype(bool) | both[("_cens", b)].astype(bool)
     kept = both[~cens]
-    return kept[(metric, "3dmts")] - kept[(metric, "naive")], int(cens.sum())
+    return kept[(metric, a)] - kept[(metric, b)], int(cens.sum())

@@ -56,6 +56,48 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+SINGLE_VIEW_COLUMNS = {
+    "single_view_n": "single-view n (censored)",
+    "single_view_delta_area_pct": "dA % single-view",
+    "3dmts_delta_area_pct": "dA % 3DMTS",
+    "vs_3dmts": "paired single-view - 3DMTS [95 % CI] (pairs)",
+    "vs_naive": "paired single-view - naive [95 % CI] (pairs)",
+}
+
+
+def _paired_text(grp: pd.DataFrame, a: str, b: str) -> str:
+    diffs, dropped = paired_differences(grp, "delta_area_pct", a, b)
+    mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
+    if not len(diffs):
+        return "-"
+    interval = "no interval" if math.isnan(lo) else f"[{lo:+.1f}, {hi:+.1f}]"
+    return f"{mean:+.1f} {interval} ({len(diffs)}, {dropped} dropped)"
+
+
+def single_view_table(trials: pd.DataFrame, by: str) -> pd.DataFrame | None:
+    """Per value of ``by``, where single-view trials were run: their n and mean dA beside
+    3DMTS's, and the paired dA differences single-view - 3DMTS and single-view - naive on
+    the same scenes (censored excluded). None without single-view trials."""
+    if "single-view" not in set(trials["method"]):
+        return None
+    rows = []
+    for value, grp in trials.groupby(by, sort=True, dropna=False):
+        sv = grp[grp["method"] == "single-view"]
+        used = sv[~sv["censored"].astype(bool)]
+        mts = grp[(grp["method"] == "3dmts") & ~grp["censored"].astype(bool)]
+        rows.append(
+            {
+                by: value,
+                "single_view_n": f"{len(used)} ({len(sv) - len(used)})",
+                "single_view_delta_area_pct": used["delta_area_pct"].mean(),
+                "3dmts_delta_area_pct": mts["delta_area_pct"].mean(),
+                "vs_3dmts": _paired_text(grp, "single-view", "3dmts"),
+                "vs_naive": _paired_text(grp, "single-view", "naive"),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 def method_details(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     """Per value of ``by`` and method: trials, mean p_N, steps and path length (censored
     excluded), and how many trials ended by each stop reason (censored included)."""
@@ -199,6 +241,8 @@ ERROR_COLUMNS = {
     "angle_p90_deg": "p90 angle [deg]",
     "length_ratio_median": "median length ratio",
     "noise_floor_median_deg": "median noise floor [deg]",
+    "est_angle_median_deg": "estimator's median angle [deg]",
+    "est_angle_p90_deg": "estimator's p90 angle [deg]",
 }
 
 
@@ -225,11 +269,25 @@ def gradient_error_table(
         angle_p90_deg=("angle_to_true_deg", lambda a: float(np.percentile(a, 90))),
         length_ratio_median=("length_ratio_true", "median"),
         noise_floor_median_deg=("true_noise_floor_deg", "median"),
+        **(
+            {
+                "est_angle_median_deg": ("est_angle_to_true_deg", "median"),
+                "est_angle_p90_deg": ("est_angle_to_true_deg", _p90),
+            }
+            if "est_angle_to_true_deg" in rows.columns
+            else {}
+        ),
     )
     out = out.reset_index()
     for k, v in setting.items():
         out[k] = v
     return out
+
+
+def _p90(a: pd.Series) -> float:
+    """The 90th percentile of the finite values (NaN when there are none)."""
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, 90)) if len(a) else math.nan
 
 
 def _fmt(v: object) -> str:

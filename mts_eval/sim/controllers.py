@@ -56,6 +56,9 @@ class ControllerParams:
     final_move: bool = False  # one more move after the measurement that triggers the stop
     truth_h: float = TRUTH_H  # true gradient step sizes (metres); 0 = no true gradient
     truth_h_fine: float = TRUTH_H_FINE
+    # single-view: the estimator spec, and the length of each step along its direction
+    estimator: str | None = None
+    step_length: float = 0.01
 
     def __post_init__(self) -> None:
         for name, allowed in LOOP_OPTIONS.items():
@@ -283,6 +286,68 @@ def run_naive(
         )
     )
     return steps, "moved" if frac == 1.0 else f"moved {frac:.0%} (workspace)"
+
+
+def run_single_view(
+    rig: SimRig,
+    pose: NDArray[np.float64],
+    q: NDArray[np.float64],
+    t0: int,
+    params: ControllerParams,
+    estimator: Any,
+) -> tuple[list[Step], str]:
+    """The 3DMTS loop on the reference camera alone: each step moves ``step_length`` along
+    the estimator's unit direction (eq. 9 with a fixed step), centred by the estimator's
+    pitch and roll (else by the reference mask's centroid). Without |grad f| there is no
+    eps rule: it stops at p_max, after k_max steps, when p_ref has not passed its best of
+    the earlier steps for 5 steps (``no_gain``), or when the estimator gives no direction."""
+    g = rig.geometry
+    steps: list[Step] = []
+    truth = (params.truth_h, params.truth_h_fine) if params.truth_h > 0 else None
+    best, since_best = -math.inf, 0
+    for k in range(params.k_max + 1):
+        step, segs = rig.capture(k, t0 + k * STEP_NS, pose, q, truth_h=truth)
+        p_true = np.array([s.p for s in segs])
+        p = measured_p(p_true, params, g.ref_index, rig.rng)  # logged as 3DMTS logs them
+        p_ref = float(p[g.ref_index])
+        est = estimator.estimate(step.image(g.ref_index).rgb)
+        if est.pitch is not None and est.roll is not None:
+            d_roll, d_pitch = est.roll, est.pitch
+        else:
+            c = segs[g.ref_index].centroid
+            d_roll, d_pitch = centring_angles(c, g.image_size, g.fov_deg, params.dead_band)
+        since_best = 0 if p_ref > best else since_best + 1
+        best = max(best, p_ref)
+        reason = (
+            "p_max"
+            if p_ref >= params.p_max
+            else "no_gain"
+            if since_best >= 5
+            else "no_direction"
+            if not np.any(est.direction)
+            else "k_max"
+            if k == params.k_max
+            else None
+        )
+        delta = np.zeros(3) if reason else params.step_length * np.asarray(est.direction)
+        logged = LoggedValues(
+            pixel_sizes=p,
+            pixel_sizes_unfiltered=p_true,
+            p_ref=p_ref,
+            gradient=np.asarray(est.direction),  # the direction it moved along (unit)
+            pose_delta=delta,
+        )
+        steps.append(_with_logged(step, logged))
+        if reason:
+            return steps, reason
+        new = pose.copy()
+        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
+        new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
+        q_new = _move(rig.robot, q, new)
+        if q_new is None:
+            return steps, "unreachable"
+        pose, q = rig.robot.frame_pose(q_new), q_new
+    return steps, "k_max"
 
 
 def naive_move(point: NDArray[np.float64], params: ControllerParams) -> NDArray[np.float64]:

@@ -21,6 +21,7 @@ import numpy as np
 
 from mts_eval import __version__
 from mts_eval.errors import MtsError
+from mts_eval.estimators import get_estimator
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import open_trial
@@ -38,6 +39,7 @@ from mts_eval.sim.controllers import (
     final_objective,
     run_3dmts,
     run_naive,
+    run_single_view,
 )
 from mts_eval.sim.recorder import write_trial
 from mts_eval.sim.scene import make_scene
@@ -224,8 +226,14 @@ def simulate_trial(
     scene = make_scene(spec.target_yz, spec.occluder_yz, spec.theta, seed=spec.seed)
     rig = SimRig(scene, geometry, robot, get_segmenter(segmenter), seed=spec.seed)
     pose, t0 = robot.frame_pose(HOME_Q), T0_NS + spec.index * 1000 * STEP_NS
-    run = run_3dmts if method == "3dmts" else run_naive
-    steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
+    if method == "single-view":
+        if params.estimator is None:
+            raise MtsError("--method single-view needs --estimator SPEC")
+        single = get_estimator(params.estimator)
+        steps, reason = run_single_view(rig, pose, HOME_Q.copy(), t0, params, single)
+    else:
+        run = run_3dmts if method == "3dmts" else run_naive
+        steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
     trial_id = f"t{spec.index:04d}-{method}"
     p0 = float(steps[0].logged.p_ref)  # type: ignore[union-attr]
     pn = float(steps[-1].logged.p_ref)  # type: ignore[union-attr]
@@ -257,11 +265,12 @@ def simulate_trial(
     return trial, meta
 
 
-def _job(args: tuple[TrialSpec, str, str, Path, str, bool]) -> dict[str, Any]:
+def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[str, Any]:
     """Simulate one trial and record it: written under a temporary name, renamed into
     place when whole (so a recording that exists is complete)."""
-    spec, method, segmenter, out, fmt, compressed = args
-    trial, meta = simulate_trial(spec, method, segmenter)
+    spec, method, segmenter, out, fmt, compressed, estimator = args
+    base = ControllerParams(estimator=estimator) if method == "single-view" else None
+    trial, meta = simulate_trial(spec, method, segmenter, base)
     path = out / "recordings" / f"{trial.trial_id}{EXT[fmt]}"
     tmp = path.with_name(f".{path.name}{PARTIAL}")
     try:
@@ -284,7 +293,7 @@ def _remove(path: Path) -> None:
 def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
     """The summary of a task's recording when it exists and reads back whole, else None
     (a recording that does not read back is removed, to be simulated again)."""
-    spec, method, _, _, fmt, _ = task
+    spec, method, _, _, fmt, _, _ = task
     path = out / "recordings" / f"t{spec.index:04d}-{method}{EXT[fmt]}"
     if not path.exists():
         return None
@@ -339,6 +348,7 @@ def simulate_dataset(
     progress: Callable[[int, int], None] | None = None,
     resume: bool = False,
     geometry: str | None = None,
+    estimator: str | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
     """Simulate a grid into ``out``: recordings/, manifest.toml (written last: a folder
     without it is unfinished) and simulation.json. With ``resume``, recordings that read
@@ -351,11 +361,15 @@ def simulate_dataset(
         r = get_geometry(geometry).params.get("r")  # the condition r names the array's radius
         specs = [replace(s, geometry=geometry, r=s.r if r is None else r) for s in specs]
     settings = {"grid": grid_name, "trials": n_trials, "format": fmt, "seed": seed}
-    settings |= {"geometry": geometry}
+    settings |= {"geometry": geometry, "estimator": estimator}
+    if ("single-view" in methods) != (estimator is not None):
+        raise MtsError("--estimator goes with --method single-view (and it needs one)")
+    if estimator is not None:
+        get_estimator(estimator)  # a bad spec is one line before anything starts
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
-    tasks = [(s, m, segmenter, out, fmt, compressed) for s in specs for m in methods]
+    tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
     done = {n: r for n, t in enumerate(tasks) if (r := _finished(out, t)) is not None}
     todo = [t for n, t in enumerate(tasks) if n not in done]
     fresh = iter(parallel_map(_job, todo, jobs, progress=progress))
