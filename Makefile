@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench fuzz install demo cameras array-size table2 calibration accuracy table2-authors clean
+.PHONY: test lint bench fuzz install demo cameras array-size single-view table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -112,3 +112,29 @@ array-size: datasets/array-size/manifest.toml
 	$(BIN)/mts-eval report datasets/array-size --by r --segmenter logged --max-trial-plots 0 \
 		--out reports/array-size --force
 
+
+# A single view against the array (#16): 48 real-rig scenes run by 3DMTS give the training
+# examples (export), mask-moments is fitted on them, and 24 new scenes are run closed loop
+# by 3DMTS, naive and the single view steered by that model. The report compares dA
+# (paired single-view - 3DMTS and - naive) and, on the 3DMTS steps, the estimator's and the
+# array's angle to the true gradient: reports/single-view/table.md.
+datasets/single-view-train/manifest.toml: | $(STAMP)
+	$(BIN)/mts-eval simulate datasets/single-view-train --grid real --trials 48 --seed 10 \
+		--method 3dmts --jobs $(JOBS)
+
+datasets/single-view-model.toml: datasets/single-view-train/manifest.toml
+	$(BIN)/mts-eval export datasets/single-view-train --segmenter logged \
+		--out datasets/single-view-export --force
+	$(BIN)/mts-eval estimator fit datasets/single-view-export \
+		--out datasets/single-view-model.toml --force
+
+SINGLE_VIEW := mask-moments:model=datasets/single-view-model.toml
+datasets/single-view-test/manifest.toml: datasets/single-view-model.toml
+	rm -rf datasets/single-view-test
+	$(BIN)/mts-eval simulate datasets/single-view-test --grid real --trials 24 --seed 20 \
+		--method 3dmts --method naive --method single-view --estimator $(SINGLE_VIEW) \
+		--jobs $(JOBS)
+
+single-view: datasets/single-view-test/manifest.toml
+	$(BIN)/mts-eval report datasets/single-view-test --by theta --segmenter logged \
+		--estimator $(SINGLE_VIEW) --max-trial-plots 0 --out reports/single-view --force
