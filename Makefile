@@ -28,6 +28,7 @@ fuzz: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check mts_eval tests
 	$(BIN)/ruff format --check mts_eval tests
+	$(BIN)/mypy mts_eval
 
 bench: $(STAMP)
 	$(BIN)/python -m mts_eval.bench --out reports/bench.json

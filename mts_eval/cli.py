@@ -29,7 +29,7 @@ class _Group(click.Group):
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
         signal.signal(signal.SIGTERM, _interrupt)
         try:
-            rv = super().main(*args, standalone_mode=False, **kwargs)
+            rv = super().main(*args, standalone_mode=False, **kwargs)  # type: ignore[call-overload]
         except click.exceptions.NoArgsIsHelpError as err:
             click.echo(err.format_message())
             sys.exit(2)
@@ -746,7 +746,8 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 
 
 # the parameters of _replay_options that change what a replay computes
-REPLAY_SETTINGS = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps", "p_max", "k_max")
+REPLAY_SETTINGS: tuple[str, ...] = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps")
+REPLAY_SETTINGS += ("p_max", "k_max")
 REPLAY_SETTINGS += ("queue_init", "strict")
 
 
@@ -1052,7 +1053,8 @@ def _rank_and_write(
         else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
     )
     if fixed:
-        lines.append("in every setting: " + ", ".join(f"{k}={summary.loc[0, k]}" for k in fixed))
+        first = summary.iloc[0]
+        lines.append("in every setting: " + ", ".join(f"{k}={first[k]!s}" for k in fixed))
     derived = "w2" not in grid.values  # w2 = 1 - w1: shown with w1
     swept = [k for k in keys if summary[k].nunique(dropna=False) > 1]
     swept = [k for k in swept if k != "w2" or not derived]

@@ -54,6 +54,7 @@ def contiguous_rgb(
         cv2.cvtColor(lay.base, cv2.COLOR_BGR2RGB, dst=dst)
         if lay.flip is not None:
             cv2.flip(dst, lay.flip, dst=dst)
-    else:
+    else:  # not reversed: flipped (the first branch took the rest)
+        assert lay.flip is not None
         cv2.flip(lay.base, lay.flip, dst=dst)
     return dst

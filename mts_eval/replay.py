@@ -217,7 +217,7 @@ def _camera_p(
 
 def extract(
     inp: TrialInput,
-    rig: RigProfile,
+    rig: RigProfile | None,
     segmenter: str,
     taus: tuple[float, ...] = (),
     strict: bool = False,
@@ -453,8 +453,22 @@ def _subset_columns(
     form and weights, same captures)."""
     if g.cameras is None:
         return {}
-    full, _, _ = _gradients(config.gradient, g.full(), p, m, float(config.w1), float(config.w2))  # type: ignore[arg-type]
-    return {"angle_to_full_deg": angle_deg(grad, full)}
+    return {"angle_to_full_deg": angle_deg(grad, _full_gradient(config, g, p, m, grad))}
+
+
+def _full_gradient(
+    config: ReplayConfig,
+    g: ArrayGeometry,
+    p: NDArray[np.float64],
+    m: NDArray[np.float64],
+    grad: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The whole array's gradient (same form and weights): ``grad`` itself unless ``g``
+    is a camera subset."""
+    if g.cameras is None:
+        return grad
+    w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
+    return _gradients(config.gradient, g.full(), p, m, w1, w2)[0]
 
 
 def _estimator_columns(
@@ -469,10 +483,7 @@ def _estimator_columns(
     whole array's gradient (same form and weights) and, where recorded, to the true one."""
     if data.est_dir is None:
         return {}
-    full = grad
-    if g.cameras is not None:
-        w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
-        full, _, _ = _gradients(config.gradient, g.full(), p, m, w1, w2)
+    full = _full_gradient(config, g, p, m, grad)
     out = {
         "est_x": data.est_dir[:, 0],
         "est_y": data.est_dir[:, 1],

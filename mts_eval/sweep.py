@@ -110,7 +110,7 @@ def setting_row(
     }
 
 
-def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> Any:
+def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfig]) -> Any:
     inp, rig, grid, base = args
     rows = []
     settings = grid.settings()
@@ -135,7 +135,7 @@ def _sweep_one(args: tuple[TrialInput, RigProfile, SweepGrid, ReplayConfig]) -> 
 
 def run_sweep(
     inputs: list[TrialInput],
-    rig: RigProfile,
+    rig: RigProfile | None,
     grid: SweepGrid,
     base: ReplayConfig,
     jobs: int = 1,
@@ -240,7 +240,10 @@ def _versus_best(
     for sid in sids:
         d = (wide[sid] - best).dropna() if sid in wide else pd.Series(dtype=float)
         m, a, b = bootstrap_ci(d, STATISTIC[by])
-        vs.append(m), lo.append(a), hi.append(b), n.append(len(d))
+        vs.append(m)
+        lo.append(a)
+        hi.append(b)
+        n.append(len(d))
         tie.append(bool(len(d)) and a <= 0 <= b and sid != sids[0])
     return summary.assign(vs_best=vs, vs_best_lo=lo, vs_best_hi=hi, vs_best_n=n, tie_with_best=tie)
 
@@ -275,7 +278,7 @@ def best_setting(summary: pd.DataFrame, by: str) -> pd.Series | None:
     """The first-ranked setting (see ``summarise``), or None when no setting scored."""
     if "rank" not in summary:
         return None
-    return summary.loc[0]
+    return summary.iloc[0]
 
 
 def inert_text(inert: list[str], by: str) -> str:

@@ -130,7 +130,7 @@ def _suggest(trial: Any, space: Space) -> tuple[dict[str, Any], int]:
     return s, t_index
 
 
-def _extract_one(args: tuple[TrialInput, RigProfile, str, tuple[float, ...], bool]) -> Any:
+def _extract_one(args: tuple[TrialInput, RigProfile | None, str, tuple[float, ...], bool]) -> Any:
     inp, rig, segmenter, log_taus, strict = args
     try:
         return extract(inp, rig, segmenter, log_taus, strict)
@@ -164,7 +164,7 @@ class Tuning:
 
 def prepare(
     inputs: list[TrialInput],
-    rig: RigProfile,
+    rig: RigProfile | None,
     space: Space,
     base: ReplayConfig,
     by: str,

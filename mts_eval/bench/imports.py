@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import tempfile
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rosbags.highlevel import AnyReader
@@ -58,7 +60,7 @@ def _rosbags_plain(path: Path) -> None:
 
     with AnyReader([path]) as reader:
         for conn, _, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             if conn.msgtype.endswith("/Image"):
                 np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, -1)
 
@@ -104,9 +106,9 @@ def run() -> Figures:
             path = write_trial(Path(tmp) / name, fmt, trial, rig, geom, {})
             t = interleaved_best(
                 {
-                    "raw": (lambda p=path: _raw_read(p), 1),
-                    "imp": (lambda p=path: _import(p), 1),
-                    "plain": (lambda p=path: _rosbags_plain(p), 1),
+                    "raw": (partial(_raw_read, path), 1),
+                    "imp": (partial(_import, path), 1),
+                    "plain": (partial(_rosbags_plain, path), 1),
                 },
                 3,
             )

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -13,6 +15,7 @@ from mts_eval.bench.imports import _raw_read, bench_trial, cold
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import TrialInput, get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.model import Step
 from mts_eval.replay import ReplayConfig, replay_batch
 from mts_eval.sim.controllers import ControllerParams
 from mts_eval.sim.recorder import write_trial
@@ -22,6 +25,13 @@ from mts_eval.sim.scene import make_scene
 from mts_eval.sweep import parse_sweep_grid, run_sweep
 
 SEG = "rotated-hsv-gaussian"
+
+
+def _cold_then(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` after forgetting the parsed typestores (each timed run pays for its
+    own)."""
+    cold()
+    return fn(*args)
 
 
 def _timed(fn) -> float:
@@ -76,8 +86,8 @@ def replay_figures() -> Figures:
         t = interleaved_best(
             {
                 "raw": (raw_all, 1),
-                "one": (lambda: (cold(), replay_batch(inputs, rig, config)), 1),
-                "swept": (lambda: (cold(), run_sweep(inputs, rig, grid, config)), 1),
+                "one": (lambda: _cold_then(replay_batch, inputs, rig, config), 1),
+                "swept": (lambda: _cold_then(run_sweep, inputs, rig, grid, config), 1),
             },
             3,
         )
@@ -116,7 +126,8 @@ def rrd_figures() -> Figures:
         jpeg_steps.append(Step(k, step0.t_ns + k, tuple(jpg), step0.ee_pose))
     out: Figures = {}
     with tempfile.TemporaryDirectory() as tmp:
-        kinds = (("raw", raw_steps, None), ("default", raw_steps, JPEG_QUALITY))
+        kinds: tuple[tuple[str, list[Step], int | None], ...] = (("raw", raw_steps, None),)
+        kinds += (("default", raw_steps, JPEG_QUALITY),)
         kinds += (("jpeg", jpeg_steps, JPEG_QUALITY),)  # the recording's JPEG passed through
         for kind, steps, quality in kinds:
             path = Path(tmp) / f"{kind}.rrd"

@@ -163,7 +163,7 @@ def fit(folder: Path, segmenter: str = "rotated-hsv-gaussian") -> MomentsModel:
             f"{folder}: {len(phi)} training example(s) with a gradient; at least "
             f"{len(FEATURES)} are needed for {len(FEATURES)} coefficients"
         )
-    coef = np.linalg.lstsq(phi, y, rcond=None)[0]
+    coef = np.asarray(np.linalg.lstsq(phi, y, rcond=None)[0], np.float64)
     model = MomentsModel(segmenter, coef, {})
     stats: dict[str, Any] = {"export": str(Path(folder).resolve()), "n_train": len(phi)}
     stats["median_angle_train_deg"] = median_angle_deg(model, phi, y)

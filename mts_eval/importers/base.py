@@ -84,8 +84,8 @@ class TrialSource:
         """All steps in memory as a Trial (for small trials and tests)."""
         return Trial(
             self.trial_id,
-            self.method,
-            tuple(self.steps()),  # type: ignore[arg-type]
+            self.method,  # type: ignore[arg-type]  # one of METHODS, checked on reading
+            tuple(self.steps()),
             self.condition,
             str(self.path),
             self.rig_name,

@@ -7,7 +7,7 @@ names the topic and the time (``where``: anything that formats as that location)
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -78,7 +78,7 @@ def compressed_rgb(msg: Any, where: object) -> tuple[NDArray[np.uint8], bytes, s
             f"{where}: CompressedImage ({msg.format!r}, {data.size} bytes) is not a decodable image"
         )
     fmt = "png" if "png" in str(msg.format).lower() else "jpeg"
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), data.tobytes(), fmt
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8), data.tobytes(), fmt
 
 
 def depth_m(msg: Any, where: object) -> NDArray[np.float32]:
@@ -88,7 +88,7 @@ def depth_m(msg: Any, where: object) -> NDArray[np.float32]:
         raise MtsError(f"{where}: depth encoding must be 16UC1 or 32FC1, got {enc!r}")
     dtype, scale = DEPTH[enc]
     rows = _rows(msg, 1, np.dtype(dtype).itemsize, where)
-    order = ">" if int(msg.is_bigendian) else "<"
+    order: Literal[">", "<"] = ">" if int(msg.is_bigendian) else "<"
     d = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(order))
     return d.reshape(int(msg.height), int(msg.width)).astype(np.float32) * np.float32(scale)
 

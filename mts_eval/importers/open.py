@@ -93,7 +93,7 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
             + (", or give the .mcap file itself" if files[0].endswith(".mcap") else "")
         )
     if p.is_dir():
-        meta = {}
+        meta: dict[str, Any] = {}
         for f in sorted(p.glob("*.mcap")):
             meta = mcap_trial_metadata(f) or meta
         return RosbagsRecording(p, texts, meta)

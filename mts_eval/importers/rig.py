@@ -19,7 +19,7 @@ from mts_eval.geometry import get_geometry
 from mts_eval.schema import check_fields
 
 RIG_DIR = "importers/rigs"
-TOPIC_FIELDS = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
+TOPIC_FIELDS: tuple[str, ...] = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
 TOPIC_FIELDS += ("truth_topic", "label_topic", "depth_topic")
 
 

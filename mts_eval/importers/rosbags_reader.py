@@ -69,7 +69,7 @@ def typestore_of(definitions: Definitions, is2: bool) -> Any:
     return store
 
 
-class _AnyReader(AnyReader):  # type: ignore[misc]
+class _AnyReader(AnyReader):
     """rosbags' AnyReader, except that its typestore comes from ``typestore_of``: rosbags
     0.11 parses every connection's definition, i.e. the Image definition once per camera."""
 

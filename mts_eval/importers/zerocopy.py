@@ -85,14 +85,16 @@ def _ros1_fields(header: memoryview) -> dict[bytes, bytes]:
 
 def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
     """ROS 1: rosbags' per-connection index gives chunk and offset of every message."""
-    buf = _map(Path(sub.path))
+    buf = _map(Path(str(sub.path)))
     conns = {c.id: c for c in connections}
     chunk_pos, chunk = -1, memoryview(b"")
     for entry in heapq.merge(*(sub.indexes[i] for i in conns)):
         if entry.chunk_pos != chunk_pos:
             info = sub.chunks[entry.chunk_pos]
             data = _slice(buf, info.datapos, info.datasize, "chunk")
-            chunk_pos, chunk = entry.chunk_pos, memoryview(info.decompressor(data))
+            # the decompressors read any buffer: the mapped slice is not copied to bytes
+            unpacked = info.decompressor(data)  # type: ignore[arg-type]
+            chunk_pos, chunk = entry.chunk_pos, memoryview(unpacked)
         pos = entry.offset
         while True:
             (hlen,) = _U32.unpack_from(chunk, pos)
@@ -119,7 +121,8 @@ def _mcap_chunk(
     head = info.chunk_start_offset + 9  # opcode and record length
     n_comp = _U32.unpack_from(buf, head + 28)[0]
     data = _slice(buf, head + 40 + n_comp, info.compressed_size, "chunk data")
-    records = memoryview(DECOMPRESSORS[info.compression](data, info.uncompressed_size))
+    unpack = DECOMPRESSORS[info.compression]  # reads any buffer: the slice is not copied
+    records = memoryview(unpack(data, info.uncompressed_size))  # type: ignore[arg-type]
     if len(records) != info.uncompressed_size:
         raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
     crc = _U32.unpack_from(buf, head + 24)[0]
@@ -145,7 +148,7 @@ def _mcap(storage: McapReader, chans: dict[int, Any], verify: bool) -> Iterator[
     """MCAP storage: every chunk holding one of the channels, merged by log time."""
     if not storage.chunks or any(c.compression not in DECOMPRESSORS for c in storage.chunks):
         return None
-    buf = _map(Path(storage.path))
+    buf = _map(Path(str(storage.path)))
     sources = [
         _keyed(c.message_start_time, _mcap_chunk(buf, c, chans, verify))
         for c in storage.chunks

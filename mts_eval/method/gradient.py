@@ -60,12 +60,14 @@ def forward_differences(
     return (fa[..., others] - fa[..., ref_index, None]) / h
 
 
-def _relative(x: NDArray[np.float64], ref_index: int, others: NDArray[np.intp]):
+def _relative(
+    x: NDArray[np.float64], ref_index: int, others: NDArray[np.intp]
+) -> NDArray[np.float64]:
     ref = x[..., ref_index, None]
     xi = x[..., others]
     ok = (xi > 0) & (ref > 0)
     safe_ref = np.where(ref > 0, ref, 1.0)
-    return np.where(ok, (xi - ref) / safe_ref, 0.0)
+    return np.asarray(np.where(ok, (xi - ref) / safe_ref, 0.0), dtype=np.float64)
 
 
 def relative_differences(
@@ -88,7 +90,7 @@ def relative_differences(
         detected = (pa[..., others] > 0) & (pa[..., ref_index, None] > 0)
         dm = _relative(np.asarray(m, dtype=np.float64), ref_index, others)
         delta = delta + w_m * np.where(detected, dm, 0.0)
-    return delta / h
+    return np.asarray(delta / h, dtype=np.float64)
 
 
 def least_squares_gradient(U: NDArray[np.float64], df: ArrayLike) -> GradientEstimate:
@@ -99,7 +101,7 @@ def least_squares_gradient(U: NDArray[np.float64], df: ArrayLike) -> GradientEst
     """
     d = np.asarray(df, dtype=np.float64)
     sol, *_ = np.linalg.lstsq(U, d.T, rcond=None)
-    grad = sol.T
+    grad = np.asarray(sol.T, dtype=np.float64)
     residual = np.linalg.norm(grad @ U.T - d, axis=-1)
     return GradientEstimate(
         grad_f=grad, residual=residual if d.ndim > 1 else float(residual), differences=d

@@ -66,13 +66,15 @@ class StoppingRule:
         return StopDecision(False, None, mean)
 
 
-def window_means(rule: StoppingRule, norms: Sequence[float]) -> NDArray[np.float64]:
+def window_means(
+    rule: StoppingRule, norms: Sequence[float] | NDArray[np.float64]
+) -> NDArray[np.float64]:
     """``rule.window_mean`` at every step of a recorded sequence, at once."""
     x = np.asarray(norms, dtype=np.float64)
     w = rule.window
     if rule.queue_init is not None:
         past = np.concatenate([np.full(w, rule.queue_init), x[:-1]])
-        return sliding_window_view(past, w).mean(axis=1)[: x.size]
+        return np.asarray(sliding_window_view(past, w).mean(axis=1)[: x.size], np.float64)
     head = [float(np.mean(x[: k + 1])) for k in range(min(w - 1, x.size))]
     full = sliding_window_view(x, w).mean(axis=1) if x.size >= w else np.zeros(0)
     return np.concatenate([head, full])
@@ -80,9 +82,9 @@ def window_means(rule: StoppingRule, norms: Sequence[float]) -> NDArray[np.float
 
 def first_stop(
     rule: StoppingRule,
-    norms: Sequence[float],
-    p_refs: Sequence[float],
-    all_zero: Sequence[bool] | None = None,
+    norms: Sequence[float] | NDArray[np.float64],
+    p_refs: Sequence[float] | NDArray[np.float64],
+    all_zero: Sequence[bool] | NDArray[np.bool_] | None = None,
     means: NDArray[np.float64] | None = None,
 ) -> tuple[int, str] | None:
     """The first step at which ``rule`` stops over a recorded sequence, and why (the

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import open_input
@@ -25,7 +26,8 @@ from mts_eval.report.stats import pair_keys
 
 SPLITS = ("train", "val", "test")
 # the trial conditions each example carries
-CONDITION_KEYS = ("theta", "w1", "w2", "r", "sigma", "target_y", "target_z", "occluder_y")
+CONDITION_KEYS: tuple[str, ...] = ("theta", "w1", "w2", "r", "sigma", "target_y", "target_z")
+CONDITION_KEYS += ("occluder_y",)
 CONDITION_KEYS += ("occluder_z", "array", "gradient_form")
 # column -> (meaning, unit) for the dataset card; p_<i> and the condition are added
 COLUMNS = {
@@ -95,7 +97,7 @@ def _example(row: dict[str, Any], png: bytes, split: str) -> dict[str, Any]:
     unit = grad / norm if norm > 0 else np.full(3, np.nan)
     true = [row.get(f"grad_true_{a}", math.nan) for a in "xyz"]
     cams = {k: row[k] for k in row if k.startswith("p_") and k[2:].isdigit()}
-    ex = {"image": {"bytes": png, "path": None}}
+    ex: dict[str, Any] = {"image": {"bytes": png, "path": None}}
     ex |= {f"grad_dir_{a}": float(unit[i]) for i, a in enumerate("xyz")}
     ex |= {"grad_norm": norm, "d_pitch": row["d_pitch"], "d_roll": row["d_roll"]}
     ex |= {f"grad_true_{a}": float(v) for a, v in zip("xyz", true, strict=True)}
@@ -136,9 +138,18 @@ def _feature(kind: Any) -> dict[str, Any]:
     return {"dtype": names.get(kind, "string"), "_type": "Value"}
 
 
+def _bgr(png: bytes) -> NDArray[np.uint8]:
+    """An example's PNG decoded to BGR (as the authors' training set holds it)."""
+    import cv2
+
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise MtsError("an example's image is not a decodable PNG")
+    return np.asarray(bgr, np.uint8)
+
+
 def write_mat(table: pd.DataFrame, path: Path) -> None:
     """The authors' layout: X<split> H x W x 3 x N (BGR) and Y<split> N x 5."""
-    import cv2
     from scipy.io import savemat
 
     doc: dict[str, Any] = {}
@@ -146,7 +157,7 @@ def write_mat(table: pd.DataFrame, path: Path) -> None:
         part = table[table["split"] == name]
         if part.empty:
             continue
-        images = [cv2.imdecode(np.frombuffer(b["bytes"], np.uint8), 1) for b in part["image"]]
+        images = [_bgr(b["bytes"]) for b in part["image"]]
         if len({im.shape for im in images}) != 1:
             raise MtsError(".mat export needs images of one size; the recordings mix sizes")
         doc[f"X{name}"] = np.stack(images, axis=-1)  # cv2 decodes to BGR, as the authors'

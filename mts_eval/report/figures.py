@@ -41,7 +41,8 @@ def _start_end(inp: TrialInput, rig: Any, config: Any, n_final: int) -> tuple[st
 
 def _jpeg(rgb: NDArray[np.uint8], path: Path) -> None:
     h, w = rgb.shape[:2]
-    small = cv2.resize(rgb, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), cv2.INTER_AREA)
+    size = (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w)))
+    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
     if not ok:
         raise RuntimeError(f"{path}: JPEG encoding failed")
@@ -55,7 +56,7 @@ def thumbnails(
     order: both methods of a scene side by side), and their grid as HTML, each captioned
     with the trial's method, dA and stop reason; "" when no trial has both images."""
     by_id = {str(t["trial"]): t for t in trials.to_dict("records")}
-    cards = []
+    cards: list[str] = []
     for inp in inputs:
         if len(cards) == MAX_THUMBNAILS:
             break

@@ -52,7 +52,7 @@ def _hash_path(path: Path) -> tuple[int, str]:
 
 def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
     """The command, parameters, versions, and each input's path, size and sha256."""
-    versions = {}
+    versions: dict[str, str | None] = {}
     for pkg in PACKAGES:
         try:
             versions[pkg] = version(pkg)

@@ -32,9 +32,9 @@ def precision_recall_plot(table: pd.DataFrame, path: Path, title: str, force: bo
     """Precision against recall over the tau grid, each point labelled with log tau."""
     fig, ax = plt.subplots(figsize=(5, 4))
     ax.plot(table["recall"], table["precision"], "o-", ms=3)
-    best = table["iou"].idxmax() if table["iou"].notna().any() else None
+    best = int(np.nanargmax(table["iou"].to_numpy())) if table["iou"].notna().any() else None
     if best is not None:
-        row = table.loc[best]
+        row = table.iloc[best]
         ax.plot(
             row["recall"],
             row["precision"],
@@ -171,7 +171,8 @@ def _error_panel(ax: Any, errors: pd.DataFrame, by: str, labels: list[str]) -> N
     ]
     groups = errors.groupby(others, dropna=False) if others else [((), errors)]
     for n, (key, g) in enumerate(groups):
-        name = ", ".join(f"{k} {_fmt(v)}" for k, v in zip(others, np.atleast_1d(key), strict=False))
+        values = list(key) if isinstance(key, tuple) else [key]
+        name = ", ".join(f"{k} {_fmt(v)}" for k, v in zip(others, values, strict=False))
         x = [labels.index(_fmt(v)) for v in g[by]]
         color = f"C{n}"
         ax.plot(x, g["angle_median_deg"], "o-", color=color, label=f"median {name}".strip())

@@ -9,7 +9,7 @@ array is physically, beside a 3-D view and time-series plots.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +65,7 @@ def blueprint(geometry: ArrayGeometry, scalars: Iterable[str] = SCALARS) -> rrb.
 
 
 def _static_scene(
-    rec: rr.RecordingStream, geometry: ArrayGeometry, scene: dict[str, Any] | None
+    rec: rr.RecordingStream, geometry: ArrayGeometry, scene: Mapping[str, Any] | None
 ) -> None:
     rec.log(
         "world",
@@ -160,7 +160,7 @@ def write_trial(
         row = rows.get(step.index)
         if row:
             grad = np.array([row["grad_x"], row["grad_y"], row["grad_z"]])
-            scale = 0.02 / max(np.linalg.norm(grad), 1e-12)
+            scale = 0.02 / max(float(np.linalg.norm(grad)), 1e-12)
             rec.log(
                 "world/gradient",
                 rr.Arrows3D(

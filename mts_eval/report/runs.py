@@ -218,7 +218,7 @@ def write_report(
     details = method_details(run.trials, by)
     setting = {"segmenter": run.config.segmenter}
     errors = gradient_error_table(run.steps, run.trials, by, setting) if len(run.steps) else None
-    sections = [("Per method", details, {})]
+    sections: list[tuple[str, pd.DataFrame, dict[str, str]]] = [("Per method", details, {})]
     single = single_view_table(run.trials, by)
     if single is not None:
         sections.append(("Single view against the array", single, SINGLE_VIEW_COLUMNS))

@@ -8,6 +8,8 @@ intervals of the mean paired difference, seeded so that a table regenerates exac
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -38,7 +40,8 @@ def bootstrap_ci(
     a = np.asarray(x, dtype=np.float64)
     if a.size == 0:
         return math.nan, math.nan, math.nan
-    fn = {"mean": np.mean, "median": np.median}[statistic]
+    fns: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median}
+    fn = fns[statistic]
     if a.size == 1:
         return float(fn(a)), math.nan, math.nan
     rng = np.random.default_rng(seed)

@@ -36,7 +36,7 @@ def _histogram(words, first, table, hist4):  # type: ignore[no-untyped-def]
     block = np.empty(8, np.int64)
     n8 = words.size // 8
     for j in range(n8):
-        seen = 0
+        seen = np.int64(0)
         for k in range(8):
             v = np.int64(table[np.int64(words[8 * j + k]) >> 8])
             block[k] = v
@@ -47,8 +47,8 @@ def _histogram(words, first, table, hist4):  # type: ignore[no-untyped-def]
     for i in range(8 * n8, words.size):
         hist4[4 * np.int64(table[np.int64(words[i]) >> 8])] += 1
     hist = np.zeros(256, np.int64)
-    for v in range(1, 256):  # level 0 counts for no threshold
-        hist[v] = hist4[4 * v] + hist4[4 * v + 1] + hist4[4 * v + 2] + hist4[4 * v + 3]
+    for b in range(1, 256):  # level 0 counts for no threshold
+        hist[b] = hist4[4 * b] + hist4[4 * b + 1] + hist4[4 * b + 2] + hist4[4 * b + 3]
     return hist
 
 
@@ -86,7 +86,9 @@ def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArra
     return out
 
 
-def level_histogram(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray:
+def level_histogram(
+    table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str
+) -> NDArray[np.int64]:
     """The 256-bin histogram of ``table[colour]`` over the image (bin 0 left empty)."""
     words, first = _words(rgb, who)
     hist: NDArray[np.int64] = _histogram(words, first, table, np.zeros(1024, np.int64))

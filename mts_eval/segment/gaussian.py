@@ -76,7 +76,7 @@ class GaussianModel:
 
 def rotated_hsv(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """HxWx3 uint8 features (H rotated by 90 degrees, S, V)."""
-    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
+    hsv = np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL), np.uint8)
     hsv[..., 0] += np.uint8(HUE_ROTATION_STEPS)  # uint8 arithmetic wraps: mod 256
     return hsv
 
@@ -168,7 +168,7 @@ class RotatedHsvGaussian:
         """Morphological opening and the largest-component filter, if enabled."""
         if self.morph > 1:
             kernel = np.ones((self.morph, self.morph), np.uint8)
-            mask8 = cv2.morphologyEx(mask8, cv2.MORPH_OPEN, kernel)
+            mask8 = np.asarray(cv2.morphologyEx(mask8, cv2.MORPH_OPEN, kernel), np.uint8)
         return keep_largest(mask8) if self.largest else mask8
 
     def segment(
@@ -184,13 +184,15 @@ class RotatedHsvGaussian:
         table = _cached_levels(self.model, taus.tobytes())
         if not (self.morph > 1 or self.largest):
             hist = level_histogram(table, rgb, self.name)
-            return counts_above(hist, taus.size) / (rgb.shape[0] * rgb.shape[1])
+            return np.asarray(
+                counts_above(hist, taus.size) / (rgb.shape[0] * rgb.shape[1]), np.float64
+            )
         levels = lookup(table, rgb, self.name)
         counts = [
             cv2.countNonZero(self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0))))
             for k in range(taus.size)
         ]
-        return np.array(counts) / levels.size
+        return np.asarray(np.array(counts) / levels.size, np.float64)
 
 
 @lru_cache(maxsize=4)

@@ -20,7 +20,8 @@ def read_rgb(path: Path) -> NDArray[np.uint8]:
         raise MtsError(f"{path}: not a readable image")
     if bgr.dtype != np.uint8 or bgr.ndim != 3 or bgr.shape[2] not in (3, 4):
         raise MtsError(f"{path}: need an 8-bit colour image, got {bgr.dtype} {bgr.shape}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGRA2RGB if bgr.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    code = cv2.COLOR_BGRA2RGB if bgr.shape[2] == 4 else cv2.COLOR_BGR2RGB
+    return np.asarray(cv2.cvtColor(bgr, code), np.uint8)
 
 
 def read_labels(path: Path) -> NDArray[np.uint8]:

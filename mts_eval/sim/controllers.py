@@ -204,8 +204,8 @@ def run_3dmts(
             m,
             params.w1,
             params.w2,
-            params.gradient,
-            g.cameras,  # type: ignore[arg-type]
+            params.gradient,  # type: ignore[arg-type]  # checked by ControllerParams
+            g.cameras,
         )
         norms.append(est.norm)
         p_ref = float(p[g.ref_index])
@@ -221,8 +221,8 @@ def run_3dmts(
             pixel_sizes=p,
             pixel_sizes_unfiltered=p_true,
             p_ref=p_ref,
-            centre_x=[c[0] for c in centres],
-            centre_y=[c[1] for c in centres],
+            centre_x=np.array([c[0] for c in centres]),
+            centre_y=np.array([c[1] for c in centres]),
             gradient=est.grad_f,
             pose_delta=delta if moves else np.zeros(3),
             manipulability=m,
@@ -235,14 +235,28 @@ def run_3dmts(
             if not params.final_move:
                 return steps, reason
             final = True
-        new = pose.copy()
-        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
-        new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
-        q_new = _move(rig.robot, q, new)
-        if q_new is None:  # an extra final move out of reach leaves the stop's reason
+        moved = _step(rig.robot, pose, q, delta, d_roll, d_pitch)
+        if moved is None:  # an extra final move out of reach leaves the stop's reason
             return steps, reason if final else "unreachable"
-        pose, q = rig.robot.frame_pose(q_new), q_new
+        pose, q = moved
     return steps, reason
+
+
+def _step(
+    robot: Robot,
+    pose: NDArray[np.float64],
+    q: NDArray[np.float64],
+    delta: NDArray[np.float64],
+    d_roll: float,
+    d_pitch: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """Translate by ``delta`` (camera frame) and rotate by the centring angles; the new
+    pose and joints, or None when it is out of reach."""
+    new = pose.copy()
+    new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
+    new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
+    q_new = _move(robot, q, new)
+    return None if q_new is None else (robot.frame_pose(q_new), q_new)
 
 
 def run_naive(
@@ -257,12 +271,15 @@ def run_naive(
     g = rig.geometry
     start, segs = rig.capture(0, t0, pose, q, depth=True)
     ref = segs[g.ref_index]
-    steps = [_with_logged(start, LoggedValues(p_ref=ref.p, pixel_sizes=[s.p for s in segs]))]
+    p_start = np.array([s.p for s in segs])
+    steps = [_with_logged(start, LoggedValues(p_ref=ref.p, pixel_sizes=p_start))]
     if ref.centroid is None:
         return steps, "no_target"
     w, h = g.image_size
     cx, cy = ref.centroid
-    z = float(start.image(g.ref_index).depth[min(int(cy), h - 1), min(int(cx), w - 1)])
+    depth = start.image(g.ref_index).depth
+    assert depth is not None  # captured with depth=True
+    z = float(depth[min(int(cy), h - 1), min(int(cx), w - 1)])
     fx = (w / 2) / math.tan(math.radians(g.fov_deg[0]) / 2)
     fy = (h / 2) / math.tan(math.radians(g.fov_deg[1]) / 2)
     point = np.array([(cx - w / 2) / fx * z, (cy - h / 2) / fy * z, z])
@@ -280,7 +297,7 @@ def run_naive(
             end,
             LoggedValues(
                 p_ref=p_end,
-                pixel_sizes=[s.p for s in segs],
+                pixel_sizes=np.array([s.p for s in segs]),
                 pose_delta=move * frac,
             ),
         )
@@ -340,13 +357,10 @@ def run_single_view(
         steps.append(_with_logged(step, logged))
         if reason:
             return steps, reason
-        new = pose.copy()
-        new[:3, 3] = pose[:3, 3] + pose[:3, :3] @ delta
-        new[:3, :3] = pose[:3, :3] @ _rot(1, d_roll) @ _rot(0, -d_pitch)
-        q_new = _move(rig.robot, q, new)
-        if q_new is None:
+        moved = _step(rig.robot, pose, q, delta, d_roll, d_pitch)
+        if moved is None:
             return steps, "unreachable"
-        pose, q = rig.robot.frame_pose(q_new), q_new
+        pose, q = moved
     return steps, "k_max"
 
 

@@ -134,7 +134,8 @@ def check_grid(where: str, grid: dict[str, Any]) -> None:
             raise MtsError(f"{where}: {key!r} is missing")
 
 
-LOOP_KEYS = ("k_max", "queue_init", "centring", "naive_move", "noise", "final_move")
+LOOP_KEYS: tuple[str, ...] = ("k_max", "queue_init", "centring", "naive_move", "noise")
+LOOP_KEYS += ("final_move",)
 LOOP_KEYS += ("truth_h", "truth_h_fine", "gradient")
 
 
@@ -235,8 +236,8 @@ def simulate_trial(
         run = run_3dmts if method == "3dmts" else run_naive
         steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
     trial_id = f"t{spec.index:04d}-{method}"
-    p0 = float(steps[0].logged.p_ref)  # type: ignore[union-attr]
-    pn = float(steps[-1].logged.p_ref)  # type: ignore[union-attr]
+    p0 = float(steps[0].logged.p_ref)  # type: ignore[union-attr, arg-type]
+    pn = float(steps[-1].logged.p_ref)  # type: ignore[union-attr, arg-type]
     summary = {
         "trial": trial_id,
         "method": method,
@@ -360,7 +361,8 @@ def simulate_dataset(
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
         r = get_geometry(geometry).params.get("r")  # the condition r names the array's radius
         specs = [replace(s, geometry=geometry, r=s.r if r is None else r) for s in specs]
-    settings = {"grid": grid_name, "trials": n_trials, "format": fmt, "seed": seed}
+    settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
+    settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
     if ("single-view" in methods) != (estimator is not None):
         raise MtsError("--estimator goes with --method single-view (and it needs one)")
@@ -370,7 +372,7 @@ def simulate_dataset(
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
-    done = {n: r for n, t in enumerate(tasks) if (r := _finished(out, t)) is not None}
+    done = {n: row for n, t in enumerate(tasks) if (row := _finished(out, t)) is not None}
     todo = [t for n, t in enumerate(tasks) if n not in done]
     fresh = iter(parallel_map(_job, todo, jobs, progress=progress))
     rows = [done[n] if n in done else next(fresh) for n in range(len(tasks))]

@@ -38,7 +38,7 @@ def make_scene(
     rng = np.random.default_rng(seed)
     x0, y0, z0 = NOMINAL
     centre = [x0, y0 + target_yz[0], z0 + target_yz[1]]
-    radii = [0.038, 0.040, 0.045] * rng.uniform(0.92, 1.08, 3)
+    radii = np.array([0.038, 0.040, 0.045]) * rng.uniform(0.92, 1.08, 3)
     target = {
         "centre": centre,
         "radii": radii.tolist(),
