@@ -2,4 +2,5 @@
 
 from mts_eval.cli import main
 
-main()
+if __name__ == "__main__":
+    main()

@@ -9,8 +9,8 @@ from numpy.typing import ArrayLike, NDArray
 def objective(p: ArrayLike, m: ArrayLike, w1: float, w2: float) -> NDArray[np.float64]:
     """Eq. 1: ``f = w1 * p + w2 * m``, elementwise (the paper asks w1 + w2 = 1).
 
-    >>> float(objective(0.2, 0.1, 0.8, 0.2))
-    0.18
+    >>> float(objective(0.5, 0.25, 0.75, 0.25))
+    0.4375
     """
     return w1 * np.asarray(p, dtype=np.float64) + w2 * np.asarray(m, dtype=np.float64)
 
