@@ -36,7 +36,7 @@ from mts_eval.method.gradient import (
 )
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.segment import get_segmenter
-from mts_eval.segment.gaussian import RotatedHsvGaussian
+from mts_eval.segment.base import SupportsSweep
 
 DEFAULTS: dict[str, Any] = {
     "gradient": "relative",
@@ -206,7 +206,7 @@ def _camera_p(
     ref_c = None
     for im in step.images:
         labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
-        if taus and isinstance(seg, RotatedHsvGaussian):
+        if taus and isinstance(seg, SupportsSweep):
             out[im.index] = seg.sweep(im.rgb, taus)
         else:
             s = seg.segment(im.rgb, labels)
@@ -246,7 +246,7 @@ def extract(
             else:
                 p, cents = _camera_p(seg, step, taus, n, geometry.ref_index)
             ref_c = cents.get(geometry.ref_index)
-            if taus and ref_c is None and isinstance(seg, RotatedHsvGaussian):
+            if taus and ref_c is None and isinstance(seg, SupportsSweep):
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
             q = _joints(robot, step)
             lv = step.logged

@@ -28,7 +28,7 @@ from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.report.stats import bootstrap_ci, paired_differences
 from mts_eval.segment import get_segmenter
-from mts_eval.segment.gaussian import RotatedHsvGaussian
+from mts_eval.segment.base import SupportsSweep
 
 NUMERIC = ("w1", "w2", "eps", "p_max", "k_max")
 TEXT = ("gradient", "geometry", "segmenter")
@@ -117,8 +117,8 @@ def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfi
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
             seg = None if seg_spec == LOGGED else get_segmenter(seg_spec)
-            if grid.log_taus and not isinstance(seg, RotatedHsvGaussian):
-                raise MtsError(f"a tau grid needs rotated-hsv-gaussian, not {seg_spec!r}")
+            if grid.log_taus and not isinstance(seg, SupportsSweep):
+                raise MtsError(f"a tau grid needs a segmenter with a sweep, not {seg_spec!r}")
             data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
             for geom in grid.values.get("geometry", [base.geometry]):
                 for t_index in range(max(len(grid.log_taus), 1)):

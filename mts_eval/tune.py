@@ -28,7 +28,9 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
-from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
+from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
+from mts_eval.segment import get_segmenter
+from mts_eval.segment.base import SupportsSweep
 from mts_eval.sweep import (
     LOWER_IS_BETTER,
     NUMERIC,
@@ -175,8 +177,10 @@ def prepare(
 ) -> tuple[Tuning, list[dict[str, str]]]:
     """Read and segment every trial once (for the whole threshold ladder), and check each
     at every geometry and gradient form of the space; the trials that fail are listed."""
-    if space.log_taus and base.segmenter.partition(":")[0] != "rotated-hsv-gaussian":
-        raise MtsError(f"a tau space needs rotated-hsv-gaussian, not {base.segmenter!r}")
+    if space.log_taus and (
+        base.segmenter == LOGGED or not isinstance(get_segmenter(base.segmenter), SupportsSweep)
+    ):
+        raise MtsError(f"a tau space needs a segmenter with a sweep, not {base.segmenter!r}")
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
     data, failed = [], []
     for inp, res in zip(

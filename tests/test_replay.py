@@ -759,3 +759,38 @@ def test_tune_without_optuna_says_how_to_install_it(dataset, tmp_path, monkeypat
     res = run("tune", dataset, "--space", "w1=0.5:1", "--out", tmp_path / "t")
     assert res.exit_code != 0 and "pip install 'mts-eval[tune]'" in res.output
     assert not (tmp_path / "t").exists()
+
+
+def test_a_plugin_segmenter_with_a_sweep_takes_a_tau_grid(dataset, tmp_path, monkeypatch):
+    """Tau grids go to any segmenter with ``sweep`` (the SupportsSweep protocol), not only
+    to rotated-hsv-gaussian: a toy one whose p is 0.01 k at the k-th threshold gives
+    exactly those p at every step of every setting; one without a sweep is refused."""
+    from mts_eval import segment
+    from mts_eval.segment.base import Segmentation
+
+    class Toy:
+        name = "toy"
+
+        def __init__(self, spec="toy"):
+            self.spec = spec
+
+        def segment(self, rgb, labels=None):
+            return Segmentation(np.zeros(rgb.shape[:2], np.uint8), 0.0, None)
+
+        def sweep(self, rgb, log_taus):
+            return 0.01 * np.arange(1, len(log_taus) + 1)
+
+    class Plain(Toy):
+        sweep = None
+
+    monkeypatch.setitem(segment.SEGMENTERS, "toy", Toy)
+    monkeypatch.setitem(segment.SEGMENTERS, "plain", Plain)
+    res = run("sweep", dataset, "--segmenter", "toy", "--grid", "log_tau=-3,-2,-1",
+              "--out", tmp_path / "s")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(tmp_path / "s" / "sweep_trials.csv")
+    for k, (_, g) in enumerate(rows.groupby("log_tau", sort=True)):
+        assert (g["p_0"] == 0.01 * (k + 1)).all() and (g["p_N"] == 0.01 * (k + 1)).all()
+    res = run("sweep", dataset, "--segmenter", "plain", "--grid", "log_tau=-3,-2",
+              "--out", tmp_path / "p")  # fmt: skip
+    assert res.exit_code != 0 and "needs a segmenter with a sweep" in res.output

@@ -14,7 +14,7 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.registry import parse_spec
-from mts_eval.segment.base import Blob, Segmentation, Segmenter, segment_batch
+from mts_eval.segment.base import Blob, Segmentation, Segmenter, SupportsSweep, segment_batch
 from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, fit
 from mts_eval.segment.ground_truth import GroundTruthSegmenter
 from mts_eval.segment.hsv_threshold import HsvThreshold
@@ -32,6 +32,7 @@ __all__ = [
     "GaussianModel",
     "Segmentation",
     "Segmenter",
+    "SupportsSweep",
     "fit",
     "get_segmenter",
     "segment_batch",

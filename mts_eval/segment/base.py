@@ -72,6 +72,15 @@ class Segmenter(Protocol):
     ) -> Segmentation: ...
 
 
+@runtime_checkable
+class SupportsSweep(Protocol):
+    """A segmenter with a fast threshold sweep: p of one image for every log threshold
+    of an ascending list at once (replay, sweep and tune then segment each image once
+    for a whole tau grid)."""
+
+    def sweep(self, rgb: NDArray[np.uint8], log_taus: Any) -> NDArray[np.float64]: ...
+
+
 def require_rgb(rgb: NDArray[np.generic], who: str) -> None:
     """Refuse anything but a non-empty RGB uint8 HxWx3 image, with one clear line."""
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
