@@ -872,3 +872,29 @@ def test_rig_init_and_show_round_trip(tmp_path):
     (tmp_path / "h.toml").write_text(shown)
     again = get_rig(str(tmp_path / "h.toml"))
     assert {**again.to_dict(), "source_file": ""} == {**RIG.to_dict(), "source_file": ""}
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.dictionaries(
+        st.text(min_size=1, max_size=12),
+        st.one_of(st.text(max_size=20), st.floats(allow_nan=False), st.integers(-1000, 1000)),
+        max_size=4,
+    )
+)
+def test_manifest_round_trip(condition):
+    """Whatever a condition holds (keys with spaces, quotes, newlines, any float) the
+    manifest written reads back the same. The hand-made TOML writer wrote a key with a
+    space unquoted: a manifest mts-eval could not read back."""
+    import tempfile
+
+    from mts_eval.importers.manifest import read_manifest
+
+    header = {"name": "any", "rig": "harvey-2019", "seed": 3}
+    entry = {"recording": "a b/t 0.bag", "trial_id": 'say "hi"', "condition": condition}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "manifest.toml"
+        write_manifest(path, header, [entry])
+        doc, (inp,) = read_manifest(path)
+    assert doc == header and inp.path == Path(tmp) / "a b/t 0.bag"
+    assert inp.overrides == {"trial_id": 'say "hi"', "condition": condition}

@@ -51,19 +51,16 @@ class MomentsModel:
         return np.asarray(phi, dtype=np.float64) @ self.coef
 
     def to_toml(self) -> str:
-        lines = [
-            "# mask-moments model, written by mts-eval estimator fit",
-            f"segmenter = {_q(self.segmenter)}",
-            f"features = [{', '.join(_q(f) for f in FEATURES)}]",
-            "",
-            "[coef]  # one list per target, over the features",
-        ]
-        for j, t in enumerate(TARGETS):
-            lines.append(f"{t} = [{', '.join(repr(float(c)) for c in self.coef[:, j])}]")
-        lines += ["", "[fit]"]
-        for k, v in self.fit.items():
-            lines.append(f"{k} = {_q(v) if isinstance(v, str) else repr(v)}")
-        return "\n".join(lines) + "\n"
+        from mts_eval.importers.manifest import to_toml
+
+        doc = {
+            "segmenter": self.segmenter,
+            "features": list(FEATURES),
+            "coef": {t: self.coef[:, j].tolist() for j, t in enumerate(TARGETS)},
+            "fit": dict(self.fit),
+        }
+        head = "# mask-moments model, written by mts-eval estimator fit; [coef]: per target,\n"
+        return head + "# one coefficient per feature\n" + to_toml(doc, "mask-moments model")
 
     def save(self, path: Path, force: bool = False) -> None:
         atomic_write_text(path, self.to_toml(), force)
@@ -80,10 +77,6 @@ class MomentsModel:
             raise MtsError(f"{path}: no such mask-moments model") from None
         except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as err:
             raise MtsError(f"{path}: not a mask-moments model ({err})") from None
-
-
-def _q(text: Any) -> str:
-    return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 class MaskMoments:

@@ -80,27 +80,19 @@ def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:
 def write_manifest(
     path: Path, header: dict[str, Any], trials: list[dict[str, Any]], force: bool = False
 ) -> None:
-    """Write a manifest (a small TOML writer: strings, numbers, bools, flat tables)."""
-    lines = [f"{k} = {toml_value(v)}" for k, v in header.items()]
-    for t in trials:
-        lines += ["", "[[trials]]"]
-        lines += [f"{k} = {toml_value(v)}" for k, v in t.items()]
-    atomic_write_text(path, "\n".join(lines) + "\n", force)
+    """Write a manifest: the header's fields, then one ``[[trials]]`` table per trial."""
+    atomic_write_text(path, to_toml({**header, "trials": trials}, str(path)), force)
 
 
-def toml_value(v: Any) -> str:
-    """``v`` as a TOML value (strings, numbers, bools, lists, flat tables)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items()) + " }"
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    raise MtsError(f"cannot write {type(v).__name__} value {v!r} to a manifest")
+def to_toml(doc: dict[str, Any], where: str) -> str:
+    """``doc`` as TOML (tomli_w: keys and strings quoted and escaped as TOML needs), with
+    one error line naming ``where`` for a value TOML cannot hold (None, an object)."""
+    import tomli_w
+
+    try:
+        return tomli_w.dumps(doc)
+    except TypeError as err:
+        raise MtsError(f"{where}: cannot write it as TOML ({err})") from None
 
 
 def expand_inputs(args: list[str], trust_pickle: bool = False) -> list[TrialInput]:

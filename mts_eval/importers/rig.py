@@ -162,12 +162,11 @@ def msg_texts(rig: RigProfile) -> dict[str, str]:
 
 def rig_toml(rig: RigProfile) -> str:
     """The profile as TOML that ``load_rig`` reads back (unset optional fields left out)."""
-    from mts_eval.importers.manifest import toml_value
+    from mts_eval.importers.manifest import to_toml
 
     d = {k: v for k, v in rig.to_dict().items() if k not in ("source_file", "pose")}
-    lines = [f"{k} = {toml_value(v)}" for k, v in d.items() if v is not None]
-    lines += ["", "[pose]", *(f"{k} = {toml_value(v)}" for k, v in rig.pose.items())]
-    return "\n".join(lines) + "\n"
+    d = {k: v for k, v in d.items() if v is not None}
+    return to_toml({**d, "pose": dict(rig.pose)}, f"rig {rig.name}")
 
 
 TEMPLATE = """# mts-eval rig profile: where a recording keeps each camera, the pose, joints and
