@@ -68,7 +68,8 @@ def test_roundtrip_every_format(tmp_path, fmt):
         for field in ("pixel_sizes", "centre_x", "gradient", "pose_delta"):
             assert np.array_equal(getattr(a.logged, field), getattr(b.logged, field))
         assert b.logged.p_ref == a.logged.p_ref
-    assert src.report.sync.dropped == [0] * 19 and src.report.pose_method == {"interpolated"}
+    # the simulator stamps tf at each capture: the pose is the sample itself, not a blend
+    assert src.report.sync.dropped == [0] * 19 and src.report.pose_method == {"exact"}
 
 
 def test_compressed_images_decode_close_and_keep_bytes(tmp_path):

@@ -8,7 +8,6 @@ logged values for it have arrived).
 
 from __future__ import annotations
 
-import bisect
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import Message, Recording, TrialSource
 from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
+from mts_eval.importers.history import History
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
@@ -72,32 +72,12 @@ class _Stream:
     camera: int
 
 
-class _JointHistory:
-    def __init__(self) -> None:
-        self.times: list[int] = []
-        self.samples: list[tuple[tuple[str, ...], NDArray[np.float64]]] = []
+JointSample = tuple[tuple[str, ...], NDArray[np.float64]]  # names, positions
 
-    def add(self, t: int, names: tuple[str, ...], pos: NDArray[np.float64]) -> None:
-        i = bisect.bisect_right(self.times, t)
-        self.times.insert(i, t)
-        self.samples.insert(i, (names, pos))
-        if len(self.times) > 4096:
-            del self.times[0], self.samples[0]
 
-    def at(self, t: int) -> tuple[tuple[str, ...], NDArray[np.float64], str, int]:
-        i = bisect.bisect_left(self.times, t)
-        if i < len(self.times) and self.times[i] == t:
-            return (*self.samples[i], "interpolated", 0)
-        if 0 < i < len(self.times) and self.samples[i - 1][0] == self.samples[i][0]:
-            t0, t1 = self.times[i - 1], self.times[i]
-            s = (t - t0) / (t1 - t0)
-            (names, a), (_, b) = self.samples[i - 1], self.samples[i]
-            return names, a + s * (b - a), "interpolated", max(t - t0, t1 - t)
-        j = min(max(i, 0), len(self.times) - 1)
-        if i > 0 and (i == len(self.times) or t - self.times[i - 1] < self.times[i] - t):
-            j = i - 1
-        names, pos = self.samples[j]
-        return names, pos, "nearest", abs(self.times[j] - t)
+def _blend_joints(a: JointSample, b: JointSample, s: float) -> JointSample | None:
+    """Positions linearly; None between samples of different joint sets."""
+    return (a[0], a[1] + s * (b[1] - a[1])) if a[0] == b[0] else None
 
 
 class RecordingTrial(TrialSource):
@@ -183,7 +163,7 @@ class RecordingTrial(TrialSource):
         order = list(streams)
         self.report = ImportReport(camera_topics=[t for t in order if streams[t].kind == "camera"])
         sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))
-        tf, joints = TfBuffer(), _JointHistory()
+        tf, joints = TfBuffer(), History[JointSample]()
         logged: list[tuple[int, str, Any]] = []
         pending: list[Capture] = []
         pose = self.rig.pose
@@ -220,11 +200,8 @@ class RecordingTrial(TrialSource):
                     static=False,
                 )
             elif m.topic == self.rig.joint_states:
-                joints.add(
-                    stamp_ns(m.msg, m.log_ns),
-                    tuple(m.msg.name),
-                    np.asarray(m.msg.position, dtype=np.float64),
-                )
+                sample = (tuple(m.msg.name), np.asarray(m.msg.position, dtype=np.float64))
+                joints.add(stamp_ns(m.msg, m.log_ns), sample)
             else:
                 logged.append((stamp_ns(m.msg, m.log_ns), m.topic, m.msg))
             while len(pending) > 1 and self._ready(pending[0], tf, joints):
@@ -268,7 +245,7 @@ class RecordingTrial(TrialSource):
             return "pose_parent", "pose_child"
         return self.rig.pose["parent"], self.rig.pose["child"]
 
-    def _ready(self, cap: Capture, tf: TfBuffer, joints: _JointHistory) -> bool:
+    def _ready(self, cap: Capture, tf: TfBuffer, joints: History[JointSample]) -> bool:
         latest = tf.latest_ns(*self._pose_frames())
         pose_ok = latest is not None and latest >= cap.t_ns
         joints_ok = not self.rig.joint_states or (
@@ -284,7 +261,7 @@ class RecordingTrial(TrialSource):
         order: list[str],
         streams: dict[str, _Stream],
         tf: TfBuffer,
-        joints: _JointHistory,
+        joints: History[JointSample],
         logged: list[tuple[int, str, Any]],
     ) -> Step | None:
         t = cap.t_ns
@@ -309,7 +286,7 @@ class RecordingTrial(TrialSource):
         names: tuple[str, ...] = ()
         q = np.zeros(0)
         if joints.times:
-            names, q, method, gap = joints.at(t)
+            (names, q), method, gap = joints.at(t, _blend_joints)
             if not np.all(np.isfinite(q)):
                 raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
             self.report.joint_method.add(method)

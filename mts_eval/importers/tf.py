@@ -1,20 +1,24 @@
 """A small tf buffer: static and dynamic edges, chains composed, poses interpolated.
 
 Translation is interpolated linearly and rotation by slerp between the two samples that
-bracket the requested time; outside the sampled span the nearest sample is used. Every
-lookup says which it did and how far (ns) the nearest sample was.
+bracket the requested time (``history.History``); at a sample's own time the sample is
+used as it is; outside the sampled span the nearest sample is used. Every lookup says which
+it did and how far (ns) the nearest sample was.
 """
 
 from __future__ import annotations
 
-import bisect
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mts_eval.importers.history import History
+
 MAX_SAMPLES = 4096  # per dynamic edge; older samples are dropped
+# how a chain's transform was obtained: the loosest of its edges' ways
+METHOD_RANK = ("static", "exact", "interpolated", "nearest")
 
 
 def quat_to_matrix(x: float, y: float, z: float, w: float) -> NDArray[np.float64]:
@@ -68,38 +72,31 @@ class Lookup:
     """A looked-up transform, how it was obtained and the largest sample gap used."""
 
     T: NDArray[np.float64]
-    method: str  # "interpolated", "nearest" or "static"
+    method: str  # "exact", "interpolated", "nearest" or "static"
     gap_ns: int
 
 
-@dataclass
+Sample = tuple[NDArray[np.float64], NDArray[np.float64]]  # translation, quaternion
+
+
+def _blend(a: Sample, b: Sample, s: float) -> Sample:
+    """Translation linearly, rotation by slerp, at fraction ``s`` from ``a`` to ``b``."""
+    return a[0] + s * (b[0] - a[0]), slerp(a[1], b[1], s)
+
+
 class _Edge:
-    parent: str
-    times: list[int] = field(default_factory=list)
-    values: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = field(default_factory=list)
+    """A dynamic edge: its parent frame and the sampled transforms."""
+
+    def __init__(self, parent: str) -> None:
+        self.parent = parent
+        self.samples: History[Sample] = History(MAX_SAMPLES)
 
     def add(self, t_ns: int, trans: NDArray[np.float64], quat: NDArray[np.float64]) -> None:
-        i = bisect.bisect_right(self.times, t_ns)
-        self.times.insert(i, t_ns)
-        self.values.insert(i, (trans, quat))
-        if len(self.times) > MAX_SAMPLES:
-            del self.times[0], self.values[0]
+        self.samples.add(t_ns, (trans, quat))
 
     def at(self, t_ns: int) -> Lookup:
-        i = bisect.bisect_left(self.times, t_ns)
-        if i < len(self.times) and self.times[i] == t_ns:
-            return Lookup(to_matrix(*self.values[i]), "interpolated", 0)
-        if 0 < i < len(self.times):
-            t0, t1 = self.times[i - 1], self.times[i]
-            s = (t_ns - t0) / (t1 - t0)
-            (a, qa), (b, qb) = self.values[i - 1], self.values[i]
-            return Lookup(
-                to_matrix(a + s * (b - a), slerp(qa, qb, s)),
-                "interpolated",
-                max(t_ns - t0, t1 - t_ns),
-            )
-        j = 0 if i == 0 else len(self.times) - 1
-        return Lookup(to_matrix(*self.values[j]), "nearest", abs(self.times[j] - t_ns))
+        (trans, quat), method, gap = self.samples.at(t_ns, _blend)
+        return Lookup(to_matrix(trans, quat), method, gap)
 
 
 def _frame(name: str) -> str:
@@ -157,7 +154,7 @@ class TfBuffer:
         frames = self.chain(_frame(parent), _frame(child))
         if frames is None:
             return None
-        ends = [self.dynamic[f].times[-1] for f in frames[:-1] if f in self.dynamic]
+        ends = [self.dynamic[f].samples.times[-1] for f in frames[:-1] if f in self.dynamic]
         return min(ends) if ends else 2**63 - 1
 
     def lookup(self, parent: str, child: str, t_ns: int) -> Lookup | None:
@@ -171,7 +168,7 @@ class TfBuffer:
                 lk = self.dynamic[f].at(t_ns)
                 T = lk.T @ T
                 gap = max(gap, lk.gap_ns)
-                method = "nearest" if "nearest" in (method, lk.method) else lk.method
+                method = max(method, lk.method, key=METHOD_RANK.index)  # the loosest
             else:
                 T = self.static[f][1] @ T
         return Lookup(T, method, gap)

@@ -1,0 +1,88 @@
+"""The sample buffer behind tf and the joint states: exact, interpolated and nearest
+lookups, at times between samples as well as on them."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mts_eval.importers.build import _blend_joints
+from mts_eval.importers.history import History
+from mts_eval.importers.tf import TfBuffer
+
+
+def _v(x, y, z, w=None):
+    return SimpleNamespace(x=x, y=y, z=z) if w is None else SimpleNamespace(x=x, y=y, z=z, w=w)
+
+
+def _yaw(angle):  # a rotation about z as a quaternion
+    return _v(0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))
+
+
+def test_tf_between_samples_is_linear_and_slerped():
+    """Halfway between two samples: the mid translation and the mid rotation (slerp of
+    a 90 degree yaw gives 45), 'interpolated' with the gap to the farther sample; on a
+    sample: that sample, 'exact', gap 0; past the last: the last, 'nearest'."""
+    tf = TfBuffer()
+    tf.add_transform("base", "cam", 1_000, _v(0, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("base", "cam", 3_000, _v(2, 4, -2), _yaw(math.pi / 2), static=False)
+    mid = tf.lookup("base", "cam", 2_000)
+    assert mid.method == "interpolated" and mid.gap_ns == 1_000
+    assert mid.T[:3, 3] == pytest.approx([1, 2, -1], abs=1e-12)
+    assert math.atan2(mid.T[1, 0], mid.T[0, 0]) == pytest.approx(math.pi / 4, abs=1e-12)
+    quarter = tf.lookup("base", "cam", 1_500)
+    assert quarter.T[:3, 3] == pytest.approx([0.5, 1, -0.5], abs=1e-12)
+    assert math.atan2(quarter.T[1, 0], quarter.T[0, 0]) == pytest.approx(math.pi / 8, abs=1e-12)
+    on = tf.lookup("base", "cam", 3_000)
+    assert on.method == "exact" and on.gap_ns == 0 and on.T[:3, 3] == pytest.approx([2, 4, -2])
+    past = tf.lookup("base", "cam", 3_500)
+    assert past.method == "nearest" and past.gap_ns == 500
+    assert past.T[:3, 3] == pytest.approx([2, 4, -2])
+
+
+def test_a_chain_reports_its_loosest_edge():
+    tf = TfBuffer()
+    tf.add_transform("world", "base", 0, _v(1, 0, 0), _yaw(0.0), static=True)
+    tf.add_transform("base", "arm", 10, _v(0, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("base", "arm", 30, _v(0, 0, 2), _yaw(0.0), static=False)
+    tf.add_transform("arm", "cam", 20, _v(0, 1, 0), _yaw(0.0), static=False)
+    exact_and_blend = tf.lookup("world", "cam", 20)
+    assert exact_and_blend.method == "interpolated"
+    assert exact_and_blend.T[:3, 3] == pytest.approx([1, 1, 1])
+    assert tf.lookup("world", "cam", 40).method == "nearest"
+    assert tf.lookup("world", "base", 5).method == "static"
+
+
+def test_joints_of_another_set_are_not_blended():
+    """Between samples of different joint names the nearer sample is used as it is."""
+    h = History()
+    h.add(0, (("a", "b"), np.array([0.0, 0.0])))
+    h.add(10, (("a", "c"), np.array([1.0, 1.0])))
+    (names, q), method, gap = h.at(3, _blend_joints)
+    assert (names, method, gap) == (("a", "b"), "nearest", 3) and q.tolist() == [0.0, 0.0]
+    (names, q), method, gap = h.at(8, _blend_joints)
+    assert (names, method, gap) == (("a", "c"), "nearest", 2)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.integers(0, 10**6), min_size=1, max_size=20, unique=True),
+    st.integers(-10, 2 * 10**6),
+)
+def test_history_is_exact_on_samples_and_bounded_between(times, t):
+    """For samples v = t (a linear signal): every lookup inside the span returns t itself
+    (exact on a sample, linear between two), and outside it the end sample."""
+    h = History()
+    for s in sorted(times, key=lambda s: (s * 7919) % 1009):  # added out of order
+        h.add(s, float(s))
+    value, method, gap = h.at(t, lambda a, b, s: a + s * (b - a))
+    lo, hi = min(times), max(times)
+    if lo <= t <= hi:
+        assert value == pytest.approx(t, abs=1e-6)
+        assert method == ("exact" if t in times else "interpolated")
+    else:
+        assert value == (lo if t < lo else hi) and method == "nearest"
+        assert gap == abs(value - t)
