@@ -25,6 +25,13 @@ from mts_eval.registry import float_params, parse_spec
 MAX_CONDITION = 1e8
 
 
+def focal_lengths(image_size: tuple[int, int], fov_deg: tuple[float, float]) -> tuple[float, float]:
+    """Pinhole focal lengths (fx, fy) in pixels of an image ``image_size`` = (w, h) whose
+    full fields of view are ``fov_deg`` = (x, y): f = (size / 2) / tan(fov / 2)."""
+    (w, h), (fov_x, fov_y) = image_size, fov_deg
+    return (w / 2) / math.tan(math.radians(fov_x) / 2), (h / 2) / math.tan(math.radians(fov_y) / 2)
+
+
 @dataclass(frozen=True)
 class ArrayGeometry:
     """Offsets (n x 3, metres), the reference camera's index, image size and FOV."""
@@ -38,6 +45,11 @@ class ArrayGeometry:
     cameras: tuple[int, ...] | None = None  # the subset whose differences are used; None: all
     subset: str = ""  # the subset as given ("plus", "1,3,4,5,7"), for the spec
     planar: bool = False  # a subset spanning 2-D: the least-squares gradient in its plane
+
+    @property
+    def focal_px(self) -> tuple[float, float]:
+        """Each camera's focal lengths (fx, fy) in pixels (``focal_lengths``)."""
+        return focal_lengths(self.image_size, self.fov_deg)
 
     def __post_init__(self) -> None:
         v = np.array(self.offsets, dtype=np.float64)

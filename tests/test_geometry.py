@@ -171,3 +171,18 @@ def test_a_subset_gives_the_exact_gradient_of_a_linear_field(g, c, spec):
         assert abs(np.cross(U[0], U[1]) @ est) < 1e-9  # nothing across the plane
     else:
         assert np.allclose(est, grad, atol=1e-9 * max(1, np.abs(grad).max()))
+
+
+def test_focal_length_puts_the_image_edge_at_half_the_field_of_view():
+    """One pinhole model for the renderer, the naive baseline's back-projection and Rerun:
+    the ray through the image's edge is at half the field of view."""
+    import math
+
+    from mts_eval.geometry import focal_lengths, get_geometry
+
+    g = get_geometry("harvey-2019")
+    fx, fy = g.focal_px
+    (w, h), (fov_x, fov_y) = g.image_size, g.fov_deg
+    assert math.degrees(math.atan((w / 2) / fx)) == pytest.approx(fov_x / 2, abs=1e-12)
+    assert math.degrees(math.atan((h / 2) / fy)) == pytest.approx(fov_y / 2, abs=1e-12)
+    assert focal_lengths((224, 100), (90.0, 90.0)) == pytest.approx((112.0, 50.0), abs=1e-12)

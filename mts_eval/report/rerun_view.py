@@ -76,8 +76,7 @@ def _static_scene(
     )
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     w, h = geometry.image_size
-    fx = (w / 2) / np.tan(np.radians(geometry.fov_deg[0]) / 2)
-    fy = (h / 2) / np.tan(np.radians(geometry.fov_deg[1]) / 2)
+    fx, fy = geometry.focal_px
     for i, v in enumerate(geometry.offsets):
         path = f"world/array/cam_{i}"
         rec.log(path, rr.Transform3D(translation=v), static=True)

@@ -280,8 +280,7 @@ def run_naive(
     depth = start.image(g.ref_index).depth
     assert depth is not None  # captured with depth=True
     z = float(depth[min(int(cy), h - 1), min(int(cx), w - 1)])
-    fx = (w / 2) / math.tan(math.radians(g.fov_deg[0]) / 2)
-    fy = (h / 2) / math.tan(math.radians(g.fov_deg[1]) / 2)
+    fx, fy = g.focal_px
     point = np.array([(cx - w / 2) / fx * z, (cy - h / 2) / fy * z, z])
     move = naive_move(point, params)
     for frac in (1.0, 0.75, 0.5, 0.25, 0.0):  # stay inside the reachable workspace

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mts_eval.geometry import focal_lengths
 from mts_eval.model import (
     LABEL_BACKGROUND,
     LABEL_OCCLUDER,
@@ -27,8 +28,7 @@ from mts_eval.model import (
 @lru_cache(maxsize=8)
 def pixel_rays(width: int, height: int, fov_x: float, fov_y: float) -> NDArray[np.float64]:
     """3 x (H*W) ray directions in the camera frame, z = 1."""
-    fx = (width / 2) / math.tan(math.radians(fov_x) / 2)
-    fy = (height / 2) / math.tan(math.radians(fov_y) / 2)
+    fx, fy = focal_lengths((width, height), (fov_x, fov_y))
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     rays = np.stack([(u - width / 2) / fx, (v - height / 2) / fy, np.ones_like(u)])
     return rays.reshape(3, -1)
