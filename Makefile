@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: test lint bench fuzz install demo cameras array-size single-view table2 calibration accuracy table2-authors clean
+.PHONY: test lint coverage bench fuzz install demo cameras array-size single-view table2 calibration accuracy table2-authors clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,11 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# Line coverage of the library by the test suite (processes that parallel runs start are
+# not traced). Not part of make test: tracing makes the suite about 70 % slower.
+coverage: $(STAMP)
+	$(BIN)/python -m pytest --cov=mts_eval --cov-report=term-missing:skip-covered
 
 # Every mutant of the fuzz suite (>= 300 recordings) through every command; make test runs
 # a seeded subset of them.

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from mts_eval import __version__
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, OutputExistsError
 
 if TYPE_CHECKING:  # the library is imported where a command uses it: --help stays fast
     from mts_eval.importers import RigProfile, TrialInput
@@ -50,6 +50,9 @@ class _Group(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except OutputExistsError as err:  # the library says what exists; the flag is the CLI's
+            click.echo(f"error: {err}; use --force to replace it", err=True)
+            sys.exit(2)
         except MtsError as err:
             click.echo(f"error: {err}", err=True)
             sys.exit(2)

@@ -9,3 +9,12 @@ class MtsError(Exception):
 
     def __init__(self, message: str) -> None:
         super().__init__(" ".join(message.split()))
+
+
+class OutputExistsError(MtsError):
+    """An output that is there already and was not to be replaced. The library says so;
+    how replacing is asked for (the CLI's --force) is said by the caller."""
+
+    def __init__(self, path: object, detail: str = "") -> None:
+        super().__init__(f"{path} exists{detail}")
+        self.path = path

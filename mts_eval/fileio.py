@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, OutputExistsError
 
 
 def atomic_write_bytes(path: Path, data: bytes, force: bool = False) -> None:
@@ -17,7 +17,7 @@ def atomic_write_bytes(path: Path, data: bytes, force: bool = False) -> None:
     ``force`` the rename never replaces a file (one made meanwhile by another process)."""
     path = Path(path)
     if path.exists() and not force:
-        raise MtsError(f"{path} exists; use --force to overwrite it")
+        raise OutputExistsError(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -28,7 +28,7 @@ def atomic_write_bytes(path: Path, data: bytes, force: bool = False) -> None:
         else:
             os.link(tmp, path)  # fails if path exists: a rename that does not replace
     except FileExistsError:
-        raise MtsError(f"{path} exists; use --force to overwrite it") from None
+        raise OutputExistsError(path, " (written meanwhile by another process)") from None
     finally:
         Path(tmp).unlink(missing_ok=True)
 

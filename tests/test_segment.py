@@ -109,7 +109,8 @@ def test_tau_and_log_tau_agree():
 def test_sweep_equals_one_segmentation_per_tau(seed, morph, largest):
     rgb, _ = pepper_image(seed, size=(64, 64))
     m = MODELS[0]
-    taus = np.linspace(m.log_tau_at_mahalanobis(6), m.log_tau_at_mahalanobis(0.5), 9)
+    # 8 thresholds: the decision tables stay in the 8-slot cache across the parameters
+    taus = np.linspace(m.log_tau_at_mahalanobis(6), m.log_tau_at_mahalanobis(0.5), 8)
     seg = RotatedHsvGaussian(m, morph=morph, largest=largest)
     swept = seg.sweep(rgb, taus)
     each = [

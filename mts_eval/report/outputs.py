@@ -15,7 +15,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-from mts_eval.errors import MtsError
+from mts_eval.errors import OutputExistsError
 from mts_eval.fileio import exclusive
 
 PACKAGES = (
@@ -81,7 +81,7 @@ def write_dir(out: Path, force: bool, fill: Callable[[Path], None]) -> None:
     (without ``force``) and nothing is mixed."""
     out = Path(out)
     if out.exists() and not force:
-        raise MtsError(f"{out} exists; use --force to replace it")
+        raise OutputExistsError(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
@@ -96,9 +96,7 @@ def _move_into_place(tmp: Path, out: Path, force: bool) -> None:
     if not out.exists():
         os.rename(tmp, out)
     elif not force:
-        raise MtsError(
-            f"{out} exists (written meanwhile by another run); use --force to replace it"
-        )
+        raise OutputExistsError(out, " (written meanwhile by another run)")
     else:
         old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old."))
         os.replace(out, old / out.name)

@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, OutputExistsError
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import thumbnails, write_figures
@@ -290,7 +290,7 @@ def write_calibration(
     """Run the calibration study into ``out``: calibration.md/.csv (one row per option),
     runs.csv (every run's summary) and run.json. Returns the table as Markdown."""
     if out.exists() and not force:
-        raise MtsError(f"{out} exists; use --force to replace it")
+        raise OutputExistsError(out)
     runs = run_calibration(scenes, seed, jobs, options or None, progress)
     table = calibration_table(runs)
     md = (
@@ -426,9 +426,11 @@ def save_rrds(
     files written and the failures (the replay's and the recordings')."""
     one_file = save is not None and save.suffix == ".rrd"
     if save is not None and save.exists() and not force:
-        raise MtsError(f"{save} exists; use --force to replace it")
+        raise OutputExistsError(save)
     if one_file and trial_id is None and len(run.inputs) > 1:
-        raise MtsError(f"{len(run.inputs)} trials: give --trial ID, or a folder to --save")
+        raise MtsError(
+            f"{len(run.inputs)} trials for one .rrd file: name one trial, or save a folder"
+        )
     failed = list(run.failed)
 
     def fill(tmp: Path) -> list[Path]:
