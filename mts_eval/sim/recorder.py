@@ -24,12 +24,12 @@ from mcap.writer import Writer as McapWriter
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
 from mts_eval.importers.mcap_reader import METADATA_NAME
 from mts_eval.importers.rig import RigProfile, msg_texts
+from mts_eval.importers.rosbags_reader import typestore_with
 from mts_eval.importers.tf import matrix_to_quat
 from mts_eval.model import Trial, TrueGradient
 
@@ -38,20 +38,8 @@ MOVE_TO_SEE = "move_to_see_msgs/msg/moveToSee"
 
 
 def _store(ros1: bool, rig: RigProfile) -> Any:
-    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    types: dict[str, Any] = {}
-    for name, text in msg_texts(rig).items():
-        types.update(
-            get_types_from_msg(text.replace("Header header", "std_msgs/Header header"), name)
-        )
-    if "tf2_msgs/msg/TFMessage" not in store.types:  # not in every ROS 1 store
-        types.update(
-            get_types_from_msg(
-                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
-            )
-        )
-    store.register(types)
-    return store
+    """The typestore the rig's recordings are written with (the importer's own)."""
+    return typestore_with(msg_texts(rig), ros1)
 
 
 class _Msgs:
