@@ -120,19 +120,13 @@ class RecordingTrial(TrialSource):
 
     def camera_topics(self) -> list[str]:
         """The topic carrying each camera (first candidate present); MtsError if missing."""
-        topics, chosen, missing = self.recording.info.topics, [], []
-        for i in range(self.rig.n_cameras):
-            found = [t for t in self.rig.camera_candidates(i) if t in topics]
-            if found:
-                chosen.append(found[0])
-            else:
-                missing.append(i)
+        chosen, missing = self.rig.find_cameras(self.recording.info.topics)
         if missing:
             cands = " or ".join(self.rig.camera_candidates(missing[0]))
             raise MtsError(
                 f"{self.path}: camera(s) {missing} missing: no {cands} (rig {self.rig.name})"
             )
-        return chosen
+        return list(chosen.values())
 
     def _streams(self) -> dict[str, _Stream]:
         streams = {t: _Stream("camera", i) for i, t in enumerate(self.camera_topics())}

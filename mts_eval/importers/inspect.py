@@ -143,13 +143,7 @@ def joint_suggestion(topics: dict[str, Any]) -> str:
 
 def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
     topics = rec.info.topics
-    chosen, missing = {}, []
-    for i in range(rig.n_cameras):
-        found = [t for t in rig.camera_candidates(i) if t in topics]
-        if found:
-            chosen[i] = found[0]
-        else:
-            missing.append(i)
+    chosen, missing = rig.find_cameras(topics)
     checks = []
     if missing:
         cands = " or ".join(rig.camera_candidates(missing[0]))

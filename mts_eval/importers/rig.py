@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import string
 import tomllib
+from collections.abc import Container
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -100,6 +101,18 @@ class RigProfile:
     def camera_candidates(self, i: int) -> list[str]:
         """Topics that may carry camera i, in order of preference."""
         return [t.format(i=i) for t in self.camera_topics]
+
+    def find_cameras(self, topics: Container[str]) -> tuple[dict[int, str], list[int]]:
+        """Of a recording's ``topics``: the one carrying each camera (its first candidate
+        present), and the cameras with none."""
+        chosen, missing = {}, []
+        for i in range(self.n_cameras):
+            found = [t for t in self.camera_candidates(i) if t in topics]
+            if found:
+                chosen[i] = found[0]
+            else:
+                missing.append(i)
+        return chosen, missing
 
     def topic(self, field_name: str, i: int | None = None) -> str | None:
         """A topic field, with ``{i}`` filled in when given."""
