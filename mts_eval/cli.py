@@ -514,7 +514,9 @@ def simulate(
         click.echo(f"resumed: {kept} of {len(rows)} recordings were finished and read back")
     table = pd.DataFrame(rows)
     atomic_write_text(out_dir / "summary.csv", table.to_csv(index=False))
-    means = table.groupby("method")[["delta_area_pct", "f_N", "steps"]].mean()
+    from mts_eval.report.stats import METHOD_MEANS, method_means
+
+    means = pd.DataFrame(method_means(table)).T[list(METHOD_MEANS)].rename_axis("method")
     click.echo(f"{len(rows)} trials in {out_dir}/recordings, manifest {out_dir / 'manifest.toml'}")
     click.echo(means.to_string(float_format=lambda v: f"{v:.3f}"))
 

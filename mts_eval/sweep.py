@@ -26,7 +26,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
-from mts_eval.report.stats import bootstrap_ci, paired_differences
+from mts_eval.report.stats import bootstrap_ci, method_means, paired_differences
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 
@@ -192,16 +192,12 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
     out = []
     for setting, grp in rows.groupby(keys, dropna=False, sort=True):
         row = dict(zip(keys, setting if isinstance(setting, tuple) else (setting,), strict=True))
-        for method, g in grp.groupby("method"):
-            used = g[~g["censored"].astype(bool)]
-            row[f"{method}_n"] = len(used)
-            row[f"{method}_censored"] = len(g) - len(used)
-            row[f"{method}_delta_area_pct"] = (
-                used["delta_area_pct"].mean() if len(used) else math.nan
-            )
-            row[f"{method}_f_N"] = used["f_N"].mean() if len(used) else math.nan
-            if "angle_to_true_deg" in g.columns:
-                row[f"{method}_angle_to_true_deg"] = g["angle_to_true_deg"].median()
+        for method, means in method_means(grp).items():
+            for key in ("n", "censored", "delta_area_pct", "f_N"):
+                row[f"{method}_{key}"] = means[key]
+            if "angle_to_true_deg" in grp.columns:
+                angles = grp.loc[grp["method"] == method, "angle_to_true_deg"]
+                row[f"{method}_angle_to_true_deg"] = angles.median()
         mine = grp[(grp["method"] == "3dmts") & counts_for(grp, by)] if by in grp else grp[:0]
         _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
         diffs, row["pairs_dropped"] = paired_differences(grp, "delta_area_pct")

@@ -22,6 +22,7 @@ from mts_eval.report.figures import thumbnails, write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
 from mts_eval.report.plots import sweep_plot, tune_plot
 from mts_eval.report.rerun_view import trial_rrds
+from mts_eval.report.stats import method_means
 from mts_eval.report.tables import (
     ERROR_COLUMNS,
     SINGLE_VIEW_COLUMNS,
@@ -187,16 +188,16 @@ def failed_paths(failed: list[dict[str, str]]) -> frozenset[str]:
 
 def summary_text(trials: pd.DataFrame) -> str:
     """Trials replayed and censored; per method mean delta-A, f_N and steps."""
-    used = trials[~trials["censored"].astype(bool)]
     lines = [
         f"{len(trials)} trials replayed, {int(trials['censored'].sum())} censored "
         "(excluded from means)"
     ]
-    for method, g in used.groupby("method"):
-        lines.append(
-            f"  {method:6s} n={len(g):3d}  mean delta-A {g['delta_area_pct'].mean():7.2f} %"
-            f"  mean f_N {g['f_N'].mean():.3f}  mean steps {g['steps'].mean():.1f}"
-        )
+    for method, m in method_means(trials).items():
+        if m["n"]:
+            lines.append(
+                f"  {method:6s} n={m['n']:3d}  mean delta-A {m['delta_area_pct']:7.2f} %"
+                f"  mean f_N {m['f_N']:.3f}  mean steps {m['steps']:.1f}"
+            )
     return "\n".join(lines)
 
 

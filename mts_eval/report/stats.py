@@ -50,6 +50,30 @@ def bootstrap_ci(
     return float(fn(a)), float(lo), float(hi)
 
 
+METHOD_MEANS = ("delta_area_pct", "f_N", "steps")
+
+
+def method_means(
+    trials: pd.DataFrame, methods: tuple[str, ...] = ()
+) -> dict[str, dict[str, float]]:
+    """Per method (those of ``trials``, or ``methods``, each present or not): ``n`` trials
+    scored (not censored), ``censored``, and the mean of each of METHOD_MEANS over the
+    scored trials (NaN when none). A table without a ``censored`` column censors none."""
+    censored = (
+        trials["censored"].astype(bool)
+        if "censored" in trials
+        else pd.Series(False, index=trials.index)
+    )
+    out = {}
+    for method in methods or tuple(sorted(trials["method"].unique())):
+        mine = trials["method"] == method
+        used = trials[mine & ~censored]
+        row: dict[str, float] = {"n": len(used), "censored": int((mine & censored).sum())}
+        row |= {k: used[k].mean() if len(used) else math.nan for k in METHOD_MEANS if k in trials}
+        out[method] = row
+    return out
+
+
 def pair_keys(trials: pd.DataFrame) -> pd.Series:
     """The scene each trial ran on: the ``scene`` condition where recorded, else the trial
     id without its ``-3dmts`` / ``-naive`` suffix (the simulator's naming)."""

@@ -14,7 +14,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.report.rerun_view import rrd_name
-from mts_eval.report.stats import bootstrap_mean_ci, paired_differences
+from mts_eval.report.stats import bootstrap_mean_ci, method_means, paired_differences
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -36,15 +36,9 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     rows = []
     for value, grp in trials.groupby(by, sort=True, dropna=False):
         row: dict[str, object] = {by: value}
-        for method in ("naive", "3dmts"):
-            g = grp[grp["method"] == method]
-            used = g[~g["censored"].astype(bool)]
-            row[f"{method}_n"] = len(used)
-            row[f"{method}_censored"] = int(g["censored"].astype(bool).sum())
-            row[f"{method}_f_N"] = used["f_N"].mean() if len(used) else math.nan
-            row[f"{method}_delta_area_pct"] = (
-                used["delta_area_pct"].mean() if len(used) else math.nan
-            )
+        for method, means in method_means(grp, ("naive", "3dmts")).items():
+            for key in ("n", "censored", "f_N", "delta_area_pct"):
+                row[f"{method}_{key}"] = means[key]
         for metric in ("delta_area_pct", "f_N"):
             diffs, dropped = paired_differences(grp, metric)
             mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
