@@ -14,7 +14,7 @@ from mts_eval.method.gradient import (
     least_squares_gradient,
     relative_differences,
 )
-from mts_eval.method.objective import manipulability_index, objective
+from mts_eval.method.objective import delta_area_pct, manipulability_index, objective
 from mts_eval.method.orientation import centring_angles, centring_angles_all
 from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop, window_means
 
@@ -27,6 +27,7 @@ __all__ = [
     "ascent_step",
     "centring_angles",
     "centring_angles_all",
+    "delta_area_pct",
     "directions",
     "estimate_gradient",
     "first_stop",

@@ -21,3 +21,13 @@ def manipulability_index(J: NDArray[np.float64]) -> float:
     det is clipped at 0 so a singular J (det rounding to -1e-20) gives 0, not NaN.
     """
     return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def delta_area_pct(p_0: float, p_N: float) -> float:
+    """dA of Table II: the change of the target's share of the reference image from the
+    first view to the final one, in percentage points, ``100 (p_N - p_0)``.
+
+    >>> delta_area_pct(0.25, 0.5)
+    25.0
+    """
+    return 100.0 * (float(p_N) - float(p_0))

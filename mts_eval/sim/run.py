@@ -28,6 +28,7 @@ from mts_eval.importers import open_trial
 from mts_eval.importers.manifest import MANIFEST, write_manifest
 from mts_eval.importers.rig import get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
 from mts_eval.parallel import parallel_map
 from mts_eval.schema import check_keys, matches, type_name
@@ -244,7 +245,7 @@ def simulate_trial(
         "steps": len(steps) - 1,
         "p_0": p0,
         "p_N": pn,
-        "delta_area_pct": 100 * (pn - p0),
+        "delta_area_pct": delta_area_pct(p0, pn),
         "f_N": final_objective(steps, params, geometry.ref_index),
         "stop_reason": reason,
         **spec.condition(),
