@@ -33,8 +33,8 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import TrialSource
 from mts_eval.importers.rig import RigProfile
-from mts_eval.importers.tf import quat_to_matrix
 from mts_eval.model import CameraImage, LoggedValues, Step
+from mts_eval.transforms import quat_to_matrix
 
 # How the authors' V-REP experiment ran (docs/authors-experiment.md); its files do not say.
 VREP_LOOP = {"eps": 1.5, "p_max": 0.4, "k_max": 125, "queue_init": 1e5, "final_move": True}

@@ -15,56 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.importers.history import History
+from mts_eval.transforms import slerp, to_matrix
 
 MAX_SAMPLES = 4096  # per dynamic edge; older samples are dropped
 # how a chain's transform was obtained: the loosest of its edges' ways
 METHOD_RANK = ("static", "exact", "interpolated", "nearest")
-
-
-def quat_to_matrix(x: float, y: float, z: float, w: float) -> NDArray[np.float64]:
-    """Rotation matrix of a (normalised) quaternion."""
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def matrix_to_quat(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2 * np.sqrt(tr + 1)
-        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4)
-    i = int(np.argmax(np.diag(R)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = 2 * np.sqrt(1 + R[i, i] - R[j, j] - R[k, k])
-    q = [0.0, 0.0, 0.0, (R[k, j] - R[j, k]) / s]
-    q[i], q[j], q[k] = s / 4, (R[j, i] + R[i, j]) / s, (R[k, i] + R[i, k]) / s
-    return q[0], q[1], q[2], q[3]
-
-
-def slerp(q0: NDArray[np.float64], q1: NDArray[np.float64], s: float) -> NDArray[np.float64]:
-    """Spherical interpolation of unit quaternions (x, y, z, w)."""
-    d = float(np.dot(q0, q1))
-    if d < 0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(d)
-    return (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
-
-
-def to_matrix(t: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
-    T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(*q)
-    T[:3, 3] = t
-    return T
 
 
 @dataclass

@@ -20,9 +20,9 @@ import rerun.blueprint as rrb
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
 from mts_eval.images import contiguous_rgb
-from mts_eval.importers.tf import matrix_to_quat
 from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
 from mts_eval.segment import Segmenter
+from mts_eval.transforms import matrix_to_quat
 
 CLASSES = [
     (0, "background", (0, 0, 0)),

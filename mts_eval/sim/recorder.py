@@ -30,8 +30,8 @@ from mts_eval.geometry import ArrayGeometry
 from mts_eval.importers.mcap_reader import METADATA_NAME
 from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.rosbags_reader import typestore_with
-from mts_eval.importers.tf import matrix_to_quat
 from mts_eval.model import Trial, TrueGradient
+from mts_eval.transforms import matrix_to_quat
 
 FORMATS = ("ros1", "ros2-mcap", "ros2-sqlite3", "mcap", "mcap-ros1")
 MOVE_TO_SEE = "move_to_see_msgs/msg/moveToSee"
