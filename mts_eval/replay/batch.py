@@ -1,0 +1,94 @@
+"""Replay of many trials: each read and evaluated in a process (or on Dask), failures
+listed, results in input order."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mts_eval.errors import MtsError
+from mts_eval.importers import RigProfile, TrialInput
+from mts_eval.parallel import Progress, parallel_map
+from mts_eval.replay.config import ReplayConfig
+from mts_eval.replay.evaluate import evaluate
+from mts_eval.replay.extract import extract
+
+
+@dataclass
+class BatchResult:
+    """Replay of many trials: per-trial metrics, per-step rows, and the failures."""
+
+    trials: list[dict[str, Any]]
+    steps: list[dict[str, Any]]
+    failed: list[dict[str, str]]
+
+
+def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) -> Any:
+    inp, rig, config, strict = args
+    try:
+        data = extract(inp, rig, config.segmenter, strict=strict, estimator=config.estimator)
+    except MtsError as err:
+        return failure(inp.path, "read", err)
+    try:
+        ev = evaluate(data, config)
+    except MtsError as err:
+        return failure(inp.path, "evaluate", err)
+    n = len(ev.steps["t_ns"])
+    rows = [
+        {
+            "trial": data.trial_id,
+            "method": data.method,
+            "step": k,
+            **{key: _scalar(v[k]) for key, v in ev.steps.items()},
+        }
+        for k in range(n)
+    ]
+    return ev.metrics, rows
+
+
+def failure(path: Any, stage: str, err: MtsError) -> dict[str, str]:
+    """One failed trial: its recording, the stage that failed (read: reading and
+    segmenting; evaluate: the method; sweep; rerun) and the error's one line."""
+    return {"recording": str(path), "stage": stage, "error": located(path, err)}
+
+
+def located(path: Any, err: MtsError) -> str:
+    """The error's line, prefixed with the recording unless it already names it."""
+    text = str(err)
+    return text if str(path) in text else f"{path}: {text}"
+
+
+def _scalar(v: Any) -> Any:
+    return v.item() if hasattr(v, "item") else v
+
+
+def replay_batch(
+    inputs: list[TrialInput],
+    rig: RigProfile | None,
+    config: ReplayConfig,
+    jobs: int = 1,
+    dask: str | None = None,
+    strict: bool = False,
+    progress: Progress | None = None,
+) -> BatchResult:
+    """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
+    is listed and the others go on. ``strict``: a dropped capture fails its trial."""
+    out = BatchResult([], [], [])
+    tasks = [(i, rig, config, strict) for i in inputs]
+    where: dict[str, str] = {}
+    for inp, res in zip(
+        inputs, parallel_map(_replay_one, tasks, jobs, dask, progress), strict=True
+    ):
+        if isinstance(res, dict):
+            out.failed.append(res)
+            continue
+        tid = str(res[0]["trial"])
+        if tid in where:  # two recordings under one id would be merged in every table
+            raise MtsError(
+                f"trial id {tid!r} is both {where[tid]} and {inp.path}: give them distinct "
+                "trial_id values (in a manifest), or replay them apart"
+            )
+        where[tid] = str(inp.path)
+        out.trials.append(res[0])
+        out.steps += res[1]
+    return out

@@ -1,0 +1,109 @@
+"""One replay setting (``ReplayConfig``) and the defaults a recording that does not say
+falls back on."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+from mts_eval.errors import MtsError
+from mts_eval.method import (
+    StoppingRule,
+)
+
+DEFAULTS: dict[str, Any] = {
+    "gradient": "relative",
+    "w1": 1.0,
+    "w2": 0.0,
+    "eps": 1.5,
+    "p_max": 0.4,
+    "k_max": 125,
+    "queue_init": 50.0,
+    "final_move": False,
+    "centring": "full",
+}
+
+
+# Stop reasons of a recorded run that mean the arm could not go on: such a trial is scored
+# at its last step with that reason (not censored) when the rule has not stopped it before.
+ARM_STOPS = ("unreachable",)
+
+
+# Methods whose stop the array's rule does not decide: naive moves once; single-view stops
+# by its own rule on p_ref. Replay scores them at their recorded end.
+RECORDED_STOP = ("naive", "single-view")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """One setting of everything replay recomputes. Fields left None take the value the
+    trial recorded (simulator metadata: its parameters and condition), else DEFAULTS (the
+    paper's simulation values with the authors' gradient form and stopping queue).
+    ``geometry=None`` takes the trial's recorded geometry, else the rig's.
+    ``queue_init=0`` means the paper's plain window mean."""
+
+    segmenter: str = "rotated-hsv-gaussian"
+    geometry: str | None = None
+    gradient: str | None = None
+    w1: float | None = None
+    w2: float | None = None
+    eps: float | None = None
+    p_max: float | None = None
+    k_max: int | None = None
+    queue_init: float | None = None
+    final_move: bool | None = None
+    centring: str | None = None
+    window: int = 5
+    stop_on_zero: bool = True
+    moving_average: bool = False
+    dead_band: float = 0.01
+    estimator: str | None = None  # a single-view estimator scored at every step
+
+    def __post_init__(self) -> None:
+        """Refuse settings that would give numbers without meaning (NaN f_N, no steps)."""
+        ranges = {
+            "eps": (0.0, math.inf, "a finite number >= 0"),
+            "p_max": (1e-12, 1.0, "in (0, 1]"),
+            "w1": (0.0, math.inf, "a finite number >= 0"),
+            "w2": (0.0, math.inf, "a finite number >= 0"),
+            "k_max": (0, math.inf, "a whole number >= 0"),
+            "queue_init": (0.0, math.inf, "a finite number >= 0"),
+        }
+        for name, (lo, hi, what) in ranges.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            bad = not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi)
+            if bad or (name == "k_max" and v != int(v)):
+                raise MtsError(f"{name} must be {what}, got {v!r}")
+        if self.w1 == 0 and self.w2 == 0:
+            raise MtsError("w1 and w2 are both 0: the objective f = w1 p + w2 m is zero")
+        if self.centring not in (None, "full", "half"):
+            raise MtsError(f"centring must be 'full' or 'half', got {self.centring!r}")
+
+    def resolve(self, recorded: dict[str, Any]) -> ReplayConfig:
+        """Fill unset fields from what the trial recorded, then from DEFAULTS."""
+        unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(self, k) is None}
+        return replace(self, **unset)
+
+    def assumed(self, recorded: dict[str, Any]) -> dict[str, Any]:
+        """The DEFAULTS ``resolve`` falls back on: set neither here nor in the trial."""
+        return {k: v for k, v in DEFAULTS.items() if getattr(self, k) is None and k not in recorded}
+
+    def rule(self) -> StoppingRule:
+        return StoppingRule(
+            float(self.eps),  # type: ignore[arg-type]
+            float(self.p_max),  # type: ignore[arg-type]
+            int(self.k_max),  # type: ignore[arg-type]
+            self.window,
+            self.queue_init or None,
+            self.stop_on_zero,
+        )
+
+
+LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
+
+
+def config_dict(config: ReplayConfig) -> dict[str, Any]:
+    return asdict(config)

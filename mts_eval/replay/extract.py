@@ -1,0 +1,246 @@
+"""Reading and segmenting one trial, once: per step and camera p (for every threshold of
+a sweep), the joints, the reference centroid, positions, the logged values and a
+single-view estimator's output (``TrialData``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mts_eval.errors import MtsError
+from mts_eval.estimators import get_estimator
+from mts_eval.geometry import ArrayGeometry, get_geometry
+from mts_eval.importers import RigProfile, TrialInput, open_input
+from mts_eval.kinematics import Robot, default_robot, load_robot
+from mts_eval.replay.config import DEFAULTS, LOGGED
+from mts_eval.segment import get_segmenter
+from mts_eval.segment.base import SupportsSweep
+
+
+@dataclass
+class TrialData:
+    """What replay extracts from one trial, once: per step and camera p (for each tau of
+    a sweep), the joints, the reference centroid, positions and the logged values.
+    ``geometry`` is the trial's recorded (else the rig's) array; m is computed per
+    geometry on demand (``manipulability``) and kept."""
+
+    trial_id: str
+    method: str
+    condition: dict[str, Any]
+    source: str
+    geometry: ArrayGeometry
+    t_ns: NDArray[np.int64]
+    p: NDArray[np.float64]  # (steps, cameras, taus)
+    q: NDArray[np.float64] | None  # (steps, joints) in the robot's order, None without joints
+    centroid: NDArray[np.float64]  # (steps, 2) of the reference camera (NaN if none)
+    position: NDArray[np.float64]  # (steps, 3) end effector in the base frame
+    logged_p_ref: NDArray[np.float64]
+    logged_grad: NDArray[np.float64]  # (steps, 3), NaN where not logged
+    logged_delta: NDArray[np.float64]
+    grad_true: NDArray[np.float64] | None = None  # (steps, 2, 3): at h and h_fine
+    from_log: NDArray[np.bool_] | None = None  # steps with no camera images: p_ref logged
+    taus: tuple[float, ...] = ()
+    notes: list[str] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)  # captures the import dropped
+    recorded: dict[str, Any] = field(default_factory=dict)
+    assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
+    m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    robot: Robot | None = None  # the rig's robot, whose joints ``q`` are
+    # a single-view estimator's output per step: direction (steps, 3), pitch and roll
+    # (steps, 2); NaN at steps without a reference image or without pitch and roll
+    est_dir: NDArray[np.float64] | None = None
+    est_pitch_roll: NDArray[np.float64] | None = None
+
+
+def rig_robot(rig: RigProfile) -> Robot:
+    """The rig's robot: its profile's URDF and reference-camera frame, else the shipped
+    UR5-on-lift."""
+    if rig.urdf is None:
+        return default_robot()
+    return load_robot(str(rig.resolve(rig.urdf)), rig.robot_frame)
+
+
+def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
+    """p and the reference centroid as the controller logged them (segmenter 'logged')."""
+    lv = step.logged
+    if lv is not None and lv.pixel_sizes is None and lv.p_ref is not None:
+        p = np.full((n, 1), np.nan)  # p_ref only (the authors' V-REP files)
+        p[ref] = lv.p_ref
+        return p, {ref: None}
+    if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
+        raise MtsError(
+            f"step {step.index}: no logged pixel sizes for {n} cameras (segmenter 'logged')"
+        )
+    cx = lv.centre_x[ref] if lv.centre_x is not None and lv.centre_x.size == n else np.nan
+    cy = lv.centre_y[ref] if lv.centre_y is not None and lv.centre_y.size == n else np.nan
+    return lv.pixel_sizes[:, None].copy(), {ref: None if np.isnan(cx) else (cx, cy)}
+
+
+def _camera_p(
+    seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int
+) -> tuple[NDArray, Any]:
+    """(cameras, taus) p of one step, and the reference camera's centroid (tau 0; None
+    when a sweep gives p only). A step may hold every camera, the reference camera only
+    (an end image: the other cameras' p are NaN) or none (p_ref then comes from the log);
+    any other gap is an error naming the cameras."""
+    out = np.full((n, max(len(taus), 1)), np.nan)
+    present = {im.index for im in step.images}
+    missing = sorted(set(range(n)) - present)
+    if missing and present and present != {ref}:
+        raise MtsError(f"step {step.index}: no image from camera(s) {missing}")
+    if not present:
+        lv = step.logged
+        if lv is None or lv.p_ref is None:
+            raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
+        out[ref] = lv.p_ref
+    ref_c = None
+    for im in step.images:
+        labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
+        if taus and isinstance(seg, SupportsSweep):
+            out[im.index] = seg.sweep(im.rgb, taus)
+        else:
+            s = seg.segment(im.rgb, labels)
+            out[im.index] = s.p
+            ref_c = s.centroid if im.index == ref else ref_c
+    return out, {ref: ref_c}
+
+
+def extract(
+    inp: TrialInput,
+    rig: RigProfile | None,
+    segmenter: str,
+    taus: tuple[float, ...] = (),
+    strict: bool = False,
+    estimator: str | None = None,
+) -> TrialData:
+    """Read one trial and compute its per-step, per-camera quantities (see TrialData).
+
+    ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter. A capture
+    the synchroniser dropped (a camera without an image for it) is noted in the trial
+    (``dropped``), or with ``strict`` is an error. ``estimator`` (a spec) runs a
+    single-view estimator on every step's reference image."""
+    src = open_input(inp, rig)
+    rig = src.rig
+    recorded = recorded_params(src.meta)
+    geometry = trial_geometry(src.meta, rig)
+    seg = None if segmenter == LOGGED else get_segmenter(segmenter)
+    n = geometry.n_cameras
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
+    rows["est"] = []
+    robot = rig_robot(rig)
+    single = None if estimator is None else get_estimator(estimator)
+    try:
+        for step in src.steps():
+            if seg is None:
+                p, cents = _logged_p(step, n, geometry.ref_index)
+            else:
+                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index)
+            ref_c = cents.get(geometry.ref_index)
+            if taus and ref_c is None and isinstance(seg, SupportsSweep):
+                ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
+            q = _joints(robot, step)
+            lv = step.logged
+            rows["t"].append(step.t_ns)
+            rows["p"].append(p)
+            rows["q"].append(q)
+            rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
+            rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
+            rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
+            rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
+            rows["ld"].append(
+                lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan)
+            )
+            if single is not None:
+                rows["est"].append(_single_view(single, step, geometry.ref_index))
+            truth = step.ground_truth.true_gradient if step.ground_truth else None
+            rows["gt"].append(
+                np.full((2, 3), np.nan) if truth is None else [truth.grad_p, truth.grad_p_fine]
+            )
+    finally:
+        src.close()
+    dropped = list(getattr(src.report, "dropped_captures", None) or [])
+    if dropped and strict:
+        more = f" (and {len(dropped) - 1} more)" if len(dropped) > 1 else ""
+        raise MtsError(f"{inp.path}: {dropped[0]}{more}; strict checking refuses it")
+    qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
+    grad_true = np.array(rows["gt"], float).reshape(-1, 2, 3)
+    p_all = np.array(rows["p"])
+    from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
+    logged_grad = np.array(rows["lg"], float)
+    notes = [str(n) for n in src.meta.get("notes", [])] + dropped
+    if from_log.any():
+        n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
+        notes.append(
+            f"{int(from_log.sum())} step(s) without the other cameras' p: the gradient as "
+            f"logged at {n_logged} of them"
+        )
+    return TrialData(
+        src.trial_id,
+        src.method,
+        dict(src.condition),
+        str(inp.path),
+        geometry,
+        np.array(rows["t"], np.int64),
+        p_all,
+        qs,
+        np.array(rows["c"]),
+        np.array(rows["x"]),
+        np.array(rows["lp"], float),
+        logged_grad,
+        np.array(rows["ld"], float),
+        grad_true if np.isfinite(grad_true).any() else None,
+        from_log if from_log.any() else None,
+        taus,
+        notes,
+        dropped,
+        recorded,
+        dict(src.meta.get("assumed") or {}),
+        robot=robot,
+        est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
+        est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
+    )
+
+
+def _single_view(est: Any, step: Any, ref: int) -> list[float]:
+    """The estimator on the step's reference image: direction, pitch, roll (NaN where the
+    step has no reference image or the estimator gives no pitch and roll)."""
+    image = step.image(ref) if step.images else None
+    if image is None:
+        return [math.nan] * 5
+    out = est.estimate(image.rgb)
+    pitch = math.nan if out.pitch is None else out.pitch
+    roll = math.nan if out.roll is None else out.roll
+    return [*np.asarray(out.direction, dtype=float).tolist(), pitch, roll]
+
+
+def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | None:
+    """The step's joint vector in the robot's order; None when it has none or they are
+    another robot's (m then cannot be computed and counts as 0, with a note)."""
+    if not len(step.joint_names):
+        return None
+    try:
+        return robot.joint_vector(step.joint_names, step.joint_positions)
+    except MtsError:
+        return None
+
+
+def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = None) -> ArrayGeometry:
+    """The array a trial was taken with: ``spec`` if given, else the one it recorded
+    (simulator metadata), else the rig's."""
+    recorded = get_geometry(meta.get("geometry") or rig.geometry)
+    return get_geometry(spec, recorded) if spec else recorded
+
+
+def recorded_params(meta: dict[str, Any]) -> dict[str, Any]:
+    """The replay parameters a trial recorded: simulator params, then its condition; and
+    the recorded run's stop reason (``stop_reason``)."""
+    params = {k: v for k, v in dict(meta.get("params") or {}).items() if k in DEFAULTS}
+    cond = dict(meta.get("condition") or {})
+    params.update({k: cond[k] for k in ("w1", "w2") if cond.get(k) is not None})
+    if meta.get("stop_reason"):
+        params["stop_reason"] = str(meta["stop_reason"])
+    return params
