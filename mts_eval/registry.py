@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from importlib.metadata import entry_points
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -20,6 +24,24 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
     if not name.strip():
         raise MtsError(f"spec {spec!r}: no name before ':'")
     return name.strip(), params
+
+
+def plugin_names(builtins: Mapping[str, Any], group: str) -> list[str]:
+    """Built-in names, then those of the entry-point ``group``'s installed plugins."""
+    plugins = {ep.name for ep in entry_points(group=group)}
+    return list(builtins) + sorted(plugins - set(builtins))
+
+
+def find_class(kind: str, name: str, builtins: Mapping[str, Any], group: str) -> Any:
+    """The class registered as ``name``: a built-in, else a plugin of the entry-point
+    ``group`` (loaded); one error line naming the known ones otherwise."""
+    if name in builtins:
+        return builtins[name]
+    plugins = {ep.name: ep for ep in entry_points(group=group)}
+    if name in plugins:
+        return plugins[name].load()
+    known = ", ".join(plugin_names(builtins, group))
+    raise MtsError(f"unknown {kind} {name!r}; known: {known}")
 
 
 def float_params(spec: str, params: dict[str, str], allowed: dict[str, float]) -> dict[str, float]:

@@ -209,7 +209,12 @@ def test_unknown_segmenter_and_plugin(monkeypatch):
         "mts_eval.segment.ground_truth:GroundTruthSegmenter",
         segment_pkg.ENTRY_POINT_GROUP,
     )
-    monkeypatch.setattr(segment_pkg, "_plugins", lambda: {"always-gt": ep})
+    import mts_eval.registry
+
+    def installed(group):  # the plugin installed in the segmenters' entry-point group only
+        return [ep] if group == segment_pkg.ENTRY_POINT_GROUP else []
+
+    monkeypatch.setattr(mts_eval.registry, "entry_points", installed)
     assert "always-gt" in segment_pkg.segmenter_names()
     assert get_segmenter("always-gt").spec == "always-gt"
 

@@ -14,14 +14,13 @@ parameters as strings.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
-from mts_eval.registry import parse_spec
+from mts_eval.registry import find_class, parse_spec, plugin_names
 
 ENTRY_POINT_GROUP = "mts_eval.estimators"
 
@@ -60,25 +59,15 @@ def _builtins() -> dict[str, Any]:
     return {"mask-moments": MaskMoments, "onnx": OnnxEstimator}
 
 
-def _plugins() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def estimator_names() -> list[str]:
     """Built-in names, then installed plugins."""
-    return list(_builtins()) + sorted(set(_plugins()) - set(_builtins()))
+    return plugin_names(_builtins(), ENTRY_POINT_GROUP)
 
 
 def get_estimator(spec: str) -> Estimator:
     """Build an estimator from ``name:key=value,...``."""
     name, params = parse_spec(spec)
-    builtins = _builtins()
-    if name in builtins:
-        cls = builtins[name]
-    elif name in _plugins():
-        cls = _plugins()[name].load()
-    else:
-        raise MtsError(f"unknown estimator {name!r}; known: {', '.join(estimator_names())}")
+    cls = find_class("estimator", name, _builtins(), ENTRY_POINT_GROUP)
     try:
         est = cls(spec=spec, **params)
     except TypeError as err:

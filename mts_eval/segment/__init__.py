@@ -8,12 +8,11 @@ spec's parameters as keyword strings converted like the built-ins' (numbers, boo
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import MtsError
-from mts_eval.registry import parse_spec
+from mts_eval.registry import find_class, parse_spec, plugin_names
 from mts_eval.segment.base import Blob, Segmentation, Segmenter, SupportsSweep, segment_batch
 from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, fit
 from mts_eval.segment.ground_truth import GroundTruthSegmenter
@@ -54,13 +53,9 @@ def _value(text: str) -> Any:
     return text
 
 
-def _plugins() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def segmenter_names() -> list[str]:
     """Built-in names, then installed plugins."""
-    return list(SEGMENTERS) + sorted(set(_plugins()) - set(SEGMENTERS))
+    return plugin_names(SEGMENTERS, ENTRY_POINT_GROUP)
 
 
 def get_segmenter(spec: str) -> Segmenter:
@@ -68,12 +63,7 @@ def get_segmenter(spec: str) -> Segmenter:
     parameter ``model`` names a TOML model file written by ``segment fit``."""
     name, raw = parse_spec(spec)
     params = {k: _value(v) for k, v in raw.items()}
-    if name in SEGMENTERS:
-        cls = SEGMENTERS[name]
-    elif name in _plugins():
-        cls = _plugins()[name].load()
-    else:
-        raise MtsError(f"unknown segmenter {name!r}; known: {', '.join(segmenter_names())}")
+    cls = find_class("segmenter", name, SEGMENTERS, ENTRY_POINT_GROUP)
     if name == "rotated-hsv-gaussian" and "model" in params:
         params["model"] = GaussianModel.load(Path(str(raw["model"])))
     try:
