@@ -120,7 +120,8 @@ def estimate_gradient(
 ) -> GradientEstimate:
     """Gradient of ``f = w1 p + w2 m`` at the reference camera from one capture.
 
-    ``p`` and ``m`` hold one value per camera (camera order, reference included);
+    ``p`` and ``m`` hold one value per camera (camera order, reference included) on
+    their last axis; leading axes are a batch (e.g. the steps of a trial), solved at once.
     ``use`` restricts the differences to a camera subset.
     """
     U, h, others = directions(offsets, ref_index, use)

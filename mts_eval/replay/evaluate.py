@@ -22,11 +22,7 @@ from mts_eval.method import (
     moving_average,
     window_means,
 )
-from mts_eval.method.gradient import (
-    forward_differences,
-    least_squares_gradient,
-    relative_differences,
-)
+from mts_eval.method.gradient import GRADIENT_FORMS, estimate_gradient
 from mts_eval.replay.config import ARM_STOPS, RECORDED_STOP, ReplayConfig
 from mts_eval.replay.extract import TrialData
 
@@ -80,17 +76,14 @@ def _gradients(
     w2: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per step: grad_f (eq. 8, in ``form``), its residual, and the differences; NaN rows
-    where a step lacks a camera's p."""
-    U, h, others = g.U, g.h, g.others
-    if form == "paper":
-        diffs = forward_differences(w1 * p + w2 * m, g.ref_index, h, others)
-    elif form == "relative":
-        diffs = relative_differences(p, g.ref_index, h, others, w1, m, w2)
-    else:
+    where a step lacks a camera's p. All steps at once: ``method.estimate_gradient``
+    takes the steps as a batch axis."""
+    if form not in GRADIENT_FORMS:
         raise MtsError(f"gradient form must be 'paper' or 'relative', got {form!r}")
-    valid = np.all(np.isfinite(p[:, list(g.used)]), axis=1)  # relative maps NaN p to 0
-    diffs = np.where(valid[:, None], diffs, np.nan)
-    est = least_squares_gradient(U, np.where(valid[:, None], diffs, 0.0))
+    valid = np.all(np.isfinite(p[:, list(g.used)]), axis=1)
+    whole = np.where(valid[:, None], p, 0.0)  # a row with a NaN p is solved as zeros, then NaN
+    est = estimate_gradient(g.offsets, g.ref_index, whole, m, w1, w2, form, g.cameras)  # type: ignore[arg-type]
+    diffs = np.where(valid[:, None], est.differences, np.nan)
     grad = np.where(valid[:, None], np.atleast_2d(est.grad_f), np.nan)
     residual = np.where(valid, np.atleast_1d(est.residual), np.nan)
     return grad, residual, diffs
