@@ -158,8 +158,11 @@ def run_sweep(
 
 
 def setting_keys(rows: pd.DataFrame, grid: SweepGrid) -> list[str]:
-    """The columns that name a setting of the sweep."""
-    swept = [k for k in (*NUMERIC, "gradient") if k in {*grid.values, "w2"}]
+    """The columns that name a setting of the sweep: the swept parameters (w2 with w1,
+    which sets it). An unswept weight is the trials' own condition, not a setting: a
+    dataset recorded at several weights is not split into settings by them."""
+    weights = {"w2"} if "w1" in grid.values else set()
+    swept = [k for k in (*NUMERIC, "gradient") if k in {*grid.values, *weights}]
     keys = ["segmenter", "geometry", "log_tau", *swept]
     return list(dict.fromkeys(k for k in keys if k in rows.columns))
 

@@ -150,3 +150,24 @@ def test_a_setting_that_scores_few_trials_ranks_after_those_that_score_most():
     summary = summarise(pd.concat(rows), SweepGrid((), {"w1": [1.0, 0.8]}))
     assert list(summary["w1"]) == [0.8, 1.0] and list(summary["few_scored"]) == [False, True]
     assert summary.loc[1, "3dmts_delta_area_pct"] == 50 and summary.loc[1, "3dmts_n"] == 1
+
+
+def test_weights_a_sweep_leaves_alone_do_not_split_its_settings():
+    """Trials recorded at two weights (w2 0 and 0.2, a condition) swept over eps only:
+    each eps is one setting over all four trials. w2 was taken as a setting: each eps
+    split in two by the trials' own w2, the best was picked among halves of the data,
+    and the replay command forced that w2 on every trial."""
+    from mts_eval.sweep import SweepGrid, replay_command, setting_keys, summarise
+
+    rows = []
+    for eps in (1.0, 1.5):
+        t = _trials([30 + eps, 31, 32, 33], [0] * 4)
+        t["w2"] = [0.0, 0.0, 0.2, 0.2, 0.0, 0.0, 0.2, 0.2]
+        rows.append(t.assign(eps=eps, segmenter="logged", geometry="recorded"))
+    rows = pd.concat(rows)
+    grid = SweepGrid((), {"eps": [1.0, 1.5]})
+    summary = summarise(rows, grid)
+    assert len(summary) == 2 and list(summary["3dmts_n"]) == [4, 4]
+    assert "w2" not in setting_keys(rows, grid)
+    command = replay_command(summary.iloc[0], setting_keys(rows, grid), ["data"])
+    assert "--w2" not in command and "--eps 1.5" in command
