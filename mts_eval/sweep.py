@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import shlex
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,15 +48,21 @@ class SweepGrid:
         combos = itertools.product(*(self.values[k] for k in keys))
         out = []
         for combo in combos:
-            s = dict(zip(keys, combo, strict=True))
-            if "w1" in s and "w2" not in self.values:
-                s["w2"] = round(1.0 - s["w1"], 12)
+            s = with_w2(dict(zip(keys, combo, strict=True)), self.values)
             if "k_max" in s:
                 if s["k_max"] != int(s["k_max"]):
                     raise MtsError(f"--grid k_max: {s['k_max']:g} is not a whole number")
                 s["k_max"] = int(s["k_max"])
             out.append(s)
         return out or [{}]
+
+
+def with_w2(setting: dict[str, Any], swept: Collection[str]) -> dict[str, Any]:
+    """``setting`` with w2 = 1 - w1 (the paper's w1 + w2 = 1) when w1 is set and w2 is
+    not among the ``swept`` parameters."""
+    if "w1" in setting and "w2" not in swept:
+        return {**setting, "w2": round(1.0 - setting["w1"], 12)}
+    return setting
 
 
 def parse_sweep_grid(items: list[str]) -> SweepGrid:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ from mts_eval.sweep import (
     counts_for,
     parse_sweep_grid,
     setting_row,
+    with_w2,
 )
 
 
@@ -111,25 +112,18 @@ def parse_space(items: list[str], tau_levels: int = 201) -> Space:
 
 
 def _suggest(trial: Any, space: Space) -> tuple[dict[str, Any], int]:
-    """The setting Optuna proposes, and its index in the threshold ladder."""
-    s: dict[str, Any] = {}
-    t_index = 0
+    """The setting Optuna proposes (see ``_setting``)."""
     for d in space.dims:
         if d.name == "log_tau" and not d.choices:  # a range: a rung of the ladder
-            t_index = trial.suggest_int("log_tau_index", 0, len(space.log_taus) - 1)
-            trial.set_user_attr("log_tau", space.log_taus[t_index])
-        elif d.name == "log_tau":
-            value = trial.suggest_categorical("log_tau", list(d.choices))
-            t_index = space.log_taus.index(value)
+            k = trial.suggest_int("log_tau_index", 0, len(space.log_taus) - 1)
+            trial.set_user_attr("log_tau", space.log_taus[k])
         elif d.choices:
-            s[d.name] = trial.suggest_categorical(d.name, list(d.choices))
+            trial.suggest_categorical(d.name, list(d.choices))
         elif d.name == "k_max":
-            s[d.name] = trial.suggest_int(d.name, math.ceil(d.low), math.floor(d.high))
+            trial.suggest_int(d.name, math.ceil(d.low), math.floor(d.high))
         else:
-            s[d.name] = trial.suggest_float(d.name, d.low, d.high)
-    if "w1" in s and "w2" not in space.names():
-        s["w2"] = round(1.0 - s["w1"], 12)
-    return s, t_index
+            trial.suggest_float(d.name, d.low, d.high)
+    return _setting(trial.params, space)
 
 
 def _extract_one(args: tuple[TrialInput, RigProfile | None, str, tuple[float, ...], bool]) -> Any:
@@ -313,10 +307,11 @@ def _all_rows(study: Any, tuning: Tuning, cache: dict[str, list[dict[str, Any]]]
 
 
 def _setting(params: dict[str, Any], space: Space) -> tuple[dict[str, Any], int]:
-    """The setting and ladder index of finished params (the inverse of ``_suggest``)."""
-    s = {k: v for k, v in params.items() if k not in ("log_tau", "log_tau_index")}
-    if "w1" in s and "w2" not in space.names():
-        s["w2"] = round(1.0 - s["w1"], 12)
+    """The replay setting of an Optuna trial's params (w2 = 1 - w1 unless searched) and
+    its index in the threshold ladder."""
+    s = with_w2(
+        {k: v for k, v in params.items() if k not in ("log_tau", "log_tau_index")}, space.names()
+    )
     if "log_tau_index" in params:
         return s, int(params["log_tau_index"])
     return s, space.log_taus.index(params["log_tau"]) if "log_tau" in params else 0
@@ -336,7 +331,3 @@ def study_table(study: Any) -> pd.DataFrame:
         row |= t.user_attrs
         rows.append(row)
     return pd.DataFrame(rows)
-
-
-def space_doc(space: Space) -> list[dict[str, Any]]:
-    return [asdict(d) for d in space.dims]
