@@ -978,9 +978,7 @@ def tune(
 
     require_optuna()  # the extra is installed, before any trial is read
     space = parse_space(list(space_items), tau_levels)
-    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
-    if Path(out).exists() and not kw["force"]:
-        raise MtsError(f"{out} exists; use --force to replace it")
+    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
     with _progress("reading") as progress:
         tuning, failed = prepare(
             trial_inputs,

@@ -334,17 +334,7 @@ def run_single_view(
             d_roll, d_pitch = centring_angles(c, g.image_size, g.fov_deg, params.dead_band)
         since_best = 0 if p_ref > best else since_best + 1
         best = max(best, p_ref)
-        reason = (
-            "p_max"
-            if p_ref >= params.p_max
-            else "no_gain"
-            if since_best >= 5
-            else "no_direction"
-            if not np.any(est.direction)
-            else "k_max"
-            if k == params.k_max
-            else None
-        )
+        reason = _single_view_stop(p_ref, since_best, est.direction, k, params)
         delta = np.zeros(3) if reason else params.step_length * np.asarray(est.direction)
         logged = LoggedValues(
             pixel_sizes=p,
@@ -361,6 +351,19 @@ def run_single_view(
             return steps, "unreachable"
         pose, q = moved
     return steps, "k_max"
+
+
+def _single_view_stop(
+    p_ref: float, since_best: int, direction: NDArray[np.float64], k: int, params: ControllerParams
+) -> str | None:
+    """Why the single-view loop stops at step k (None: it goes on), in this order."""
+    if p_ref >= params.p_max:
+        return "p_max"
+    if since_best >= 5:
+        return "no_gain"
+    if not np.any(direction):
+        return "no_direction"
+    return "k_max" if k == params.k_max else None
 
 
 def naive_move(point: NDArray[np.float64], params: ControllerParams) -> NDArray[np.float64]:
