@@ -47,6 +47,49 @@ def test_renderer_labels_depth_and_determinism():
     assert rgb[leaf][:, 1].mean() > rgb[leaf][:, 0].mean()
 
 
+def _looking_along_x(x: float = 0.0) -> np.ndarray:
+    """A camera pose at (x, 0, 0) whose optical axis (+z) is the world's +x."""
+    pose = np.eye(4)
+    pose[:3, :3] = [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    pose[0, 3] = x
+    return pose
+
+
+def test_renderer_centre_pixel_is_the_analytic_hit_and_shade():
+    """The centre ray of an odd-sized image hits a sphere straight ahead at exactly its
+    distance less its radius, and is shaded by the Lambert and highlight terms computed
+    here; a leaf put in front takes the pixel at its own distance."""
+    scene = make_scene((0.0, 0.0), None, 0.0, seed=4, image_noise=0.0)
+    r = 0.04
+    scene["target"].update(centre=[1.0, 0.0, 0.0], radii=[r, r, r])
+    scene["stem"]["base"] = [5.0, 5.0, 5.0]  # out of view
+    scene["background"]["x"] = 3.0
+    rgb, labels, depth = render(scene, _looking_along_x(), 101, 101, (60.0, 60.0))
+    assert labels[50, 50] == LABEL_TARGET
+    assert depth[50, 50] == np.float32(1.0 - r)
+    light = np.asarray(scene["light"]) / np.linalg.norm(scene["light"])
+    normal = view = np.array([-1.0, 0.0, 0.0])
+    half = (light + view) / np.linalg.norm(light + view)
+    amb = scene["ambient"]
+    shade = amb + (1 - amb) * np.clip(light @ normal, 0, 1)
+    spec = 0.35 * np.clip(half @ normal, 0, 1) ** 40
+    expected = np.rint((np.asarray(scene["target"]["colour"]) * shade + spec) * 255)
+    np.testing.assert_array_equal(rgb[50, 50], np.clip(expected, 0, 255))
+    scene["occluders"] = [
+        {
+            "centre": [0.7, 0.0, 0.0],
+            "normal": [-1.0, 0.0, 0.0],
+            "axes": [0.05, 0.02],
+            "theta_deg": 30.0,
+            "colour": [0.1, 0.5, 0.1],
+        }
+    ]
+    _, labels, depth = render(scene, _looking_along_x(), 101, 101, (60.0, 60.0))
+    assert labels[50, 50] == LABEL_OCCLUDER and depth[50, 50] == np.float32(0.7)
+    hidden = render(scene, _looking_along_x(0.8), 101, 101, (60.0, 60.0))
+    assert hidden[1][50, 50] == LABEL_TARGET  # a camera past the leaf sees the target
+
+
 def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():
     trial, meta = simulate_trial(spec(occluder=None, geometry="harvey-2019"), "3dmts")
     p = [s.logged.p_ref for s in trial.steps]

@@ -56,7 +56,7 @@ def sim_figures() -> Figures:
     minutes = spent / len(sample) * grid["trials"] / 2 / 60  # --jobs 2, ideal split
     return {
         "sim_views_per_s": figure(1 / view, "views/s", "none set"),
-        "sim_table2_minutes": figure(minutes, "min", "<= 20"),
+        "sim_table2_minutes": figure(minutes, "min", "<= 8"),
         "sim_truth_cost": figure(spent / without, "x", "none set (with / without truth)"),
     }
 
@@ -94,7 +94,7 @@ def replay_figures() -> Figures:
         raw, one, swept = t["raw"], t["one"], t["swept"]
     captures = len(trial) * DATASET_TRIALS
     return {
-        "replay_vs_raw": figure(raw / one, "ratio", ">= 0.5"),
+        "replay_vs_raw": figure(raw / one, "ratio", ">= 0.8"),
         "replay_captures_per_s": figure(captures / one, "captures/s", "none set"),
         "sweep80_cost_ratio": figure(swept / one, "ratio", "<= 3"),
     }

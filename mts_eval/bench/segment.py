@@ -44,7 +44,7 @@ def run() -> Figures:
         cv2.setNumThreads(threads)
     return {
         "seg_fast_fps_224": figure(1 / t["fast224"], "frames/s", ">= 3000"),
-        "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 10"),
+        "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 15"),
         "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
         "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
     }

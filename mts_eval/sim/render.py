@@ -1,9 +1,11 @@
-"""A deterministic CPU ray caster for scenes of analytic primitives (numpy only).
+"""A deterministic CPU ray caster for scenes of analytic primitives, compiled (numba).
 
 Per camera it returns RGB (uint8), a ground-truth label image (LABEL_* values) and depth
 (float32 metres along the optical axis). Cameras are pinholes with +z forward, x right,
 y down; shading is Lambertian with ambient light and a specular highlight on the pepper,
-plus optional Gaussian pixel noise seeded by the caller.
+plus optional Gaussian pixel noise seeded by the caller. Each pixel's ray is cast once
+against every primitive (the target ellipsoid, the stem cylinder, the leaf discs and the
+background plane) in one compiled pass; the nearest hit is shaded in the same pass.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import math
 from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -24,6 +27,8 @@ from mts_eval.model import (
     leaf_frame,
 )
 
+SPECULAR, SHININESS = 0.35, 40  # the pepper's highlight: 0.35 (half-vector . normal)^40
+
 
 @lru_cache(maxsize=8)
 def pixel_rays(width: int, height: int, fov_x: float, fov_y: float) -> NDArray[np.float64]:
@@ -32,48 +37,6 @@ def pixel_rays(width: int, height: int, fov_x: float, fov_y: float) -> NDArray[n
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     rays = np.stack([(u - width / 2) / fx, (v - height / 2) / fy, np.ones_like(u)])
     return rays.reshape(3, -1)
-
-
-def _ellipsoid(o, d, c, radii):
-    oc = (o - c)[:, None] / radii[:, None]
-    dd = d / radii[:, None]
-    a = np.einsum("ij,ij->j", dd, dd)
-    b = 2 * np.einsum("ij,i->j", dd, oc[:, 0])
-    cc = float(oc[:, 0] @ oc[:, 0]) - 1
-    disc = b * b - 4 * a * cc
-    t = np.full(d.shape[1], np.inf)
-    ok = disc >= 0
-    t[ok] = (-b[ok] - np.sqrt(disc[ok])) / (2 * a[ok])
-    t[t <= 0] = np.inf
-    return t
-
-
-def _disc(o, d, occ):
-    n, e1, e2 = leaf_frame(occ)
-    c = np.asarray(occ["centre"], float)
-    denom = n @ d
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = ((c - o) @ n) / denom
-    p = o[:, None] + d * t
-    rel = p - c[:, None]
-    a, b = occ["axes"]
-    inside = ((e1 @ rel) / a) ** 2 + ((e2 @ rel) / b) ** 2 <= 1
-    return np.where(inside & (t > 0) & np.isfinite(t), t, np.inf)
-
-
-def _cylinder(o, d, stem):
-    base = np.asarray(stem["base"], float)
-    ox, oy = o[0] - base[0], o[1] - base[1]
-    a = d[0] ** 2 + d[1] ** 2
-    b = 2 * (ox * d[0] + oy * d[1])
-    cc = ox * ox + oy * oy - stem["radius"] ** 2
-    disc = b * b - 4 * a * cc
-    t = np.full(d.shape[1], np.inf)
-    ok = (disc >= 0) & (a > 0)
-    t[ok] = (-b[ok] - np.sqrt(disc[ok])) / (2 * a[ok])
-    z = o[2] + t * d[2] - base[2]
-    t[(t <= 0) | (z < 0) | (z > stem["length"])] = np.inf
-    return t
 
 
 NOISE_BANK = 8
@@ -92,68 +55,187 @@ def noise_frame(rng: np.random.Generator, shape: tuple[int, ...]) -> NDArray[np.
     return frame[:: 1 - 2 * fy, :: 1 - 2 * fx]
 
 
-def _culled(hit, o, d, unit, centre, radius, *args):
-    """``hit`` evaluated only on rays that pass within ``radius`` of ``centre``."""
-    to_c = centre - o
-    dist = float(np.linalg.norm(to_c))
-    t = np.full(d.shape[1], np.inf)
-    if dist <= radius:
-        return hit(o, d, *args)
-    cos_max = math.sqrt(1 - (radius / dist) ** 2)
-    idx = np.flatnonzero(to_c @ unit >= cos_max * dist)
-    if idx.size:
-        t[idx] = hit(o, d[:, idx], *args)
-    return t
-
-
-def _trace(
-    scene: dict[str, Any],
-    pose: NDArray[np.float64],
-    width: int,
-    height: int,
-    fov_deg: tuple[float, float],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], list[Any], NDArray[np.float64], Any]:
-    """Rays (world frame, z = 1 in the camera), the camera origin, the primitives' hits
-    (the target first), and per ray the nearest depth and the index of the nearest hit
-    (``len(hits)`` = the background)."""
-    R, o = pose[:3, :3], pose[:3, 3]
-    rays_c = pixel_rays(width, height, *fov_deg)
-    d = R @ rays_c  # not normalised: t is then depth along the optical axis
-    unit = d / np.linalg.norm(d, axis=0)
-    tgt, stem = scene["target"], scene["stem"]
-    centre = np.asarray(tgt["centre"])
-    stem_mid = np.asarray(stem["base"]) + np.array([0.0, 0.0, stem["length"] / 2])
-    hits = [
-        (
-            _culled(
-                _ellipsoid, o, d, unit, centre, max(tgt["radii"]), centre, np.asarray(tgt["radii"])
-            ),
-            LABEL_TARGET,
-            tgt,
-        ),
-        (
-            _culled(_cylinder, o, d, unit, stem_mid, stem["length"] / 2 + stem["radius"], stem),
-            LABEL_STEM,
-            stem,
-        ),
-    ]
-    hits += [
-        (
-            _culled(_disc, o, d, unit, np.asarray(occ["centre"]), max(occ["axes"]), occ),
-            LABEL_OCCLUDER,
-            occ,
-        )
+def _pack(scene: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The scene as two float arrays the compiled pass reads: ``fixed`` (target centre,
+    radii and colour; stem base, radius, length and colour; background x and its two
+    colours; the unit light; ambient) and ``leaves`` (one row per leaf: centre, unit
+    normal, in-plane axes e1 and e2, semi-axes a and b, colour)."""
+    tgt, stem, bg = scene["target"], scene["stem"], scene["background"]
+    light = np.asarray(scene["light"], float)
+    fixed = np.concatenate(
+        [
+            tgt["centre"], tgt["radii"], tgt["colour"],
+            stem["base"], [stem["radius"], stem["length"]], stem["colour"],
+            [bg["x"]], bg["colour"], bg["colour2"],
+            light / np.linalg.norm(light), [scene["ambient"]],
+        ]
+    ).astype(np.float64)  # fmt: skip
+    rows = [
+        np.concatenate([occ["centre"], *leaf_frame(occ), occ["axes"], occ["colour"]])
         for occ in scene["occluders"]
     ]
-    bg = scene["background"]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_bg = np.where(d[0] > 0, (bg["x"] - o[0]) / d[0], np.inf)
-    depth, nearest = t_bg.copy(), np.full(d.shape[1], len(hits), np.int8)
-    for k, (t, _, _) in enumerate(hits):
-        closer = t < depth
-        depth[closer] = t[closer]
-        nearest[closer] = k
-    return d, o, hits, depth, nearest
+    leaves = np.array(rows, np.float64).reshape(-1, 17)
+    return fixed, leaves
+
+
+INF = math.inf
+# offsets in ``fixed`` (see _pack)
+TARGET_COLOUR, STEM_BASE, STEM_COLOUR = 6, 9, 14
+BG_X, BG_COLOUR, BG_COLOUR2, LIGHT, AMBIENT = 17, 18, 21, 24, 27
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hit_target(o, d, f):
+    """Depth of the ray o + t d (3-tuples) at the target ellipsoid (centre f[0:3], radii
+    f[3:6])."""
+    ox, oy, oz = (o[0] - f[0]) / f[3], (o[1] - f[1]) / f[4], (o[2] - f[2]) / f[5]
+    dx, dy, dz = d[0] / f[3], d[1] / f[4], d[2] / f[5]
+    a = dx * dx + dy * dy + dz * dz
+    b = 2.0 * (dx * ox + dy * oy + dz * oz)
+    cc = ox * ox + oy * oy + oz * oz - 1.0
+    disc = b * b - 4.0 * a * cc
+    if disc < 0.0:
+        return INF
+    t = (-b - math.sqrt(disc)) / (2.0 * a)
+    return t if t > 0.0 else INF
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hit_stem(o, d, f):
+    """Depth at the stem: a vertical cylinder (base f[9:12], radius f[12], length f[13])."""
+    ox, oy = o[0] - f[9], o[1] - f[10]
+    a = d[0] * d[0] + d[1] * d[1]
+    b = 2.0 * (ox * d[0] + oy * d[1])
+    cc = ox * ox + oy * oy - f[12] * f[12]
+    disc = b * b - 4.0 * a * cc
+    if disc < 0.0 or a <= 0.0:
+        return INF
+    t = (-b - math.sqrt(disc)) / (2.0 * a)
+    z = o[2] + t * d[2] - f[11]
+    return t if t > 0.0 and 0.0 <= z <= f[13] else INF
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hit_leaf(o, d, L, j):
+    """Depth at leaf j: the elliptic disc of row j of ``leaves`` (L)."""
+    denom = L[j, 3] * d[0] + L[j, 4] * d[1] + L[j, 5] * d[2]
+    if denom == 0.0:
+        return INF
+    t = (L[j, 0] - o[0]) * L[j, 3] + (L[j, 1] - o[1]) * L[j, 4] + (L[j, 2] - o[2]) * L[j, 5]
+    t /= denom
+    if not t > 0.0:
+        return INF
+    rx, ry, rz = o[0] + d[0] * t - L[j, 0], o[1] + d[1] * t - L[j, 1], o[2] + d[2] * t - L[j, 2]
+    u = L[j, 6] * rx + L[j, 7] * ry + L[j, 8] * rz
+    v = L[j, 9] * rx + L[j, 10] * ry + L[j, 11] * rz
+    return t if (u / L[j, 12]) ** 2 + (v / L[j, 13]) ** 2 <= 1.0 else INF
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nearest(o, d, f, leaves):
+    """Depth and index of the nearest surface along o + t d: 0 the target, 1 the stem,
+    2 + j leaf j, 2 + len(leaves) the background plane (depth inf: nothing is hit)."""
+    depth = (f[BG_X] - o[0]) / d[0] if d[0] > 0.0 else INF
+    k = 2 + leaves.shape[0]
+    t = _hit_target(o, d, f)
+    if t < depth:
+        depth, k = t, 0
+    t = _hit_stem(o, d, f)
+    if t < depth:
+        depth, k = t, 1
+    for j in range(leaves.shape[0]):
+        t = _hit_leaf(o, d, leaves, j)
+        if t < depth:
+            depth, k = t, 2 + j
+    return depth, k
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mix(f, w, i):
+    """Channel i of the background's two colours mixed by w (float32, as numpy did)."""
+    a, b = np.float32(f[BG_COLOUR + i]), np.float32(f[BG_COLOUR2 + i])
+    return float(b + w * (a - b))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _shade(o, d, depth, k, f, leaves):
+    """The colour (r, g, b in 0..1) of the surface k hit at ``depth``."""
+    if depth == INF:  # the sky: the background's second colour
+        return f[BG_COLOUR2], f[BG_COLOUR2 + 1], f[BG_COLOUR2 + 2]
+    px, py, pz = o[0] + d[0] * depth, o[1] + d[1] * depth, o[2] + d[2] * depth
+    if k == 2 + leaves.shape[0]:  # the background plane's two-colour pattern (float32)
+        p1, p2 = np.float32(py), np.float32(pz)
+        s1 = np.float32(math.sin(p1 * np.float32(53.0)))
+        s2 = np.float32(math.sin(p2 * np.float32(41.0) + p1 * np.float32(11.0)))
+        w = np.float32(0.5) + np.float32(0.5) * s1 * s2
+        return _mix(f, w, 0), _mix(f, w, 1), _mix(f, w, 2)
+    if k == 0:
+        nx = (px - f[0]) / (f[3] * f[3])
+        ny = (py - f[1]) / (f[4] * f[4])
+        nz = (pz - f[2]) / (f[5] * f[5])
+        c0, c1, c2 = f[TARGET_COLOUR], f[TARGET_COLOUR + 1], f[TARGET_COLOUR + 2]
+    elif k == 1:
+        nx, ny, nz = px - f[STEM_BASE], py - f[STEM_BASE + 1], 0.0
+        c0, c1, c2 = f[STEM_COLOUR], f[STEM_COLOUR + 1], f[STEM_COLOUR + 2]
+    else:
+        nx, ny, nz = leaves[k - 2, 3], leaves[k - 2, 4], leaves[k - 2, 5]
+        c0, c1, c2 = leaves[k - 2, 14], leaves[k - 2, 15], leaves[k - 2, 16]
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / nn, ny / nn, nz / nn
+    dn = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    vx, vy, vz = -d[0] / dn, -d[1] / dn, -d[2] / dn
+    if k >= 2:  # both sides of a leaf are lit
+        s = nx * vx + ny * vy + nz * vz
+        sign = 1.0 if s > 0 else -1.0 if s < 0 else 0.0
+        nx, ny, nz = nx * sign, ny * sign, nz * sign
+    lx, ly, lz = f[LIGHT], f[LIGHT + 1], f[LIGHT + 2]
+    lam = min(max(lx * nx + ly * ny + lz * nz, 0.0), 1.0)
+    amb = f[AMBIENT]
+    spec = 0.0
+    if k == 0:  # the pepper's highlight, on the half vector of light and view
+        hx, hy, hz = lx + vx, ly + vy, lz + vz
+        hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+        h = min(max((hx * nx + hy * ny + hz * nz) / hn, 0.0), 1.0)
+        spec = SPECULAR * h**SHININESS
+    shade = amb + (1.0 - amb) * lam
+    return c0 * shade + spec, c1 * shade + spec, c2 * shade + spec
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ray(R, rays, px):
+    """Pixel px's ray in the world frame (R times its camera-frame ray), as a 3-tuple."""
+    x, y, z = rays[0, px], rays[1, px], rays[2, px]
+    return (
+        R[0, 0] * x + R[0, 1] * y + R[0, 2] * z,
+        R[1, 0] * x + R[1, 1] * y + R[1, 2] * z,
+        R[2, 0] * x + R[2, 1] * y + R[2, 2] * z,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast(R, o, rays, f, leaves, rgb, labels, depth):
+    """Every pixel's nearest surface, its label, depth and colour (rgb in 0..255)."""
+    label_of = np.array([LABEL_TARGET, LABEL_STEM, LABEL_OCCLUDER, LABEL_BACKGROUND], np.uint8)
+    bg = 2 + leaves.shape[0]
+    for px in range(rays.shape[1]):
+        d = _ray(R, rays, px)
+        t, k = _nearest(o, d, f, leaves)
+        col = _shade(o, d, t, k, f, leaves)
+        labels[px] = label_of[0 if k == 0 else 1 if k == 1 else 3 if k == bg else 2]
+        depth[px] = 0.0 if t == INF else t
+        for i in range(3):
+            rgb[px, i] = np.float32(col[i]) * np.float32(255.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_target(R, o, rays, f, leaves):
+    """How many pixels' nearest surface is the target."""
+    n = 0
+    for px in range(rays.shape[1]):
+        d = _ray(R, rays, px)
+        if _hit_target(o, d, f) < INF:  # most rays miss the target: no other test
+            n += _nearest(o, d, f, leaves)[1] == 0
+    return n
 
 
 def target_share(
@@ -165,8 +247,11 @@ def target_share(
 ) -> float:
     """Ground-truth p of a camera at ``pose``: the share of its pixels whose nearest
     surface is the target (no shading, no noise; equal to the label image's share)."""
-    *_, nearest = _trace(scene, pose, width, height, fov_deg)
-    return float(np.count_nonzero(nearest == 0)) / (width * height)  # hit 0: the target
+    f, leaves = _pack(scene)
+    rays = pixel_rays(width, height, *fov_deg)
+    o = tuple(pose[:3, 3].tolist())
+    n = _count_target(np.ascontiguousarray(pose[:3, :3]), o, rays, f, leaves)
+    return float(n) / (width * height)
 
 
 def render(
@@ -178,52 +263,13 @@ def render(
     rng: np.random.Generator | None = None,
 ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
     """RGB, labels and depth of ``scene`` seen by a camera at ``pose`` (4x4, world)."""
-    d, o, hits, depth, nearest = _trace(scene, pose, width, height, fov_deg)
-    bg = scene["background"]
-    labels = np.full(d.shape[1], LABEL_BACKGROUND, np.uint8)
-    rgb = np.zeros((d.shape[1], 3))
-    light = np.asarray(scene["light"], float)
-    light /= np.linalg.norm(light)
-    amb = scene["ambient"]
-    for k, (_, label, prim) in enumerate(hits):
-        m = nearest == k
-        if not m.any():
-            continue
-        labels[m] = label
-        p = o[:, None] + d[:, m] * depth[m]
-        normal = _normal(label, prim, p)
-        view = -d[:, m] / np.linalg.norm(d[:, m], axis=0)
-        if label == LABEL_OCCLUDER:
-            normal = normal * np.sign(np.sum(normal * view, axis=0))  # both leaf sides lit
-        lam = np.clip(light @ normal, 0, 1)
-        col = np.asarray(prim["colour"])[:, None] * (amb + (1 - amb) * lam)
-        if label == LABEL_TARGET:
-            half = light[:, None] + view
-            half /= np.linalg.norm(half, axis=0)
-            col = col + 0.35 * np.clip(np.sum(half * normal, axis=0), 0, 1) ** 40
-        rgb[m] = col.T
-    sky = ~np.isfinite(depth)  # rays that miss everything: no depth, background colour
-    depth[sky] = 0.0
-    mbg = (nearest == len(hits)) & ~sky
-    rgb[sky] = scene["background"]["colour2"]
-    if mbg.any():
-        p = (o[:, None] + d[:, mbg] * depth[mbg]).astype(np.float32)
-        w = 0.5 + 0.5 * np.sin(p[1] * 53.0) * np.sin(p[2] * 41.0 + p[1] * 11.0)
-        c1, c2 = np.asarray(bg["colour"], np.float32), np.asarray(bg["colour2"], np.float32)
-        rgb[mbg] = c2 + w[:, None] * (c1 - c2)
-    img = rgb.reshape(height, width, 3).astype(np.float32) * np.float32(255.0)
+    f, leaves = _pack(scene)
+    rays = pixel_rays(width, height, *fov_deg)
+    img = np.empty((height, width, 3), np.float32)
+    labels = np.empty((height, width), np.uint8)
+    depth = np.empty((height, width), np.float32)
+    R, o = np.ascontiguousarray(pose[:3, :3]), tuple(pose[:3, 3].tolist())
+    _cast(R, o, rays, f, leaves, img.reshape(-1, 3), labels.reshape(-1), depth.reshape(-1))
     if rng is not None and scene.get("image_noise", 0) > 0:
         img += noise_frame(rng, img.shape) * np.float32(scene["image_noise"])
-    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    return out, labels.reshape(height, width), depth.reshape(height, width).astype(np.float32)
-
-
-def _normal(label: int, prim: dict[str, Any], p: NDArray[np.float64]) -> NDArray[np.float64]:
-    if label == LABEL_TARGET:
-        n = (p - np.asarray(prim["centre"])[:, None]) / (np.asarray(prim["radii"])[:, None] ** 2)
-    elif label == LABEL_STEM:
-        n = p - np.asarray(prim["base"])[:, None]
-        n[2] = 0
-    else:
-        n = np.repeat(leaf_frame(prim)[0][:, None], p.shape[1], axis=1)
-    return n / np.linalg.norm(n, axis=0)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), labels, depth
