@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from mts_eval import __version__
-from mts_eval.errors import MtsError, OutputExistsError
+from mts_eval.errors import MtsError, OutputExistsError, UntrustedPickleError
 
 if TYPE_CHECKING:  # the library is imported where a command uses it: --help stays fast
     from mts_eval.importers import RigProfile, TrialInput
@@ -52,6 +52,9 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except OutputExistsError as err:  # the library says what exists; the flag is the CLI's
             click.echo(f"error: {err}; use --force to replace it", err=True)
+            sys.exit(2)
+        except UntrustedPickleError as err:
+            click.echo(f"error: {err}: {FLAG_HINTS[err.kind]}", err=True)
             sys.exit(2)
         except MtsError as err:
             click.echo(f"error: {err}", err=True)
@@ -756,9 +759,14 @@ REPLAY_SETTINGS += ("p_max", "k_max")
 REPLAY_SETTINGS += ("queue_init", "strict")
 
 
+# What the command line adds to a library error of these kinds: the flag that answers it.
+FLAG_HINTS = {"untrusted-pickle": "pass --trust-pickle if you trust this file"}
+
+
 def _print_failures(failed: list[dict[str, str]]) -> None:
     for f in failed:
-        click.echo(f"failed: {f['error']}", err=True)
+        hint = FLAG_HINTS.get(f.get("kind", ""))
+        click.echo(f"failed: {f['error']}" + (f": {hint}" if hint else ""), err=True)
 
 
 def _exit_if_failed(failed: list[dict[str, str]]) -> None:

@@ -4,8 +4,11 @@
 class MtsError(Exception):
     """A user-facing error carrying one line: what failed, where (file, topic, step), why.
 
-    The CLI prints ``str(err)`` and exits non-zero; no traceback is shown.
+    The CLI prints ``str(err)`` and exits non-zero; no traceback is shown. ``kind`` names
+    errors a caller may answer in its own terms (the CLI: with a flag).
     """
+
+    kind = ""
 
     def __init__(self, message: str) -> None:
         super().__init__(" ".join(message.split()))
@@ -18,3 +21,13 @@ class OutputExistsError(MtsError):
     def __init__(self, path: object, detail: str = "") -> None:
         super().__init__(f"{path} exists{detail}")
         self.path = path
+
+
+class UntrustedPickleError(MtsError):
+    """A .pickle file that was not marked as trusted: unpickling runs the file's code.
+    How trust is given (the CLI's --trust-pickle) is said by the caller."""
+
+    kind = "untrusted-pickle"
+
+    def __init__(self, path: object) -> None:
+        super().__init__(f"{path}: .pickle files run code when loaded; it is read only if trusted")

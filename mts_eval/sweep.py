@@ -51,7 +51,7 @@ class SweepGrid:
             s = with_w2(dict(zip(keys, combo, strict=True)), self.values)
             if "k_max" in s:
                 if s["k_max"] != int(s["k_max"]):
-                    raise MtsError(f"--grid k_max: {s['k_max']:g} is not a whole number")
+                    raise MtsError(f"sweep grid k_max: {s['k_max']:g} is not a whole number")
                 s["k_max"] = int(s["k_max"])
             out.append(s)
         return out or [{}]
@@ -72,11 +72,11 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
         key, eq, text = item.partition("=")
         key = key.strip()
         if not eq:
-            raise MtsError(f"--grid {item!r}: expected NAME=VALUES")
+            raise MtsError(f"sweep grid {item!r}: expected NAME=VALUES")
         if key == "tau":
             taus = parse_grid(text)
             if np.any(taus <= 0):
-                raise MtsError(f"--grid {item!r}: tau must be > 0")
+                raise MtsError(f"sweep grid {item!r}: tau must be > 0")
             log_taus += np.log(taus).tolist()
         elif key == "log_tau":
             log_taus += parse_grid(text).tolist()
@@ -90,7 +90,7 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
             values[key] = [v.strip() for v in text.split(sep) if v.strip()]
         else:
             raise MtsError(
-                f"--grid {item!r}: unknown parameter {key!r}; known: tau, log_tau, "
+                f"sweep grid {item!r}: unknown parameter {key!r}; known: tau, log_tau, "
                 f"{', '.join(NUMERIC + TEXT)}, cameras"
             )
     if "cameras" in values:  # camera subsets are geometries: of each one swept, else recorded

@@ -70,7 +70,7 @@ def _range(name: str, text: str) -> tuple[float, float]:
         raise ValueError
     if name == "tau":
         if lo <= 0:
-            raise MtsError(f"--space tau={text}: tau must be > 0")
+            raise MtsError(f"search space tau={text}: tau must be > 0")
         return math.log(lo), math.log(hi)
     return lo, hi
 
@@ -90,10 +90,11 @@ def parse_space(items: list[str], tau_levels: int = 201) -> Space:
         try:
             lo, hi = _range(name, text)
         except ValueError:
-            raise MtsError(f"--space {item!r}: expected {name}=LOW:HIGH with LOW < HIGH") from None
+            expected = f"expected {name}=LOW:HIGH with LOW < HIGH"
+            raise MtsError(f"search space {item!r}: {expected}") from None
         if name in ("tau", "log_tau"):
             if not 2 <= tau_levels <= 255:
-                raise MtsError(f"--tau-levels {tau_levels}: must be from 2 to 255")
+                raise MtsError(f"tau levels {tau_levels}: must be from 2 to 255")
             log_taus = tuple(np.round(np.linspace(lo, hi, tau_levels), 10).tolist())
             dims.append(Dimension("log_tau", lo, hi))
         else:
@@ -105,9 +106,9 @@ def parse_space(items: list[str], tau_levels: int = 201) -> Space:
     dims += [Dimension(k, choices=tuple(v)) for k, v in grid.values.items()]
     names = [d.name for d in dims]
     if len(set(names)) < len(names):
-        raise MtsError(f"--space: a parameter is given twice in {items}")
+        raise MtsError(f"search space: a parameter is given twice in {items}")
     if not dims:
-        raise MtsError("--space: give at least one parameter to search")
+        raise MtsError("search space: give at least one parameter to search")
     return Space(tuple(dims), log_taus)
 
 
@@ -236,7 +237,7 @@ def optimise(
     if study is not None and study.user_attrs.get("setup") != setup:
         raise MtsError(
             f"{study_path}: holds a study of other inputs or settings (see its 'setup'); "
-            "give another --study or delete that file"
+            "use another study file or delete that one"
         )
     done = 0 if study is None else len(_counted(study))
     sampler = optuna.samplers.TPESampler(seed=seed + done)  # a resumed study samples anew

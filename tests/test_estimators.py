@@ -154,4 +154,4 @@ def test_single_view_study_end_to_end(tmp_path):
     doc = json.loads((test / "simulation.json").read_text())
     assert doc["estimator"] == spec
     bad = run("simulate", tmp_path / "b", *common, "--method", "single-view")
-    assert bad.exit_code == 2 and "--estimator goes with --method single-view" in bad.output
+    assert bad.exit_code == 2 and "an estimator goes with the single-view method" in bad.output

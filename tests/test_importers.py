@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from rosbags.highlevel import AnyReader
 
 from mts_eval.cli import main
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, UntrustedPickleError
 from mts_eval.geometry import get_geometry
 from mts_eval.images import contiguous_rgb
 from mts_eval.importers import expand_inputs, get_rig, open_trial
@@ -305,7 +305,7 @@ def test_authors_mat_and_pickle(tmp_path):
     assert back.condition["w2"] == pytest.approx(0.2) and back.condition["occlusion_angle"] == 45
     with (tmp_path / "trial.pickle").open("wb") as fh:
         pickle.dump(fields, fh, protocol=2)
-    with pytest.raises(MtsError, match="--trust-pickle"):
+    with pytest.raises(UntrustedPickleError, match="read only if trusted"):
         open_trial(tmp_path / "trial.pickle", RIG)
     back = open_trial(tmp_path / "trial.pickle", RIG, trust_pickle=True).load()
     assert np.array_equal(back.steps[0].image(0).rgb, trial.steps[0].image(0).rgb)

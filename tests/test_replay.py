@@ -432,7 +432,7 @@ def test_tiny_and_zero_inputs(tmp_path):
     res = run("info", tiny)
     assert res.exit_code == 2 and "not a readable MCAP file" in res.output
     res = run("simulate", tmp_path / "s", "--trials", "0")
-    assert res.exit_code == 2 and "--trials must be at least 1" in res.output
+    assert res.exit_code == 2 and "the number of trials must be at least 1" in res.output
 
 
 def test_sweep_over_geometries_and_a_mismatched_one(dataset, tmp_path):

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, UntrustedPickleError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import TrialSource
 from mts_eval.importers.rig import RigProfile
@@ -99,10 +99,7 @@ def _load(path: Path, trust_pickle: bool) -> dict[str, Any]:
     if path.suffix == ".mat":
         return _loadmat_isolated(path)
     if not trust_pickle:
-        raise MtsError(
-            f"{path}: .pickle files run code when loaded; pass --trust-pickle "
-            "if you trust this file"
-        )
+        raise UntrustedPickleError(path)
     try:
         with path.open("rb") as fh:
             doc = pickle.load(fh, encoding="latin1")

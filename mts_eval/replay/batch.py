@@ -48,8 +48,10 @@ def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) 
 
 def failure(path: Any, stage: str, err: MtsError) -> dict[str, str]:
     """One failed trial: its recording, the stage that failed (read: reading and
-    segmenting; evaluate: the method; sweep; rerun) and the error's one line."""
-    return {"recording": str(path), "stage": stage, "error": located(path, err)}
+    segmenting; evaluate: the method; sweep; rerun), the error's one line and, for an
+    error of a named kind, its ``kind``."""
+    out = {"recording": str(path), "stage": stage, "error": located(path, err)}
+    return out | ({"kind": err.kind} if err.kind else {})
 
 
 def located(path: Any, err: MtsError) -> str:

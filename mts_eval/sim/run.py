@@ -158,7 +158,7 @@ def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[Tr
     seeded subset of them when fewer trials are asked for)."""
     n = int(n_trials if n_trials is not None else grid.get("trials", 10))
     if n < 1:
-        raise MtsError(f"--trials must be at least 1, got {n}")
+        raise MtsError(f"the number of trials must be at least 1, got {n}")
     rng = np.random.default_rng(seed)
     conds = list(itertools.product(grid["theta"], grid["w"], grid["r"], grid["sigma"]))
     positions = _positions(grid)
@@ -230,7 +230,7 @@ def simulate_trial(
     pose, t0 = robot.frame_pose(HOME_Q), T0_NS + spec.index * 1000 * STEP_NS
     if method == "single-view":
         if params.estimator is None:
-            raise MtsError("--method single-view needs --estimator SPEC")
+            raise MtsError("the single-view method needs an estimator")
         single = get_estimator(params.estimator)
         steps, reason = run_single_view(rig, pose, HOME_Q.copy(), t0, params, single)
     else:
@@ -317,7 +317,7 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     saved = out / SETTINGS
     if not resume:
         if out.exists() and any(out.iterdir()):
-            hint = " (interrupted: --resume finishes it)" if saved.exists() else ""
+            hint = " (an interrupted simulation: resuming it finishes it)" if saved.exists() else ""
             raise MtsError(f"{out} exists and is not empty{hint}; choose a new folder")
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(saved, json.dumps(settings, indent=2) + "\n")
@@ -330,8 +330,8 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     for key in settings:
         if before.get(key) != settings[key]:
             raise MtsError(
-                f"--resume: {key} was {before.get(key)!r} in {saved}, now {settings[key]!r}; "
-                "resume with the options the simulation began with"
+                f"resuming: {key} was {before.get(key)!r} in {saved}, now {settings[key]!r}; "
+                "resume with the settings the simulation began with"
             )
     for stale in (out / "recordings").glob(f".*{PARTIAL}"):
         _remove(stale)  # left by a run that was killed
@@ -366,7 +366,7 @@ def simulate_dataset(
     settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
     if ("single-view" in methods) != (estimator is not None):
-        raise MtsError("--estimator goes with --method single-view (and it needs one)")
+        raise MtsError("an estimator goes with the single-view method (and it needs one)")
     if estimator is not None:
         get_estimator(estimator)  # a bad spec is one line before anything starts
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
