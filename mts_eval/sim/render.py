@@ -195,7 +195,8 @@ def _shade(o, d, depth, k, f, leaves):
     if k == 0:  # the pepper's highlight, on the half vector of light and view
         hx, hy, hz = lx + vx, ly + vy, lz + vz
         hn = math.sqrt(hx * hx + hy * hy + hz * hz)
-        h = min(max((hx * nx + hy * ny + hz * nz) / hn, 0.0), 1.0)
+        hx, hy, hz = hx / hn, hy / hn, hz / hn
+        h = min(max(hx * nx + hy * ny + hz * nz, 0.0), 1.0)
         spec = SPECULAR * h**SHININESS
     shade = amb + (1.0 - amb) * lam
     return c0 * shade + spec, c1 * shade + spec, c2 * shade + spec
