@@ -304,7 +304,7 @@ def rig_list() -> None:
 def rig_show(name: str, as_json: bool) -> None:
     """Show a rig profile (a built-in name or a .toml file) as TOML that --rig reads."""
     from mts_eval.importers import get_rig
-    from mts_eval.importers.rig import rig_toml
+    from mts_eval.layout.rig import rig_toml
 
     profile = get_rig(name)
     click.echo(
@@ -316,7 +316,7 @@ def rig_show(name: str, as_json: bool) -> None:
 @click.argument("name")
 def rig_init(name: str) -> None:
     """Print a commented profile template: mts-eval rig init my-rig > my-rig.toml"""
-    from mts_eval.importers.rig import rig_template
+    from mts_eval.layout.rig import rig_template
 
     click.echo(rig_template(name), nl=False)
 
@@ -514,7 +514,7 @@ def simulate(
         )
         sys.exit(130)
     if kept:
-        click.echo(f"resumed: {kept} of {len(rows)} recordings were finished and read back")
+        click.echo(f"resumed: {kept} of {len(rows)} recordings were finished and unchanged")
     table = pd.DataFrame(rows)
     atomic_write_text(out_dir / "summary.csv", table.to_csv(index=False))
     from mts_eval.report.stats import METHOD_MEANS, method_means

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from mts_eval.errors import MtsError, OutputExistsError
 
@@ -73,3 +75,29 @@ def refuse_overlap(out: Path, inputs: list[Path]) -> None:
                 f"the output {out} {'is' if o == i else 'overlaps'} the input {p}: "
                 "choose an output folder outside the inputs"
             )
+
+
+def to_toml(doc: dict[str, Any], where: str) -> str:
+    """``doc`` as TOML (tomli_w: keys and strings quoted and escaped as TOML needs), with
+    one error line naming ``where`` for a value TOML cannot hold (None, an object)."""
+    import tomli_w
+
+    try:
+        return tomli_w.dumps(doc)
+    except TypeError as err:
+        raise MtsError(f"{where}: cannot write it as TOML ({err})") from None
+
+
+def digest(path: Path) -> str:
+    """SHA-256 of a file, or of a folder's files (their relative names and bytes, in
+    sorted order): what proves later that a recording is still the one written."""
+    path = Path(path)
+    if path.is_dir():
+        files = [(str(p.relative_to(path)), p) for p in sorted(path.rglob("*")) if p.is_file()]
+    else:
+        files = [("", path)]
+    h = hashlib.sha256()
+    for name, f in files:
+        with f.open("rb") as fh:
+            h.update(name.encode() + b"\0" + hashlib.file_digest(fh, "sha256").digest())
+    return h.hexdigest()

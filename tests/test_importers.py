@@ -20,7 +20,7 @@ from mts_eval.geometry import get_geometry
 from mts_eval.images import contiguous_rgb
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.importers.inspect import doctor, recording_info
-from mts_eval.importers.manifest import write_manifest
+from mts_eval.layout.manifest import write_manifest
 from mts_eval.sim.recorder import FORMATS, write_trial
 from tests.trials import authors_fields, make_trial
 
@@ -594,7 +594,7 @@ def test_a_manifests_own_rig_is_honoured(tmp_path):
     """rig = "custom.toml" in a manifest is used when --rig is not given (it was ignored)."""
     from importlib import resources
 
-    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
     text = text.replace('name = "harvey-2019"', 'name = "custom"').replace(
         '["/pi_camera_{i}/rgb_image", "/pi_camera_{i}/image_raw/compressed"]', '["/cam{i}/image"]'
     )
@@ -796,7 +796,7 @@ def test_a_rig_with_its_own_robot(tmp_path):
     from mts_eval.kinematics import Robot
 
     _gantry_urdf(tmp_path / "gantry.urdf")
-    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
     text = text.replace('name = "harvey-2019"', 'name = "gantry"')
     text = text.replace(
         'joint_states = "/joint_states"',
@@ -837,7 +837,7 @@ def test_doctor_suggests_the_recordings_own_topics(tmp_path):
     states it does have, in the spelling a rig profile takes."""
     from importlib import resources
 
-    text = (resources.files("mts_eval") / "importers/rigs/harvey-2019.toml").read_text()
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
     text = text.replace('name = "harvey-2019"', 'name = "renamed"')
     text = text.replace(
         '["/pi_camera_{i}/rgb_image", "/pi_camera_{i}/image_raw/compressed"]',
@@ -889,7 +889,7 @@ def test_manifest_round_trip(condition):
     space unquoted: a manifest mts-eval could not read back."""
     import tempfile
 
-    from mts_eval.importers.manifest import read_manifest
+    from mts_eval.layout.manifest import read_manifest
 
     header = {"name": "any", "rig": "harvey-2019", "seed": 3}
     entry = {"recording": "a b/t 0.bag", "trial_id": 'say "hi"', "condition": condition}

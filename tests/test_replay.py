@@ -256,7 +256,7 @@ def test_sweep_ranks_flags_ties_and_names_what_changes_nothing(dataset, tmp_path
 
 def test_report_by_any_condition_of_a_manifest(dataset, tmp_path):
     """--by takes any condition key the trials record, e.g. one a manifest adds."""
-    from mts_eval.importers.manifest import read_manifest, write_manifest
+    from mts_eval.layout.manifest import read_manifest, write_manifest
 
     _, inputs = read_manifest(dataset / "manifest.toml")
     trials = [

@@ -14,8 +14,9 @@ from click.testing import CliRunner
 
 from mts_eval.cli import main
 from mts_eval.errors import MtsError
+from mts_eval.fileio import digest
 from mts_eval.importers import get_rig
-from mts_eval.importers.manifest import read_manifest
+from mts_eval.layout.manifest import read_manifest
 from mts_eval.report.outputs import write_dir
 
 
@@ -112,7 +113,7 @@ def test_sigterm_during_simulate_then_resume(tmp_path):
     )
     rec = out / "recordings"
     deadline = time.time() + 120
-    while not (rec.exists() and any(rec.glob("t*"))) and time.time() < deadline:
+    while not (rec.exists() and len(list(rec.glob("t*"))) >= 2) and time.time() < deadline:
         time.sleep(0.1)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
@@ -120,11 +121,15 @@ def test_sigterm_during_simulate_then_resume(tmp_path):
     assert not (out / "manifest.toml").exists()
     assert not list(rec.glob(".*"))  # no partial recording
     kept = len(list(rec.glob("t*")))
-    assert 1 <= kept < 6
+    assert 2 <= kept < 6
     (rec / ".t0002-naive.bag.partial").write_bytes(b"left by a killed run")
+    damaged = sorted(rec.glob("t*"))[0]  # one byte changed: not the recording written
+    data = bytearray(damaged.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    damaged.write_bytes(bytes(data))
     res = run(*args, "--resume")
-    assert res.exit_code == 0 and f"resumed: {kept} of 6" in res.output, res.output
-    assert not list(rec.glob(".*"))
+    assert res.exit_code == 0 and f"resumed: {kept - 1} of 6" in res.output, res.output
+    assert not list(rec.glob(".*")) and not (out / ".progress").exists()
     fresh = tmp_path / "fresh"
     assert run("simulate", fresh, *args[2:]).exit_code == 0
     resumed, direct = (pd.read_csv(d / "summary.csv") for d in (out, fresh))
@@ -283,3 +288,20 @@ def test_help_imports_no_heavy_library():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip() == "[]", (res.stdout, res.stderr)
+
+
+def test_digest_of_a_file_and_of_a_folder(tmp_path):
+    """The digest a resumed simulation trusts: the same bytes give the same digest (also
+    under another path), one changed byte or a renamed file inside a folder another."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        (d / "sub").mkdir(parents=True)
+        (d / "x.db3").write_bytes(b"\x00\x01" * 1000)
+        (d / "sub" / "metadata.yaml").write_text("version: 8\n")
+    assert digest(a) == digest(b) and digest(a / "x.db3") == digest(b / "x.db3")
+    assert digest(a) != digest(a / "x.db3")
+    (b / "sub" / "metadata.yaml").rename(b / "sub" / "metadata.yml")
+    assert digest(a) != digest(b)
+    before = digest(a / "x.db3")
+    (a / "x.db3").write_bytes(b"\x00\x01" * 999 + b"\x00\x00")
+    assert digest(a / "x.db3") != before

@@ -51,7 +51,7 @@ class MomentsModel:
         return np.asarray(phi, dtype=np.float64) @ self.coef
 
     def to_toml(self) -> str:
-        from mts_eval.importers.manifest import to_toml
+        from mts_eval.fileio import to_toml
 
         doc = {
             "segmenter": self.segmenter,

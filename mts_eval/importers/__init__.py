@@ -11,8 +11,9 @@ from typing import Any
 
 from mts_eval.importers.authors import AuthorsTrial
 from mts_eval.importers.build import RecordingTrial
-from mts_eval.importers.manifest import TrialInput, expand_inputs, read_manifest
-from mts_eval.importers.rig import RigProfile, get_rig, rig_names
+from mts_eval.importers.inputs import expand_inputs
+from mts_eval.layout.manifest import TrialInput, read_manifest
+from mts_eval.layout.rig import RigProfile, get_rig, rig_names
 
 __all__ = [
     "AuthorsTrial",

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError, UntrustedPickleError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import TrialSource
-from mts_eval.importers.rig import RigProfile
+from mts_eval.layout.rig import RigProfile
 from mts_eval.model import CameraImage, LoggedValues, Step
 from mts_eval.transforms import quat_to_matrix
 

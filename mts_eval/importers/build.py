@@ -23,9 +23,9 @@ from mts_eval.importers.base import Message, Recording, TrialSource
 from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
 from mts_eval.importers.history import History
 from mts_eval.importers.open import open_recording
-from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
 from mts_eval.importers.tf import TfBuffer
+from mts_eval.layout.rig import RigProfile, msg_texts
 from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, TrueGradient
 
 NEVER = 2**63 - 1

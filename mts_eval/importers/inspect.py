@@ -14,8 +14,8 @@ from mts_eval.importers.base import RecordingInfo
 from mts_eval.importers.build import RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.open import open_recording
-from mts_eval.importers.rig import RigProfile, msg_texts
 from mts_eval.importers.tf import TfBuffer
+from mts_eval.layout.rig import RigProfile, msg_texts
 
 
 @dataclass(frozen=True)

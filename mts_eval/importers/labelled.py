@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.images import contiguous_rgb
 from mts_eval.importers import TrialInput, open_input
-from mts_eval.importers.rig import RigProfile
+from mts_eval.layout.rig import RigProfile
 
 
 def labelled_images(

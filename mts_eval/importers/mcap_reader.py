@@ -16,8 +16,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from mts_eval.errors import MtsError
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
 from mts_eval.importers.fastmsg import fast_parse
-
-METADATA_NAME = "mts_trial"
+from mts_eval.layout import METADATA_NAME
 
 
 def mcap_profile(path: Path) -> str:

@@ -27,9 +27,9 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
-from mts_eval.importers.mcap_reader import METADATA_NAME
-from mts_eval.importers.rig import RigProfile, msg_texts
-from mts_eval.importers.rosbags_reader import typestore_with
+from mts_eval.layout import METADATA_NAME
+from mts_eval.layout.rig import RigProfile, msg_texts
+from mts_eval.layout.typestore import typestore_with
 from mts_eval.model import Trial, TrueGradient
 from mts_eval.transforms import matrix_to_quat
 

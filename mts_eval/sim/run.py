@@ -22,12 +22,11 @@ import numpy as np
 from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
-from mts_eval.fileio import atomic_write_text
+from mts_eval.fileio import atomic_write_text, digest
 from mts_eval.geometry import get_geometry
-from mts_eval.importers import open_trial
-from mts_eval.importers.manifest import MANIFEST, write_manifest
-from mts_eval.importers.rig import get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
+from mts_eval.layout.manifest import MANIFEST, write_manifest
+from mts_eval.layout.rig import get_rig
 from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
 from mts_eval.parallel import parallel_map
@@ -268,24 +267,29 @@ def simulate_trial(
 
 
 def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[str, Any]:
-    """Simulate one trial and record it: written under a temporary name, renamed into
-    place when whole (so a recording that exists is complete)."""
+    """Simulate one trial and record it: written under a temporary name, its summary and
+    digest noted in ``PROGRESS``, then renamed into place (so a recording that exists is
+    whole, and a resumed run keeps it only while its bytes are the ones written)."""
     spec, method, segmenter, out, fmt, compressed, estimator = args
     base = ControllerParams(estimator=estimator) if method == "single-view" else None
     trial, meta = simulate_trial(spec, method, segmenter, base)
     path = out / "recordings" / f"{trial.trial_id}{EXT[fmt]}"
     tmp = path.with_name(f".{path.name}{PARTIAL}")
+    row = {**meta["summary"], "recording": str(path.relative_to(out))}
     try:
         geometry = get_geometry(spec.geometry)
         write_trial(tmp, fmt, trial, get_rig("harvey-2019"), geometry, meta, compressed)
-        os.rename(tmp, path)
+        note = json.dumps({"digest": digest(tmp), "row": row})
+        atomic_write_text(out / PROGRESS / f"{path.name}.json", note, force=True)
+        os.rename(tmp, path)  # last: a recording in place has its note
     finally:
         _remove(tmp)
-    return {**meta["summary"], "recording": str(path.relative_to(out))}
+    return row
 
 
 PARTIAL = ".partial"
 SETTINGS = "simulation.json"  # the options of the run, so that --resume continues it
+PROGRESS = ".progress"  # per finished recording: its summary row and digest
 
 
 def _remove(path: Path) -> None:
@@ -293,23 +297,21 @@ def _remove(path: Path) -> None:
 
 
 def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
-    """The summary of a task's recording when it exists and reads back whole, else None
-    (a recording that does not read back is removed, to be simulated again)."""
+    """The summary row of a task's recording when it was finished and its bytes are the
+    ones written, else None (a recording without that proof is removed, to be simulated
+    again)."""
     spec, method, _, _, fmt, _, _ = task
     path = out / "recordings" / f"t{spec.index:04d}-{method}{EXT[fmt]}"
-    if not path.exists():
-        return None
+    note = out / PROGRESS / f"{path.name}.json"
     try:
-        src = open_trial(path, get_rig("harvey-2019"))
-        try:
-            src.load()
-            summary = dict(src.meta["summary"])
-        finally:
-            src.close()
-    except (MtsError, KeyError, TypeError):
-        _remove(path)
-        return None
-    return {**summary, "recording": str(path.relative_to(out))}
+        done = json.loads(note.read_text())
+        if path.exists() and digest(path) == done["digest"]:
+            return dict(done["row"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    _remove(path)
+    note.unlink(missing_ok=True)
+    return None
 
 
 def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
@@ -390,4 +392,5 @@ def simulate_dataset(
             for task, r in zip(tasks, rows, strict=True)
         ],
     )
+    shutil.rmtree(out / PROGRESS, ignore_errors=True)  # the manifest now says it is finished
     return rows, len(done)

@@ -1,6 +1,6 @@
 """Rig profiles: where a recording keeps each camera, the pose, joints and logged values.
 
-A profile is a TOML file (built-ins in ``importers/rigs/``); ``get_rig`` takes a built-in
+A profile is a TOML file (built-ins in ``layout/rigs/``); ``get_rig`` takes a built-in
 name or a path. Every topic field may use ``{i}`` for the camera index.
 """
 
@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import MtsError
+from mts_eval.fileio import to_toml
 from mts_eval.geometry import get_geometry
 from mts_eval.schema import check_fields
 
-RIG_DIR = "importers/rigs"
+RIG_DIR = "layout/rigs"
 TOPIC_FIELDS: tuple[str, ...] = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
 TOPIC_FIELDS += ("truth_topic", "label_topic", "depth_topic")
 
@@ -160,7 +161,7 @@ def get_rig(name_or_path: str) -> RigProfile:
 
 def msg_texts(rig: RigProfile) -> dict[str, str]:
     """The rig's custom message definitions, under every package name it lists."""
-    folder: Any = resources.files("mts_eval") / "importers" / "msg"
+    folder: Any = resources.files("mts_eval") / "layout" / "msg"
     if rig.msg_dir is not None:
         folder = rig.resolve(rig.msg_dir)
     texts = {}
@@ -175,8 +176,6 @@ def msg_texts(rig: RigProfile) -> dict[str, str]:
 
 def rig_toml(rig: RigProfile) -> str:
     """The profile as TOML that ``load_rig`` reads back (unset optional fields left out)."""
-    from mts_eval.importers.manifest import to_toml
-
     d = {k: v for k, v in rig.to_dict().items() if k not in ("source_file", "pose")}
     d = {k: v for k, v in d.items() if v is not None}
     return to_toml({**d, "pose": dict(rig.pose)}, f"rig {rig.name}")

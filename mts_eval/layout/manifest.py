@@ -14,12 +14,12 @@ Manifest values override metadata embedded in the recording.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import MtsError
-from mts_eval.fileio import atomic_write_text
+from mts_eval.fileio import atomic_write_text, to_toml
 from mts_eval.model import METHODS
 from mts_eval.schema import check_keys, matches, type_name
 
@@ -82,51 +82,3 @@ def write_manifest(
 ) -> None:
     """Write a manifest: the header's fields, then one ``[[trials]]`` table per trial."""
     atomic_write_text(path, to_toml({**header, "trials": trials}, str(path)), force)
-
-
-def to_toml(doc: dict[str, Any], where: str) -> str:
-    """``doc`` as TOML (tomli_w: keys and strings quoted and escaped as TOML needs), with
-    one error line naming ``where`` for a value TOML cannot hold (None, an object)."""
-    import tomli_w
-
-    try:
-        return tomli_w.dumps(doc)
-    except TypeError as err:
-        raise MtsError(f"{where}: cannot write it as TOML ({err})") from None
-
-
-def expand_inputs(args: list[str], trust_pickle: bool = False) -> list[TrialInput]:
-    """Recordings, manifests and dataset folders (holding manifest.toml) as TrialInputs;
-    ``trust_pickle`` allows .pickle trial files among them."""
-    out: list[TrialInput] = []
-    for a in args:
-        p = Path(a)
-        if p.name == MANIFEST or p.suffix == ".toml":
-            out += _dataset(read_manifest(p)[1], p.parent)
-        elif p.is_dir() and (p / MANIFEST).exists():
-            out += _dataset(read_manifest(p / MANIFEST)[1], p)
-        else:
-            out.append(TrialInput(p))
-    out = _distinct_ids(out)
-    return [replace(i, trust_pickle=trust_pickle) for i in out] if trust_pickle else out
-
-
-def _dataset(inputs: list[TrialInput], folder: Path) -> list[TrialInput]:
-    return [replace(i, dataset=folder.resolve().name) for i in inputs]
-
-
-def _distinct_ids(inputs: list[TrialInput]) -> list[TrialInput]:
-    """When datasets share trial ids (every simulated dataset has t0000-3dmts), every
-    trial of those datasets becomes ``<dataset>/<id>``, so that no two trials are merged,
-    or paired, across datasets."""
-    seen: dict[str, set[str | None]] = {}
-    for i in inputs:
-        if "trial_id" in i.overrides:
-            seen.setdefault(i.overrides["trial_id"], set()).add(i.dataset)
-    clash = {d for sets in seen.values() if len(sets) > 1 for d in sets}
-    return [
-        replace(i, overrides={**i.overrides, "trial_id": f"{i.dataset}/{i.overrides['trial_id']}"})
-        if i.dataset in clash and "trial_id" in i.overrides
-        else i
-        for i in inputs
-    ]
