@@ -17,13 +17,16 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 install: $(STAMP)
 
+# The suite on $(JOBS) workers (pytest-xdist), with the library's line coverage (processes
+# that parallel runs start are not traced); below COVERAGE_MIN percent it fails.
+COVERAGE_MIN ?= 87
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(JOBS) --cov=mts_eval --cov-report=term:skip-covered \
+		--cov-fail-under=$(COVERAGE_MIN)
 
-# Line coverage of the library by the test suite (processes that parallel runs start are
-# not traced). Not part of make test: tracing makes the suite about 70 % slower.
+# The same, listing the lines no test runs.
 coverage: $(STAMP)
-	$(BIN)/python -m pytest --cov=mts_eval --cov-report=term-missing:skip-covered
+	$(BIN)/python -m pytest -n $(JOBS) --cov=mts_eval --cov-report=term-missing:skip-covered
 
 # Every mutant of the fuzz suite (>= 300 recordings) through every command; make test runs
 # a seeded subset of them.

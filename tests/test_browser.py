@@ -6,6 +6,7 @@ import os
 import shutil
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -54,11 +55,10 @@ def run(*args):
 
 
 @pytest.fixture(scope="module")
-def pages(tmp_path_factory):
+def pages(tmp_path_factory, sim_dataset):
     _browser()
     root = tmp_path_factory.mktemp("pages")
-    data = root / "ds"
-    run("simulate", data, "--grid", "real", "--trials", "2", "--seed", "5")
+    data = sim_dataset
     run(
         "report",
         data,
@@ -87,9 +87,10 @@ def test_every_image_loads_and_nothing_errs(pages, name, tmp_path):
     if name == "table":  # the figures, the thumbnails of both views, and links to .rrd files
         srcs = [src for src, _ in images]
         assert any(s.startswith("summary_by_theta") for s in srcs)
-        assert sum(s.startswith("thumbs/") for s in srcs) == 2 * 4  # 2 scenes x 2 methods
+        n_trials = len(pd.read_csv(pages[name].parent / "trials.csv"))
+        assert sum(s.startswith("thumbs/") for s in srcs) == 2 * n_trials  # of both views
         html = pages[name].read_text()
-        assert html.count("href='rrd/") == 4
+        assert html.count("href='rrd/") == n_trials
         for href in html.split("href='")[1:]:
             assert (pages[name].parent / href.split("'")[0]).is_file()
 

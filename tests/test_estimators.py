@@ -131,7 +131,7 @@ def test_single_view_study_end_to_end(tmp_path):
     """3DMTS runs -> export -> mask-moments fit -> the single-view loop beside 3DMTS and
     naive on new scenes -> a report that scores the estimator and compares the dA."""
     train, test = tmp_path / "train", tmp_path / "test"
-    common = ["--grid", "real", "--trials", "3", "--jobs", "2"]
+    common = ["--grid", "real", "--trials", "2", "--jobs", "2"]
     assert run("simulate", train, *common, "--seed", "1", "--method", "3dmts").exit_code == 0
     res = run("export", train, "--segmenter", "logged", "--out", tmp_path / "x")
     assert res.exit_code == 0, res.output
@@ -142,11 +142,11 @@ def test_single_view_study_end_to_end(tmp_path):
     res = run("simulate", test, *common, "--seed", "2", *methods, "--estimator", spec)
     assert res.exit_code == 0, res.output
     res = run("report", test, "--by", "theta", "--segmenter", "logged", "--estimator", spec,
-              "--out", tmp_path / "r")  # fmt: skip
+              "--max-trial-plots", "0", "--out", tmp_path / "r")  # fmt: skip
     assert res.exit_code == 0, res.output
     trials = pd.read_csv(tmp_path / "r" / "trials.csv")
     sv = trials[trials["method"] == "single-view"]
-    assert len(sv) == 3 and set(sv["stop_reason"]) <= {"p_max", "no_gain", "k_max", "no_direction"}
+    assert len(sv) == 2 and set(sv["stop_reason"]) <= {"p_max", "no_gain", "k_max", "no_direction"}
     mts = trials[trials["method"] == "3dmts"]
     assert mts["est_angle_to_true_deg"].between(0, 180).all()
     assert "Single view against the array" in res.output

@@ -11,16 +11,10 @@ from mts_eval.cli import main
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    """Four 'real'-grid scenes, both methods, sigma = 0 (ROS 1 bags written by simulate)."""
-    out = tmp_path_factory.mktemp("sim") / "real"
-    res = CliRunner().invoke(
-        main,
-        ["simulate", str(out), "--grid", "real", "--trials", "4", "--seed", "3", "--jobs", "2"],
-    )
-    assert res.exit_code == 0, res.output
-    return out
+@pytest.fixture
+def dataset(sim_dataset):
+    """Four 'real'-grid scenes, both methods, sigma = 0 (the suite's shared dataset)."""
+    return sim_dataset
 
 
 def run(*args):
@@ -348,7 +342,7 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
     """Table I conditions add noise to p (sigma); replaying the logged p reproduces each
     run's stop step and metrics exactly, and names each failure's file."""
     out = tmp_path / "t2"
-    res = run("simulate", out, "--grid", "table2", "--trials", "3", "--seed", "5")
+    res = run("simulate", out, "--grid", "table2", "--trials", "2", "--seed", "5")
     assert res.exit_code == 0, res.output
     res = run("replay", out, "--segmenter", "logged", "--out", tmp_path / "r")
     assert res.exit_code == 0, res.output
@@ -359,8 +353,8 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
         assert rep.loc[tid, "steps"] == row["steps"]
         for col in ("p_0", "p_N", "delta_area_pct", "f_N"):
             assert rep.loc[tid, col] == pytest.approx(row[col], abs=1e-12)
-    for by in ("theta", "w", "r", "sigma"):
-        extra = ["--rerun"] if by == "theta" else []
+    for by in ("theta", "w", "r", "sigma"):  # plots and .rrd files once
+        extra = ["--rerun"] if by == "theta" else ["--max-trial-plots", "0"]
         res = run("report", tmp_path / "r", "--by", by, *extra, "--out", tmp_path / f"rep-{by}")
         assert res.exit_code == 0, res.output
         table = pd.read_csv(tmp_path / f"rep-{by}" / "table.csv")
@@ -678,7 +672,8 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
 @pytest.mark.parametrize("command", ["replay", "report", "sweep", "tune"])
 def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
     """Every example in the help of replay, report, sweep and tune runs as written (on the
-    test dataset in place of datasets/demo and of trial.bag)."""
+    test dataset in place of datasets/demo and of trial.bag, and a tenth of the trials of
+    a tune)."""
     import shlex
 
     text = run(command, "--help").output
@@ -691,6 +686,9 @@ def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
         args = shlex.split(
             line.replace("datasets/demo", str(dataset)).replace("trial.bag", str(bag))
         )
+        if "--n-trials" in args:  # as written but shorter: 4 and 6 trials for 40 and 60
+            at = args.index("--n-trials") + 1
+            args[at] = str(int(args[at]) // 10)
         if command == "report" and "replays/demo" in line:  # the folder replay's example makes
             assert (
                 run("replay", dataset, "--segmenter", "logged", "--out", "replays/demo").exit_code

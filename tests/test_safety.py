@@ -24,12 +24,9 @@ def run(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("safety") / "ds"
-    res = run("simulate", out, "--grid", "real", "--trials", "2", "--seed", "5", "--jobs", "2")
-    assert res.exit_code == 0, res.output
-    return out
+@pytest.fixture
+def dataset(sim_dataset):
+    return sim_dataset
 
 
 @pytest.mark.parametrize(
@@ -96,15 +93,17 @@ def test_two_replays_of_one_out(dataset, tmp_path):
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in "ab"]
     codes = sorted(p.wait(timeout=120) for p in procs)
     assert codes == [0, 2]
-    assert len(pd.read_csv(tmp_path / "r" / "trials.csv")) == 4
+    n_trials = len(read_manifest(dataset / "manifest.toml")[1])
+    assert len(pd.read_csv(tmp_path / "r" / "trials.csv")) == n_trials
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
 
 
-def test_sigterm_during_simulate_then_resume(tmp_path):
+def test_sigterm_during_simulate_then_resume(sim_dataset, tmp_path):
     """SIGTERM mid-run leaves finished recordings and no partial file; --resume finishes
-    with the numbers of an uninterrupted run (the seed fixes every scene)."""
+    with the numbers of an uninterrupted run (the seed fixes every scene): those of the
+    shared dataset, simulated with the same settings."""
     out = tmp_path / "s"
-    args = ["simulate", str(out), "--grid", "real", "--trials", "3", "--seed", "2"]
+    args = ["simulate", str(out), "--grid", "real", "--trials", "4", "--seed", "3"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "mts_eval", *args],
         stdout=subprocess.PIPE,
@@ -121,18 +120,16 @@ def test_sigterm_during_simulate_then_resume(tmp_path):
     assert not (out / "manifest.toml").exists()
     assert not list(rec.glob(".*"))  # no partial recording
     kept = len(list(rec.glob("t*")))
-    assert 2 <= kept < 6
+    assert 2 <= kept < 8
     (rec / ".t0002-naive.bag.partial").write_bytes(b"left by a killed run")
     damaged = sorted(rec.glob("t*"))[0]  # one byte changed: not the recording written
     data = bytearray(damaged.read_bytes())
     data[len(data) // 2] ^= 0xFF
     damaged.write_bytes(bytes(data))
     res = run(*args, "--resume")
-    assert res.exit_code == 0 and f"resumed: {kept - 1} of 6" in res.output, res.output
+    assert res.exit_code == 0 and f"resumed: {kept - 1} of 8" in res.output, res.output
     assert not list(rec.glob(".*")) and not (out / ".progress").exists()
-    fresh = tmp_path / "fresh"
-    assert run("simulate", fresh, *args[2:]).exit_code == 0
-    resumed, direct = (pd.read_csv(d / "summary.csv") for d in (out, fresh))
+    resumed, direct = (pd.read_csv(d / "summary.csv") for d in (out, sim_dataset))
     pd.testing.assert_frame_equal(resumed, direct)
     res = run(*args, "--resume")
     assert res.exit_code == 2 and "nothing to resume" in res.output

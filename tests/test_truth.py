@@ -127,13 +127,9 @@ def test_true_gradient_round_trips_in_every_format(tmp_path, fmt):
         )
 
 
-def test_simulated_trials_carry_the_truth_through_replay_and_report(tmp_path):
-    sim, rep, out = tmp_path / "sim", tmp_path / "replay", tmp_path / "report"
+def test_simulated_trials_carry_the_truth_through_replay_and_report(sim_dataset, tmp_path):
+    sim, rep, out = sim_dataset, tmp_path / "replay", tmp_path / "report"
     runner = CliRunner()
-    res = runner.invoke(
-        main, ["simulate", str(sim), "--grid", "real", "--trials", "2", "--seed", "4"]
-    )
-    assert res.exit_code == 0, res.output
     res = runner.invoke(
         main, ["replay", str(sim), "--segmenter", "ground-truth", "--out", str(rep)]
     )
