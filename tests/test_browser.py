@@ -14,6 +14,7 @@ from mts_eval.cli import main
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 REQUIRED = os.environ.get("MTS_BROWSER_TEST") == "1"
+pytestmark = pytest.mark.slow
 
 
 def _browser():

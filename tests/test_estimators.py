@@ -127,6 +127,7 @@ def test_onnx_estimator_output_is_the_networks(tmp_path):
         get_estimator(f"onnx:model={tmp_path / 'junk.onnx'}")
 
 
+@pytest.mark.slow
 def test_single_view_study_end_to_end(tmp_path):
     """3DMTS runs -> export -> mask-moments fit -> the single-view loop beside 3DMTS and
     naive on new scenes -> a report that scores the estimator and compares the dA."""

@@ -80,6 +80,7 @@ def _trial_rows(dataset, tmp_path, name, *extra):
     return trials, steps
 
 
+@pytest.mark.slow
 def test_counterfactual_stopping(dataset, tmp_path):
     base, steps = _trial_rows(dataset, tmp_path, "base")
     tid = next(t for t in base.index if t.endswith("3dmts") and base.loc[t, "steps"] > 8)
@@ -116,6 +117,7 @@ def test_counterfactual_stopping(dataset, tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_report_tables(dataset, tmp_path):
     res = run(
         "report", dataset, "--by", "theta", "--segmenter", "ground-truth", "--out", tmp_path / "rep"
@@ -338,6 +340,7 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     assert (tmp_path / "c" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
 
 
+@pytest.mark.slow
 def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
     """Table I conditions add noise to p (sigma); replaying the logged p reproduces each
     run's stop step and metrics exactly, and names each failure's file."""
@@ -362,6 +365,7 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
     assert len(list((tmp_path / "rep-theta" / "rrd").glob("*.rrd"))) == len(sim)
 
 
+@pytest.mark.slow
 def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
     pytest.importorskip("distributed")
     args = [
@@ -585,6 +589,7 @@ def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+@pytest.mark.slow
 def test_export_training_data(dataset, tmp_path):
     """One example per step: the reference image as replayed, the replay's gradient
     direction and centring corrections; split by scene (none in two splits); the Parquet
@@ -669,6 +674,7 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
     assert rows["/plots/p_ref"] and rows["/world/gradient"]  # the replay's values, matched
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["replay", "report", "sweep", "tune"])
 def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
     """Every example in the help of replay, report, sweep and tune runs as written (on the
@@ -698,6 +704,7 @@ def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
         assert res.exit_code == 0, (line, res.output)
 
 
+@pytest.mark.slow
 def test_tune_finds_a_setting_within_the_grid_best_interval(dataset, tmp_path):
     """TPE over log tau (the grid's ladder of thresholds) and w1 (the grid's choices) on
     the demo data: the best setting it finds lies within the full grid's best interval,

@@ -86,6 +86,7 @@ def test_concurrent_writers_one_wins_nothing_mixed(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no lock or temp left
 
 
+@pytest.mark.slow
 def test_two_replays_of_one_out(dataset, tmp_path):
     """Two real replay processes started together: one writes, the other exits 2."""
     cmd = [sys.executable, "-m", "mts_eval", "replay", str(dataset), "--segmenter"]
@@ -98,6 +99,7 @@ def test_two_replays_of_one_out(dataset, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
 
 
+@pytest.mark.slow
 def test_sigterm_during_simulate_then_resume(sim_dataset, tmp_path):
     """SIGTERM mid-run leaves finished recordings and no partial file; --resume finishes
     with the numbers of an uninterrupted run (the seed fixes every scene): those of the

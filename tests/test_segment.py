@@ -50,6 +50,7 @@ images = st.integers(1, 24).flatmap(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rgb=images, m=st.sampled_from(MODELS), d=st.floats(0.5, 6.0))
 def test_fast_path_equals_float_reference_on_random_images(rgb, m, d):

@@ -97,6 +97,7 @@ def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():
     assert p[-1] > 5 * p[0]
 
 
+@pytest.mark.slow
 def test_half_covering_leaf_3dmts_beats_naive_on_most_seeds():
     wins = 0
     for seed in range(5):
@@ -110,6 +111,7 @@ def test_half_covering_leaf_3dmts_beats_naive_on_most_seeds():
     assert wins >= 4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap", "ros2-sqlite3", "mcap"])
 def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
     runner = CliRunner()

@@ -63,6 +63,7 @@ def test_eps_warning_only_when_the_rule_never_fired():
     assert eps_never_fired(t) is None
 
 
+@pytest.mark.slow
 def test_authors_loop_replays_to_its_own_stops(tmp_path):
     """The authors-vrep grid's runs (final move, half centring, unclipped noise) replay,
     from their logged values, to exactly the simulator's summary; runs that ended out of
