@@ -88,16 +88,18 @@ def to_toml(doc: dict[str, Any], where: str) -> str:
         raise MtsError(f"{where}: cannot write it as TOML ({err})") from None
 
 
-def digest(path: Path) -> str:
-    """SHA-256 of a file, or of a folder's files (their relative names and bytes, in
-    sorted order): what proves later that a recording is still the one written."""
+def digest(path: Path) -> tuple[int, str]:
+    """Size in bytes and SHA-256 of a file (as ``sha256sum`` gives it), or of a folder's
+    files (each one's relative name, then its bytes, in sorted order): what run.json
+    records of each input, and what proves that a recording is still the one written."""
     path = Path(path)
-    if path.is_dir():
-        files = [(str(p.relative_to(path)), p) for p in sorted(path.rglob("*")) if p.is_file()]
-    else:
-        files = [("", path)]
-    h = hashlib.sha256()
-    for name, f in files:
+    h, size = hashlib.sha256(), 0
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        if path.is_dir():
+            h.update(str(f.relative_to(path)).encode())
         with f.open("rb") as fh:
-            h.update(name.encode() + b"\0" + hashlib.file_digest(fh, "sha256").digest())
-    return h.hexdigest()
+            while chunk := fh.read(1 << 20):
+                h.update(chunk)
+                size += len(chunk)
+    return size, h.hexdigest()

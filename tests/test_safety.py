@@ -1,6 +1,7 @@
 """What the user already has is safe: outputs never replace inputs, concurrent runs never
 mix, interruptions leave nothing half-written, and bad settings fail in one line first."""
 
+import hashlib
 import signal
 import subprocess
 import sys
@@ -290,8 +291,9 @@ def test_help_imports_no_heavy_library():
 
 
 def test_digest_of_a_file_and_of_a_folder(tmp_path):
-    """The digest a resumed simulation trusts: the same bytes give the same digest (also
-    under another path), one changed byte or a renamed file inside a folder another."""
+    """The digest run.json records and a resumed simulation trusts: a file's is its
+    sha256sum; the same bytes give the same digest (also under another path), one changed
+    byte or a renamed file inside a folder another."""
     a, b = tmp_path / "a", tmp_path / "b"
     for d in (a, b):
         (d / "sub").mkdir(parents=True)
@@ -299,6 +301,8 @@ def test_digest_of_a_file_and_of_a_folder(tmp_path):
         (d / "sub" / "metadata.yaml").write_text("version: 8\n")
     assert digest(a) == digest(b) and digest(a / "x.db3") == digest(b / "x.db3")
     assert digest(a) != digest(a / "x.db3")
+    assert digest(a / "x.db3") == (2000, hashlib.sha256(b"\x00\x01" * 1000).hexdigest())
+    assert digest(a)[0] == 2011
     (b / "sub" / "metadata.yaml").rename(b / "sub" / "metadata.yml")
     assert digest(a) != digest(b)
     before = digest(a / "x.db3")

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -16,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import OutputExistsError
-from mts_eval.fileio import exclusive
+from mts_eval.fileio import digest, exclusive
 
 PACKAGES = (
     "mts-eval",
@@ -37,19 +36,6 @@ PACKAGES = (
 )
 
 
-def _hash_path(path: Path) -> tuple[int, str]:
-    h, size = hashlib.sha256(), 0
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for f in files:
-        if path.is_dir():
-            h.update(str(f.relative_to(path)).encode())
-        with f.open("rb") as fh:
-            while chunk := fh.read(1 << 20):
-                h.update(chunk)
-                size += len(chunk)
-    return size, h.hexdigest()
-
-
 def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
     """The command, parameters, versions, and each input's path, size and sha256."""
     versions: dict[str, str | None] = {}
@@ -61,8 +47,8 @@ def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
     files = []
     for p in inputs:
         if p.exists():
-            size, digest = _hash_path(p)
-            files.append({"path": str(p), "size": size, "sha256": digest})
+            size, sha256 = digest(p)
+            files.append({"path": str(p), "size": size, "sha256": sha256})
         else:
             files.append({"path": str(p), "size": None, "sha256": None})
     return {

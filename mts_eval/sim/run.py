@@ -279,7 +279,7 @@ def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[
     try:
         geometry = get_geometry(spec.geometry)
         write_trial(tmp, fmt, trial, get_rig("harvey-2019"), geometry, meta, compressed)
-        note = json.dumps({"digest": digest(tmp), "row": row})
+        note = json.dumps({"sha256": digest(tmp)[1], "row": row})
         atomic_write_text(out / PROGRESS / f"{path.name}.json", note, force=True)
         os.rename(tmp, path)  # last: a recording in place has its note
     finally:
@@ -305,7 +305,7 @@ def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
     note = out / PROGRESS / f"{path.name}.json"
     try:
         done = json.loads(note.read_text())
-        if path.exists() and digest(path) == done["digest"]:
+        if path.exists() and digest(path)[1] == done["sha256"]:
             return dict(done["row"])
     except (OSError, ValueError, KeyError, TypeError):
         pass
