@@ -17,6 +17,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import zerocopy
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
 from mts_eval.importers.fastmsg import fast_parse
+from mts_eval.layout import METADATA_NAME
 from mts_eval.layout.typestore import typestore_with
 
 Definitions = tuple[tuple[str, str, str, str], ...]  # (format, msgtype, text, digest)
@@ -124,9 +125,9 @@ class RosbagsRecording:
             if meta.get("compression_mode"):
                 comp += f" ({meta['compression_mode'].lower()})"
             custom = meta.get("custom_data") or {}
-            if "mts_trial" in custom:
+            if METADATA_NAME in custom:
                 metadata = {
-                    **_parse_json(custom["mts_trial"], self.path, "custom_data"),
+                    **_parse_json(custom[METADATA_NAME], self.path, "custom_data"),
                     **metadata,
                 }
         elif self.path.suffix == ".mcap":
