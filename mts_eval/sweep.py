@@ -27,7 +27,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
-from mts_eval.report.stats import bootstrap_ci, method_means, paired_differences
+from mts_eval.report.stats import bootstrap_ci, method_means, paired_differences, unpaired
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 
@@ -212,7 +212,7 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
         _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
         diffs, row["pairs_dropped"] = paired_differences(grp, "delta_area_pct")
         row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(diffs)
-        row["pairs"] = len(diffs)
+        row["pairs"], row["unpaired"] = len(diffs), unpaired(grp)
         out.append(row)
     summary = pd.DataFrame(out)
     col = f"3dmts_{by}"

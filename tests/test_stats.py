@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 
 from mts_eval.cli import main
 from mts_eval.report.runs import eps_never_fired
-from mts_eval.report.stats import bootstrap_mean_ci, paired_differences
-from mts_eval.report.tables import paper_table
+from mts_eval.report.stats import bootstrap_mean_ci, paired_differences, unpaired
+from mts_eval.report.tables import paper_table, to_markdown
 
 
 def _trials(d_mts, d_naive, censored=()):
@@ -48,6 +48,18 @@ def test_pairs_are_scenes_and_censoring_drops_both_sides():
     assert (row["pairs"], row["dropped_pairs"]) == (2, 1)
     assert row["paired_delta_area_pct"] == pytest.approx(17.5)
     assert row["paired_delta_area_pct_lo"] >= 15.0 and row["paired_delta_area_pct_hi"] <= 20.0
+
+
+def test_a_scene_run_by_one_method_only_is_counted_unpaired():
+    """A naive trial that failed to read leaves its 3DMTS partner in the 3DMTS mean and in
+    no pair: the table counts it as unpaired instead of saying nothing."""
+    t = _trials([30.0, 20.0, 10.0], [10.0, 5.0, 0.0])
+    t = t[t["trial"] != "t0002-naive"].reset_index(drop=True)
+    assert unpaired(t) == 1 and unpaired(_trials([1.0], [0.0])) == 0
+    row = paper_table(t, "theta").iloc[0]
+    assert (row["pairs"], row["dropped_pairs"], row["unpaired"]) == (2, 0, 1)
+    assert "2 (0 dropped, 1 unpaired)" in to_markdown(paper_table(t, "theta"), "theta")
+    assert "(0 dropped)" in to_markdown(paper_table(_trials([1.0], [0.0]), "theta"), "theta")
 
 
 def test_eps_warning_only_when_the_rule_never_fired():

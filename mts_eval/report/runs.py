@@ -45,7 +45,8 @@ DEFINITIONS = (
     "dA = 100 (p_N - p_0), percentage points of the image; f_N = w1 p_N + w2 m_N at the "
     "final step. Means exclude censored trials. Paired: 3DMTS minus naive on the same scene, "
     "mean with a 95 % percentile bootstrap interval; a pair is dropped when either side is "
-    "censored."
+    "censored; a scene run by one method only (the other's trial failed or is missing) is "
+    "unpaired: it counts in that method's mean, in no paired difference."
 )
 
 

@@ -100,3 +100,11 @@ def paired_differences(
     cens = both[("_cens", a)].astype(bool) | both[("_cens", b)].astype(bool)
     kept = both[~cens]
     return kept[(metric, a)] - kept[(metric, b)], int(cens.sum())
+
+
+def unpaired(trials: pd.DataFrame, a: str = "3dmts", b: str = "naive") -> int:
+    """Scenes run by one of methods ``a`` and ``b`` only (the other's trial failed to
+    read, or is missing): they count in that method's mean, but in no paired difference."""
+    t = trials[trials["method"].isin((a, b))]
+    methods = t.groupby(pair_keys(t))["method"].nunique()
+    return int((methods == 1).sum())

@@ -1,7 +1,8 @@
 """The paper's tables: rows = condition value, columns = method x {mean f_N, delta-A %},
 the best method per row marked, and the mean paired difference (3DMTS - naive on the same
 scenes) with its 95 % bootstrap interval. Censored trials are excluded from the means and
-counted; a pair is dropped when either side is censored."""
+counted; a pair is dropped when either side is censored, and a scene run by one method only
+is counted as unpaired."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.report.rerun_view import rrd_name
-from mts_eval.report.stats import bootstrap_mean_ci, method_means, paired_differences
+from mts_eval.report.stats import bootstrap_mean_ci, method_means, paired_differences, unpaired
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -46,6 +47,7 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
                 {f"paired_{metric}": mean, f"paired_{metric}_lo": lo, f"paired_{metric}_hi": hi}
             )
         row["pairs"], row["dropped_pairs"] = len(diffs), dropped
+        row["unpaired"] = unpaired(grp)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -65,7 +67,12 @@ def _paired_text(grp: pd.DataFrame, a: str, b: str) -> str:
     if not len(diffs):
         return "-"
     interval = "no interval" if math.isnan(lo) else f"[{lo:+.1f}, {hi:+.1f}]"
-    return f"{mean:+.1f} {interval} ({len(diffs)}, {dropped} dropped)"
+    alone = unpaired(grp, a, b)
+    return f"{mean:+.1f} {interval} ({len(diffs)}, {dropped} dropped{_unpaired_text(alone)})"
+
+
+def _unpaired_text(n: int) -> str:
+    return f", {n} unpaired" if n else ""
 
 
 def single_view_table(trials: pd.DataFrame, by: str) -> pd.DataFrame | None:
@@ -147,7 +154,8 @@ def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str
                 for m in ("naive", "3dmts")
             )
         )
-        cells.append(f"{int(row['pairs'])} ({int(row['dropped_pairs'])} dropped)")
+        alone = _unpaired_text(int(row["unpaired"]))
+        cells.append(f"{int(row['pairs'])} ({int(row['dropped_pairs'])} dropped{alone})")
         out.append(cells)
     return out
 
