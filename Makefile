@@ -19,7 +19,7 @@ install: $(STAMP)
 
 # The suite on $(JOBS) workers (pytest-xdist), with the library's line coverage (processes
 # that parallel runs start are not traced); below COVERAGE_MIN percent it fails.
-COVERAGE_MIN ?= 87
+COVERAGE_MIN ?= 88
 test: $(STAMP)
 	$(BIN)/python -m pytest -n $(JOBS) --cov=mts_eval --cov-report=term:skip-covered \
 		--cov-fail-under=$(COVERAGE_MIN)

@@ -47,4 +47,5 @@ def run() -> Figures:
         "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 15"),
         "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
         "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
+        "seg_table_kib": figure(seg.bits.nbytes / 1024, "KiB", "a few hundred (in cache)"),
     }

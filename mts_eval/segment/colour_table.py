@@ -3,6 +3,12 @@
 A table has one entry per 24-bit colour, indexed ``r | g << 8 | b << 16``. The pass reads
 the RGB buffer itself: the pixel at byte 3i is the top three bytes of the little-endian
 32-bit word at byte 3i - 1 (pixel 0 is read on its own), so no widened copy is made.
+
+A yes/no decision is kept as one bit per colour (2 MB, ``lookup_bits``) rather than one
+byte (16 MB): the colours of an image touch 8 times fewer cache lines, so the table stays
+in cache where another process crowds the shared cache. Measured on a 2-core VM, per
+224 x 224 image (best of 15): 31 against 29 us alone, 33-35 against 48-56 us while the
+other core reads at random through 24-96 MB.
 """
 
 from __future__ import annotations
@@ -22,6 +28,16 @@ def _gather(words, first, table, out):  # type: ignore[no-untyped-def]
     out[0] = table[first]
     for i in range(words.size):
         out[i + 1] = table[np.int64(words[i]) >> 8]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _gather_bits(words, first, bits, out):  # type: ignore[no-untyped-def]
+    """``out[i]`` = 255 where pixel i's bit is set, else 0 (index i: byte i >> 3, bit
+    i & 7; for a word that is byte ``word >> 11``, bit ``(word >> 8) & 7``)."""
+    out[0] = ((bits[first >> 3] >> (first & 7)) & 1) * 255
+    for i in range(words.size):
+        w = np.int64(words[i])
+        out[i + 1] = ((np.int64(bits[w >> 11]) >> ((w >> 8) & 7)) & 1) * 255
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -83,6 +99,14 @@ def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArra
     words, first = _words(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
     _gather(words, first, table, out.reshape(-1))
+    return out
+
+
+def lookup_bits(bits: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
+    """The 0/255 mask of the colours whose bit is set in ``bits`` (HxW)."""
+    words, first = _words(rgb, who)
+    out = np.empty(rgb.shape[:2], np.uint8)
+    _gather_bits(words, first, bits, out.reshape(-1))
     return out
 
 

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
-from mts_eval.segment.colour_table import level_histogram, lookup
+from mts_eval.segment.colour_table import level_histogram, lookup, lookup_bits
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -111,9 +111,10 @@ def colour_log_likelihood(model: GaussianModel) -> NDArray[np.float64]:
 
 
 @lru_cache(maxsize=8)
-def decision_table(model: GaussianModel, log_tau: float) -> NDArray[np.uint8]:
-    """255 where a colour is target (log-likelihood > log_tau), else 0."""
-    return np.where(colour_log_likelihood(model) > log_tau, np.uint8(255), np.uint8(0))
+def decision_bits(model: GaussianModel, log_tau: float) -> NDArray[np.uint8]:
+    """One bit per 24-bit colour, set where it is target (log-likelihood > log_tau):
+    bit ``i & 7`` of byte ``i >> 3`` for colour index i (2 MB; see ``lookup_bits``)."""
+    return np.packbits(colour_log_likelihood(model) > log_tau, bitorder="little")
 
 
 def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
@@ -161,8 +162,8 @@ class RotatedHsvGaussian:
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
 
     @property
-    def table(self) -> NDArray[np.uint8]:
-        return decision_table(self.model, self.log_tau)
+    def bits(self) -> NDArray[np.uint8]:
+        return decision_bits(self.model, self.log_tau)
 
     def postprocess(self, mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Morphological opening and the largest-component filter, if enabled."""
@@ -174,7 +175,7 @@ class RotatedHsvGaussian:
     def segment(
         self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
     ) -> Segmentation:
-        return from_mask(self.postprocess(lookup(self.table, rgb, self.name)))
+        return from_mask(self.postprocess(lookup_bits(self.bits, rgb, self.name)))
 
     def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
