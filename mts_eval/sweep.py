@@ -327,11 +327,20 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
     )
 
 
+def _exact(value: float) -> str:
+    """A whole number as an integer, any other as the shortest text that reads back to
+    the same float."""
+    value = float(value)
+    return str(int(value)) if value.is_integer() else repr(value)
+
+
 def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
-    """The ``mts-eval replay`` command line that reproduces ``best``."""
+    """The ``mts-eval replay`` command line that reproduces ``best``: every number as the
+    shortest text that reads back to the same float (rounded, a threshold between the two
+    values would give another result)."""
     seg = str(best["segmenter"])
     if "log_tau" in keys and not pd.isna(best["log_tau"]):
-        seg += ("," if ":" in seg else ":") + f"log_tau={best['log_tau']:.6g}"
+        seg += ("," if ":" in seg else ":") + f"log_tau={_exact(best['log_tau'])}"
     args = ["mts-eval", "replay", *inputs, "--segmenter", seg]
     if best.get("geometry") not in (None, "recorded"):
         args += ["--geometry", str(best["geometry"])]
@@ -339,5 +348,5 @@ def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
         if k in keys:
             value = best[k]
             flag = "--" + k.replace("_", "-")
-            args += [flag, f"{value:.12g}" if isinstance(value, float) else str(value)]
+            args += [flag, _exact(value) if isinstance(value, float) else str(value)]
     return " ".join(shlex.quote(a) for a in args) + " --out REPLAY_DIR"

@@ -186,3 +186,14 @@ def test_focal_length_puts_the_image_edge_at_half_the_field_of_view():
     assert math.degrees(math.atan((w / 2) / fx)) == pytest.approx(fov_x / 2, abs=1e-12)
     assert math.degrees(math.atan((h / 2) / fy)) == pytest.approx(fov_y / 2, abs=1e-12)
     assert focal_lengths((224, 100), (90.0, 90.0)) == pytest.approx((112.0, 50.0), abs=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(r=st.floats(0.01, 0.2), polar=st.floats(5.0, 80.0))
+def test_a_spec_names_its_array_exactly(r, polar):
+    """The spec (the trials' 'array' label, what a sweep over geometries parses back) reads
+    back to the same array: 6 significant digits made r = 0.0612345678 into 0.0612346."""
+    g = get_geometry(f"sphere:r={r!r},polar={polar!r}")
+    again = get_geometry(g.spec)
+    assert again.params == g.params and np.array_equal(again.offsets, g.offsets)
+    assert get_geometry("sphere:r=0.06,polar=30").spec == "sphere:r=0.06,polar=30"

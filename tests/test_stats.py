@@ -184,3 +184,21 @@ def test_weights_a_sweep_leaves_alone_do_not_split_its_settings():
     assert "w2" not in setting_keys(rows, grid)
     command = replay_command(summary.iloc[0], setting_keys(rows, grid), ["data"])
     assert "--w2" not in command and "--eps 1.5" in command
+
+
+def test_the_replay_command_carries_each_number_exactly():
+    """The best setting's numbers reach the replay command as the floats they are: a
+    threshold rounded to 6 digits (as before) could fall on the other side of a colour's
+    log-likelihood, and the replay would not reproduce the sweep's number."""
+    import shlex
+
+    from mts_eval.sweep import replay_command
+
+    best = pd.Series(
+        {"segmenter": "rotated-hsv-gaussian", "geometry": "recorded", "k_max": 125.0}
+        | {"log_tau": -28.666666666666668, "eps": 2.9091569012525733, "p_max": 0.3}
+    )
+    args = shlex.split(replay_command(best, ["log_tau", "eps", "p_max", "k_max"], ["d"]))
+    assert args[args.index("--segmenter") + 1] == "rotated-hsv-gaussian:log_tau=-28.666666666666668"
+    assert float(args[args.index("--eps") + 1]) == best["eps"]
+    assert args[args.index("--p-max") + 1] == "0.3" and args[args.index("--k-max") + 1] == "125"
