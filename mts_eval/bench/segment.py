@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
-from mts_eval.bench.common import Figures, figure, interleaved_best
+from mts_eval.bench.common import Figures, best_of, figure, interleaved_best
 from mts_eval.segment.gaussian import GaussianModel, RotatedHsvGaussian, log_likelihood, rotated_hsv
 
 
@@ -19,6 +24,28 @@ def _scene(w: int, h: int, seed: int = 0) -> np.ndarray:
     img[mask > 0] = (190, 25, 30)
     img += rng.normal(0, 15, img.shape)
     return np.clip(img, 0, 255).astype(np.uint8)
+
+
+# another process reading at random through 64 MB: a neighbour that crowds the shared cache
+CROWD = """
+import numpy as np
+a = np.ones(8 << 20)
+i = np.random.default_rng(0).integers(0, a.size, 1 << 22)
+while True:
+    a[i] += 1.0
+"""
+
+
+def crowded(fn: Callable[[], object], number: int) -> float:
+    """Best mean seconds per call of ``fn`` while ``CROWD`` runs in another process (on
+    the other core of a 2-core machine): what the speed is where the cache is shared."""
+    crowd = subprocess.Popen([sys.executable, "-c", CROWD])
+    try:
+        time.sleep(0.5)  # its array allocated and in use
+        return min(best_of(fn, 1, number) for _ in range(7))
+    finally:
+        crowd.kill()
+        crowd.wait()
 
 
 def run() -> Figures:
@@ -40,6 +67,7 @@ def run() -> Figures:
             },
             7,
         )
+        t_crowded = crowded(lambda: seg.segment(img224), 300)
     finally:
         cv2.setNumThreads(threads)
     return {
@@ -48,4 +76,6 @@ def run() -> Figures:
         "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
         "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
         "seg_table_kib": figure(seg.bits.nbytes / 1024, "KiB", "a few hundred (in cache)"),
+        "seg_fast_fps_224_crowded": figure(1 / t_crowded, "frames/s", "none set (with CROWD)"),
+        "seg_crowded_cost": figure(t_crowded / t["fast224"], "x", "none set (crowded / alone)"),
     }
