@@ -25,3 +25,21 @@ def sim_dataset(tmp_path_factory):
             res = CliRunner().invoke(main, [*args, "--jobs", "2"])
             assert res.exit_code == 0, res.output
     return out
+
+
+@pytest.fixture(scope="session")
+def small_dataset(sim_dataset, tmp_path_factory):
+    """The shared dataset's first two scenes (both methods): a manifest beside it naming
+    four of its recordings, for tests whose subject is not the number of trials."""
+    from mts_eval.layout.manifest import read_manifest, write_manifest
+
+    header, trials = read_manifest(sim_dataset / "manifest.toml")
+    out = tmp_path_factory.mktemp("small") / "small"
+    entries = [
+        {"recording": str(t.path), **t.overrides}
+        for t in trials
+        if str(t.overrides.get("trial_id", "")).startswith(("t0000-", "t0001-"))
+    ]
+    assert len(entries) == 4
+    write_manifest(out / "manifest.toml", {**header, "name": "small"}, entries)
+    return out

@@ -56,10 +56,10 @@ def run(*args):
 
 
 @pytest.fixture(scope="module")
-def pages(tmp_path_factory, sim_dataset):
+def pages(tmp_path_factory, small_dataset):
     _browser()
     root = tmp_path_factory.mktemp("pages")
-    data = sim_dataset
+    data = small_dataset
     run(
         "report",
         data,

@@ -118,10 +118,11 @@ def test_counterfactual_stopping(dataset, tmp_path):
 
 
 @pytest.mark.slow
-def test_report_tables(dataset, tmp_path):
+def test_report_tables(small_dataset, tmp_path):
     res = run(
-        "report", dataset, "--by", "theta", "--segmenter", "ground-truth", "--out", tmp_path / "rep"
-    )
+        "report", small_dataset, "--by", "theta", "--segmenter", "ground-truth",
+        "--out", tmp_path / "rep",
+    )  # fmt: skip
     assert res.exit_code == 0, res.output
     for name in ("table.md", "table.csv", "table.tex", "table.html", "trials.csv", "run.json"):
         assert (tmp_path / "rep" / name).stat().st_size > 0
@@ -676,10 +677,10 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["replay", "report", "sweep", "tune"])
-def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
+def test_the_help_examples_run(small_dataset, tmp_path, monkeypatch, command):
     """Every example in the help of replay, report, sweep and tune runs as written (on the
-    test dataset in place of datasets/demo and of trial.bag, and a tenth of the trials of
-    a tune)."""
+    small test dataset in place of datasets/demo and of trial.bag, and a tenth of the
+    trials of a tune)."""
     import shlex
 
     text = run(command, "--help").output
@@ -687,19 +688,18 @@ def test_the_help_examples_run(dataset, tmp_path, monkeypatch, command):
     examples = [ln.strip() for ln in block.splitlines() if ln.strip().startswith("mts-eval")]
     assert examples
     monkeypatch.chdir(tmp_path)
-    bag = sorted((dataset / "recordings").glob("*3dmts*"))[0]
+    bag = next(i.path for i in expand_inputs([str(small_dataset)]) if "3dmts" in i.path.name)
     for line in examples:
         args = shlex.split(
-            line.replace("datasets/demo", str(dataset)).replace("trial.bag", str(bag))
+            line.replace("datasets/demo", str(small_dataset)).replace("trial.bag", str(bag))
         )
         if "--n-trials" in args:  # as written but shorter: 4 and 6 trials for 40 and 60
             at = args.index("--n-trials") + 1
             args[at] = str(int(args[at]) // 10)
         if command == "report" and "replays/demo" in line:  # the folder replay's example makes
-            assert (
-                run("replay", dataset, "--segmenter", "logged", "--out", "replays/demo").exit_code
-                == 0
-            )
+            demo = ["--segmenter", "logged", "--out", "replays/demo"]
+            replayed = run("replay", small_dataset, *demo)
+            assert replayed.exit_code == 0, replayed.output
         res = run(*args[1:])
         assert res.exit_code == 0, (line, res.output)
 
