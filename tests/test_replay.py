@@ -183,6 +183,13 @@ def test_batch_with_a_corrupt_recording(dataset, tmp_path, command):
             page = (tmp_path / "b" / "table.html").read_text()
             assert f"<a href='rrd/{good.stem}.rrd'>" in page
             assert (tmp_path / "b" / "rrd" / f"{good.stem}.rrd").exists()
+            # and the tables say which trial they leave out
+            for name in ("table.md", "table.html", "table.tex"):
+                text = (tmp_path / "b" / name).read_text()
+                assert "Failed trials" in text and str(bad) in text, name
+        if command == "sweep":
+            text = (tmp_path / "b" / "sweep.html").read_text()
+            assert "Failed trials" in text and str(bad) in text
     else:
         assert sorted(p.name for p in (tmp_path / "b").iterdir()) == [
             "failures.csv",

@@ -226,8 +226,9 @@ def write_report(
         sections.append(("Single view against the array", single, SINGLE_VIEW_COLUMNS))
     if errors is not None:
         sections.append(("Gradient error: angle to the true gradient", errors, ERROR_COLUMNS))
-    md = to_markdown(table, by) + "\n" + DEFINITIONS + "\n"
-    md += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
+    rest = "\n" + DEFINITIONS + "\n"
+    rest += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
+    written = [to_markdown(table, by) + rest]  # with the failures once they are all known
 
     def fill(tmp: Path) -> None:
         figures = write_figures(tmp, run.trials, run.steps, by, max_trial_plots, table, errors)
@@ -244,7 +245,6 @@ def write_report(
         extra = f"<p>{DEFINITIONS}</p>" + "".join(
             f"<h2>{t}</h2>" + plain_html(d, n) for t, d, n in sections
         )
-        (tmp / "table.md").write_text(md)
         table.to_csv(tmp / "table.csv", index=False)
         details.to_csv(tmp / "details.csv", index=False)
         if errors is not None:
@@ -252,7 +252,6 @@ def write_report(
         tex = to_latex(table, by) + "".join(
             f"\n% {t}\n" + plain_latex(d, n) for t, d, n in sections
         )
-        (tmp / "table.tex").write_text(tex)
         run.trials.to_csv(tmp / "trials.csv", index=False)
         if with_rerun:
             skip = failed_paths(run.failed)
@@ -267,8 +266,12 @@ def write_report(
                 run.trials,
                 raw_images,
             )[1]
+        fail_md, fail_html, fail_tex = failure_sections(run.failed)  # right below the table
+        written[0] = to_markdown(table, by) + fail_md + rest
+        (tmp / "table.md").write_text(written[0])
+        (tmp / "table.tex").write_text(tex + fail_tex)
         rrds = {p.name for p in (tmp / "rrd").glob("*.rrd")} if with_rerun else set()
-        page = extra + imgs + thumbs + trials_html(run.trials, by, rrds)
+        page = fail_html + extra + imgs + thumbs + trials_html(run.trials, by, rrds)
         page += trial_imgs if per_trial else ""
         title = f"3DMTS vs naive by {by}"
         (tmp / "table.html").write_text(to_html(table, by, title, page, header_html(meta)))
@@ -276,7 +279,24 @@ def write_report(
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)
-    return md
+    return written[0]
+
+
+FAILED_TITLE = "Failed trials (in none of these numbers; at stage rerun only the .rrd is missing)"
+
+
+def failure_sections(failed: list[dict[str, str]]) -> tuple[str, str, str]:
+    """The trials that failed, as a Markdown and an HTML section and LaTeX comments (an
+    error line may hold any character), so that a table copied from the report says what
+    it left out; empty strings when none failed."""
+    if not failed:
+        return "", "", ""
+    rows = pd.DataFrame(failed, columns=FAILURE_COLUMNS)
+    md = f"\n### {FAILED_TITLE}\n\n" + plain_markdown(rows.replace(r"\|", "/", regex=True), {})
+    page = f"<h2>{html.escape(FAILED_TITLE)}</h2>" + plain_html(rows, {})
+    lines = (" ".join(f"{r.recording}: {r.stage}: {r.error}".split()) for r in rows.itertuples())
+    tex = f"\n% {FAILED_TITLE}\n" + "".join(f"% {line}\n" for line in lines)
+    return md, page, tex
 
 
 def write_calibration(
@@ -339,7 +359,7 @@ def write_sweep(
         if study is not None:
             study.to_csv(tmp / "study.csv", index=False)
         if page is not None and "rank" in summary:
-            _sweep_page(tmp, summary, *page, warnings or [], study)
+            _sweep_page(tmp, summary, *page, warnings or [], study, failed)
         write_failures(tmp, failed)
         meta = provenance(params, [i.path for i in inputs])
         best_doc = None if best is None else best.to_dict()
@@ -390,10 +410,11 @@ def _sweep_page(
     shown: pd.DataFrame,
     warnings: list[str],
     study: pd.DataFrame | None = None,
+    failed: list[dict[str, str]] | None = None,
 ) -> None:
     """sweep.html: what the sweep found (best setting, ties, the replay command, the
-    warnings), sweep.png and the ranked table; for a tune, tune.html with tune.png (the
-    objective per Optuna trial and against each parameter)."""
+    warnings, the trials that failed), sweep.png and the ranked table; for a tune,
+    tune.html with tune.png (the objective per Optuna trial and against each parameter)."""
     from mts_eval.sweep import LOWER_IS_BETTER
 
     kind, image = ("sweep" if study is None else "tune"), ""
@@ -405,6 +426,7 @@ def _sweep_page(
         image = f"<img src='{kind}.png' style='max-width:100%'>"
     notes = "".join(f"<p>{html.escape(t)}</p>" for t in lines)
     notes += "".join(f"<p><i>warning: {html.escape(w)}</i></p>" for w in warnings)
+    notes += failure_sections(failed or [])[1]
     (tmp / f"{kind}.html").write_text(
         f"<!doctype html><html><head><meta charset='utf-8'><title>{kind}</title><style>"
         "table{border-collapse:collapse}td,th{border:1px solid #999;padding:3px 6px}"
