@@ -132,11 +132,11 @@ def test_report_tables(small_dataset, tmp_path):
         g = trials[(trials["theta"] == row["theta"]) & (trials["method"] == "3dmts")]
         assert row["3dmts_delta_area_pct"] == pytest.approx(g["delta_area_pct"].mean())
     md = (tmp_path / "rep" / "table.md").read_text()
-    assert (
-        md in res.output
-        and "**" in md
-        and r"\textbf" in (tmp_path / "rep" / "table.tex").read_text()
-    )
+    assert md.split("\n\n")[0] in res.output and "**" in md
+    assert r"\textbf" in (tmp_path / "rep" / "table.tex").read_text()
+    for line in res.output.splitlines():  # what the console warned of, the table says too
+        if line.startswith("warning: "):
+            assert f"- {line.removeprefix('warning: ')}" in md
 
 
 BATCH_COMMANDS = {

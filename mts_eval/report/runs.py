@@ -139,9 +139,8 @@ def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
         ]
     else:  # written before run.json kept them
         inputs = expand_inputs(sources, trust_pickle)
-    return ReplayRun(
-        config, inputs, steps, trials, doc.get("failed", []), [path / "trials.csv", steps_file]
-    )
+    files, warned = [path / "trials.csv", steps_file], doc.get("warnings", [])
+    return ReplayRun(config, inputs, steps, trials, doc.get("failed", []), files, warned)
 
 
 def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
@@ -213,7 +212,8 @@ def write_report(
     raw_images: bool = False,
 ) -> str:
     """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
-    optionally one .rrd per trial, and run.json. Returns the table as Markdown."""
+    optionally one .rrd per trial, and run.json. Returns the table as Markdown (the files
+    also list the failed trials and the warnings below it)."""
     if run.trials.empty:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     table = paper_table(run.trials, by)
@@ -228,7 +228,7 @@ def write_report(
         sections.append(("Gradient error: angle to the true gradient", errors, ERROR_COLUMNS))
     rest = "\n" + DEFINITIONS + "\n"
     rest += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
-    written = [to_markdown(table, by) + rest]  # with the failures once they are all known
+    main = to_markdown(table, by)
 
     def fill(tmp: Path) -> None:
         figures = write_figures(tmp, run.trials, run.steps, by, max_trial_plots, table, errors)
@@ -266,9 +266,8 @@ def write_report(
                 run.trials,
                 raw_images,
             )[1]
-        fail_md, fail_html, fail_tex = failure_sections(run.failed)  # right below the table
-        written[0] = to_markdown(table, by) + fail_md + rest
-        (tmp / "table.md").write_text(written[0])
+        fail_md, fail_html, fail_tex = failure_sections(run.failed, run.warnings)
+        (tmp / "table.md").write_text(main + fail_md + rest)  # right below the table
         (tmp / "table.tex").write_text(tex + fail_tex)
         rrds = {p.name for p in (tmp / "rrd").glob("*.rrd")} if with_rerun else set()
         page = fail_html + extra + imgs + thumbs + trials_html(run.trials, by, rrds)
@@ -279,23 +278,32 @@ def write_report(
         write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
 
     write_dir(out, force, fill)
-    return written[0]
+    return main + rest  # the console has had the failures and warnings as lines of their own
 
 
 FAILED_TITLE = "Failed trials (in none of these numbers; at stage rerun only the .rrd is missing)"
 
 
-def failure_sections(failed: list[dict[str, str]]) -> tuple[str, str, str]:
-    """The trials that failed, as a Markdown and an HTML section and LaTeX comments (an
-    error line may hold any character), so that a table copied from the report says what
-    it left out; empty strings when none failed."""
-    if not failed:
-        return "", "", ""
-    rows = pd.DataFrame(failed, columns=FAILURE_COLUMNS)
-    md = f"\n### {FAILED_TITLE}\n\n" + plain_markdown(rows.replace(r"\|", "/", regex=True), {})
-    page = f"<h2>{html.escape(FAILED_TITLE)}</h2>" + plain_html(rows, {})
-    lines = (" ".join(f"{r.recording}: {r.stage}: {r.error}".split()) for r in rows.itertuples())
-    tex = f"\n% {FAILED_TITLE}\n" + "".join(f"% {line}\n" for line in lines)
+def failure_sections(
+    failed: list[dict[str, str]], warnings: list[str] | None = None
+) -> tuple[str, str, str]:
+    """The trials that failed and the warnings, as Markdown and HTML sections and LaTeX
+    comments (an error line may hold any character), so that a table copied from the
+    report says what it left out and what it assumed; empty strings when there are none."""
+    md = page = tex = ""
+    if failed:
+        rows = pd.DataFrame(failed, columns=FAILURE_COLUMNS)
+        md = f"\n### {FAILED_TITLE}\n\n" + plain_markdown(rows.replace(r"\|", "/", regex=True), {})
+        page = f"<h2>{html.escape(FAILED_TITLE)}</h2>" + plain_html(rows, {})
+        tex = f"\n% {FAILED_TITLE}\n" + "".join(
+            f"% {' '.join(f'{r.recording}: {r.stage}: {r.error}'.split())}\n"
+            for r in rows.itertuples()
+        )
+    if warnings:
+        md += "\n### Warnings\n\n" + "".join(f"- {w}\n" for w in warnings)
+        page += "<h2>Warnings</h2><ul>" + "".join(f"<li>{html.escape(w)}</li>" for w in warnings)
+        page += "</ul>"
+        tex += "\n% Warnings\n" + "".join(f"% {' '.join(w.split())}\n" for w in warnings)
     return md, page, tex
 
 
