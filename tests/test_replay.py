@@ -597,6 +597,21 @@ def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+def test_export_with_a_corrupt_recording_exports_the_others(dataset, tmp_path):
+    """A recording that fails to read is listed (console, failures.csv, the dataset card)
+    and the other trials are exported; before, the export stopped at it."""
+    good = sorted((dataset / "recordings").glob("*3dmts.bag"))[0]
+    bad = tmp_path / "broken.bag"
+    bad.write_bytes(good.read_bytes()[:5000])
+    out = tmp_path / "ex"
+    res = run("export", good, bad, "--segmenter", "logged", "--format", "parquet", "--out", out)
+    assert res.exit_code == 1 and "broken.bag" in res.output, res.output
+    card = (out / "README.md").read_text()
+    assert "Failed trials" in card and str(bad) in card
+    assert set(pd.read_csv(out / "failures.csv")["recording"]) == {str(bad)}
+    assert pd.read_parquet(out / "data").shape[0] > 0
+
+
 @pytest.mark.slow
 def test_export_training_data(dataset, tmp_path):
     """One example per step: the reference image as replayed, the replay's gradient

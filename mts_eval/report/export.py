@@ -61,8 +61,8 @@ def split_scenes(scenes: list[str], fractions: tuple[float, ...], seed: int) -> 
 
 
 def examples(run: Any, rig: Any, fractions: tuple[float, ...], seed: int) -> pd.DataFrame:
-    """One row per replayed step of every trial: image (PNG bytes), targets, every
-    camera's p, pose, trial, method, condition and split."""
+    """One row per replayed step of every trial the replay could read: image (PNG bytes),
+    targets, every camera's p, pose, trial, method, condition and split."""
     import cv2
 
     if len(fractions) != 3 or any(f < 0 for f in fractions) or not math.isclose(sum(fractions), 1):
@@ -73,7 +73,10 @@ def examples(run: Any, rig: Any, fractions: tuple[float, ...], seed: int) -> pd.
     rows = run.steps.merge(trials[keep], on="trial", how="inner")
     by_key = {(r["trial"], int(r["step"])): r for r in rows.to_dict("records")}
     out = []
+    failed = {f["recording"] for f in run.failed}  # listed already: the others go on
     for inp in run.inputs:
+        if str(inp.path) in failed:
+            continue
         src = open_input(inp, rig)
         try:
             ref = trial_geometry(src.meta, src.rig, run.config.geometry).ref_index

@@ -399,7 +399,9 @@ def write_export(
         if "mat" in formats:
             export.write_mat(table, tmp / "MTSdataset.mat")
             files.append("MTSdataset.mat")
-        (tmp / "README.md").write_text(export.card(table, files, ["mts-eval", *sys.argv[1:]]))
+        command = ["mts-eval", *sys.argv[1:]]
+        left_out, _, _ = failure_sections(run.failed, run.warnings)
+        (tmp / "README.md").write_text(export.card(table, files, command) + left_out)
         write_failures(tmp, run.failed)
         params = {**config_dict(run.config), "split": list(fractions), "seed": seed}
         meta = provenance({**params, "formats": list(formats)}, run.sources)
