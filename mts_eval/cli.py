@@ -385,28 +385,36 @@ def info(recordings: tuple[str, ...], as_json: bool) -> None:
 
 @main.command()
 @click.argument("recordings", nargs=-1, required=True)
-@click.option("--rig", "rig_name", default="harvey-2019", show_default=True)
+@click.option(
+    "--rig",
+    "rig_name",
+    default=None,
+    help="Rig profile (name or .toml) [each dataset's manifest's, else harvey-2019].",
+)
 @click.option("--json", "as_json", is_flag=True)
-def doctor(recordings: tuple[str, ...], rig_name: str, as_json: bool) -> None:
-    """Check that each recording can be replayed as a trial of the rig; exit 1 if not."""
-    from mts_eval.importers import get_rig
+def doctor(recordings: tuple[str, ...], rig_name: str | None, as_json: bool) -> None:
+    """Check that each recording (or each one a dataset or manifest lists) can be replayed
+    as a trial of its rig; exit 1 if not."""
+    from mts_eval.importers import expand_inputs, get_rig, input_rig
     from mts_eval.importers.inspect import checks_json
     from mts_eval.importers.inspect import doctor as run_doctor
 
-    profile = get_rig(rig_name)
+    chosen = get_rig(rig_name) if rig_name else None
+    inputs = expand_inputs(list(recordings))
     report, bad = {}, 0
-    for path in recordings:
-        checks = run_doctor(path, profile)
-        report[path] = checks_json(checks)
+    for inp in inputs:
+        profile = input_rig(inp, chosen)
+        checks = run_doctor(str(inp.path), profile)
+        report[str(inp.path)] = checks_json(checks)
         bad += any(c.status == "FAIL" for c in checks)
         if not as_json:
-            click.echo(f"{path} (rig {profile.name}):")
+            click.echo(f"{inp.path} (rig {profile.name}):")
             for c in checks:
                 click.echo(f"  {c.line()}")
     if as_json:
         click.echo(json.dumps(report, indent=2))
     if bad:
-        click.echo(f"{bad} of {len(recordings)} recording(s) cannot be replayed", err=True)
+        click.echo(f"{bad} of {len(inputs)} recording(s) cannot be replayed", err=True)
         sys.exit(1)
 
 

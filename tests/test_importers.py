@@ -278,6 +278,23 @@ def test_doctor_passes_on_written_trials(tmp_path):
         assert bool(no_checksums) == (fmt in ("ros1", "ros2-sqlite3")), (fmt, checks)
 
 
+def test_doctor_checks_a_dataset_with_its_manifests_rig(tmp_path):
+    """doctor takes a dataset folder like every command (each recording it lists) and
+    checks each against the rig its manifest names; before, the folder was 'not a
+    recording' and the manifest's rig was ignored for harvey-2019. --rig still wins."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
+    (tmp_path / "other.toml").write_text(text.replace('name = "harvey-2019"', 'name = "other"'))
+    bag = write(tmp_path, "ros1", make_trial(n_steps=3))
+    entries = [{"recording": bag.name, "trial_id": "a"}]
+    write_manifest(tmp_path / "manifest.toml", {"rig": "other.toml"}, entries)
+    res = CliRunner().invoke(main, ["doctor", str(tmp_path)])
+    assert res.exit_code == 0 and f"{bag} (rig other):" in res.output, res.output
+    res = CliRunner().invoke(main, ["doctor", str(tmp_path), "--rig", "harvey-2019"])
+    assert res.exit_code == 0 and f"{bag} (rig harvey-2019):" in res.output, res.output
+
+
 def test_cli_rig_list_show_and_info(tmp_path):
     runner = CliRunner()
     assert "harvey-2019" in runner.invoke(main, ["rig", "list"]).output
