@@ -138,14 +138,16 @@ def _stack(fn: Any, opts: list[Any]) -> Any:
     return fn
 
 
-def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str):
-    """Labelled images from trials (DATASET...) or from PNG image/mask folders."""
+def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str | None):
+    """Labelled images from trials (DATASET..., each read with ``rig_name`` or else its
+    manifest's rig) or from PNG image/mask folders."""
     from mts_eval.importers import expand_inputs, get_rig
     from mts_eval.importers.labelled import labelled_images
     from mts_eval.segment.pngs import image_mask_pairs
 
     if dataset:
-        return labelled_images(expand_inputs(list(dataset)), get_rig(rig_name))
+        rig = get_rig(rig_name) if rig_name else None
+        return labelled_images(expand_inputs(list(dataset)), rig)
     if not (images and masks):
         raise MtsError("give a DATASET (trials with ground truth) or --images and --masks")
     return image_mask_pairs(Path(images), Path(masks))
@@ -164,7 +166,12 @@ def _labelled_options(fn: Any) -> Any:
             type=click.Path(exists=True, file_okay=False),
             help="PNG masks named as the images; non-zero = target.",
         ),
-        click.option("--rig", "rig_name", default="harvey-2019", show_default=True),
+        click.option(
+            "--rig",
+            "rig_name",
+            default=None,
+            help="Rig profile (name or .toml) [each dataset's manifest's, else harvey-2019].",
+        ),
         click.option("--force", is_flag=True, help="Overwrite existing outputs."),
     ]
     return _stack(fn, opts)
@@ -177,7 +184,7 @@ def segment_fit(
     dataset: tuple[str, ...],
     images: str | None,
     masks: str | None,
-    rig_name: str,
+    rig_name: str | None,
     force: bool,
     out: str,
 ) -> None:
@@ -211,7 +218,7 @@ def segment_eval(
     dataset: tuple[str, ...],
     images: str | None,
     masks: str | None,
-    rig_name: str,
+    rig_name: str | None,
     force: bool,
     spec: str,
     tau_grid: str,

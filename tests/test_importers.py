@@ -295,6 +295,24 @@ def test_doctor_checks_a_dataset_with_its_manifests_rig(tmp_path):
     assert res.exit_code == 0 and f"{bag} (rig harvey-2019):" in res.output, res.output
 
 
+def test_segment_fit_reads_a_dataset_with_its_manifests_rig(tmp_path):
+    """segment fit / eval read each trial with its manifest's rig (here one whose camera
+    topics the recording lacks: the error names it); before, --rig's default harvey-2019
+    replaced it silently. --rig still wins."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
+    text = text.replace('name = "harvey-2019"', 'name = "other"').replace("/pi_camera_", "/cam_")
+    (tmp_path / "other.toml").write_text(text)
+    bag = write(tmp_path, "ros1", make_trial(n_steps=2))
+    write_manifest(tmp_path / "manifest.toml", {"rig": "other.toml"}, [{"recording": bag.name}])
+    args = ["segment", "fit", str(tmp_path), "--out", str(tmp_path / "m.toml")]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2 and "rig other" in res.output, res.output
+    res = CliRunner().invoke(main, [*args, "--rig", "harvey-2019"])
+    assert res.exit_code == 0 and "fitted on" in res.output, res.output
+
+
 def test_cli_rig_list_show_and_info(tmp_path):
     runner = CliRunner()
     assert "harvey-2019" in runner.invoke(main, ["rig", "list"]).output

@@ -14,9 +14,10 @@ from mts_eval.layout.rig import RigProfile
 
 
 def labelled_images(
-    inputs: list[TrialInput], rig: RigProfile
+    inputs: list[TrialInput], rig: RigProfile | None
 ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.uint8]]]:
-    """(rgb, labels) for every camera image of every step that has ground-truth labels."""
+    """(rgb, labels) for every camera image of every step that has ground-truth labels;
+    each trial read with ``rig``, or None: with its manifest's rig (``input_rig``)."""
     found = 0
     for inp in inputs:
         src = open_input(inp, rig)
