@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
+from mts_eval.fileio import digest
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
@@ -196,9 +197,15 @@ def prepare(
 
 
 def setup_doc(inputs: list[TrialInput], items: list[str], tau_levels: int, t: Tuning) -> str:
-    """What a study was run on: a study is continued only with the same."""
+    """What a study was run on (each input by path, manifest values and SHA-256): a study
+    is continued only with the same, so never over recordings changed in place."""
+    read: list[dict[str, Any]] = [
+        {"path": str(Path(i.path).resolve()), "manifest": i.overrides}
+        | {"sha256": digest(i.path)[1] if Path(i.path).exists() else None}
+        for i in inputs
+    ]
     doc = {
-        "inputs": sorted(str(Path(i.path).resolve()) for i in inputs),
+        "inputs": sorted(read, key=lambda r: str(r["path"])),
         "space": list(items),
         "tau_levels": tau_levels,
         "metric": t.by,

@@ -779,6 +779,23 @@ def test_tune_continues_its_study_and_refuses_another(dataset, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_study_is_not_continued_over_a_recording_changed_in_place(dataset, tmp_path):
+    """A tune study is continued only on the same inputs: the same paths whose bytes
+    changed (a recording simulated again, say) are other inputs, and refused; before,
+    only the paths were compared and the study went on, mixing objective values of two
+    datasets."""
+    good = sorted((dataset / "recordings").glob("*.bag"))[:2]
+    copies = []
+    for src in good:
+        copies.append(tmp_path / src.name)
+        copies[-1].write_bytes(src.read_bytes())
+    args = ["tune", *copies, "--segmenter", "logged", "--space", "eps=0.5:3", "--n-trials", "2"]
+    assert run(*args, "--out", tmp_path / "t").exit_code == 0
+    copies[0].write_bytes(good[1].read_bytes())  # the same path, another recording
+    res = run(*args[:-1], "3", "--out", tmp_path / "t", "--force")
+    assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
+
+
 def test_tune_without_optuna_says_how_to_install_it(dataset, tmp_path, monkeypatch):
     import sys
 
