@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.method.gradient import directions
-from mts_eval.registry import float_params, parse_spec
+from mts_eval.registry import float_params, number_text, parse_spec
 
 # A direction set with a condition number above this is treated as not spanning 3-D.
 MAX_CONDITION = 1e8
@@ -88,7 +88,7 @@ class ArrayGeometry:
     def spec(self) -> str:
         """The geometry as a spec string (``sphere:r=0.06,polar=30``, a file's name; with a
         subset ``harvey-2019:cameras=plus``)."""
-        items = [f"{k}={_exact(v)}" for k, v in self.params.items()]
+        items = [f"{k}={number_text(v)}" for k, v in self.params.items()]
         items += [f"cameras={self.subset}"] if self.cameras is not None else []
         items += ["planar=true"] if self.planar else []
         return f"{self.name}:{','.join(items)}" if items else self.name
@@ -299,10 +299,3 @@ def _get_geometry(spec: str) -> ArrayGeometry:
         raise MtsError(f"unknown geometry {name!r}; known: {', '.join(GEOMETRIES)} or a .toml file")
     factory, defaults, _ = GEOMETRIES[name]
     return factory(**float_params(spec, params, defaults))
-
-
-def _exact(value: float) -> str:
-    """``value`` in its short form (``0.06``, ``30``) where that reads back to the same
-    float, else in full: a spec names exactly the array it was made from."""
-    short = f"{value:g}"
-    return short if float(short) == float(value) else repr(float(value))

@@ -77,3 +77,15 @@ def parse_grid(text: str) -> NDArray[np.float64]:
             f"grid {text!r}: {'no values' if values.size == 0 else 'a value is not finite'}"
         )
     return values
+
+
+def number_text(value: float) -> str:
+    """A number as a spec or a command line takes it back exactly: a whole number as an
+    integer, another as its short form (``0.06``) where that reads back to the same float,
+    else in full (``2.9091569012525733``). Rounded, a threshold could land on the other
+    side of a value and name another setting."""
+    value = float(value)
+    if value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)

@@ -25,7 +25,7 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
-from mts_eval.registry import parse_grid
+from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.report.stats import bootstrap_ci, method_means, paired_differences, unpaired
 from mts_eval.segment import get_segmenter
@@ -327,20 +327,13 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
     )
 
 
-def _exact(value: float) -> str:
-    """A whole number as an integer, any other as the shortest text that reads back to
-    the same float."""
-    value = float(value)
-    return str(int(value)) if value.is_integer() else repr(value)
-
-
 def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
     """The ``mts-eval replay`` command line that reproduces ``best``: every number as the
     shortest text that reads back to the same float (rounded, a threshold between the two
     values would give another result)."""
     seg = str(best["segmenter"])
     if "log_tau" in keys and not pd.isna(best["log_tau"]):
-        seg += ("," if ":" in seg else ":") + f"log_tau={_exact(best['log_tau'])}"
+        seg += ("," if ":" in seg else ":") + f"log_tau={number_text(best['log_tau'])}"
     args = ["mts-eval", "replay", *inputs, "--segmenter", seg]
     if best.get("geometry") not in (None, "recorded"):
         args += ["--geometry", str(best["geometry"])]
@@ -348,5 +341,5 @@ def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
         if k in keys:
             value = best[k]
             flag = "--" + k.replace("_", "-")
-            args += [flag, _exact(value) if isinstance(value, float) else str(value)]
+            args += [flag, number_text(value) if isinstance(value, float) else str(value)]
     return " ".join(shlex.quote(a) for a in args) + " --out REPLAY_DIR"
