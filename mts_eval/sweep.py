@@ -27,7 +27,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
-from mts_eval.report.stats import bootstrap_ci, method_means, paired_differences, unpaired
+from mts_eval.report.stats import bootstrap_ci, method_means, pairs
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 
@@ -210,9 +210,12 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
                 row[f"{method}_angle_to_true_deg"] = angles.median()
         mine = grp[(grp["method"] == "3dmts") & counts_for(grp, by)] if by in grp else grp[:0]
         _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
-        diffs, row["pairs_dropped"] = paired_differences(grp, "delta_area_pct")
-        row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(diffs)
-        row["pairs"], row["unpaired"] = len(diffs), unpaired(grp)
+        paired = pairs(grp, "delta_area_pct")
+        row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(
+            paired.diffs
+        )
+        row["pairs"], row["pairs_dropped"] = len(paired.diffs), paired.dropped
+        row["unpaired"], row["pairs_repeated"] = paired.unpaired, paired.repeated
         out.append(row)
     summary = pd.DataFrame(out)
     col = f"3dmts_{by}"

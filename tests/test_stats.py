@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mts_eval.cli import main
 from mts_eval.report.runs import eps_never_fired
-from mts_eval.report.stats import bootstrap_mean_ci, paired_differences, unpaired
+from mts_eval.report.stats import bootstrap_mean_ci, pairs
 from mts_eval.report.tables import paper_table, to_markdown
 
 
@@ -41,8 +41,8 @@ def test_interval_holds_the_mean_and_shifts_with_the_data(x, c):
 
 def test_pairs_are_scenes_and_censoring_drops_both_sides():
     t = _trials([30.0, 20.0, 10.0], [10.0, 5.0, 0.0], censored={(2, "naive")})
-    diffs, dropped = paired_differences(t, "delta_area_pct")
-    assert sorted(diffs.tolist()) == [15.0, 20.0] and dropped == 1
+    paired = pairs(t, "delta_area_pct")
+    assert sorted(paired.diffs.tolist()) == [15.0, 20.0] and paired.dropped == 1
     table = paper_table(t, "theta")
     row = table.iloc[0]
     assert (row["pairs"], row["dropped_pairs"]) == (2, 1)
@@ -55,11 +55,32 @@ def test_a_scene_run_by_one_method_only_is_counted_unpaired():
     no pair: the table counts it as unpaired instead of saying nothing."""
     t = _trials([30.0, 20.0, 10.0], [10.0, 5.0, 0.0])
     t = t[t["trial"] != "t0002-naive"].reset_index(drop=True)
-    assert unpaired(t) == 1 and unpaired(_trials([1.0], [0.0])) == 0
+    assert pairs(t, "f_N").unpaired == 1 and pairs(_trials([1.0], [0.0]), "f_N").unpaired == 0
     row = paper_table(t, "theta").iloc[0]
     assert (row["pairs"], row["dropped_pairs"], row["unpaired"]) == (2, 0, 1)
     assert "2 (0 dropped, 1 unpaired)" in to_markdown(paper_table(t, "theta"), "theta")
     assert "(0 dropped)" in to_markdown(paper_table(_trials([1.0], [0.0]), "theta"), "theta")
+
+
+def test_repeated_trials_of_a_scene_are_averaged_and_counted():
+    """Two 3DMTS runs of one scene: before, the pair silently used the first only."""
+    t = _trials([30.0, 20.0], [10.0, 5.0])
+    again = t.iloc[[0]].assign(trial="t0000-3dmts", delta_area_pct=50.0)
+    t = pd.concat([t, again], ignore_index=True)
+    paired = pairs(t, "delta_area_pct")
+    assert sorted(paired.diffs.tolist()) == [15.0, 30.0]  # (30 + 50) / 2 - 10
+    assert (paired.dropped, paired.unpaired, paired.repeated) == (0, 0, 1)
+    assert "2 (0 dropped, 1 repeated, averaged)" in to_markdown(paper_table(t, "theta"), "theta")
+    # the repeat that is censored does not count; the scene still pairs on the other run
+    t.loc[len(t) - 1, "censored"] = True
+    assert sorted(pairs(t, "delta_area_pct").diffs.tolist()) == [15.0, 20.0]
+
+
+def test_a_metric_that_is_not_finite_drops_its_pair_and_says_so():
+    t = _trials([30.0, 20.0], [10.0, 5.0])
+    t.loc[t["trial"] == "t0001-naive", "delta_area_pct"] = np.nan
+    paired = pairs(t, "delta_area_pct")
+    assert paired.diffs.tolist() == [20.0] and paired.dropped == 1
 
 
 def test_eps_warning_only_when_the_rule_never_fired():

@@ -46,7 +46,8 @@ DEFINITIONS = (
     "final step. Means exclude censored trials. Paired: 3DMTS minus naive on the same scene, "
     "mean with a 95 % percentile bootstrap interval; a pair is dropped when either side is "
     "censored; a scene run by one method only (the other's trial failed or is missing) is "
-    "unpaired: it counts in that method's mean, in no paired difference."
+    "unpaired: it counts in that method's mean, in no paired difference; a scene a method "
+    "ran more than once is repeated: its trials are averaged, and the scene is one pair."
 )
 
 

@@ -1,7 +1,8 @@
 """Paired statistics of the two methods on the same scenes (pure numpy and pandas).
 
 Trials of 3DMTS and the naive baseline run on the same scene form a pair; a pair is
-dropped together when either side is censored. Intervals are percentile bootstrap
+dropped together when either side scores no trial (censored), and a method's repeated
+trials of one scene are averaged first. Intervals are percentile bootstrap
 intervals of the mean paired difference, seeded so that a table regenerates exactly.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -86,25 +88,48 @@ def pair_keys(trials: pd.DataFrame) -> pd.Series:
     return stripped
 
 
-def paired_differences(
-    trials: pd.DataFrame, metric: str, a: str = "3dmts", b: str = "naive"
-) -> tuple[pd.Series, int]:
-    """Per scene with both methods: ``metric`` of method ``a`` minus that of ``b`` (3DMTS
-    minus naive by default), and the number of such pairs dropped because either side is
-    censored."""
-    t = trials.assign(_pair=pair_keys(trials), _cens=trials["censored"].astype(bool))
-    wide = t.pivot_table(index="_pair", columns="method", values=[metric, "_cens"], aggfunc="first")
-    if ("_cens", a) not in wide.columns or ("_cens", b) not in wide.columns:
-        return pd.Series(dtype=float), 0
-    both = wide.dropna(subset=[(metric, a), (metric, b)])
-    cens = both[("_cens", a)].astype(bool) | both[("_cens", b)].astype(bool)
-    kept = both[~cens]
-    return kept[(metric, a)] - kept[(metric, b)], int(cens.sum())
+@dataclass(frozen=True)
+class Pairs:
+    """The paired comparison of methods ``a`` and ``b`` on one metric: ``diffs`` per scene
+    (a minus b), ``dropped`` scenes both ran where a side scores no trial (censored, or the
+    metric not finite), ``unpaired`` scenes run by one of them only, and ``repeated``
+    scenes where a method ran more than once (its scored trials are averaged, so each
+    scene counts once)."""
+
+    diffs: pd.Series
+    dropped: int
+    unpaired: int
+    repeated: int
+
+    def text(self) -> str:
+        """The counts as a table cell shows them (``counts_text``)."""
+        return counts_text(len(self.diffs), self.dropped, self.unpaired, self.repeated)
 
 
-def unpaired(trials: pd.DataFrame, a: str = "3dmts", b: str = "naive") -> int:
-    """Scenes run by one of methods ``a`` and ``b`` only (the other's trial failed to
-    read, or is missing): they count in that method's mean, but in no paired difference."""
+def counts_text(n: int, dropped: int, unpaired: int = 0, repeated: int = 0) -> str:
+    """A pairs cell: "12 (1 dropped, 2 unpaired, 1 repeated, averaged)"; the last two
+    only when there are any."""
+    extra = [f"{unpaired} unpaired"] * bool(unpaired) + [f"{repeated} repeated, averaged"] * bool(
+        repeated
+    )
+    return f"{n} ({', '.join([f'{dropped} dropped', *extra])})"
+
+
+def pairs(trials: pd.DataFrame, metric: str, a: str = "3dmts", b: str = "naive") -> Pairs:
+    """Per scene with both methods: the mean ``metric`` of method ``a``'s scored trials
+    minus that of ``b``'s (3DMTS minus naive by default); a trial scores when it is not
+    censored and its metric is finite."""
     t = trials[trials["method"].isin((a, b))]
-    methods = t.groupby(pair_keys(t))["method"].nunique()
-    return int((methods == 1).sum())
+    t = t.assign(_pair=pair_keys(t).to_numpy(), _value=t[metric].astype(float))
+    scored = ~t["censored"].astype(bool) & np.isfinite(t["_value"])
+    runs = t.groupby(["_pair", "method"]).size().unstack(fill_value=0)
+    means = t[scored].groupby(["_pair", "method"])["_value"].mean().unstack()
+    both = runs.index[(runs.get(a, 0) > 0) & (runs.get(b, 0) > 0)] if len(runs) else runs.index
+    means = means.reindex(index=both, columns=[a, b])
+    kept = means.dropna()
+    return Pairs(
+        kept[a] - kept[b],
+        dropped=len(means) - len(kept),
+        unpaired=len(runs) - len(both),
+        repeated=int((runs.loc[both] > 1).any(axis=1).sum()),
+    )

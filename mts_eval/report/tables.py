@@ -1,8 +1,9 @@
 """The paper's tables: rows = condition value, columns = method x {mean f_N, delta-A %},
 the best method per row marked, and the mean paired difference (3DMTS - naive on the same
 scenes) with its 95 % bootstrap interval. Censored trials are excluded from the means and
-counted; a pair is dropped when either side is censored, and a scene run by one method only
-is counted as unpaired."""
+counted; a pair is dropped when either side is censored, a scene run by one method only
+is counted as unpaired, and a method's repeated trials of one scene are averaged (counted
+as repeated)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.report.rerun_view import rrd_name
-from mts_eval.report.stats import bootstrap_mean_ci, method_means, paired_differences, unpaired
+from mts_eval.report.stats import bootstrap_mean_ci, counts_text, method_means, pairs
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -40,14 +41,14 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
         for method, means in method_means(grp, ("naive", "3dmts")).items():
             for key in ("n", "censored", "f_N", "delta_area_pct"):
                 row[f"{method}_{key}"] = means[key]
-        for metric in ("delta_area_pct", "f_N"):
-            diffs, dropped = paired_differences(grp, metric)
-            mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
+        for metric in ("f_N", "delta_area_pct"):  # the pair counts are dA's
+            paired = pairs(grp, metric)
+            mean, lo, hi = bootstrap_mean_ci(paired.diffs.to_numpy())
             row.update(
                 {f"paired_{metric}": mean, f"paired_{metric}_lo": lo, f"paired_{metric}_hi": hi}
             )
-        row["pairs"], row["dropped_pairs"] = len(diffs), dropped
-        row["unpaired"] = unpaired(grp)
+        row["pairs"], row["dropped_pairs"] = len(paired.diffs), paired.dropped
+        row["unpaired"], row["repeated_pairs"] = paired.unpaired, paired.repeated
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -62,17 +63,12 @@ SINGLE_VIEW_COLUMNS = {
 
 
 def _paired_text(grp: pd.DataFrame, a: str, b: str) -> str:
-    diffs, dropped = paired_differences(grp, "delta_area_pct", a, b)
-    mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
-    if not len(diffs):
+    paired = pairs(grp, "delta_area_pct", a, b)
+    mean, lo, hi = bootstrap_mean_ci(paired.diffs.to_numpy())
+    if not len(paired.diffs):
         return "-"
     interval = "no interval" if math.isnan(lo) else f"[{lo:+.1f}, {hi:+.1f}]"
-    alone = unpaired(grp, a, b)
-    return f"{mean:+.1f} {interval} ({len(diffs)}, {dropped} dropped{_unpaired_text(alone)})"
-
-
-def _unpaired_text(n: int) -> str:
-    return f", {n} unpaired" if n else ""
+    return f"{mean:+.1f} {interval} {paired.text()}"
 
 
 def single_view_table(trials: pd.DataFrame, by: str) -> pd.DataFrame | None:
@@ -154,8 +150,8 @@ def _cells(table: pd.DataFrame, by: str, mark: tuple[str, str]) -> list[list[str
                 for m in ("naive", "3dmts")
             )
         )
-        alone = _unpaired_text(int(row["unpaired"]))
-        cells.append(f"{int(row['pairs'])} ({int(row['dropped_pairs'])} dropped{alone})")
+        counts = ("pairs", "dropped_pairs", "unpaired", "repeated_pairs")
+        cells.append(counts_text(*(int(row[k]) for k in counts)))
         out.append(cells)
     return out
 
