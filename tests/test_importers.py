@@ -678,6 +678,37 @@ def test_a_dropped_capture_is_said_and_strict_refuses_it(tmp_path):
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
 
 
+def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
+    """tf and the joint states begin one capture late: the first capture's pose and joints
+    are the nearest samples, 50 ms away (tolerance 25 ms). Before, this passed silently
+    (doctor said PASS); now doctor warns, replay says so and counts it, strict refuses."""
+    import pandas as pd
+    from rosbags.rosbag1 import Reader, Writer
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=4))
+    late = tmp_path / "late.bag"
+    with Reader(path) as r, Writer(late) as w:
+        conns = {
+            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in r.connections
+        }
+        for c, t, raw in r.messages():
+            if not (c.topic in ("/tf", "/joint_states") and t < r.start_time + 25_000_000):
+                w.write(conns[c.id], t, raw)
+    checks = {c.name: c for c in doctor(late, RIG)}
+    assert checks["pose-sync"].status == "WARN" and checks["joint-sync"].status == "WARN"
+    assert doctor(path, RIG)[-1].status == "PASS"
+    args = ["replay", str(late), "--segmenter", "logged"]
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "1 capture(s) took their pose or joints from a sample further" in res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["far_samples"] == 1 and row["recorded_steps"] == 3
+    assert "pose and joints from the nearest sample, 50.0 ms away (tolerance 25 ms)" in row["notes"]
+    res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
+    assert res.exit_code == 2 and "strict checking refuses it" in res.output
+
+
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-sqlite3"])
 def test_a_file_inside_a_ros2_bag_folder_reads_the_folder(tmp_path, fmt):
     """Pointing at the .mcap/.db3 inside a bag folder keeps the folder's metadata (the

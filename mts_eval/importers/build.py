@@ -64,6 +64,10 @@ class ImportReport:
     joint_gap_ns: int = 0
     steps: int = 0
     dropped_captures: list[str] = field(default_factory=list)  # incomplete captures, said
+    # captures whose pose or joints came from a sample further than the sync tolerance
+    # (outside the sampled span, or between samples that cannot be blended), said
+    far_samples: list[str] = field(default_factory=list)
+    far_counts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "joints": 0})
 
 
 @dataclass
@@ -277,6 +281,7 @@ class RecordingTrial(TrialSource):
             raise MtsError(f"{where}: {src}: pose {parent} -> {child} contains NaN")
         self.report.pose_method.add(lk.method)
         self.report.pose_gap_ns = max(self.report.pose_gap_ns, lk.gap_ns)
+        far = {"pose": lk.gap_ns} if self._far(lk.method, lk.gap_ns) else {}
         names: tuple[str, ...] = ()
         q = np.zeros(0)
         if joints.times:
@@ -285,7 +290,24 @@ class RecordingTrial(TrialSource):
                 raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
             self.report.joint_method.add(method)
             self.report.joint_gap_ns = max(self.report.joint_gap_ns, gap)
+            far |= {"joints": gap} if self._far(method, gap) else {}
+        if far:
+            self._note_far(t, far)
         return self._assemble(k, cap, order, streams, lk.T, names, q, mine)
+
+    def _far(self, method: str, gap_ns: int) -> bool:
+        """A lookup that took the nearest sample, further away than the rig's sync
+        tolerance: a pose or joint state of another moment."""
+        return method == "nearest" and gap_ns > self.rig.sync_tolerance * 1e9
+
+    def _note_far(self, t_ns: int, far: dict[str, int]) -> None:
+        for what in far:
+            self.report.far_counts[what] += 1
+        tol_ms = self.rig.sync_tolerance * 1e3
+        self.report.far_samples.append(
+            f"capture at t={t_ns / 1e9:.3f} s: {' and '.join(far)} from the nearest sample, "
+            f"{max(far.values()) / 1e6:.1f} ms away (tolerance {tol_ms:g} ms)"
+        )
 
     def _assemble(
         self,

@@ -314,22 +314,16 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
                 f"capture period median {med / 1e6:.1f} ms, longest {worst / 1e6:.1f} ms",
             )
         )
-    out.append(
-        Check(
-            "pose-sync",
-            "PASS",
-            f"pose {'/'.join(sorted(rep.pose_method))}, largest gap {rep.pose_gap_ns / 1e6:.1f} ms",
-        )
-    )
-    if rep.joint_method:
-        out.append(
-            Check(
-                "joint-sync",
-                "PASS",
-                f"joints {'/'.join(sorted(rep.joint_method))}, "
-                f"largest gap {rep.joint_gap_ns / 1e6:.1f} ms",
-            )
-        )
+    for name, what, methods, gap in (
+        ("pose-sync", "pose", rep.pose_method, rep.pose_gap_ns),
+        ("joint-sync", "joints", rep.joint_method, rep.joint_gap_ns),
+    ):
+        far = rep.far_counts[what]
+        if methods:
+            text = f"{what} {'/'.join(sorted(methods))}, largest gap {gap / 1e6:.1f} ms"
+            if far:
+                text += f"; {far} capture(s) from a sample further than the tolerance"
+            out.append(Check(name, "WARN" if far else "PASS", text))
     return out
 
 

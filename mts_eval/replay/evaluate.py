@@ -278,6 +278,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "array": g.spec,
         "censored": reason == "censored",
         "dropped_captures": len(data.dropped),
+        "far_samples": len(data.far),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),

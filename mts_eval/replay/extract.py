@@ -46,6 +46,7 @@ class TrialData:
     taus: tuple[float, ...] = ()
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)  # captures the import dropped
+    far: list[str] = field(default_factory=list)  # captures with a pose or joints of another time
     recorded: dict[str, Any] = field(default_factory=dict)
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
@@ -163,15 +164,17 @@ def extract(
     finally:
         src.close()
     dropped = list(getattr(src.report, "dropped_captures", None) or [])
-    if dropped and strict:
-        more = f" (and {len(dropped) - 1} more)" if len(dropped) > 1 else ""
-        raise MtsError(f"{inp.path}: {dropped[0]}{more}; strict checking refuses it")
+    far = list(getattr(src.report, "far_samples", None) or [])
+    if (dropped or far) and strict:
+        said = dropped + far
+        more = f" (and {len(said) - 1} more)" if len(said) > 1 else ""
+        raise MtsError(f"{inp.path}: {said[0]}{more}; strict checking refuses it")
     qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
     grad_true = np.array(rows["gt"], float).reshape(-1, 2, 3)
     p_all = np.array(rows["p"])
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
-    notes = [str(n) for n in src.meta.get("notes", [])] + dropped
+    notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
@@ -197,6 +200,7 @@ def extract(
         taus,
         notes,
         dropped,
+        far,
         recorded,
         dict(src.meta.get("assumed") or {}),
         robot=robot,

@@ -66,7 +66,8 @@ class ReplayRun:
 
 def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> list[str]:
     """Everything a replay (or sweep, one row per trial and setting) must say about its
-    trials: captures dropped, values assumed, an eps rule that never fired."""
+    trials: captures dropped or with a pose of another time, values assumed, an eps rule
+    that never fired."""
     lines = []
     if "dropped_captures" in trials.columns:
         per_trial = trials.drop_duplicates("trial")
@@ -74,6 +75,14 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
             f"{t}: {int(n)} capture(s) dropped by the synchroniser (a camera had no image "
             "for them; see its notes)"
             for t, n in zip(per_trial["trial"], per_trial["dropped_captures"], strict=True)
+            if n
+        ]
+    if "far_samples" in trials.columns:
+        per_trial = trials.drop_duplicates("trial")
+        lines += [
+            f"{t}: {int(n)} capture(s) took their pose or joints from a sample further than "
+            "the rig's sync tolerance (outside the recorded span; see its notes)"
+            for t, n in zip(per_trial["trial"], per_trial["far_samples"], strict=True)
             if n
         ]
     if "assumed" in trials.columns:
