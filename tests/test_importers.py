@@ -227,6 +227,36 @@ def test_custom_rig_hits_malformed_images(tmp_path):
 
 
 @needs_fixtures
+def test_mono_camera_images_are_refused(tmp_path):
+    """A mono8 camera was expanded to grey RGB, where every colour segmenter scores p = 0
+    without a word; now doctor and replay name the topic and the encoding."""
+    rig_file = tmp_path / "dvs.toml"
+    rig_file.write_text(
+        'name = "dvs"\ngeometry = "harvey-2019"\nn_cameras = 9\n'
+        'camera_topics = ["/dvs/image_raw"]\n[pose]\nsource = "tf"\nparent = "a"\nchild = "b"\n'
+    )
+    checks = doctor(FIXTURES / "ros1" / "tiny_images.bag", get_rig(str(rig_file)))
+    images = next(c for c in checks if c.name == "images")
+    assert images.status == "FAIL" and "/dvs/image_raw" in images.detail
+    assert "encoding mono8 is grey" in images.detail
+    # the rig's one topic for nine cameras is named too (it read one camera's images as all)
+    cameras = next(c for c in checks if c.name == "cameras")
+    assert (
+        cameras.status == "FAIL"
+        and "cameras [0, 1, 2, 3, 4, 5, 6, 7, 8] all read" in cameras.detail
+    )
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(FIXTURES / "ros1" / "tiny_images.bag"),
+            *("--rig", str(rig_file), "--out", str(tmp_path / "r")),
+        ],
+    )
+    assert res.exit_code != 0 and "all read /dvs/image_raw" in res.output
+
+
+@needs_fixtures
 @pytest.mark.parametrize(
     "rel",
     [
@@ -737,6 +767,24 @@ def test_values_a_replay_assumes_are_said(tmp_path):
     assert "eps" not in line  # given by option, not assumed
     row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
     assert "p_max 0.4" in row["assumed"] and "method 3dmts assumed" in row["notes"]
+
+
+def test_an_authors_file_with_one_weight_records_w1_only(tmp_path):
+    """weights = [w1] was read as w2 = 0, and replay took that as recorded; now w2 is
+    not recorded, so the replay assumes it and says so."""
+    import pandas as pd
+    from scipy.io import savemat
+
+    fields = authors_fields(make_trial(n_steps=3, labels=False)) | {"weights": np.array([0.7])}
+    savemat(tmp_path / "trial.mat", fields)
+    assert open_trial(tmp_path / "trial.mat", RIG).condition["w1"] == pytest.approx(0.7)
+    assert "w2" not in open_trial(tmp_path / "trial.mat", RIG).condition
+    res = CliRunner().invoke(
+        main, ["replay", str(tmp_path / "trial.mat"), "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert "w2" in row["assumed"] and "w1" not in row["assumed"]
 
 
 def test_the_authors_trial_field_does_not_replace_the_trial_id(tmp_path):

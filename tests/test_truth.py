@@ -72,6 +72,18 @@ def test_no_truth_gives_no_truth_columns():
     assert "angle_to_true_deg" not in ev.steps
 
 
+def test_a_trial_whose_final_p_is_not_known_is_censored_and_says_why():
+    """A NaN p at the final view (a logged value the file left NaN) made dA NaN, and the
+    means skipped it while counting the trial; now it is censored, with the reason."""
+    data = _linear_trial("harvey-2019", 0.2, np.array([0.0, 0.0, 1.0]))
+    data.p[-1, data.geometry.ref_index] = np.nan
+    config = ReplayConfig(segmenter="logged", w1=1, w2=0, eps=0, k_max=3, p_max=1)
+    metrics = evaluate(data, config).metrics
+    assert metrics["censored"] and "not known (NaN) at step 3" in metrics["notes"]
+    data.p[-1, data.geometry.ref_index] = 0.2
+    assert not evaluate(data, config).metrics["censored"]
+
+
 def test_true_gradient_of_an_unoccluded_target_matches_perspective():
     """Straight ahead of the camera, p of a round target of radius R at distance D goes as
     1/(D^2 - R^2), so dp/dz (moving toward it) = 2 D p / (D^2 - R^2)."""

@@ -161,7 +161,7 @@ class AuthorsTrial(TrialSource):
             cond["authors_trial"] = cond.pop("trial")
         if "weights" in self.doc:
             w = self._field("weights")
-            cond.update(w1=float(w[0]), w2=float(w[1]) if w.size > 1 else 0.0)
+            cond.update(dict(zip(("w1", "w2"), map(float, w[:2]), strict=False)))
         self.condition = {**cond, **over.get("condition", {})}
         self.meta = {
             "trial_id": self.trial_id,

@@ -130,6 +130,9 @@ class RecordingTrial(TrialSource):
             raise MtsError(
                 f"{self.path}: camera(s) {missing} missing: no {cands} (rig {self.rig.name})"
             )
+        shared = self.rig.shared_topics(chosen)
+        if shared:
+            raise MtsError(f"{self.path}: {shared} (rig {self.rig.name})")
         return list(chosen.values())
 
     def _streams(self) -> dict[str, _Stream]:

@@ -1,7 +1,8 @@
 """sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, float32 metres).
 
 Raw colour images are numpy views of the message buffer (channels reversed for BGR, axes
-reversed for a rotation); compressed, mono and depth images are converted. Each failure
+reversed for a rotation); compressed and depth images are converted, and a mono camera
+image is refused. Each failure
 names the topic and the time (``where``: anything that formats as that location).
 """
 
@@ -52,13 +53,15 @@ def raw_rgb(
     """A raw sensor_msgs/Image as RGB HxWx3, rotated ``degrees`` counter-clockwise.
 
     Colour encodings give a numpy view of the message buffer (BGR as reversed channels, a
-    rotation as reversed or swapped axes; ``mts_eval.images`` reads such views); mono
-    images are expanded to three channels, which takes a copy."""
+    rotation as reversed or swapped axes; ``mts_eval.images`` reads such views). A mono
+    image is refused: as grey RGB every colour segmenter would score p = 0, silently."""
     enc = str(msg.encoding)
     h, w = int(msg.height), int(msg.width)
     if enc in MONO:
-        rows = _rows(msg, 1, 1, where).reshape(h, w)
-        return rotate(cv2.cvtColor(np.ascontiguousarray(rows), cv2.COLOR_GRAY2RGB), degrees)
+        raise MtsError(
+            f"{where}: encoding {enc} is grey: a camera of the array must give colour images "
+            f"({', '.join(COLOUR)} or a CompressedImage)"
+        )
     if enc in DEPTH:
         raise MtsError(f"{where}: encoding {enc} is depth, not a colour image")
     if enc not in COLOUR:

@@ -157,6 +157,8 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
                 + camera_suggestion(topics, rig),
             )
         )
+    elif shared := rig.shared_topics(chosen):
+        checks.append(Check("cameras", "FAIL", shared))
     else:
         counts = sorted({topics[t].count for t in chosen.values()})
         checks.append(
@@ -168,7 +170,7 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
             )
         )
     sizes, problems = set(), []
-    for t in chosen.values():
+    for t in dict.fromkeys(chosen.values()):  # a topic several cameras share: once
         m = _first(rec, t)
         where = f"{t} at t={m.log_ns / 1e9:.3f} s" if m else t
         try:
@@ -192,7 +194,7 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
         else:
             w, h, enc = next(iter(sizes))
             checks.append(Check("images", "PASS", f"all {w}x{h}, {enc}"))
-    return checks, not missing
+    return checks, not missing and not rig.shared_topics(chosen)
 
 
 def _pose_check(rec: Any, rig: RigProfile) -> Check:
@@ -269,7 +271,8 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
             else Check(
                 "joints",
                 "WARN",
-                f"no {js}: m(q) cannot be recomputed" + joint_suggestion(rec.info.topics),
+                f"{f'no {js}' if js else 'the rig names no joint states'}: m(q) cannot be "
+                "recomputed" + joint_suggestion(rec.info.topics),
             )
         )
         if cams_ok and all(c.status != "FAIL" for c in checks):

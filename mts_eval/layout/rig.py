@@ -115,6 +115,18 @@ class RigProfile:
                 missing.append(i)
         return chosen, missing
 
+    @staticmethod
+    def shared_topics(chosen: dict[int, str]) -> str | None:
+        """What is wrong when several cameras read one topic (a ``camera_topics`` entry
+        without ``{i}``): their images would be one camera's; None when each has its own."""
+        by_topic: dict[str, list[int]] = {}
+        for i, t in chosen.items():
+            by_topic.setdefault(t, []).append(i)
+        shared = next(((t, cams) for t, cams in by_topic.items() if len(cams) > 1), None)
+        if shared is None:
+            return None
+        return f"cameras {shared[1]} all read {shared[0]} (a camera_topics entry without {{i}})"
+
     def topic(self, field_name: str, i: int | None = None) -> str | None:
         """A topic field, with ``{i}`` filled in when given."""
         t = getattr(self, field_name)

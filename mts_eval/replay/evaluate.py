@@ -169,8 +169,12 @@ def _estimator_columns(
     return out
 
 
-def _censor_note(config: ReplayConfig, found: tuple[int, str] | None, n: int) -> str:
+def _censor_note(
+    config: ReplayConfig, found: tuple[int, str] | None, n: int, unknown: list[int]
+) -> str:
     """Why a trial is censored, in one phrase."""
+    if unknown:
+        return f"censored: f (p or m) is not known (NaN) at step {unknown[0]}"
     if found is not None:  # the final move's view would lie past the recording
         return f"censored: stop at step {found[0]} ({found[1]}) needs the final move's view"
     return (
@@ -230,6 +234,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     method = data.method
     found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
     stop_at, reason = _final_step(data, config, found, len(p_ref))
+    unknown = [k for k in (0, stop_at) if not np.isfinite(f_ref[k])]
+    if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
+        reason = "censored"
     angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
     if config.centring == "half":
         angles = angles / 2
@@ -287,7 +294,11 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "notes": "; ".join(
             [
                 *data.notes,
-                *([_censor_note(config, found, len(p_ref))] if reason == "censored" else []),
+                *(
+                    [_censor_note(config, found, len(p_ref), unknown)]
+                    if reason == "censored"
+                    else []
+                ),
             ]
         ),
     }
