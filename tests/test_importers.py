@@ -300,6 +300,23 @@ def test_fixture_details():
     assert pose["status"] == "FAIL" and "harvey_base_link -> pi_camera_link" in pose["detail"]
 
 
+@needs_fixtures
+def test_doctor_says_which_mcap_chunks_cannot_be_verified():
+    """nav2_turtlebot.mcap's chunk was written without a CRC: before, doctor implied every
+    MCAP read is verified; talker's chunk has one (and is verified)."""
+    rig = get_rig("harvey-2019")
+
+    def integrity(rel):
+        return [c.detail for c in doctor(FIXTURES / "ros2" / rel, rig) if c.name == "integrity"]
+
+    assert integrity("nav2_turtlebot.mcap") == [
+        "1 of 1 MCAP chunk(s) carry no CRC (the writer computed none): corrupted bytes in "
+        "them cannot be detected"
+    ]
+    assert integrity("talker_mcap") == [] and integrity("talker_mcap/talker.mcap") == []
+    assert "stores no checksums" in integrity("tf_example")[0]
+
+
 def test_doctor_passes_on_written_trials(tmp_path):
     for fmt in FORMATS:
         checks = doctor(write(tmp_path, fmt, make_trial(n_steps=3)), RIG)

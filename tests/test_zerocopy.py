@@ -167,24 +167,27 @@ def _flip_first_chunk_crc(path):
     path.write_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("fmt", ["mcap", "mcap-ros1"])
+@pytest.mark.parametrize("fmt", ["mcap", "mcap-ros1", "ros2-mcap"])
 def test_replay_refuses_an_mcap_chunk_whose_crc_fails(tmp_path, fmt):
     """Every path that reads data verifies chunk CRCs: a replay of a file with a bad chunk
-    CRC fails in one line instead of replaying what the chunk holds."""
+    CRC fails in one line instead of replaying what the chunk holds. The simulator's
+    rosbag2 MCAP bags carry CRCs too (rosbags' writer leaves them 0; before, their chunks
+    could not be verified)."""
     from click.testing import CliRunner
 
     from mts_eval.cli import main
 
+    name = "t" if fmt == "ros2-mcap" else "t.mcap"
     path = write_trial(
-        tmp_path / "t.mcap", fmt, make_trial(n_steps=3), RIG, get_geometry("harvey-2019"), {}
+        tmp_path / name, fmt, make_trial(n_steps=3), RIG, get_geometry("harvey-2019"), {}
     )
-    _flip_first_chunk_crc(path)
+    _flip_first_chunk_crc(path / "t.mcap" if path.is_dir() else path)
     res = CliRunner().invoke(
         main, ["replay", str(path), "--segmenter", "logged", "--out", str(tmp_path / "r")]
     )
     assert res.exit_code != 0
     text = res.output.lower()
-    assert "t.mcap" in text and ("checksum" in text or "crc" in text)
+    assert str(path).lower() in text and ("checksum" in text or "crc" in text)
     assert not (tmp_path / "r").exists()  # nothing replayed: no output folder
 
 

@@ -13,6 +13,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers.base import RecordingInfo
 from mts_eval.importers.build import RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
+from mts_eval.importers.mcap_reader import chunks_without_crc
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.tf import TfBuffer
 from mts_eval.layout.rig import RigProfile, msg_texts
@@ -226,6 +227,30 @@ def _pose_check(rec: Any, rig: RigProfile) -> Check:
     return Check("pose", "PASS", f"tf chain {parent} -> {child}")
 
 
+def _integrity(path: Path, storage: str) -> str | None:
+    """What a read cannot verify: a storage without checksums, or MCAP chunks written
+    without a CRC (those that have one are verified on every read)."""
+    if "mcap" not in storage:
+        return (
+            f"{storage} stores no checksums: corrupted image bytes cannot be detected "
+            "(MCAP chunk CRCs are verified on every read)"
+        )
+    files = [path] if path.suffix == ".mcap" else sorted(path.parent.glob("*.mcap"))
+    if path.is_dir():
+        files = sorted(path.glob("*.mcap"))
+    try:
+        counts = [chunks_without_crc(f) for f in files]
+    except MtsError as err:
+        return f"the chunks' CRCs could not be read: {err}"
+    chunks, missing = sum(c[0] for c in counts), sum(c[1] for c in counts)
+    if not missing:
+        return None
+    return (
+        f"{missing} of {chunks} MCAP chunk(s) carry no CRC (the writer computed none): "
+        "corrupted bytes in them cannot be detected"
+    )
+
+
 def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
     """Every check that applies; FAIL in any means the trial cannot be replayed."""
     try:
@@ -249,15 +274,9 @@ def doctor(path: str | Path, rig: RigProfile) -> list[Check]:
     ]
     if counted.disagree:
         checks.append(Check("counts", "WARN", disagreement_text(counted.disagree)))
-    if "mcap" not in rec.info.storage:
-        checks.append(
-            Check(
-                "integrity",
-                "INFO",
-                f"{rec.info.storage} stores no checksums: corrupted image bytes cannot be "
-                "detected (MCAP chunk CRCs are verified on every read)",
-            )
-        )
+    integrity = _integrity(Path(path), rec.info.storage)
+    if integrity:
+        checks.append(Check("integrity", "INFO", integrity))
     try:
         if rec.info.message_count == 0:
             return [*checks, Check("messages", "FAIL", "the recording holds no messages")]

@@ -44,6 +44,26 @@ def mcap_trial_metadata(path: Path) -> dict[str, Any]:
     return {}
 
 
+CHUNK_CRC_AT = 9 + 24  # opcode, record length, then start / end time and size: the CRC
+
+
+def chunks_without_crc(path: Path) -> tuple[int, int]:
+    """How many chunks an MCAP file has, and how many of them carry no CRC (0: the writer
+    computed none), from its summary; (0, 0) when it has no chunk index."""
+    try:
+        with path.open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+            if summary is None:
+                return 0, 0
+            missing = 0
+            for index in summary.chunk_indexes:
+                fh.seek(index.chunk_start_offset + CHUNK_CRC_AT)
+                missing += struct.unpack("<I", fh.read(4))[0] == 0
+            return len(summary.chunk_indexes), missing
+    except (McapError, OSError, ValueError, EOFError, struct.error) as err:
+        raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
+
+
 def _ros2_name(name: str) -> str:
     pkg, _, typ = name.rpartition("/")
     return name if "/msg/" in name else f"{pkg}/msg/{typ}"

@@ -13,17 +13,21 @@ rosbag2 ``custom_data`` and an MCAP metadata record ``mts_trial``.
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+from mcap.reader import make_reader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
 
 from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry
@@ -295,6 +299,23 @@ def _write_ros2(path: Path, fmt: str, store: Any, stream: Any, meta: dict[str, A
             w.write,
             store.serialize_cdr,
         )
+    if fmt == "ros2-mcap":
+        fill_chunk_crcs(path / f"{path.name}.mcap")
+
+
+def fill_chunk_crcs(path: Path) -> None:
+    """Write each chunk's CRC into an MCAP file whose writer left it 0 ("not computed":
+    rosbags' rosbag2 MCAP writer does), so that every read can verify the chunk."""
+    with path.open("r+b") as fh:
+        summary = make_reader(fh).get_summary()
+        for index in summary.chunk_indexes if summary else []:
+            head = index.chunk_start_offset + 9  # after the opcode and the record length
+            start = head + 28 + 4 + len(index.compression) + 8  # times, size, crc, names
+            fh.seek(start)
+            unpack = DECOMPRESSORS[index.compression]
+            records = unpack(fh.read(index.compressed_size), index.uncompressed_size)
+            fh.seek(head + 24)
+            fh.write(struct.pack("<I", zlib.crc32(records)))
 
 
 def _write_mcap(path: Path, fmt: str, store: Any, stream: Any, meta: dict[str, Any]) -> None:
