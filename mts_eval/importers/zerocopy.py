@@ -13,11 +13,11 @@ from __future__ import annotations
 import heapq
 import mmap
 import struct
-import zlib
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
+from isal.isal_zlib import crc32  # zlib's CRC-32, about 6 times as fast (ISA-L)
 from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader
 
@@ -126,7 +126,7 @@ def _mcap_chunk(
     if len(records) != info.uncompressed_size:
         raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
     crc = _U32.unpack_from(buf, head + 24)[0]
-    if verify and crc and zlib.crc32(records) != crc:
+    if verify and crc and crc32(records) != crc:
         raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
     found, pos = [], 0
     while pos < len(records):
