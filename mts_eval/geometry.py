@@ -25,6 +25,9 @@ from mts_eval.registry import float_params, number_text, parse_spec
 MAX_CONDITION = 1e8
 
 
+OFFSET_TOLERANCE_MM = 1.0  # a camera this far from where a recording's tf puts it: said
+
+
 def focal_lengths(image_size: tuple[int, int], fov_deg: tuple[float, float]) -> tuple[float, float]:
     """Pinhole focal lengths (fx, fy) in pixels of an image ``image_size`` = (w, h) whose
     full fields of view are ``fov_deg`` = (x, y): f = (size / 2) / tan(fov / 2)."""
@@ -125,6 +128,14 @@ class ArrayGeometry:
     def condition_number(self) -> float:
         """cond(U): how well the directions pin down a 3-D gradient (1 is ideal)."""
         return float(np.linalg.cond(self.U))
+
+    def offset_errors_mm(self, recorded: dict[int, tuple[float, float, float]]) -> dict[int, float]:
+        """For each camera the gradient uses that ``recorded`` places (a recording's tf):
+        how far (mm) it is from this array's offset. Beyond OFFSET_TOLERANCE_MM the
+        gradient is computed for positions where the images were not taken."""
+        used = [i for i in self.used if i in recorded]
+        err = np.asarray([recorded[i] for i in used]).reshape(-1, 3) - self.offsets[used]
+        return dict(zip(used, (1000 * np.linalg.norm(err, axis=1)).tolist(), strict=True))
 
     def scaled(self, factor: float) -> ArrayGeometry:
         """The same layout with every offset multiplied by ``factor``."""

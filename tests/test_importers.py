@@ -1,6 +1,7 @@
 """Importers: every format round-trips bit-exact; real fixtures are read or refused cleanly."""
 
 import json
+import math
 import pickle
 import tracemalloc
 from dataclasses import replace
@@ -754,6 +755,37 @@ def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
     assert "pose and joints from the nearest sample, 50.0 ms away (tolerance 25 ms)" in row["notes"]
     res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
+
+
+def test_camera_frames_that_are_not_the_arrays_offsets_are_said(tmp_path):
+    """A recording whose tf puts the cameras in the PyRep layout (other numbering and
+    signs), replayed with the rig's harvey-2019 offsets: before, the gradient silently
+    used offsets where the images were not taken. Now doctor warns, and replay gives
+    offset_error_mm and a warning line; with the matching geometry it is 0."""
+    import pandas as pd
+
+    path = write_trial(
+        tmp_path / "t.bag", "ros1", make_trial(n_steps=3), RIG, get_geometry("pyrep-grid"), {}
+    )
+    frames = next(c for c in doctor(path, RIG) if c.name == "camera-frames")
+    assert frames.status == "WARN" and "9 camera frame(s) in tf, at most" in frames.detail
+    assert (
+        next(
+            c
+            for c in doctor(write(tmp_path, "ros1", make_trial(n_steps=3)), RIG)
+            if c.name == "camera-frames"
+        ).status
+        == "PASS"
+    )
+    # camera 0: PyRep (-0.03, +0.03, 0.03) m against harvey-2019 (+0.027, +0.027, 0.03) m
+    for geometry, error in (("harvey-2019", math.hypot(57, 3)), ("pyrep-grid", 0.0)):
+        out = tmp_path / geometry
+        args = ["replay", str(path), "--segmenter", "logged", "--geometry", geometry]
+        res = CliRunner().invoke(main, [*args, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        row = pd.read_csv(out / "trials.csv").iloc[0]
+        assert row["offset_error_mm"] == pytest.approx(error, abs=1e-6)
+        assert ("the recordings' tf puts the cameras up to" in res.output) == (error > 0)
 
 
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-sqlite3"])

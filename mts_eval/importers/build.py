@@ -68,6 +68,9 @@ class ImportReport:
     # (outside the sampled span, or between samples that cannot be blended), said
     far_samples: list[str] = field(default_factory=list)
     far_counts: dict[str, int] = field(default_factory=lambda: {"pose": 0, "joints": 0})
+    # each camera's position in the pose frame (pi_camera_link) as the recording's tf has
+    # it, from its images' frame_id: what the array geometry's offsets should be
+    camera_offsets: dict[int, tuple[float, float, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -82,6 +85,11 @@ JointSample = tuple[tuple[str, ...], NDArray[np.float64]]  # names, positions
 def _blend_joints(a: JointSample, b: JointSample, s: float) -> JointSample | None:
     """Positions linearly; None between samples of different joint sets."""
     return (a[0], a[1] + s * (b[1] - a[1])) if a[0] == b[0] else None
+
+
+def _frame_id(msg: Any) -> str:
+    header = getattr(msg, "header", None)
+    return str(getattr(header, "frame_id", "") or "")
 
 
 class RecordingTrial(TrialSource):
@@ -184,8 +192,11 @@ class RecordingTrial(TrialSource):
             }
         )
         k, index = 0, {topic: i for i, topic in enumerate(order)}
+        frames: dict[int, str] = {}  # camera -> its images' frame_id
         for m in self.recording.messages(watch):
             if m.topic in streams:
+                if streams[m.topic].kind == "camera" and streams[m.topic].camera not in frames:
+                    frames[streams[m.topic].camera] = _frame_id(m.msg)
                 t = stamp_ns(m.msg, m.log_ns)
                 pending += sync.push(index[m.topic], t, self._decode(streams[m.topic], m))
             elif m.topic in ("/tf", "/tf_static"):
@@ -222,6 +233,7 @@ class RecordingTrial(TrialSource):
                 k += 1
                 yield step
         self.report.steps = k
+        self.report.camera_offsets = self._camera_offsets(tf, frames)
         if k == 0:
             raise MtsError(
                 f"{self.path}: no complete array capture (rig {self.rig.name}, "
@@ -239,6 +251,20 @@ class RecordingTrial(TrialSource):
             cams = [streams[m].camera for m in missing if streams[m].kind == "camera"]
             what = f"camera(s) {cams}" if cams else ", ".join(missing)
             out.append(f"capture at t={t / 1e9:.3f} s dropped: no {what}")
+        return out
+
+    def _camera_offsets(
+        self, tf: TfBuffer, frames: dict[int, str]
+    ) -> dict[int, tuple[float, float, float]]:
+        """Each camera's translation from the pose frame to its images' frame in tf (the
+        first sample of each edge); cameras without a frame or a chain are left out."""
+        if self.rig.pose.get("source") == "topic":
+            return {}
+        out = {}
+        for i, frame in frames.items():
+            lk = tf.lookup(self.rig.pose["child"], frame, 0) if frame else None
+            if lk is not None and np.all(np.isfinite(lk.T[:3, 3])):
+                out[i] = (float(lk.T[0, 3]), float(lk.T[1, 3]), float(lk.T[2, 3]))
         return out
 
     def _pose_frames(self) -> tuple[str, str]:

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from mts_eval.errors import MtsError
+from mts_eval.geometry import OFFSET_TOLERANCE_MM, get_geometry
 from mts_eval.importers.base import RecordingInfo
 from mts_eval.importers.build import RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
@@ -346,7 +347,30 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
             if far:
                 text += f"; {far} capture(s) from a sample further than the tolerance"
             out.append(Check(name, "WARN" if far else "PASS", text))
+    out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
     return out
+
+
+def _camera_frames_check(recorded: dict[int, tuple[float, float, float]], spec: str) -> Check:
+    """Where the recording's tf puts each camera against the array geometry the trial is
+    replayed with by default (its recorded one, else the rig's)."""
+    errors = get_geometry(spec).offset_errors_mm(recorded)
+    if not errors:
+        return Check("camera-frames", "INFO", "tf places no camera frame: offsets unchecked")
+    worst = max(errors, key=errors.__getitem__)
+    text = (
+        f"{len(errors)} camera frame(s) in tf, at most {errors[worst]:.1f} mm from geometry "
+        f"{spec}'s offsets"
+    )
+    if errors[worst] <= OFFSET_TOLERANCE_MM:
+        return Check("camera-frames", "PASS", text)
+    where = ", ".join(f"{v:+.4f}" for v in recorded[worst])
+    return Check(
+        "camera-frames",
+        "WARN",
+        f"{text} (camera {worst} at ({where}) m): the gradient would use offsets where "
+        "the images were not taken; give the geometry that matches",
+    )
 
 
 def checks_json(checks: list[Check]) -> list[dict[str, str]]:

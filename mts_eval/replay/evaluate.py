@@ -286,6 +286,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "censored": reason == "censored",
         "dropped_captures": len(data.dropped),
         "far_samples": len(data.far),
+        "offset_error_mm": offset_error_mm(data.camera_offsets, g),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),
@@ -306,6 +307,13 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     # value under condition_<name> instead of replacing the metric
     metrics |= {(f"condition_{k}" if k in metrics else k): v for k, v in data.condition.items()}
     return Evaluation(steps, metrics)
+
+
+def offset_error_mm(recorded: dict[int, tuple[float, float, float]], g: ArrayGeometry) -> float:
+    """The largest ``g.offset_errors_mm``; NaN when the recording places none of the
+    cameras ``g`` uses."""
+    errors = g.offset_errors_mm(recorded)
+    return max(errors.values()) if errors else math.nan
 
 
 def _median(x: NDArray[np.float64] | None) -> float:

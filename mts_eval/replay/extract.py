@@ -47,6 +47,8 @@ class TrialData:
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)  # captures the import dropped
     far: list[str] = field(default_factory=list)  # captures with a pose or joints of another time
+    # each camera's offset as the recording's tf has it (metres; cameras it names only)
+    camera_offsets: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     recorded: dict[str, Any] = field(default_factory=dict)
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
@@ -201,6 +203,7 @@ def extract(
         notes,
         dropped,
         far,
+        dict(getattr(src.report, "camera_offsets", None) or {}),
         recorded,
         dict(src.meta.get("assumed") or {}),
         robot=robot,

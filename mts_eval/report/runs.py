@@ -16,6 +16,7 @@ from typing import Any
 import pandas as pd
 
 from mts_eval.errors import MtsError, OutputExistsError
+from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import thumbnails, write_figures
@@ -87,12 +88,27 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
         ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
+    lines += offset_lines(trials)
     if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
         lines.append(
             "a planar camera subset: its gradient is the least-squares one in the plane its "
             "cameras span (no component across it)"
         )
     return [*lines, *filter(None, [eps_never_fired(trials, steps)])]
+
+
+def offset_lines(trials: pd.DataFrame) -> list[str]:
+    """One line per array whose offsets differ from where the recordings' tf puts the
+    cameras (``offset_error_mm`` above OFFSET_TOLERANCE_MM)."""
+    if "offset_error_mm" not in trials.columns:
+        return []
+    off = trials[trials["offset_error_mm"] > OFFSET_TOLERANCE_MM]
+    return [
+        f"{grp['trial'].nunique()} trial(s): the recordings' tf puts the cameras up to "
+        f"{grp['offset_error_mm'].max():.1f} mm from the offsets of array {array}, which the "
+        "gradient uses (offset_error_mm)"
+        for array, grp in off.groupby("array", sort=True)
+    ]
 
 
 def assumed_lines(trials: pd.DataFrame) -> list[str]:
