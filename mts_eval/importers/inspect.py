@@ -236,9 +236,8 @@ def _integrity(path: Path, storage: str) -> str | None:
             f"{storage} stores no checksums: corrupted image bytes cannot be detected "
             "(MCAP chunk CRCs are verified on every read)"
         )
-    files = [path] if path.suffix == ".mcap" else sorted(path.parent.glob("*.mcap"))
-    if path.is_dir():
-        files = sorted(path.glob("*.mcap"))
+    folder = path if path.is_dir() else path.parent  # a bag folder, or a file inside it
+    files = [path] if path.suffix == ".mcap" else sorted(folder.glob("*.mcap"))
     try:
         counts = [chunks_without_crc(f) for f in files]
     except MtsError as err:

@@ -237,6 +237,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     unknown = [k for k in (0, stop_at) if not np.isfinite(f_ref[k])]
     if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
         reason = "censored"
+    censored_because = (
+        [_censor_note(config, found, len(p_ref), unknown)] if reason == "censored" else []
+    )
     angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
     if config.centring == "half":
         angles = angles / 2
@@ -292,16 +295,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),
         "est_angle_to_full_deg": _median(steps.get("est_angle_to_full_deg")),
         "est_angle_to_true_deg": _median(steps.get("est_angle_to_true_deg")),
-        "notes": "; ".join(
-            [
-                *data.notes,
-                *(
-                    [_censor_note(config, found, len(p_ref), unknown)]
-                    if reason == "censored"
-                    else []
-                ),
-            ]
-        ),
+        "notes": "; ".join([*data.notes, *censored_because]),
     }
     # the trial's condition beside its metrics; a condition named like a metric keeps its
     # value under condition_<name> instead of replacing the metric

@@ -65,27 +65,27 @@ class ReplayRun:
     warnings: list[str] = field(default_factory=list)
 
 
+# trials.csv counts of captures a replay must name, and what happened to them
+CAPTURE_WARNINGS = {
+    "dropped_captures": "dropped by the synchroniser (a camera had no image for them)",
+    "far_samples": "took their pose or joints from a sample further than the rig's sync "
+    "tolerance (outside the recorded span)",
+}
+
+
 def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> list[str]:
     """Everything a replay (or sweep, one row per trial and setting) must say about its
     trials: captures dropped or with a pose of another time, values assumed, an eps rule
     that never fired."""
     lines = []
-    if "dropped_captures" in trials.columns:
-        per_trial = trials.drop_duplicates("trial")
-        lines += [
-            f"{t}: {int(n)} capture(s) dropped by the synchroniser (a camera had no image "
-            "for them; see its notes)"
-            for t, n in zip(per_trial["trial"], per_trial["dropped_captures"], strict=True)
-            if n
-        ]
-    if "far_samples" in trials.columns:
-        per_trial = trials.drop_duplicates("trial")
-        lines += [
-            f"{t}: {int(n)} capture(s) took their pose or joints from a sample further than "
-            "the rig's sync tolerance (outside the recorded span; see its notes)"
-            for t, n in zip(per_trial["trial"], per_trial["far_samples"], strict=True)
-            if n
-        ]
+    per_trial = trials.drop_duplicates("trial") if "trial" in trials.columns else trials
+    for column, what in CAPTURE_WARNINGS.items():
+        if column in per_trial.columns:
+            lines += [
+                f"{t}: {int(n)} capture(s) {what}; see its notes"
+                for t, n in zip(per_trial["trial"], per_trial[column], strict=True)
+                if n
+            ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
     lines += offset_lines(trials)

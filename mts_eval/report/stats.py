@@ -109,10 +109,8 @@ class Pairs:
 def counts_text(n: int, dropped: int, unpaired: int = 0, repeated: int = 0) -> str:
     """A pairs cell: "12 (1 dropped, 2 unpaired, 1 repeated, averaged)"; the last two
     only when there are any."""
-    extra = [f"{unpaired} unpaired"] * bool(unpaired) + [f"{repeated} repeated, averaged"] * bool(
-        repeated
-    )
-    return f"{n} ({', '.join([f'{dropped} dropped', *extra])})"
+    said = [(dropped, "dropped"), (unpaired, "unpaired"), (repeated, "repeated, averaged")]
+    return f"{n} ({', '.join(f'{k} {what}' for k, what in said if k or what == 'dropped')})"
 
 
 def pairs(trials: pd.DataFrame, metric: str, a: str = "3dmts", b: str = "naive") -> Pairs:
