@@ -41,31 +41,36 @@ def _gather_bits(words, first, bits, out):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _histogram(words, first, table, hist4):  # type: ignore[no-untyped-def]
-    """The histogram of the pixels' levels ``v`` (bin 0 left empty), counted in 4 lanes
-    (``hist4[4 * v + lane]``) 8 pixels at a time.
+def _shares_above(words, first, table, k):  # type: ignore[no-untyped-def]
+    """For each level j < k, the share of pixels whose level ``v`` exceeds j, from their
+    histogram (counted in 4 lanes, ``hist4[4 * v + lane]``, 8 pixels at a time).
 
     Blocks of 8 level-0 pixels (background) are skipped without a branch per pixel; the
     others spread their increments over 4 lanes, so runs of one level do not wait on
-    each other's memory updates."""
+    each other's memory updates. The shares are the counts over the pixel count, each
+    one float division, as numpy's ``counts / n`` gives them."""
+    hist4 = np.zeros(1024, np.int64)
     hist4[4 * np.int64(table[first])] += 1
     block = np.empty(8, np.int64)
     n8 = words.size // 8
     for j in range(n8):
         seen = np.int64(0)
-        for k in range(8):
-            v = np.int64(table[np.int64(words[8 * j + k]) >> 8])
-            block[k] = v
+        for q in range(8):
+            v = np.int64(table[np.int64(words[8 * j + q]) >> 8])
+            block[q] = v
             seen |= v
         if seen:
-            for k in range(8):
-                hist4[4 * block[k] + (k & 3)] += 1
+            for q in range(8):
+                hist4[4 * block[q] + (q & 3)] += 1
     for i in range(8 * n8, words.size):
         hist4[4 * np.int64(table[np.int64(words[i]) >> 8])] += 1
-    hist = np.zeros(256, np.int64)
-    for b in range(1, 256):  # level 0 counts for no threshold
-        hist[b] = hist4[4 * b] + hist4[4 * b + 1] + hist4[4 * b + 2] + hist4[4 * b + 3]
-    return hist
+    shares = np.zeros(k, np.float64)
+    above, n = 0, words.size + 1
+    for level in range(255, 0, -1):  # level 0 counts for no threshold
+        above += hist4[4 * level : 4 * level + 4].sum()
+        if level <= k:
+            shares[level - 1] = above / n
+    return shares
 
 
 _local = threading.local()
@@ -110,10 +115,10 @@ def lookup_bits(bits: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> ND
     return out
 
 
-def level_histogram(
-    table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str
-) -> NDArray[np.int64]:
-    """The 256-bin histogram of ``table[colour]`` over the image (bin 0 left empty)."""
+def shares_above(
+    table: NDArray[np.uint8], rgb: NDArray[np.uint8], k: int, who: str
+) -> NDArray[np.float64]:
+    """For each j < k, the share of the image's pixels with ``table[colour] > j``."""
     words, first = _words(rgb, who)
-    hist: NDArray[np.int64] = _histogram(words, first, table, np.zeros(1024, np.int64))
-    return hist
+    shares: NDArray[np.float64] = _shares_above(words, first, table, k)
+    return shares

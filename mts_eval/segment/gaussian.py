@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
-from mts_eval.segment.colour_table import level_histogram, lookup, lookup_bits
+from mts_eval.segment.colour_table import lookup, lookup_bits, shares_above
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -184,10 +184,7 @@ class RotatedHsvGaussian:
         taus = np.asarray(log_taus, dtype=np.float64)
         table = _cached_levels(self.model, taus.tobytes())
         if not (self.morph > 1 or self.largest):
-            hist = level_histogram(table, rgb, self.name)
-            return np.asarray(
-                counts_above(hist, taus.size) / (rgb.shape[0] * rgb.shape[1]), np.float64
-            )
+            return shares_above(table, rgb, taus.size, self.name)
         levels = lookup(table, rgb, self.name)
         counts = [
             cv2.countNonZero(self.postprocess(np.where(levels > k, np.uint8(255), np.uint8(0))))
