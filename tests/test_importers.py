@@ -726,6 +726,36 @@ def test_a_dropped_capture_is_said_and_strict_refuses_it(tmp_path):
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
 
 
+def test_a_dead_camera_is_said(tmp_path):
+    """Camera 3 gives black images: its p = 0 pulls the gradient toward the others, and
+    before, nothing said so. Now replay counts the one-colour images and names the camera."""
+    from dataclasses import replace
+
+    import pandas as pd
+
+    trial = make_trial(n_steps=3)
+    black = [
+        replace(
+            s,
+            images=tuple(
+                replace(im, rgb=np.zeros_like(im.rgb)) if im.index == 3 else im for im in s.images
+            ),
+        )
+        for s in trial.steps
+    ]
+    path = write(tmp_path, "ros1", replace(trial, steps=tuple(black)))
+    res = CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "3 camera image(s) of one colour throughout scored p = 0" in res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["uniform_images"] == 3 and "(camera 3: 3)" in row["notes"]
+    res = CliRunner().invoke(
+        main,
+        ["replay", str(write(tmp_path, "ros1", trial, name="ok")), "--out", str(tmp_path / "b")],
+    )
+    assert res.exit_code == 0 and "one colour" not in res.output
+
+
 def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
     """tf and the joint states begin one capture late: the first capture's pose and joints
     are the nearest samples, 50 ms away (tolerance 25 ms). Before, this passed silently

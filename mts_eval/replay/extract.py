@@ -5,6 +5,7 @@ single-view estimator's output (``TrialData``)."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +48,7 @@ class TrialData:
     notes: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)  # captures the import dropped
     far: list[str] = field(default_factory=list)  # captures with a pose or joints of another time
+    uniform: dict[int, int] = field(default_factory=dict)  # camera -> its one-colour images
     # each camera's offset as the recording's tf has it (metres; cameras it names only)
     camera_offsets: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     recorded: dict[str, Any] = field(default_factory=dict)
@@ -112,6 +114,22 @@ def _camera_p(
     return out, {ref: ref_c}
 
 
+def uniform_cameras(step: Any, p: NDArray[np.float64]) -> list[int]:
+    """The cameras of a step whose image is one colour throughout and scores p = 0 at
+    every threshold: a dead, covered or unexposed camera, whose p = 0 would pull the
+    gradient toward the others. (Checked only where p = 0, so it costs nothing else.)"""
+    return [im.index for im in step.images if not np.any(p[im.index]) and _one_colour(im.rgb)]
+
+
+def _one_colour(rgb: NDArray[np.uint8]) -> bool:
+    """Every pixel the same colour (three pixels compared first: most images differ there)."""
+    h, w = rgb.shape[:2]
+    first = rgb[0, 0]
+    if (rgb[h // 2, w // 2] != first).any() or (rgb[-1, -1] != first).any():
+        return False
+    return bool((rgb == first).all())
+
+
 def extract(
     inp: TrialInput,
     rig: RigProfile | None,
@@ -133,6 +151,7 @@ def extract(
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
+    uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
     rows["est"] = []
     robot = rig_robot(rig)
     single = None if estimator is None else get_estimator(estimator)
@@ -149,6 +168,8 @@ def extract(
             lv = step.logged
             rows["t"].append(step.t_ns)
             rows["p"].append(p)
+            if seg is not None:
+                uniform.update(uniform_cameras(step, p))
             rows["q"].append(q)
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
             rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
@@ -177,6 +198,9 @@ def extract(
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
     notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
+    if uniform:
+        per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
+        notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
@@ -203,6 +227,7 @@ def extract(
         notes,
         dropped,
         far,
+        dict(uniform),
         dict(getattr(src.report, "camera_offsets", None) or {}),
         recorded,
         dict(src.meta.get("assumed") or {}),

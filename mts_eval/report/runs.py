@@ -65,11 +65,13 @@ class ReplayRun:
     warnings: list[str] = field(default_factory=list)
 
 
-# trials.csv counts of captures a replay must name, and what happened to them
-CAPTURE_WARNINGS = {
-    "dropped_captures": "dropped by the synchroniser (a camera had no image for them)",
-    "far_samples": "took their pose or joints from a sample further than the rig's sync "
-    "tolerance (outside the recorded span)",
+# trials.csv counts a replay must name per trial, and what they count
+COUNT_WARNINGS = {
+    "dropped_captures": "capture(s) dropped by the synchroniser (a camera had no image for them)",
+    "far_samples": "capture(s) took their pose or joints from a sample further than the "
+    "rig's sync tolerance (outside the recorded span)",
+    "uniform_images": "camera image(s) of one colour throughout scored p = 0 (a dead or "
+    "covered camera?)",
 }
 
 
@@ -79,10 +81,10 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     that never fired."""
     lines = []
     per_trial = trials.drop_duplicates("trial") if "trial" in trials.columns else trials
-    for column, what in CAPTURE_WARNINGS.items():
+    for column, what in COUNT_WARNINGS.items():
         if column in per_trial.columns:
             lines += [
-                f"{t}: {int(n)} capture(s) {what}; see its notes"
+                f"{t}: {int(n)} {what}; see its notes"
                 for t, n in zip(per_trial["trial"], per_trial[column], strict=True)
                 if n
             ]
