@@ -257,12 +257,15 @@ class RecordingTrial(TrialSource):
         self, tf: TfBuffer, frames: dict[int, str]
     ) -> dict[int, tuple[float, float, float]]:
         """Each camera's translation from the pose frame to its images' frame in tf (the
-        first sample of each edge); cameras without a frame or a chain are left out."""
+        first sample of each edge); cameras without a frame of their own (none, or one
+        another camera's images name too) or without a chain are left out."""
         if self.rig.pose.get("source") == "topic":
             return {}
         out = {}
+        names = list(frames.values())
         for i, frame in frames.items():
-            lk = tf.lookup(self.rig.pose["child"], frame, 0) if frame else None
+            own = frame and names.count(frame) == 1
+            lk = tf.lookup(self.rig.pose["child"], frame, 0) if own else None
             if lk is not None and np.all(np.isfinite(lk.T[:3, 3])):
                 out[i] = (float(lk.T[0, 3]), float(lk.T[1, 3]), float(lk.T[2, 3]))
         return out
