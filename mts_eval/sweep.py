@@ -27,6 +27,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
+from mts_eval.replay.batch import DistinctIds
 from mts_eval.report.stats import bootstrap_ci, method_means, pairs
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
@@ -156,10 +157,13 @@ def run_sweep(
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]
-    for res in parallel_map(_sweep_one, tasks, jobs, dask, progress):
+    ids = DistinctIds()
+    for inp, res in zip(inputs, parallel_map(_sweep_one, tasks, jobs, dask, progress), strict=True):
         if isinstance(res, dict):
             failed.append(res)
         else:
+            for row in res[:1]:
+                ids.add(str(row["trial"]), inp.path)
             rows += res
     return pd.DataFrame(rows), failed
 

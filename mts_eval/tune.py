@@ -30,6 +30,7 @@ from mts_eval.fileio import digest
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
+from mts_eval.replay.batch import DistinctIds
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 from mts_eval.sweep import (
@@ -178,13 +179,14 @@ def prepare(
     ):
         raise MtsError(f"a tau space needs a segmenter with a sweep, not {base.segmenter!r}")
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
-    data, failed = [], []
+    data, failed, ids = [], [], DistinctIds()
     for inp, res in zip(
         inputs, parallel_map(_extract_one, tasks, jobs, dask, progress), strict=True
     ):
         if isinstance(res, dict):
             failed.append(res)
             continue
+        ids.add(res.trial_id, inp.path)
         try:
             for d in space.dims:
                 for choice in d.choices if d.name in ("geometry", "gradient") else ():

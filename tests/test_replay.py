@@ -574,6 +574,12 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     )
     assert res.exit_code == 2 and "distinct trial_id" in res.output
     assert not (tmp_path / "dup").exists()
+    # sweep and tune refuse them too: before, sweep paired the two as one trial
+    two = [one, other / "recordings" / one.name, "--segmenter", "logged"]
+    for command, *args in (("sweep", "--grid", "w1=1,0.8"), ("tune", "--space", "w1=0.5:1")):
+        res = run(command, *two, *args, "--out", tmp_path / command)
+        assert res.exit_code == 2 and "distinct trial_id" in res.output, res.output
+        assert not (tmp_path / command).exists()
 
 
 def test_sweep_writes_its_page_and_plot(dataset, tmp_path):

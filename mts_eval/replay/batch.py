@@ -77,20 +77,30 @@ def replay_batch(
     is listed and the others go on. ``strict``: a dropped capture fails its trial."""
     out = BatchResult([], [], [])
     tasks = [(i, rig, config, strict) for i in inputs]
-    where: dict[str, str] = {}
+    ids = DistinctIds()
     for inp, res in zip(
         inputs, parallel_map(_replay_one, tasks, jobs, dask, progress), strict=True
     ):
         if isinstance(res, dict):
             out.failed.append(res)
             continue
-        tid = str(res[0]["trial"])
-        if tid in where:  # two recordings under one id would be merged in every table
-            raise MtsError(
-                f"trial id {tid!r} is both {where[tid]} and {inp.path}: give them distinct "
-                "trial_id values (in a manifest), or replay them apart"
-            )
-        where[tid] = str(inp.path)
+        ids.add(str(res[0]["trial"]), inp.path)
         out.trials.append(res[0])
         out.steps += res[1]
     return out
+
+
+class DistinctIds:
+    """The trial ids of a batch: two recordings under one id would be merged in every
+    table, plot and pair, so a second one is refused."""
+
+    def __init__(self) -> None:
+        self.where: dict[str, str] = {}
+
+    def add(self, trial_id: str, path: Any) -> None:
+        if trial_id in self.where and self.where[trial_id] != str(path):
+            raise MtsError(
+                f"trial id {trial_id!r} is both {self.where[trial_id]} and {path}: give them "
+                "distinct trial_id values (in a manifest), or replay them apart"
+            )
+        self.where[trial_id] = str(path)
