@@ -704,26 +704,32 @@ def test_a_dropped_capture_is_said_and_strict_refuses_it(tmp_path):
     says so in one warning line, counts it in trials.csv and names it in the notes."""
     from dataclasses import replace
 
-    import pandas as pd
-
     trial = make_trial(n_steps=4)
     s = trial.steps[2]
     gap = replace(s, images=tuple(im for im in s.images if im.index != 3))
     trial = replace(trial, steps=(*trial.steps[:2], gap, trial.steps[3]))
     path = write(tmp_path, "ros1", trial)
-    args = ["replay", str(path), "--segmenter", "logged"]
-    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "a")])
-    assert res.exit_code == 0, res.output
+    res, row = _replay_logged(path, tmp_path / "a")
     assert "1 capture(s) dropped" in res.output
-    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
     assert row["dropped_captures"] == 1 and row["recorded_steps"] == 2
     assert "dropped: no camera(s) [3]" in row["notes"]
     assert (
         "1 capture(s) dropped"
         in json.loads((tmp_path / "a" / "run.json").read_text())["warnings"][0]
     )
-    res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
+    res = _replay_logged(path, tmp_path / "b", "--strict")[0]
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
+
+
+def _replay_logged(path, out, *options):
+    """``replay --segmenter logged`` of one recording: the result, and its trials.csv
+    row when it succeeded."""
+    res = CliRunner().invoke(
+        main, ["replay", str(path), "--segmenter", "logged", *options, "--out", str(out)]
+    )
+    if "--strict" not in options:
+        assert res.exit_code == 0, res.output
+    return res, (pd.read_csv(out / "trials.csv").iloc[0] if res.exit_code == 0 else None)
 
 
 def test_a_dead_camera_is_said(tmp_path):
@@ -760,7 +766,6 @@ def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
     """tf and the joint states begin one capture late: the first capture's pose and joints
     are the nearest samples, 50 ms away (tolerance 25 ms). Before, this passed silently
     (doctor said PASS); now doctor warns, replay says so and counts it, strict refuses."""
-    import pandas as pd
     from rosbags.rosbag1 import Reader, Writer
 
     path = write(tmp_path, "ros1", make_trial(n_steps=4))
@@ -775,15 +780,12 @@ def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
                 w.write(conns[c.id], t, raw)
     checks = {c.name: c for c in doctor(late, RIG)}
     assert checks["pose-sync"].status == "WARN" and checks["joint-sync"].status == "WARN"
-    assert doctor(path, RIG)[-1].status == "PASS"
-    args = ["replay", str(late), "--segmenter", "logged"]
-    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "a")])
-    assert res.exit_code == 0, res.output
+    assert {c.name: c for c in doctor(path, RIG)}["pose-sync"].status == "PASS"
+    res, row = _replay_logged(late, tmp_path / "a")
     assert "1 capture(s) took their pose or joints from a sample further" in res.output
-    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
     assert row["far_samples"] == 1 and row["recorded_steps"] == 3
     assert "pose and joints from the nearest sample, 50.0 ms away (tolerance 25 ms)" in row["notes"]
-    res = CliRunner().invoke(main, [*args, "--strict", "--out", str(tmp_path / "b")])
+    res = _replay_logged(late, tmp_path / "b", "--strict")[0]
     assert res.exit_code == 2 and "strict checking refuses it" in res.output
 
 

@@ -790,14 +790,14 @@ def test_a_study_is_not_continued_over_a_recording_changed_in_place(dataset, tmp
     changed (a recording simulated again, say) are other inputs, and refused; before,
     only the paths were compared and the study went on, mixing objective values of two
     datasets."""
-    good = sorted((dataset / "recordings").glob("*.bag"))[:2]
+    good = sorted((dataset / "recordings").glob("*.bag"))[:3]
     copies = []
-    for src in good:
+    for src in good[:2]:
         copies.append(tmp_path / src.name)
         copies[-1].write_bytes(src.read_bytes())
     args = ["tune", *copies, "--segmenter", "logged", "--space", "eps=0.5:3", "--n-trials", "2"]
     assert run(*args, "--out", tmp_path / "t").exit_code == 0
-    copies[0].write_bytes(good[1].read_bytes())  # the same path, another recording
+    copies[0].write_bytes(good[2].read_bytes())  # the same path, another recording
     res = run(*args[:-1], "3", "--out", tmp_path / "t", "--force")
     assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
 
