@@ -2,8 +2,8 @@
 
 Raw colour images are numpy views of the message buffer (channels reversed for BGR, axes
 reversed for a rotation); compressed and depth images are converted, and a mono camera
-image is refused. Each failure
-names the topic and the time (``where``: anything that formats as that location).
+image is refused. Each failure names the topic and the time (``where``: anything that
+formats as that location).
 """
 
 from __future__ import annotations
