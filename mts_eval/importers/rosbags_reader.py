@@ -78,16 +78,19 @@ class _AnyReader(AnyReader):
             self.typestore = get_typestore(Stores.EMPTY)
 
 
-def _rosbag2_metadata(path: Path) -> dict[str, Any]:
-    from ruamel.yaml import YAML
-
-    meta_file = path / "metadata.yaml"
-    if not meta_file.exists():
-        return {}
-    try:
-        return YAML(typ="safe").load(meta_file.read_text())["rosbag2_bagfile_information"]
-    except Exception as err:  # noqa: BLE001 - any YAML problem is one clear line
-        raise MtsError(f"{meta_file}: unreadable metadata: {err}") from None
+def _rosbag2_layout(sub: Any) -> tuple[str, str, dict[str, Any]]:
+    """A rosbag2 reader's storage plugin, compression and custom data, as rosbags parsed
+    them from metadata.yaml on opening (the YAML is read once: it is slow to parse)."""
+    folder = sub.storage  # the bag folder's reader, holding its storage files' readers
+    storage = next(
+        (k for k, cls in folder.STORAGE_PLUGINS.items() if isinstance(folder.storages[0], cls)),
+        "?",
+    )
+    meta = folder.metadata
+    comp = str(meta.compression_format or "none")
+    if meta.compression_mode:
+        comp += f" ({meta.compression_mode})"
+    return storage, comp, dict(meta.custom or {})
 
 
 def _compression_ros1(reader: Any) -> str:
@@ -119,12 +122,8 @@ class RosbagsRecording:
             topics[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount + (old.count if old else 0))
         sub = r.readers[0]
         if self.path.is_dir():
-            meta = _rosbag2_metadata(self.path)
-            container, storage = "ros2 bag", str(meta.get("storage_identifier", "?"))
-            comp = f"{meta.get('compression_format') or 'none'}"
-            if meta.get("compression_mode"):
-                comp += f" ({meta['compression_mode'].lower()})"
-            custom = meta.get("custom_data") or {}
+            container = "ros2 bag"
+            storage, comp, custom = _rosbag2_layout(sub)
             if METADATA_NAME in custom:
                 metadata = {
                     **_parse_json(custom[METADATA_NAME], self.path, "custom_data"),
