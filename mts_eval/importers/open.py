@@ -92,11 +92,8 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
             f"rebuild it with `ros2 bag reindex {p}`"
             + (", or give the .mcap file itself" if files[0].endswith(".mcap") else "")
         )
-    if p.is_dir():
-        meta: dict[str, Any] = {}
-        for f in sorted(p.glob("*.mcap")):
-            meta = mcap_trial_metadata(f) or meta
-        return RosbagsRecording(p, texts, meta)
+    if p.is_dir():  # its trial metadata: custom_data, else its MCAP files' records
+        return RosbagsRecording(p, texts, {})
     if p.suffix == ".mcap":
         profile, meta = mcap_profile(p), mcap_trial_metadata(p)
         if profile == "ros1":

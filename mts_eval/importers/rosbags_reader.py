@@ -17,6 +17,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import zerocopy
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
 from mts_eval.importers.fastmsg import fast_parse
+from mts_eval.importers.mcap_reader import mcap_trial_metadata
 from mts_eval.layout import METADATA_NAME
 from mts_eval.layout.typestore import typestore_with
 
@@ -129,6 +130,9 @@ class RosbagsRecording:
                     **_parse_json(custom[METADATA_NAME], self.path, "custom_data"),
                     **metadata,
                 }
+            elif storage == "mcap":  # else an MCAP metadata record of the bag's files
+                for f in sorted(self.path.glob("*.mcap")):
+                    metadata = mcap_trial_metadata(f) or metadata
         elif self.path.suffix == ".mcap":
             container, storage, comp = "mcap", "mcap (ros2 profile)", "per chunk"
         else:
