@@ -83,10 +83,8 @@ def _rosbag2_layout(sub: Any) -> tuple[str, str, dict[str, Any]]:
     """A rosbag2 reader's storage plugin, compression and custom data, as rosbags parsed
     them from metadata.yaml on opening (the YAML is read once: it is slow to parse)."""
     folder = sub.storage  # the bag folder's reader, holding its storage files' readers
-    storage = next(
-        (k for k, cls in folder.STORAGE_PLUGINS.items() if isinstance(folder.storages[0], cls)),
-        "?",
-    )
+    first = folder.storages[0] if folder.storages else None
+    storage = next((k for k, cls in folder.STORAGE_PLUGINS.items() if isinstance(first, cls)), "?")
     meta = folder.metadata
     comp = str(meta.compression_format or "none")
     if meta.compression_mode:
