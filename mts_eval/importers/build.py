@@ -194,11 +194,11 @@ class RecordingTrial(TrialSource):
         k, index = 0, {topic: i for i, topic in enumerate(order)}
         frames: dict[int, str] = {}  # camera -> its images' frame_id
         for m in self.recording.messages(watch):
-            if m.topic in streams:
-                if streams[m.topic].kind == "camera" and streams[m.topic].camera not in frames:
-                    frames[streams[m.topic].camera] = _frame_id(m.msg)
+            if (s := streams.get(m.topic)) is not None:
+                if s.kind == "camera" and s.camera not in frames:
+                    frames[s.camera] = _frame_id(m.msg)
                 t = stamp_ns(m.msg, m.log_ns)
-                pending += sync.push(index[m.topic], t, self._decode(streams[m.topic], m))
+                pending += sync.push(index[m.topic], t, self._decode(s, m))
             elif m.topic in ("/tf", "/tf_static"):
                 tf.add_message(m.msg, static=m.topic == "/tf_static")
             elif m.topic == pose.get("topic"):
