@@ -9,8 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mts_eval.importers.build import _blend_joints
-from mts_eval.importers.history import History
+from mts_eval.importers.history import History, JointStates
 from mts_eval.importers.tf import TfBuffer
 
 
@@ -56,15 +55,35 @@ def test_a_chain_reports_its_loosest_edge():
     assert tf.lookup("world", "base", 5).method == "static"
 
 
-def test_joints_of_another_set_are_not_blended():
-    """Between samples of different joint names the nearer sample is used as it is."""
-    h = History()
-    h.add(0, (("a", "b"), np.array([0.0, 0.0])))
-    h.add(10, (("a", "c"), np.array([1.0, 1.0])))
-    (names, q), method, gap = h.at(3, _blend_joints)
-    assert (names, method, gap) == (("a", "b"), "nearest", 3) and q.tolist() == [0.0, 0.0]
-    (names, q), method, gap = h.at(8, _blend_joints)
-    assert (names, method, gap) == (("a", "c"), "nearest", 2)
+def test_joint_states_of_two_publishers_are_merged_by_name():
+    """An arm driver (a, b) and a lift (c) on one topic, 5 ms apart: each is sampled on its
+    own and a lookup joins them. Before, the nearer message was taken whole, so a capture
+    next to the lift's message had no arm joints (m(q) then counted as 0)."""
+    js = JointStates()
+    for t in (0, 10, 20):
+        js.add(t, ("a", "b"), np.array([t, -t], float))
+        js.add(t + 5, ("c",), np.array([2.0 * (t + 5)]))
+    assert js.reached(20) and not js.reached(26)
+    (names, q), method, gap = js.at(10)
+    assert names == ("a", "b", "c") and q.tolist() == [10.0, -10.0, 20.0]
+    assert (method, gap) == ("interpolated", 5)
+    (names, q), method, gap = js.at(25)
+    assert q.tolist() == [20.0, -20.0, 50.0] and (method, gap) == ("nearest", 5)
+
+
+def test_a_joint_in_two_sets_takes_the_nearer_and_a_one_off_set_is_constant():
+    js = JointStates()
+    js.add(0, ("g",), np.array([7.0]))  # latched once, then silent
+    for t in range(0, 3_000_000_000, 100_000_000):
+        js.add(t, ("a", "g"), np.array([1.0, 3.0]))
+    assert js.reached(2_900_000_000)  # the silent set is not waited for
+    (names, q), method, gap = js.at(2_900_000_000)
+    assert dict(zip(names, q.tolist(), strict=True)) == {"g": 3.0, "a": 1.0}
+    assert (method, gap) == ("exact", 0)
+    fresh = JointStates()
+    fresh.add(0, ("g",), np.array([7.0]))
+    fresh.add(100, ("a",), np.array([1.0]))
+    assert not fresh.reached(50) or fresh.at(50)[1] != "static"  # not yet known constant
 
 
 @settings(max_examples=50, deadline=None)

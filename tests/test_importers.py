@@ -1022,9 +1022,8 @@ def test_a_rig_with_its_own_robot(tmp_path):
         want = robot.camera_manipulabilities(s.joint_positions, GEOM.offsets, unreachable="zero")
         assert got.iloc[k]["m_ref"] == pytest.approx(want[GEOM.ref_index], rel=1e-9)
     res = CliRunner().invoke(main, [*replay, "0.5", "--out", str(tmp_path / "ur5")])
-    assert res.exit_code == 0 and "m 0 (no joint states of the rig's robot)" in res.output, (
-        res.output
-    )
+    assert res.exit_code == 0, res.output
+    assert "m 0 (the joint states lack the rig's robot's joints)" in res.output
 
 
 def test_doctor_suggests_the_recordings_own_topics(tmp_path):
@@ -1094,3 +1093,42 @@ def test_manifest_round_trip(condition):
         doc, (inp,) = read_manifest(path)
     assert doc == header and inp.path == Path(tmp) / "a b/t 0.bag"
     assert inp.overrides == {"trial_id": 'say "hi"', "condition": condition}
+
+
+def test_joint_states_of_two_publishers_give_the_robots_m(tmp_path):
+    """The lift's joint published apart from the UR5's six, 5 ms after each capture, on one
+    /joint_states topic (as two drivers would). Before, a capture took the nearer message
+    whole: the arm's six joints without the lift, so m(q) could not be computed and
+    counted as 0 for the whole trial. Now the sets are merged by name and the replay's
+    f equals that of the recording with one message per capture."""
+    from rosbags.rosbag1 import Reader, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    path = write(tmp_path, "ros1", make_trial(n_steps=4))
+    split = tmp_path / "split.bag"
+    with Reader(path) as r, Writer(split) as w:
+        conns = {
+            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in r.connections
+        }
+        for c, t, raw in r.messages():
+            if c.topic != "/joint_states":
+                w.write(conns[c.id], t, raw)
+                continue
+            msg = store.deserialize_ros1(raw, c.msgtype)
+            lift = msg.name.index("lift_joint")
+            arm = [i for i in range(len(msg.name)) if i != lift]
+            msg.name, pos = [msg.name[i] for i in arm], msg.position
+            msg.position = pos[arm]
+            w.write(conns[c.id], t, store.serialize_ros1(msg, c.msgtype))
+            msg.name, msg.position = ["lift_joint"], pos[[lift]] + 0.01 * 0.1  # 5 ms later
+            msg.header.stamp.nanosec += 5_000_000
+            w.write(conns[c.id], t + 5_000_000, store.serialize_ros1(msg, c.msgtype))
+    sync = {c.name: c for c in doctor(split, RIG)}["joint-sync"]
+    assert sync.status == "PASS" and "2 sets of joint names merged" in sync.detail
+    rows = [_replay_logged(p, tmp_path / p.stem, "--w2", "0.2")[1] for p in (path, split)]
+    assert "m = 0" not in str(rows[1]["notes"]) and rows[1]["f_N"] == rows[0]["f_N"]
+    one, two = (pd.read_parquet(tmp_path / p.stem / "steps.parquet") for p in (path, split))
+    assert (one["m_ref"] > 0.2).all()
+    assert two["m_ref"].to_numpy() == pytest.approx(one["m_ref"].to_numpy(), abs=1e-12)

@@ -21,7 +21,7 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import Message, Recording, TrialSource
 from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
-from mts_eval.importers.history import History
+from mts_eval.importers.history import JointStates
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
 from mts_eval.importers.tf import TfBuffer
@@ -62,6 +62,7 @@ class ImportReport:
     pose_gap_ns: int = 0
     joint_method: set[str] = field(default_factory=set)
     joint_gap_ns: int = 0
+    joint_sets: int = 0  # sets of joint names on the joint-state topic (one per publisher)
     steps: int = 0
     dropped_captures: list[str] = field(default_factory=list)  # incomplete captures, said
     # captures whose pose or joints came from a sample further than the sync tolerance
@@ -77,14 +78,6 @@ class ImportReport:
 class _Stream:
     kind: str  # "camera", "label" or "depth"
     camera: int
-
-
-JointSample = tuple[tuple[str, ...], NDArray[np.float64]]  # names, positions
-
-
-def _blend_joints(a: JointSample, b: JointSample, s: float) -> JointSample | None:
-    """Positions linearly; None between samples of different joint sets."""
-    return (a[0], a[1] + s * (b[1] - a[1])) if a[0] == b[0] else None
 
 
 def _frame_id(msg: Any) -> str:
@@ -172,7 +165,7 @@ class RecordingTrial(TrialSource):
         order = list(streams)
         self.report = ImportReport(camera_topics=[t for t in order if streams[t].kind == "camera"])
         sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))
-        tf, joints = TfBuffer(), History[JointSample]()
+        tf, joints = TfBuffer(), JointStates()
         logged: list[tuple[int, str, Any]] = []
         pending: list[Capture] = []
         pose = self.rig.pose
@@ -212,8 +205,7 @@ class RecordingTrial(TrialSource):
                     static=False,
                 )
             elif m.topic == self.rig.joint_states:
-                sample = (tuple(m.msg.name), np.asarray(m.msg.position, dtype=np.float64))
-                joints.add(stamp_ns(m.msg, m.log_ns), sample)
+                self._add_joints(joints, m)
             else:
                 logged.append((stamp_ns(m.msg, m.log_ns), m.topic, m.msg))
             while len(pending) > 1 and self._ready(pending[0], tf, joints):
@@ -233,6 +225,7 @@ class RecordingTrial(TrialSource):
                 k += 1
                 yield step
         self.report.steps = k
+        self.report.joint_sets = len(joints.sets)
         self.report.camera_offsets = self._camera_offsets(tf, frames)
         if k == 0:
             raise MtsError(
@@ -270,17 +263,24 @@ class RecordingTrial(TrialSource):
                 out[i] = (float(lk.T[0, 3]), float(lk.T[1, 3]), float(lk.T[2, 3]))
         return out
 
+    def _add_joints(self, joints: JointStates, m: Message) -> None:
+        names, q = tuple(m.msg.name), np.asarray(m.msg.position, dtype=np.float64)
+        if q.shape != (len(names),):
+            raise MtsError(
+                f"{_Where(self.path, m.topic, m.log_ns)}: {len(names)} joint names but "
+                f"{q.size} positions"
+            )
+        joints.add(stamp_ns(m.msg, m.log_ns), names, q)
+
     def _pose_frames(self) -> tuple[str, str]:
         if self.rig.pose.get("source") == "topic":
             return "pose_parent", "pose_child"
         return self.rig.pose["parent"], self.rig.pose["child"]
 
-    def _ready(self, cap: Capture, tf: TfBuffer, joints: History[JointSample]) -> bool:
+    def _ready(self, cap: Capture, tf: TfBuffer, joints: JointStates) -> bool:
         latest = tf.latest_ns(*self._pose_frames())
         pose_ok = latest is not None and latest >= cap.t_ns
-        joints_ok = not self.rig.joint_states or (
-            bool(joints.times) and joints.times[-1] >= cap.t_ns
-        )
+        joints_ok = not self.rig.joint_states or joints.reached(cap.t_ns)
         return pose_ok and joints_ok
 
     def _step(
@@ -291,7 +291,7 @@ class RecordingTrial(TrialSource):
         order: list[str],
         streams: dict[str, _Stream],
         tf: TfBuffer,
-        joints: History[JointSample],
+        joints: JointStates,
         logged: list[tuple[int, str, Any]],
     ) -> Step | None:
         t = cap.t_ns
@@ -316,8 +316,8 @@ class RecordingTrial(TrialSource):
         far = {"pose": lk.gap_ns} if self._far(lk.method, lk.gap_ns) else {}
         names: tuple[str, ...] = ()
         q = np.zeros(0)
-        if joints.times:
-            (names, q), method, gap = joints.at(t, _blend_joints)
+        if joints:
+            (names, q), method, gap = joints.at(t)
             if not np.all(np.isfinite(q)):
                 raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
             self.report.joint_method.add(method)

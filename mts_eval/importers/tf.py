@@ -14,12 +14,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mts_eval.importers.history import History
+from mts_eval.importers.history import METHOD_RANK, History
 from mts_eval.transforms import slerp, to_matrix
 
 MAX_SAMPLES = 4096  # per dynamic edge; older samples are dropped
-# how a chain's transform was obtained: the loosest of its edges' ways
-METHOD_RANK = ("static", "exact", "interpolated", "nearest")
 
 
 @dataclass

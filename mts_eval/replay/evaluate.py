@@ -34,7 +34,7 @@ def manipulability(data: TrialData, geometry: ArrayGeometry) -> NDArray[np.float
     key = f"{geometry.name}:{geometry.offsets.tobytes().hex()}"
     if key not in data.m_cache:
         if data.q is None:
-            data.notes.append("no joint states of the rig's robot: m = 0")
+            data.notes.append("m = 0 at every step: its joint vector is missing")
             data.m_cache[key] = np.zeros(data.p.shape[:2])
         else:
             robot = data.robot or default_robot()
@@ -220,7 +220,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         p = moving_average(p, config.window)
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
-        assumed["m"] = "0 (no joint states of the rig's robot)"
+        assumed["m"] = "0 (the joint states lack the rig's robot's joints)"
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
     f = w1 * p + w2 * m
     grad, residual, diffs = _gradients(config.gradient, g, p, m, w1, w2)

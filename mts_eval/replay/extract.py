@@ -192,7 +192,8 @@ def extract(
         said = dropped + far
         more = f" (and {len(said) - 1} more)" if len(said) > 1 else ""
         raise MtsError(f"{inp.path}: {said[0]}{more}; strict checking refuses it")
-    qs = None if any(q is None for q in rows["q"]) else np.array(rows["q"])
+    lacking = [q for q in rows["q"] if isinstance(q, str)]
+    qs = None if lacking else np.array(rows["q"])
     grad_true = np.array(rows["gt"], float).reshape(-1, 2, 3)
     p_all = np.array(rows["p"])
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
@@ -201,6 +202,8 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
+    if lacking:
+        notes.append(f"{len(lacking)} of {len(rows['q'])} step(s) without m(q): {lacking[0]}")
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
@@ -249,15 +252,15 @@ def _single_view(est: Any, step: Any, ref: int) -> list[float]:
     return [*np.asarray(out.direction, dtype=float).tolist(), pitch, roll]
 
 
-def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | None:
-    """The step's joint vector in the robot's order; None when it has none or they are
-    another robot's (m then cannot be computed and counts as 0, with a note)."""
+def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | str:
+    """The step's joint vector in the robot's order, or why there is none (m then cannot
+    be computed and counts as 0, with a note)."""
     if not len(step.joint_names):
-        return None
+        return "no joint states"
     try:
         return robot.joint_vector(step.joint_names, step.joint_positions)
-    except MtsError:
-        return None
+    except MtsError as err:
+        return str(err)
 
 
 def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = None) -> ArrayGeometry:
