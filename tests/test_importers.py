@@ -732,6 +732,27 @@ def _replay_logged(path, out, *options):
     return res, (pd.read_csv(out / "trials.csv").iloc[0] if res.exit_code == 0 else None)
 
 
+def _rewrite(path, out, edit):
+    """A copy of the ROS 1 bag ``path`` with each message replaced by what
+    ``edit(topic, t, msg, start_ns)`` returns: (t, msg) pairs (msg deserialised)."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    from mts_eval.layout.rig import msg_texts
+    from mts_eval.layout.typestore import typestore_with
+
+    store = typestore_with(msg_texts(RIG), ros1=True)
+    with Reader(path) as r, Writer(out) as w:
+        conns = {
+            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in r.connections
+        }
+        for c, t, raw in r.messages():
+            msg = store.deserialize_ros1(raw, c.msgtype)
+            for t_out, m in edit(c.topic, t, msg, r.start_time):
+                w.write(conns[c.id], t_out, store.serialize_ros1(m, c.msgtype))
+    return out
+
+
 def test_a_dead_camera_is_said(tmp_path):
     """Camera 3 gives black images: its p = 0 pulls the gradient toward the others, and
     before, nothing said so. Now replay counts the one-colour images and names the camera."""
@@ -766,18 +787,14 @@ def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
     """tf and the joint states begin one capture late: the first capture's pose and joints
     are the nearest samples, 50 ms away (tolerance 25 ms). Before, this passed silently
     (doctor said PASS); now doctor warns, replay says so and counts it, strict refuses."""
-    from rosbags.rosbag1 import Reader, Writer
-
     path = write(tmp_path, "ros1", make_trial(n_steps=4))
-    late = tmp_path / "late.bag"
-    with Reader(path) as r, Writer(late) as w:
-        conns = {
-            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
-            for c in r.connections
-        }
-        for c, t, raw in r.messages():
-            if not (c.topic in ("/tf", "/joint_states") and t < r.start_time + 25_000_000):
-                w.write(conns[c.id], t, raw)
+    late = _rewrite(
+        path,
+        tmp_path / "late.bag",
+        lambda topic, t, msg, t0: (
+            [] if topic in ("/tf", "/joint_states") and t < t0 + 25_000_000 else [(t, msg)]
+        ),
+    )
     checks = {c.name: c for c in doctor(late, RIG)}
     assert checks["pose-sync"].status == "WARN" and checks["joint-sync"].status == "WARN"
     assert {c.name: c for c in doctor(path, RIG)}["pose-sync"].status == "PASS"
@@ -1101,30 +1118,25 @@ def test_joint_states_of_two_publishers_give_the_robots_m(tmp_path):
     whole: the arm's six joints without the lift, so m(q) could not be computed and
     counted as 0 for the whole trial. Now the sets are merged by name and the replay's
     f equals that of the recording with one message per capture."""
-    from rosbags.rosbag1 import Reader, Writer
-    from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
+    def split_joints(topic, t, msg, t0):
+        if topic != "/joint_states":
+            return [(t, msg)]
+        lift = msg.name.index("lift_joint")
+        arm = [i for i in range(len(msg.name)) if i != lift]
+        pos = msg.position
+        arm_msg = replace(msg, name=[msg.name[i] for i in arm], position=pos[arm])
+        stamp = replace(msg.header.stamp, nanosec=msg.header.stamp.nanosec + 5_000_000)
+        lift_msg = replace(
+            msg,
+            header=replace(msg.header, stamp=stamp),
+            name=["lift_joint"],
+            position=pos[[lift]] + 0.01 * 0.1,  # its position 5 ms later
+        )
+        return [(t, arm_msg), (t + 5_000_000, lift_msg)]
+
     path = write(tmp_path, "ros1", make_trial(n_steps=4))
-    split = tmp_path / "split.bag"
-    with Reader(path) as r, Writer(split) as w:
-        conns = {
-            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
-            for c in r.connections
-        }
-        for c, t, raw in r.messages():
-            if c.topic != "/joint_states":
-                w.write(conns[c.id], t, raw)
-                continue
-            msg = store.deserialize_ros1(raw, c.msgtype)
-            lift = msg.name.index("lift_joint")
-            arm = [i for i in range(len(msg.name)) if i != lift]
-            msg.name, pos = [msg.name[i] for i in arm], msg.position
-            msg.position = pos[arm]
-            w.write(conns[c.id], t, store.serialize_ros1(msg, c.msgtype))
-            msg.name, msg.position = ["lift_joint"], pos[[lift]] + 0.01 * 0.1  # 5 ms later
-            msg.header.stamp.nanosec += 5_000_000
-            w.write(conns[c.id], t + 5_000_000, store.serialize_ros1(msg, c.msgtype))
+    split = _rewrite(path, tmp_path / "split.bag", split_joints)
     sync = {c.name: c for c in doctor(split, RIG)}["joint-sync"]
     assert sync.status == "PASS" and "2 sets of joint names merged" in sync.detail
     rows = [_replay_logged(p, tmp_path / p.stem, "--w2", "0.2")[1] for p in (path, split)]
@@ -1132,3 +1144,38 @@ def test_joint_states_of_two_publishers_give_the_robots_m(tmp_path):
     one, two = (pd.read_parquet(tmp_path / p.stem / "steps.parquet") for p in (path, split))
     assert (one["m_ref"] > 0.2).all()
     assert two["m_ref"].to_numpy() == pytest.approx(one["m_ref"].to_numpy(), abs=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.004])
+def test_a_quaternion_that_is_no_rotation_is_refused(tmp_path, scale):
+    """tf2 ignores a transform whose quaternion is not of unit length (within 0.01 of its
+    squared norm) and normalises the rest. Before, mts-eval normalised every one, so a
+    corrupt rotation became some pose without a word. Now a lookup through that edge
+    is one error line; one within tolerance is normalised and gives the same pose."""
+    from dataclasses import replace as rep
+
+    def scaled(topic, t, msg, t0):
+        if topic == "/tf" and t > t0 + 60_000_000:  # the third capture's pose
+            q = msg.transforms[0].transform.rotation
+            big = rep(q, x=q.x * scale, y=q.y * scale, z=q.z * scale, w=q.w * scale)
+            tr = rep(msg.transforms[0].transform, rotation=big)
+            msg = rep(msg, transforms=[rep(msg.transforms[0], transform=tr)])
+        return [(t, msg)]
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=3))
+    bad = _rewrite(path, tmp_path / "q.bag", scaled)
+    res = CliRunner().invoke(
+        main, ["replay", str(bad), "--segmenter", "logged", "--out", str(tmp_path / "r")]
+    )
+    if scale == 0.7:
+        assert res.exit_code == 2 and "Traceback" not in res.output
+        assert (
+            "q.bag: /tf at t=" in res.output
+            and "harvey_base_link -> pi_camera_link: quaternion" in res.output
+            and "of norm 0.7 is not a rotation" in res.output
+        )
+        assert not (tmp_path / "r").exists()
+    else:
+        assert res.exit_code == 0, res.output
+        got, want = (open_trial(p, RIG).load().steps[2].ee_pose for p in (bad, path))
+        assert got == pytest.approx(want, abs=1e-12)

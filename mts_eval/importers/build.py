@@ -9,10 +9,10 @@ logged values for it have arrived).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +29,7 @@ from mts_eval.layout.rig import RigProfile, msg_texts
 from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, TrueGradient
 
 NEVER = 2**63 - 1
+T = TypeVar("T")
 
 
 def stamp_ns(msg: Any, fallback: int) -> int:
@@ -203,6 +204,7 @@ class RecordingTrial(TrialSource):
                     p.position,
                     p.orientation,
                     static=False,
+                    topic=m.topic,
                 )
             elif m.topic == self.rig.joint_states:
                 self._add_joints(joints, m)
@@ -258,7 +260,10 @@ class RecordingTrial(TrialSource):
         names = list(frames.values())
         for i, frame in frames.items():
             own = frame and names.count(frame) == 1
-            lk = tf.lookup(self.rig.pose["child"], frame, 0) if own else None
+            try:
+                lk = tf.lookup(self.rig.pose["child"], frame, 0) if own else None
+            except MtsError:  # a camera frame that is no rotation: its offset unchecked
+                lk = None
             if lk is not None and np.all(np.isfinite(lk.T[:3, 3])):
                 out[i] = (float(lk.T[0, 3]), float(lk.T[1, 3]), float(lk.T[2, 3]))
         return out
@@ -277,8 +282,16 @@ class RecordingTrial(TrialSource):
             return "pose_parent", "pose_child"
         return self.rig.pose["parent"], self.rig.pose["child"]
 
+    def _pose_tf(self, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)`` of the pose chain; a transform in it that is no rotation is one
+        error line naming the file."""
+        try:
+            return fn(*args)
+        except MtsError as err:
+            raise MtsError(f"{self.path}: {err}") from None
+
     def _ready(self, cap: Capture, tf: TfBuffer, joints: JointStates) -> bool:
-        latest = tf.latest_ns(*self._pose_frames())
+        latest = self._pose_tf(tf.latest_ns, *self._pose_frames())
         pose_ok = latest is not None and latest >= cap.t_ns
         joints_ok = not self.rig.joint_states or joints.reached(cap.t_ns)
         return pose_ok and joints_ok
@@ -301,7 +314,7 @@ class RecordingTrial(TrialSource):
         if self.rig.steps == "logged" and not any(x[1] == self.rig.logged_topic for x in mine):
             return None
         parent, child = self._pose_frames()
-        lk = tf.lookup(parent, child, t)
+        lk = self._pose_tf(tf.lookup, parent, child, t)
         where = f"{self.path}: capture at t={t / 1e9:.3f} s"
         if lk is None:
             raise MtsError(

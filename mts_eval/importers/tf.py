@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mts_eval.errors import MtsError
 from mts_eval.importers.history import METHOD_RANK, History
 from mts_eval.transforms import slerp, to_matrix
 
@@ -56,19 +57,45 @@ def _frame(name: str) -> str:
     return name.lstrip("/")
 
 
+QUATERNION_TOLERANCE = 0.01  # |x² + y² + z² + w² - 1| above this is not a rotation (tf2's)
+
+
 class TfBuffer:
-    """Edges parent -> child from /tf (dynamic) and /tf_static (static)."""
+    """Edges parent -> child from /tf (dynamic) and /tf_static (static).
+
+    A quaternion within tf2's tolerance of unit length is normalised. One further from it
+    is not a rotation: tf2 ignores such a transform, and so a pose through its edge may
+    be another moment's; a lookup through that edge is refused, naming the transform."""
 
     def __init__(self) -> None:
         self.static: dict[str, tuple[str, NDArray[np.float64]]] = {}
         self.dynamic: dict[str, _Edge] = {}
+        self.bad: dict[str, str] = {}  # child frame -> its first transform that is no rotation
 
     def add_transform(
-        self, parent: str, child: str, t_ns: int, trans: Any, rot: Any, static: bool
+        self,
+        parent: str,
+        child: str,
+        t_ns: int,
+        trans: Any,
+        rot: Any,
+        static: bool,
+        topic: str = "",
     ) -> None:
         tr = np.array([trans.x, trans.y, trans.z], dtype=np.float64)
         q = np.array([rot.x, rot.y, rot.z, rot.w], dtype=np.float64)
         parent, child = _frame(parent), _frame(child)
+        norm2 = float(q @ q)
+        if abs(norm2 - 1.0) > QUATERNION_TOLERANCE:  # NaN passes, and is said at lookup
+            where = topic or ("/tf_static" if static else "/tf")
+            self.bad.setdefault(
+                child,
+                f"{where} at t={t_ns / 1e9:.3f} s: {parent} -> {child}: quaternion "
+                f"({', '.join(f'{v:.4g}' for v in q)}) of norm {np.sqrt(norm2):.4g} is not a "
+                "rotation (tf2 ignores such a transform)",
+            )
+            return
+        q /= np.sqrt(norm2)
         if static:
             self.static[child] = (parent, to_matrix(tr, q))
         else:
@@ -88,13 +115,16 @@ class TfBuffer:
             )
 
     def chain(self, parent: str, child: str) -> list[str] | None:
-        """Frames from child up to parent, or None if they are not connected."""
+        """Frames from child up to parent, or None if they are not connected (MtsError
+        where the edge that would connect them had only transforms that are no rotation)."""
         frames, f = [child], child
         while f != parent:
             if f in self.dynamic:
                 f = self.dynamic[f].parent
             elif f in self.static:
                 f = self.static[f][0]
+            elif f in self.bad:  # every transform of the edge was refused
+                raise MtsError(self.bad[f])
             else:
                 return None
             if f in frames:
@@ -111,10 +141,13 @@ class TfBuffer:
         return min(ends) if ends else 2**63 - 1
 
     def lookup(self, parent: str, child: str, t_ns: int) -> Lookup | None:
-        """T_parent_child at t_ns, composed along the chain; None if not connected."""
+        """T_parent_child at t_ns, composed along the chain; None if not connected.
+        MtsError if an edge of the chain had a transform that is not a rotation."""
         frames = self.chain(_frame(parent), _frame(child))
         if frames is None:
             return None
+        if bad := [self.bad[f] for f in frames[:-1] if f in self.bad]:
+            raise MtsError(bad[0])
         T, method, gap = np.eye(4), "static", 0
         for f in frames[:-1]:
             if f in self.dynamic:
