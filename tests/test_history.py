@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mts_eval.errors import MtsError
 from mts_eval.importers.history import History, JointStates
 from mts_eval.importers.tf import TfBuffer
 
@@ -53,6 +54,17 @@ def test_a_chain_reports_its_loosest_edge():
     assert exact_and_blend.T[:3, 3] == pytest.approx([1, 1, 1])
     assert tf.lookup("world", "cam", 40).method == "nearest"
     assert tf.lookup("world", "base", 5).method == "static"
+
+
+def test_a_re_parented_frame_is_refused_not_mixed():
+    """Before, samples of cam under a second parent joined the first parent's edge."""
+    tf = TfBuffer()
+    tf.add_transform("base", "cam", 0, _v(0, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("base", "arm", 0, _v(1, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("arm", "cam", 2_000_000_000, _v(5, 0, 0), _yaw(0.0), static=False)
+    with pytest.raises(MtsError, match=r"/tf at t=2.000 s: cam moves from parent base to arm"):
+        tf.lookup("base", "cam", 1)
+    assert tf.lookup("base", "arm", 1).T[0, 3] == 1.0
 
 
 def test_joint_states_of_two_publishers_are_merged_by_name():

@@ -65,7 +65,8 @@ class TfBuffer:
 
     A quaternion within tf2's tolerance of unit length is normalised. One further from it
     is not a rotation: tf2 ignores such a transform, and so a pose through its edge may
-    be another moment's; a lookup through that edge is refused, naming the transform."""
+    be another moment's. A lookup through such an edge, or through a frame whose parent
+    changes, is refused, naming the transform."""
 
     def __init__(self) -> None:
         self.static: dict[str, tuple[str, NDArray[np.float64]]] = {}
@@ -98,8 +99,17 @@ class TfBuffer:
         q /= np.sqrt(norm2)
         if static:
             self.static[child] = (parent, to_matrix(tr, q))
-        else:
-            self.dynamic.setdefault(child, _Edge(parent)).add(t_ns, tr, q)
+            return
+        edge = self.dynamic.setdefault(child, _Edge(parent))
+        if edge.parent == parent:
+            edge.add(t_ns, tr, q)
+        else:  # tf2 follows a frame to another parent in time; this buffer does not
+            where = topic or "/tf"
+            self.bad.setdefault(
+                child,
+                f"{where} at t={t_ns / 1e9:.3f} s: {child} moves from parent {edge.parent} "
+                f"to {parent} (a re-parented frame is not supported)",
+            )
 
     def add_message(self, msg: Any, static: bool) -> None:
         """A tf2_msgs/TFMessage (or the legacy tf/tfMessage)."""
