@@ -1179,3 +1179,31 @@ def test_a_quaternion_that_is_no_rotation_is_refused(tmp_path, scale):
         assert res.exit_code == 0, res.output
         got, want = (open_trial(p, RIG).load().steps[2].ee_pose for p in (bad, path))
         assert got == pytest.approx(want, abs=1e-12)
+
+
+def test_a_grey_jpeg_camera_is_refused(tmp_path):
+    """A mono JPEG on a camera's CompressedImage topic decodes as grey colour, where every
+    colour segmenter scores p = 0: raw mono8 was refused, the compressed form was not."""
+    import cv2
+
+    grey = cv2.imencode(".jpg", np.indices((24, 32)).sum(0).astype(np.uint8) * 4)[1].tobytes()
+
+    def mono(topic, t, msg, t0):
+        if topic == "/pi_camera_2/image_raw/compressed":
+            msg = replace(
+                msg, format="mono8; jpeg compressed mono8", data=np.frombuffer(grey, np.uint8)
+            )
+        return [(t, msg)]
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=2, labels=False), compressed=True)
+    res = CliRunner().invoke(
+        main,
+        ["replay", str(_rewrite(path, tmp_path / "g.bag", mono)), "--out", str(tmp_path / "r")],
+    )
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert "g.bag: /pi_camera_2/image_raw/compressed at t=" in res.output
+    assert "is grey: a camera of the array must give colour images" in res.output
+    assert (
+        CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "ok")]).exit_code
+        == 0
+    )

@@ -80,8 +80,24 @@ def compressed_rgb(msg: Any, where: object) -> tuple[NDArray[np.uint8], bytes, s
         raise MtsError(
             f"{where}: CompressedImage ({msg.format!r}, {data.size} bytes) is not a decodable image"
         )
+    if _grey(bgr):
+        raise MtsError(
+            f"{where}: CompressedImage ({msg.format!r}) is grey: a camera of the array must "
+            "give colour images"
+        )
     fmt = "png" if "png" in str(msg.format).lower() else "jpeg"
     return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8), data.tobytes(), fmt
+
+
+def _grey(bgr: NDArray[Any]) -> bool:
+    """Whether B = G = R at every pixel of an image that is not of one colour (a mono
+    image decoded as colour; one of one colour, a dead camera's, is counted by replay),
+    looked at on a sparse grid first, where a colour image shows itself at once."""
+    for img in (bgr[::16, ::16], bgr):
+        b, g, r = img[..., 0], img[..., 1], img[..., 2]
+        if not (np.array_equal(b, g) and np.array_equal(g, r)):
+            return False
+    return bool(bgr.min() != bgr.max())
 
 
 def depth_m(msg: Any, where: object) -> NDArray[np.float32]:
