@@ -719,7 +719,30 @@ def _check_settings(
     names = [kw["rig_name"]] if kw["rig_name"] else sorted({i.rig for i in trial_inputs if i.rig})
     for name in names:  # every rig named, and its robot, loads once before any trial
         rig_robot(get_rig(name))
-    return trial_inputs
+    return _with_chosen_rig(trial_inputs, kw["rig_name"])
+
+
+def _with_chosen_rig(trial_inputs: list[TrialInput], rig_name: str | None) -> list[TrialInput]:
+    """With --rig every trial is read with that rig, and says so (run.json's trial inputs
+    name the rig used); one warning per manifest rig it replaces."""
+    from collections import Counter
+    from dataclasses import replace
+
+    from mts_eval.importers import get_rig
+
+    if not rig_name:
+        return trial_inputs
+    chosen = get_rig(rig_name).name
+    named = Counter(get_rig(i.rig).name for i in trial_inputs if i.rig)
+    replaced = {rig: n for rig, n in named.items() if rig != chosen}
+    for rig, n in replaced.items():
+        click.echo(
+            f"warning: --rig {rig_name} replaces rig {rig}, which the manifest names for "
+            f"{n} trial(s)",
+            err=True,
+        )
+    used = str(Path(rig_name).resolve()) if rig_name.endswith(".toml") else rig_name
+    return [replace(i, rig=used) for i in trial_inputs]
 
 
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:

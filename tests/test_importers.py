@@ -341,6 +341,21 @@ def test_doctor_checks_a_dataset_with_its_manifests_rig(tmp_path):
     assert res.exit_code == 0 and f"{bag} (rig other):" in res.output, res.output
     res = CliRunner().invoke(main, ["doctor", str(tmp_path), "--rig", "harvey-2019"])
     assert res.exit_code == 0 and f"{bag} (rig harvey-2019):" in res.output, res.output
+    # replay with --rig: before, run.json named the manifest's rig for each trial although
+    # another was used, and nothing said the manifest's rig was replaced
+    out = tmp_path.with_name(f"{tmp_path.name}-replay")  # outside the dataset
+    args = ["replay", str(tmp_path), "--segmenter", "logged", "--out", str(out)]
+    res = CliRunner().invoke(main, [*args, "--rig", "harvey-2019"])
+    assert res.exit_code == 0, res.output
+    assert (
+        "warning: --rig harvey-2019 replaces rig other, which the manifest names for 1 "
+        in res.output
+    )
+    assert [d["rig"] for d in json.loads((out / "run.json").read_text())["trial_inputs"]] == [
+        "harvey-2019"
+    ]
+    res = CliRunner().invoke(main, [*args, "--force"])
+    assert res.exit_code == 0 and "replaces rig" not in res.output
 
 
 def test_segment_fit_reads_a_dataset_with_its_manifests_rig(tmp_path):
