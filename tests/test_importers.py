@@ -1222,3 +1222,42 @@ def test_a_grey_jpeg_camera_is_refused(tmp_path):
         CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "ok")]).exit_code
         == 0
     )
+
+
+def test_captures_the_controller_did_not_log_are_said(tmp_path):
+    """The cameras capture at 20 Hz while the controller logs a step every other capture
+    (the arm moves in between). With the rig's steps = "captures" every capture became a
+    step, so the stop window, k_max and the step count ran over captures, without a
+    word. Now doctor warns and replay counts them; steps = "logged" keeps the four."""
+    from importlib import resources
+
+    def every_other(topic, t, msg, t0):
+        logged = topic in ("/move_to_see_data", "/mts/controller")
+        return [] if logged and (t - t0) // 50_000_000 % 2 else [(t, msg)]
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=8))
+    bag = _rewrite(path, tmp_path / "moving.bag", every_other)
+    checks = {c.name: c for c in doctor(bag, RIG)}
+    assert (
+        checks["logged-steps"].status == "WARN" and "4 of 8 steps" in checks["logged-steps"].detail
+    )
+    assert "logged-steps" not in {c.name for c in doctor(path, RIG)}
+
+    def replay(out, *options):
+        res = CliRunner().invoke(main, ["replay", str(bag), *options, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        return res, pd.read_csv(out / "trials.csv").iloc[0]
+
+    res, row = replay(tmp_path / "a")
+    assert (
+        "embedded-id: 4 step(s) without the controller's logged values where others" in res.output
+    )
+    assert row["unlogged_steps"] == 4 and "4 of 8 step(s) without the controller's" in row["notes"]
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
+    (tmp_path / "logged.toml").write_text(text.replace('steps = "captures"', 'steps = "logged"'))
+    res, row = replay(tmp_path / "b", "--rig", str(tmp_path / "logged.toml"))
+    assert (
+        row["unlogged_steps"] == 0
+        and row["recorded_steps"] == 3
+        and "logged values" not in res.output
+    )

@@ -64,6 +64,9 @@ class ImportReport:
     joint_method: set[str] = field(default_factory=set)
     joint_gap_ns: int = 0
     joint_sets: int = 0  # sets of joint names on the joint-state topic (one per publisher)
+    # steps without the controller's logged values in a recording where others have them
+    # (with steps = "captures": captures while the arm moved, say)
+    unlogged_steps: int = 0
     steps: int = 0
     dropped_captures: list[str] = field(default_factory=list)  # incomplete captures, said
     # captures whose pose or joints came from a sample further than the sync tolerance
@@ -185,7 +188,7 @@ class RecordingTrial(TrialSource):
                 if t
             }
         )
-        k, index = 0, {topic: i for i, topic in enumerate(order)}
+        k, n_logged, index = 0, 0, {topic: i for i, topic in enumerate(order)}
         frames: dict[int, str] = {}  # camera -> its images' frame_id
         for m in self.recording.messages(watch):
             if (s := streams.get(m.topic)) is not None:
@@ -215,7 +218,7 @@ class RecordingTrial(TrialSource):
                     k, pending.pop(0), pending[0].t_ns, order, streams, tf, joints, logged
                 )
                 if step is not None:
-                    k += 1
+                    k, n_logged = k + 1, n_logged + (step.logged is not None)
                     yield step
         self.report.sync = sync.finish()
         self.report.dropped_captures = self._incomplete(order, streams, self.report.sync)
@@ -224,9 +227,10 @@ class RecordingTrial(TrialSource):
             t_next = pending[0].t_ns if pending else NEVER
             step = self._step(k, cap, t_next, order, streams, tf, joints, logged)
             if step is not None:
-                k += 1
+                k, n_logged = k + 1, n_logged + (step.logged is not None)
                 yield step
         self.report.steps = k
+        self.report.unlogged_steps = k - n_logged if n_logged else 0
         self.report.joint_sets = len(joints.sets)
         self.report.camera_offsets = self._camera_offsets(tf, frames)
         if k == 0:

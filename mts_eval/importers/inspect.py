@@ -348,6 +348,16 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
             if far:
                 text += f"; {far} capture(s) from a sample further than the tolerance"
             out.append(Check(name, "WARN" if far else "PASS", text))
+    if rep.unlogged_steps:
+        out.append(
+            Check(
+                "logged-steps",
+                "WARN",
+                f"{rep.unlogged_steps} of {rep.steps} steps without the controller's logged "
+                f"values ({rig.logged_topic}): captures while the arm moved? Replay takes "
+                'every capture as a step unless the rig profile says steps = "logged"',
+            )
+        )
     out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
     return out
 

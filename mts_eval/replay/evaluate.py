@@ -290,6 +290,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "dropped_captures": len(data.dropped),
         "far_samples": len(data.far),
         "uniform_images": sum(data.uniform.values()),
+        "unlogged_steps": data.unlogged,
         "offset_error_mm": offset_error_mm(data.camera_offsets, g),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),

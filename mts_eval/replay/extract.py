@@ -49,6 +49,7 @@ class TrialData:
     dropped: list[str] = field(default_factory=list)  # captures the import dropped
     far: list[str] = field(default_factory=list)  # captures with a pose or joints of another time
     uniform: dict[int, int] = field(default_factory=dict)  # camera -> its one-colour images
+    unlogged: int = 0  # steps without the controller's logged values, where others have them
     # each camera's offset as the recording's tf has it (metres; cameras it names only)
     camera_offsets: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     recorded: dict[str, Any] = field(default_factory=dict)
@@ -202,6 +203,13 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
+    unlogged = int(getattr(src.report, "unlogged_steps", 0))
+    if unlogged:
+        notes.append(
+            f"{unlogged} of {len(rows['t'])} step(s) without the controller's logged "
+            "values (captures while the arm moved?): every capture is a step unless the "
+            'rig profile says steps = "logged"'
+        )
     if lacking:
         notes.append(f"{len(lacking)} of {len(rows['q'])} step(s) without m(q): {lacking[0]}")
     if from_log.any():
@@ -231,6 +239,7 @@ def extract(
         dropped,
         far,
         dict(uniform),
+        unlogged,
         dict(getattr(src.report, "camera_offsets", None) or {}),
         recorded,
         dict(src.meta.get("assumed") or {}),

@@ -72,6 +72,8 @@ COUNT_WARNINGS = {
     "rig's sync tolerance (outside the recorded span)",
     "uniform_images": "camera image(s) of one colour throughout scored p = 0 (a dead or "
     "covered camera?)",
+    "unlogged_steps": "step(s) without the controller's logged values where others have "
+    'them: captures while the arm moved? (steps = "logged" in the rig profile)',
 }
 
 
