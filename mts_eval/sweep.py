@@ -28,7 +28,7 @@ from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds
-from mts_eval.report.stats import bootstrap_ci, method_means, pairs
+from mts_eval.report.stats import interval, method_means, pairs
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 
@@ -193,9 +193,10 @@ def counts_for(rows: pd.DataFrame, by: str) -> pd.Series:
 
 def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -> pd.DataFrame:
     """One row per setting, ranked by the 3DMTS ``by`` (best first): per method n,
-    censored, mean dA and f_N (median angle); the ranking statistic's 95 % bootstrap
-    interval; the paired difference to the best setting on the trials both score, with its
-    interval and the number of trials it pairs (``vs_best_n``), and ``tie_with_best`` when
+    censored, mean dA and f_N (median angle); the ranking statistic's 95 % interval
+    (Student-t for a mean, order statistics for a median); the paired difference to the
+    best setting on the trials both score, with its interval and the number of trials it
+    pairs (``vs_best_n``), and ``tie_with_best`` when
     that interval holds 0 (the data cannot tell the two apart); and the paired 3DMTS -
     naive dA with its interval and dropped pairs. A setting that scores no trial ranks
     last; one that scores fewer than half of its 3DMTS trials, or fewer than 2
@@ -213,11 +214,9 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
                 angles = grp.loc[grp["method"] == method, "angle_to_true_deg"]
                 row[f"{method}_angle_to_true_deg"] = angles.median()
         mine = grp[(grp["method"] == "3dmts") & counts_for(grp, by)] if by in grp else grp[:0]
-        _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = bootstrap_ci(mine[by], stat)
+        _, row[f"3dmts_{by}_lo"], row[f"3dmts_{by}_hi"] = interval(mine[by], stat)
         paired = pairs(grp, "delta_area_pct")
-        row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = bootstrap_ci(
-            paired.diffs
-        )
+        row["paired_delta_area_pct"], row["paired_lo"], row["paired_hi"] = interval(paired.diffs)
         row["pairs"], row["pairs_dropped"] = len(paired.diffs), paired.dropped
         row["unpaired"], row["pairs_repeated"] = paired.unpaired, paired.repeated
         out.append(row)
@@ -244,7 +243,8 @@ def _versus_best(
     rows: pd.DataFrame, summary: pd.DataFrame, keys: list[str], by: str
 ) -> pd.DataFrame:
     """vs_best (and its interval) and tie_with_best for every setting: paired on the
-    3DMTS trials that both it and the best setting score."""
+    3DMTS trials that both it and the best setting score; a tie unless the interval
+    excludes 0."""
     mine = rows[(rows["method"] == "3dmts") & counts_for(rows, by)]
     wide = mine.assign(_sid=_setting_id(mine, keys)).pivot(index="trial", columns="_sid", values=by)
     sids = _setting_id(summary, keys)
@@ -252,12 +252,13 @@ def _versus_best(
     vs, lo, hi, n, tie = [], [], [], [], []
     for sid in sids:
         d = (wide[sid] - best).dropna() if sid in wide else pd.Series(dtype=float)
-        m, a, b = bootstrap_ci(d, STATISTIC[by])
+        m, a, b = interval(d, STATISTIC[by])
         vs.append(m)
         lo.append(a)
         hi.append(b)
         n.append(len(d))
-        tie.append(bool(len(d)) and a <= 0 <= b and sid != sids[0])
+        # different only where an interval excludes 0 (none, from too few trials: a tie)
+        tie.append(bool(len(d)) and not (a > 0 or b < 0) and sid != sids[0])
     return summary.assign(vs_best=vs, vs_best_lo=lo, vs_best_hi=hi, vs_best_n=n, tie_with_best=tie)
 
 
@@ -320,7 +321,8 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
         else "; no other setting ties with it"
     )
     lo, hi = best[col + "_lo"], best[col + "_hi"]
-    interval = "(one trial: no interval)" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
+    n = int(best["3dmts_n"])
+    interval = f"({n} trial(s): no interval)" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
     few = (
         f"; it scores only {int(best['3dmts_n'])} of "
         f"{int(best['3dmts_n'] + best['3dmts_censored'])} 3DMTS trials (the others censored), "

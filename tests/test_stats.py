@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mts_eval.cli import main
 from mts_eval.report.runs import eps_never_fired
-from mts_eval.report.stats import bootstrap_mean_ci, pairs
+from mts_eval.report.stats import mean_ci, median_ci, pairs
 from mts_eval.report.tables import paper_table, to_markdown
 
 
@@ -33,10 +33,36 @@ def _trials(d_mts, d_naive, censored=()):
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.floats(-50, 50), min_size=2, max_size=30), st.floats(-20, 20))
 def test_interval_holds_the_mean_and_shifts_with_the_data(x, c):
-    mean, lo, hi = bootstrap_mean_ci(x)
+    mean, lo, hi = mean_ci(x)
     assert lo - 1e-9 <= mean <= hi + 1e-9
-    m2, lo2, hi2 = bootstrap_mean_ci(np.asarray(x) + c)  # same seed: same resamples
-    assert (m2, lo2, hi2) == pytest.approx((mean + c, lo + c, hi + c), abs=1e-9)
+    m2, lo2, hi2 = mean_ci(np.asarray(x) + c)
+    assert (m2, lo2, hi2) == pytest.approx((mean + c, lo + c, hi + c), abs=1e-6)
+
+
+def test_the_mean_interval_covers_as_often_as_it_says_with_few_pairs():
+    """2000 samples of 5 normal values: the Student-t interval holds the true mean in
+    95 % of them. The percentile bootstrap it replaced held it in about 85 % (75 % at
+    n = 3), so a table of a few real-robot pairs claimed more than it knew; a normal
+    (z) interval would give about 88 %."""
+    rng = np.random.default_rng(7)
+    x = rng.normal(2.0, 5.0, (2000, 5))
+    hits = [lo <= 2.0 <= hi for lo, hi in (mean_ci(row)[1:] for row in x)]
+    assert 0.94 <= np.mean(hits) <= 0.96
+    m, lo, hi = mean_ci([15.0, 20.0])  # t(1) = 12.71: two pairs know little
+    assert m == 17.5 and hi - lo == pytest.approx(2 * 12.7062 * 2.5, rel=1e-4)
+
+
+def test_the_median_interval_is_two_order_statistics():
+    """[x_(k), x_(n+1-k)], k the largest with P(Binomial(n, 1/2) < k) <= 2.5 %: for n = 10
+    k = 2 (P(B <= 1) = 11/1024), covering 97.9 %; below 6 values no interval reaches 95 %."""
+    x = np.arange(10, 0, -1, dtype=float)
+    assert median_ci(x) == (5.5, 2.0, 9.0)
+    m, lo, hi = median_ci(x[:5])
+    assert m == 8.0 and np.isnan(lo) and np.isnan(hi)
+    rng = np.random.default_rng(3)
+    samples = rng.exponential(1.0, (2000, 10))
+    hits = [lo <= np.log(2) <= hi for lo, hi in (median_ci(row)[1:] for row in samples)]
+    assert np.mean(hits) >= 0.96  # exact coverage 1 - 22/1024 = 0.979
 
 
 def test_pairs_are_scenes_and_censoring_drops_both_sides():
@@ -47,7 +73,8 @@ def test_pairs_are_scenes_and_censoring_drops_both_sides():
     row = table.iloc[0]
     assert (row["pairs"], row["dropped_pairs"]) == (2, 1)
     assert row["paired_delta_area_pct"] == pytest.approx(17.5)
-    assert row["paired_delta_area_pct_lo"] >= 15.0 and row["paired_delta_area_pct_hi"] <= 20.0
+    lo, hi = row["paired_delta_area_pct_lo"], row["paired_delta_area_pct_hi"]
+    assert (lo, hi) == pytest.approx(mean_ci([15.0, 20.0])[1:])
 
 
 def test_a_scene_run_by_one_method_only_is_counted_unpaired():
@@ -163,12 +190,11 @@ def test_a_trial_without_the_condition_is_a_row_not_dropped():
 
 
 def test_one_value_has_no_interval():
-    """Resampling one value gave the interval [x, x], a width of zero that read as
-    certainty (a paired cell of one pair, a sweep setting that scores one trial)."""
-    from mts_eval.report.stats import bootstrap_ci
-
-    mean, lo, hi = bootstrap_ci([3.5])
-    assert mean == 3.5 and np.isnan(lo) and np.isnan(hi)
+    """One value has no interval (a paired cell of one pair, a sweep setting that scores
+    one trial): not the width of zero that resampling it gave."""
+    for ci in (mean_ci, median_ci):
+        mean, lo, hi = ci([3.5])
+        assert mean == 3.5 and np.isnan(lo) and np.isnan(hi)
 
 
 def test_a_setting_that_scores_few_trials_ranks_after_those_that_score_most():

@@ -45,7 +45,7 @@ from mts_eval.sim.calibrate import calibration_table, run_calibration
 DEFINITIONS = (
     "dA = 100 (p_N - p_0), percentage points of the image; f_N = w1 p_N + w2 m_N at the "
     "final step. Means exclude censored trials. Paired: 3DMTS minus naive on the same scene, "
-    "mean with a 95 % percentile bootstrap interval; a pair is dropped when either side is "
+    "mean with its 95 % Student-t interval; a pair is dropped when either side is "
     "censored; a scene run by one method only (the other's trial failed or is missing) is "
     "unpaired: it counts in that method's mean, in no paired difference; a scene a method "
     "ran more than once is repeated: its trials are averaged, and the scene is one pair."

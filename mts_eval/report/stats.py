@@ -1,9 +1,9 @@
-"""Paired statistics of the two methods on the same scenes (pure numpy and pandas).
+"""Paired statistics of the two methods on the same scenes (numpy, pandas, scipy's t).
 
 Trials of 3DMTS and the naive baseline run on the same scene form a pair; a pair is
 dropped together when either side scores no trial (censored), and a method's repeated
-trials of one scene are averaged first. Intervals are percentile bootstrap
-intervals of the mean paired difference, seeded so that a table regenerates exactly.
+trials of one scene are averaged first. The mean paired difference has its Student-t
+interval; a median has the distribution-free interval of its order statistics.
 """
 
 from __future__ import annotations
@@ -11,45 +11,71 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
+from scipy.special import stdtrit
 
-N_BOOT = 4000
 LEVEL = 0.95
 METHOD_SUFFIXES = ("-3dmts", "-naive")
 
 
-def bootstrap_mean_ci(
-    x: ArrayLike, level: float = LEVEL, n_boot: int = N_BOOT, seed: int = 0
-) -> tuple[float, float, float]:
-    """Mean of ``x`` and its percentile bootstrap interval at ``level``; NaNs for no
-    data, and a zero-width interval for one value.
+def mean_ci(x: ArrayLike, level: float = LEVEL) -> tuple[float, float, float]:
+    """Mean of ``x`` and its Student-t interval at ``level``,
+    ``mean +- t_{n-1} s / sqrt(n)`` (s the sample standard deviation): exact for normal
+    data. NaNs for no data; one value has no interval (NaN bounds).
 
-    >>> bootstrap_mean_ci([1.0, 1.0, 1.0])
+    A percentile bootstrap, used before, covers far less than it says with few pairs
+    (tests/test_stats.py: 75 % at n = 3, 85 % at n = 5 for a nominal 95 %).
+
+    >>> mean_ci([1.0, 1.0, 1.0])
     (1.0, 1.0, 1.0)
     """
-    return bootstrap_ci(x, "mean", level, n_boot, seed)
-
-
-def bootstrap_ci(
-    x: ArrayLike, statistic: str = "mean", level: float = LEVEL, n_boot: int = N_BOOT, seed: int = 0
-) -> tuple[float, float, float]:
-    """``statistic`` ("mean" or "median") of ``x`` and its percentile bootstrap interval.
-    One value has no interval (NaN bounds): resampling it would give a width of zero."""
     a = np.asarray(x, dtype=np.float64)
     if a.size == 0:
         return math.nan, math.nan, math.nan
-    fns: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median}
-    fn = fns[statistic]
+    mean = float(a.mean())
     if a.size == 1:
-        return float(fn(a)), math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    stats = fn(a[rng.integers(0, a.size, (n_boot, a.size))], axis=1)
-    lo, hi = np.percentile(stats, [50 * (1 - level), 50 * (1 + level)])
-    return float(fn(a)), float(lo), float(hi)
+        return mean, math.nan, math.nan
+    half = float(stdtrit(a.size - 1, 0.5 + level / 2)) * float(a.std(ddof=1)) / math.sqrt(a.size)
+    return mean, mean - half, mean + half
+
+
+def median_ci(x: ArrayLike, level: float = LEVEL) -> tuple[float, float, float]:
+    """Median of ``x`` and its distribution-free interval: the order statistics
+    ``[x_(k), x_(n+1-k)]`` with the largest k for which ``P(B < k) <= (1 - level) / 2``,
+    B ~ Binomial(n, 1/2), so that it covers the true median with probability at least
+    ``level`` for any continuous distribution. NaN bounds where n is too small for one
+    (n < 6 at 95 %); NaNs for no data.
+
+    >>> median_ci([5.0, 1.0, 4.0, 2.0, 3.0, 6.0])
+    (3.5, 1.0, 6.0)
+    """
+    a = np.sort(np.asarray(x, dtype=np.float64))
+    if a.size == 0:
+        return math.nan, math.nan, math.nan
+    n, k, below = a.size, 0, 0.0
+    while True:  # below = P(B <= k), B ~ Binomial(n, 1/2)
+        below += math.comb(n, k) / 2.0**n
+        if below > (1 - level) / 2:
+            break
+        k += 1
+    if k == 0:
+        return float(np.median(a)), math.nan, math.nan
+    return float(np.median(a)), float(a[k - 1]), float(a[n - k])
+
+
+def interval(
+    x: ArrayLike, statistic: str = "mean", level: float = LEVEL
+) -> tuple[float, float, float]:
+    """``statistic`` ("mean" or "median") of ``x`` and its interval at ``level``
+    (``mean_ci``, ``median_ci``)."""
+    fns: dict[str, Callable[[ArrayLike, float], tuple[float, float, float]]] = {
+        "mean": mean_ci,
+        "median": median_ci,
+    }
+    return fns[statistic](x, level)
 
 
 METHOD_MEANS = ("delta_area_pct", "f_N", "steps")

@@ -1,6 +1,6 @@
 """The paper's tables: rows = condition value, columns = method x {mean f_N, delta-A %},
 the best method per row marked, and the mean paired difference (3DMTS - naive on the same
-scenes) with its 95 % bootstrap interval. Censored trials are excluded from the means and
+scenes) with its 95 % Student-t interval. Censored trials are excluded from the means and
 counted; a pair is dropped when either side is censored, a scene run by one method only
 is counted as unpaired, and a method's repeated trials of one scene are averaged (counted
 as repeated)."""
@@ -16,7 +16,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.report.rerun_view import rrd_name
-from mts_eval.report.stats import bootstrap_mean_ci, counts_text, method_means, pairs
+from mts_eval.report.stats import counts_text, mean_ci, method_means, pairs
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -44,7 +44,7 @@ def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
                 row[f"{method}_{key}"] = means[key]
         for metric in ("f_N", "delta_area_pct"):  # the pair counts are dA's
             paired = pairs(grp, metric)
-            mean, lo, hi = bootstrap_mean_ci(paired.diffs.to_numpy())
+            mean, lo, hi = mean_ci(paired.diffs.to_numpy())
             row.update(
                 {f"paired_{metric}": mean, f"paired_{metric}_lo": lo, f"paired_{metric}_hi": hi}
             )
@@ -65,7 +65,7 @@ SINGLE_VIEW_COLUMNS = {
 
 def _paired_text(grp: pd.DataFrame, a: str, b: str) -> str:
     paired = pairs(grp, "delta_area_pct", a, b)
-    mean, lo, hi = bootstrap_mean_ci(paired.diffs.to_numpy())
+    mean, lo, hi = mean_ci(paired.diffs.to_numpy())
     if not len(paired.diffs):
         return "-"
     interval = "no interval" if math.isnan(lo) else f"[{lo:+.1f}, {hi:+.1f}]"

@@ -5,7 +5,7 @@ same scenes run under every option, each scene at both noise levels (the same se
 noise draws are common and the sigma effect is a paired difference), both methods. Per
 option: mean dA of each method, 3DMTS p_N, the share of 3DMTS runs ended by each stop
 reason, and the paired sigma effect (dA at the lowest sigma minus at the highest, same
-scene) with its 95 % bootstrap interval.
+scene) with its 95 % Student-t interval.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.parallel import parallel_map
-from mts_eval.report.stats import bootstrap_mean_ci
+from mts_eval.report.stats import mean_ci
 from mts_eval.sim.run import grid_specs, load_grid, simulate_trial
 
 OURS = {"centring": "full", "naive_move": "standoff", "noise": "clipped", "final_move": False}
@@ -140,7 +140,7 @@ def calibration_table(runs: pd.DataFrame) -> pd.DataFrame:
             index="base", columns="sigma", values="delta_area_pct"
         )
         diffs = (pair[lo_s] - pair[hi_s]).dropna() if lo_s != hi_s else pd.Series(dtype=float)
-        mean, lo, hi = bootstrap_mean_ci(diffs.to_numpy())
+        mean, lo, hi = mean_ci(diffs.to_numpy())
         row.update(sigma_effect=mean, sigma_effect_lo=lo, sigma_effect_hi=hi)
         out.append(row)
     return pd.DataFrame(out)
