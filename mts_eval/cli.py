@@ -920,10 +920,26 @@ def report(
     help="What ranks the settings: mean 3DMTS dA or f_N (higher is better), or the median "
     "angle to the true gradient (lower is better; recordings that carry it).",
 )
+@click.option(
+    "--holdout",
+    type=float,
+    default=None,
+    help="Hold out this share of the scenes (e.g. 0.3): the best setting is chosen on the "
+    "others and measured on these, so its figure is not the best of many noisy ones.",
+)
+@click.option(
+    "--holdout-seed", type=int, default=0, show_default=True, help="Draws the held-out scenes."
+)
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def sweep(
-    inputs: tuple[str, ...], grid_items: tuple[str, ...], best_by: str, out: str, **kw: Any
+    inputs: tuple[str, ...],
+    grid_items: tuple[str, ...],
+    best_by: str,
+    holdout: float | None,
+    holdout_seed: int,
+    out: str,
+    **kw: Any,
 ) -> None:
     """Metrics for every combination of the grid's parameters, and the best setting.
 
@@ -945,7 +961,12 @@ def sweep(
     _print_failures(failed)
     if rows.empty:
         raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")
-    params = {"grid": list(grid_items), "best_by": best_by}
+    params: dict[str, Any] = {"grid": list(grid_items), "best_by": best_by}
+    if holdout is not None:
+        from mts_eval.sweep import held_out
+
+        params |= {"holdout": holdout, "holdout_seed": holdout_seed}
+        rows = rows.assign(held_out=held_out(rows, holdout, holdout_seed).to_numpy())
     _rank_and_write(rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw)
 
 
@@ -1055,6 +1076,25 @@ def tune(
     )
 
 
+def _held_out_line(
+    rows: Any, held: Any, best: Any, grid: Any, by: str, extra: dict[str, Any]
+) -> str:
+    """The best setting on the held-out scenes (recorded in ``extra``), or why its figure
+    is optimistic without them."""
+    from mts_eval.report.stats import pair_keys
+    from mts_eval.sweep import held_out_row, held_out_text
+
+    if held is None:
+        return (
+            "chosen and measured on the same trials, its figure is biased up (the best of "
+            "many noisy ones); measure it on scenes it was not chosen on (sweep --holdout 0.3)"
+        )
+    row = held_out_row(rows, held, best, grid, by)
+    n_scenes = int(pair_keys(rows[held]).nunique())
+    extra["held_out"] = None if row is None else row.to_dict()
+    return held_out_text(row, by, n_scenes)
+
+
 def _rank_and_write(
     rows: Any,
     grid: Any,
@@ -1083,7 +1123,8 @@ def _rank_and_write(
         summarise,
     )
 
-    summary = summarise(rows, grid, best_by)
+    held = rows.get("held_out")
+    summary = summarise(rows if held is None else rows[~held], grid, best_by)
     best = best_setting(summary, best_by)
     # which parameter changes nothing is read off a full grid, not off a tune's samples
     inert = inert_parameters(rows, grid, best_by) if study is None else []
@@ -1101,6 +1142,8 @@ def _rank_and_write(
         if best is None
         else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
     )
+    if best is not None:
+        lines.append(_held_out_line(rows, held, best, grid, best_by, extra))
     if fixed:
         first = summary.iloc[0]
         lines.append("in every setting: " + ", ".join(f"{k}={first[k]!s}" for k in fixed))

@@ -28,7 +28,7 @@ from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds
-from mts_eval.report.stats import interval, method_means, pairs
+from mts_eval.report.stats import interval, method_means, pair_keys, pairs
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 
@@ -196,9 +196,9 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
     censored, mean dA and f_N (median angle); the ranking statistic's 95 % interval
     (Student-t for a mean, order statistics for a median); the paired difference to the
     best setting on the trials both score, with its interval and the number of trials it
-    pairs (``vs_best_n``), and ``tie_with_best`` when
-    that interval holds 0 (the data cannot tell the two apart); and the paired 3DMTS -
-    naive dA with its interval and dropped pairs. A setting that scores no trial ranks
+    pairs (``vs_best_n``), and ``tie_with_best`` unless that interval excludes 0 (the data
+    cannot tell the two apart); and the paired 3DMTS - naive dA with its interval and
+    dropped pairs. A setting that scores no trial ranks
     last; one that scores fewer than half of its 3DMTS trials, or fewer than 2
     (``few_scored``: its statistic comes from the few trials the rule stopped within the
     recording), ranks after every setting that scores more."""
@@ -316,7 +316,8 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
     setting = ", ".join(f"{k}={best[k]}" for k in keys if not pd.isna(best[k]))
     ties = int(summary["tie_with_best"].sum())
     tied = (
-        f"; {ties} other setting(s) tie with it (the paired difference's 95 % interval holds 0)"
+        f"; {ties} other setting(s) tie with it (the paired difference's 95 % interval does "
+        "not exclude 0)"
         if ties
         else "; no other setting ties with it"
     )
@@ -333,6 +334,56 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
     return (
         f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} {interval}, "
         f"n={int(best['3dmts_n'])}" + tied + few
+    )
+
+
+def held_out(rows: pd.DataFrame, fraction: float, seed: int = 0) -> pd.Series:
+    """Per row: whether its scene is held out, one of ``round(fraction * scenes)`` scenes
+    drawn with ``seed`` (both methods' trials of a scene on the same side, so pairs stay
+    whole). The best setting is chosen on the others and measured on these: chosen and
+    measured on the same trials, its statistic is the best of many noisy ones, biased up."""
+    if not 0 < fraction < 1:
+        raise MtsError(f"the held-out share must lie between 0 and 1, got {fraction:g}")
+    scene = pair_keys(rows)
+    scenes = sorted(scene.unique())
+    k = round(fraction * len(scenes))
+    if not 0 < k < len(scenes):
+        raise MtsError(
+            f"{len(scenes)} scene(s) cannot be split with {fraction:g} held out: each side "
+            "needs one"
+        )
+    chosen = np.random.default_rng(seed).choice(len(scenes), k, replace=False)
+    return scene.isin({scenes[i] for i in chosen})
+
+
+def held_out_row(
+    rows: pd.DataFrame, held: pd.Series, best: pd.Series, grid: SweepGrid, by: str
+) -> pd.Series | None:
+    """The best setting's summary row (``summarise``) on the held-out scenes' trials; None
+    when it scores none of them."""
+    keys = setting_keys(rows, grid)
+    mine = rows[held]
+    mine = mine[_setting_id(mine, keys) == "|".join(map(str, best[keys]))]
+    summary = summarise(mine, grid, by)
+    return None if summary.empty or "rank" not in summary else summary.iloc[0]
+
+
+def held_out_text(row: pd.Series | None, by: str, n_scenes: int) -> str:
+    """One line: the best setting measured on the held-out scenes."""
+    if row is None:
+        return f"held out ({n_scenes} scene(s)): the best setting scores none of their trials"
+    col = f"3dmts_{by}"
+    lo, hi = row[col + "_lo"], row[col + "_hi"]
+    ci = "no interval" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
+    paired = (
+        f"; paired 3DMTS - naive dA {row['paired_delta_area_pct']:+.4g} "
+        f"[{row['paired_lo']:+.4g}, {row['paired_hi']:+.4g}], {int(row['pairs'])} pair(s)"
+        if not pd.isna(row.get("paired_lo"))
+        else ""
+    )
+    return (
+        f"on the {n_scenes} held-out scene(s), not used to choose it: {STATISTIC[by]} 3DMTS "
+        f"{by} {row[col]:.4g} {ci}, n={int(row['3dmts_n'])}" + paired
     )
 
 

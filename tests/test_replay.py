@@ -225,6 +225,22 @@ def test_sweep_recombines_and_names_the_best(dataset, tmp_path):
     for tid, row in replayed.iterrows():
         assert one.loc[tid, "delta_area_pct"] == pytest.approx(row["delta_area_pct"], abs=1e-12)
         assert one.loc[tid, "steps"] == row["steps"]
+    assert "chosen and measured on the same trials, its figure is biased up" in res.output
+    # held out: chosen on two scenes, measured on the other two
+    res = run(
+        "sweep", dataset, "--grid", "log_tau=-24:-12:4", "--holdout", "0.5", "--out", tmp_path / "h"
+    )
+    assert res.exit_code == 0, res.output
+    assert "on the 2 held-out scene(s), not used to choose it: mean 3DMTS" in res.output
+    doc = json.loads((tmp_path / "h" / "run.json").read_text())
+    rows = pd.read_csv(tmp_path / "h" / "sweep_trials.csv")
+    assert doc["parameters"]["holdout"] == 0.5 and rows["held_out"].sum() == len(rows) / 2
+    best = pd.read_csv(tmp_path / "h" / "sweep.csv").iloc[0]
+    mine = rows[
+        rows["held_out"] & (rows["log_tau"] == best["log_tau"]) & (rows["method"] == "3dmts")
+    ]
+    assert doc["held_out"]["3dmts_delta_area_pct"] == pytest.approx(mine["delta_area_pct"].mean())
+    assert best["3dmts_n"] == 2  # ranked on the two chosen scenes only
 
 
 def test_sweep_ranks_flags_ties_and_names_what_changes_nothing(dataset, tmp_path):

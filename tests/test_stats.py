@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mts_eval.cli import main
+from mts_eval.errors import MtsError
 from mts_eval.report.runs import eps_never_fired
 from mts_eval.report.stats import mean_ci, median_ci, pairs
 from mts_eval.report.tables import paper_table, to_markdown
@@ -249,3 +250,31 @@ def test_the_replay_command_carries_each_number_exactly():
     assert args[args.index("--segmenter") + 1] == "rotated-hsv-gaussian:log_tau=-28.666666666666668"
     assert float(args[args.index("--eps") + 1]) == best["eps"]
     assert args[args.index("--p-max") + 1] == "0.3" and args[args.index("--k-max") + 1] == "125"
+
+
+def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
+    """20 settings that are all equally good (dA ~ N(30, 5) per trial, 40 scenes): the one
+    that ranks first on all trials looks better than it is, the best of 20 noisy means.
+    Chosen on 28 scenes and measured on the 12 held out, it does not: that figure is an
+    honest estimate. Both methods of a scene stay on one side."""
+    from mts_eval.sweep import SweepGrid, held_out, held_out_row, summarise
+
+    rng = np.random.default_rng(5)
+    rows = []
+    for tau in range(20):
+        t = _trials(list(rng.normal(30, 5, 40)), [0.0] * 40)
+        rows.append(t.assign(log_tau=float(tau), segmenter="s", geometry="g"))
+    rows = pd.concat(rows, ignore_index=True)
+    grid = SweepGrid((), {"log_tau": [float(t) for t in range(20)]})
+    in_sample = summarise(rows, grid).iloc[0]["3dmts_delta_area_pct"]
+    held = held_out(rows, 0.3, seed=1)
+    scenes = rows.assign(h=held, s=rows["trial"].str[:5]).groupby("s")["h"].nunique()
+    assert (scenes == 1).all() and rows[held]["trial"].str[:5].nunique() == 12
+    best = summarise(rows[~held], grid).iloc[0]
+    out = held_out_row(rows, held, best, grid, "delta_area_pct")
+    assert out["log_tau"] == best["log_tau"] and out["3dmts_n"] == 12
+    mine = rows[held & (rows["log_tau"] == best["log_tau"]) & (rows["method"] == "3dmts")]
+    assert out["3dmts_delta_area_pct"] == pytest.approx(mine["delta_area_pct"].mean())
+    assert in_sample > 31.2 and abs(out["3dmts_delta_area_pct"] - 30) < 2.5
+    with pytest.raises(MtsError, match="40 scene"):
+        held_out(rows, 0.001)
