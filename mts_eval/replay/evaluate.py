@@ -221,6 +221,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
         assumed["m"] = "0 (the joint states lack the rig's robot's joints)"
+    # steps where a camera pose is out of the arm's reach, scored m = 0 there (w2 > 0)
+    unreachable = int(np.any(m == 0, axis=1).sum()) if config.w2 and data.q is not None else 0
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]
     f = w1 * p + w2 * m
     grad, residual, diffs = _gradients(config.gradient, g, p, m, w1, w2)
@@ -291,6 +293,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "far_samples": len(data.far),
         "uniform_images": sum(data.uniform.values()),
         "unlogged_steps": data.unlogged,
+        "unreachable_steps": unreachable,
         "offset_error_mm": offset_error_mm(data.camera_offsets, g),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),

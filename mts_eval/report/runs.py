@@ -74,6 +74,8 @@ COUNT_WARNINGS = {
     "covered camera?)",
     "unlogged_steps": "step(s) without the controller's logged values where others have "
     'them: captures while the arm moved? (steps = "logged" in the rig profile)',
+    "unreachable_steps": "step(s) with a camera pose the arm cannot reach, where m = 0 was "
+    "assumed for it (w2 > 0)",
 }
 
 

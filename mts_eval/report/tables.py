@@ -26,6 +26,7 @@ BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
 NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
 NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "dropped_captures"}
 NOT_CONDITIONS |= {"far_samples", "offset_error_mm", "uniform_images", "unlogged_steps"}
+NOT_CONDITIONS |= {"unreachable_steps"}
 NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
 
 
