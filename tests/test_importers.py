@@ -1276,3 +1276,26 @@ def test_camera_poses_out_of_reach_are_counted_and_said(tmp_path):
     )
     res, row = _replay_logged(path, tmp_path / "b", "--w2", "0.2")
     assert row["unreachable_steps"] == 0 and "cannot reach" not in res.output
+
+
+def test_centring_is_measured_against_the_images_own_size(tmp_path):
+    """The rig's older trials are 640x480, its geometry says 224x224. The roll/pitch that
+    centre the target were computed against the geometry's image centre, so a target at
+    the centre of a 64x48 image read as 22 degrees off. Now against the image's own."""
+    from mts_eval.model import LABEL_TARGET, GroundTruth
+
+    trial = make_trial(n_steps=2, size=(64, 48))
+    steps = []
+    for k, s in enumerate(trial.steps):
+        lab = np.zeros((48, 64), np.uint8)
+        lab[20:28, 28 + 20 * k : 36 + 20 * k] = LABEL_TARGET  # centred, then 20 px right
+        labels = {i: lab for i in range(9)}
+        steps.append(replace(s, ground_truth=GroundTruth(labels)))
+    path = write(tmp_path, "ros1", replace(trial, steps=tuple(steps)))
+    res = CliRunner().invoke(
+        main, ["replay", str(path), "--segmenter", "ground-truth", "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 0, res.output
+    got = pd.read_parquet(tmp_path / "r" / "steps.parquet").sort_values("step")
+    assert got["d_roll"].tolist() == pytest.approx([0.0, math.radians(62.2 * 19.5 / 64)])
+    assert got["d_pitch"].tolist() == [0.0, 0.0]

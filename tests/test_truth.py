@@ -42,6 +42,7 @@ def _linear_trial(spec, a, g, n_steps=4):
         steps,
         None,
         np.full((n_steps, 2), np.nan),
+        np.full((n_steps, 2), np.nan),
         np.zeros((n_steps, 3)),
         np.full(n_steps, np.nan),
         nan3,

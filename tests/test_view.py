@@ -48,6 +48,9 @@ def read_rrd(path):
             rows[chunk.entity_path] += []
             if chunk.entity_path == "/__properties/trial":
                 widths["properties"] = {n: rb.column(names.index(n)).to_pylist()[0] for n in names}
+            if "Pinhole:resolution" in names:  # a camera's pinhole: (width, height)
+                res = rb.column(names.index("Pinhole:resolution")).to_pylist()[0][0]
+                widths[chunk.entity_path + ":pinhole"] = tuple(res)
             continue
         steps = rb.column(names.index("step")).to_pylist() if "step" in names else []
         stamps = (
@@ -200,3 +203,24 @@ def test_a_property_empty_in_one_trial_is_kept_in_the_next(tmp_path):
     assert b["notes"] == ["censored: the rule did not stop"] and b["assumed"] == ["eps 1.5"]
     assert a["assumed"] == ["-"]
     assert b["delta_area_pct"][0] != b["delta_area_pct"][0]  # NaN, as a number
+
+
+def test_the_pinholes_are_the_images_size(tmp_path):
+    """The cameras' pinholes took the geometry's 224x224 whatever the images were, so a
+    64x48 recording's images sat on pinholes of another size in the 3-D view."""
+    from mts_eval.sim.recorder import write_trial
+    from tests.trials import make_trial
+
+    rig = get_rig("harvey-2019")
+    bag = write_trial(
+        tmp_path / "t.bag",
+        "ros1",
+        make_trial(2, size=(64, 48)),
+        rig,
+        get_geometry(rig.geometry),
+        {},
+    )
+    res = CliRunner().invoke(main, ["view", str(bag), "--save", str(tmp_path / "t.rrd")])
+    assert res.exit_code == 0, res.output
+    widths = read_rrd(tmp_path / "t.rrd")[2]
+    assert {widths[f"/world/array/cam_{i}:pinhole"] for i in range(9)} == {(64.0, 48.0)}

@@ -36,12 +36,13 @@ def centring_angles(
 
 def centring_angles_all(
     centroids: NDArray[np.float64],
-    image_size: tuple[int, int],
+    image_size: tuple[int, int] | NDArray[np.float64],
     fov_deg: tuple[float, float],
     dead_band: float = 0.0,
 ) -> NDArray[np.float64]:
     """``centring_angles`` of every row of an (N, 2) centroid array (NaN = not found),
-    as an (N, 2) array of (d_roll, d_pitch)."""
+    as an (N, 2) array of (d_roll, d_pitch); ``image_size`` is one (w, h) or one per
+    row (N, 2)."""
     c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)
     size = np.array(image_size, dtype=np.float64)
     angles = np.radians(np.array(fov_deg, dtype=np.float64) * (c - size / 2) / size)

@@ -242,7 +242,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     censored_because = (
         [_censor_note(config, found, len(p_ref), unknown)] if reason == "censored" else []
     )
-    angles = centring_angles_all(data.centroid, g.image_size, g.fov_deg, config.dead_band)
+    angles = centring_angles_all(data.centroid, data.ref_size, g.fov_deg, config.dead_band)
     if config.centring == "half":
         angles = angles / 2
     logged_dir = np.where(np.isnan(data.logged_grad), data.logged_delta, data.logged_grad)

@@ -38,6 +38,7 @@ class TrialData:
     p: NDArray[np.float64]  # (steps, cameras, taus)
     q: NDArray[np.float64] | None  # (steps, joints) in the robot's order, None without joints
     centroid: NDArray[np.float64]  # (steps, 2) of the reference camera (NaN if none)
+    ref_size: NDArray[np.float64]  # (steps, 2): its image's width and height (NaN if none)
     position: NDArray[np.float64]  # (steps, 3) end effector in the base frame
     logged_p_ref: NDArray[np.float64]
     logged_grad: NDArray[np.float64]  # (steps, 3), NaN where not logged
@@ -151,9 +152,9 @@ def extract(
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "p", "q", "c", "x", "lp", "lg", "ld", "gt")}
+    columns = ("t", "p", "q", "c", "wh", "x", "lp", "lg", "ld", "gt", "est")
+    rows: dict[str, list[Any]] = {k: [] for k in columns}
     uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
-    rows["est"] = []
     robot = rig_robot(rig)
     single = None if estimator is None else get_estimator(estimator)
     try:
@@ -173,6 +174,7 @@ def extract(
                 uniform.update(uniform_cameras(step, p))
             rows["q"].append(q)
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
+            rows["wh"].append(_ref_size(step, geometry.ref_index))
             rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
             rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
             rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
@@ -228,6 +230,7 @@ def extract(
         p_all,
         qs,
         np.array(rows["c"]),
+        np.array(rows["wh"], float).reshape(-1, 2),
         np.array(rows["x"]),
         np.array(rows["lp"], float),
         logged_grad,
@@ -259,6 +262,15 @@ def _single_view(est: Any, step: Any, ref: int) -> list[float]:
     pitch = math.nan if out.pitch is None else out.pitch
     roll = math.nan if out.roll is None else out.roll
     return [*np.asarray(out.direction, dtype=float).tolist(), pitch, roll]
+
+
+def _ref_size(step: Any, ref: int) -> tuple[float, float]:
+    """(width, height) of the step's reference image; NaN where it has none (its p is
+    logged): the centroid's pixels are measured against it, not the geometry's size."""
+    for im in step.images:
+        if im.index == ref:
+            return float(im.rgb.shape[1]), float(im.rgb.shape[0])
+    return math.nan, math.nan
 
 
 def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | str:

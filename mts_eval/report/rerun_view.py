@@ -18,7 +18,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mts_eval.errors import MtsError
-from mts_eval.geometry import ArrayGeometry
+from mts_eval.geometry import ArrayGeometry, focal_lengths
 from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
 from mts_eval.segment import Segmenter
@@ -65,8 +65,13 @@ def blueprint(geometry: ArrayGeometry, scalars: Iterable[str] = SCALARS) -> rrb.
 
 
 def _static_scene(
-    rec: rr.RecordingStream, geometry: ArrayGeometry, scene: Mapping[str, Any] | None
+    rec: rr.RecordingStream,
+    geometry: ArrayGeometry,
+    scene: Mapping[str, Any] | None,
+    size: tuple[int, int],
 ) -> None:
+    """The annotation classes, the array's cameras (pinholes of the recorded images'
+    ``size`` (w, h) with the geometry's field of view) and the simulated scene."""
     rec.log(
         "world",
         rr.AnnotationContext(
@@ -75,8 +80,8 @@ def _static_scene(
         static=True,
     )
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    w, h = geometry.image_size
-    fx, fy = geometry.focal_px
+    w, h = size
+    fx, fy = focal_lengths(size, geometry.fov_deg)
     for i, v in enumerate(geometry.offsets):
         path = f"world/array/cam_{i}"
         rec.log(path, rr.Transform3D(translation=v), static=True)
@@ -134,7 +139,14 @@ def write_trial(
     n = 0
     for step in steps:
         if not scene_done:
-            _static_scene(rec, geometry, step.ground_truth.scene if step.ground_truth else None)
+            size = (
+                (step.images[0].rgb.shape[1], step.images[0].rgb.shape[0])
+                if step.images
+                else geometry.image_size
+            )
+            _static_scene(
+                rec, geometry, step.ground_truth.scene if step.ground_truth else None, size
+            )
             scene_done = True
         rec.set_time("step", sequence=step.index)
         rec.set_time("capture_time", timestamp=np.datetime64(int(step.t_ns), "ns"))
