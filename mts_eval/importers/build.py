@@ -287,8 +287,8 @@ class RecordingTrial(TrialSource):
         return self.rig.pose["parent"], self.rig.pose["child"]
 
     def _pose_tf(self, fn: Callable[..., T], *args: Any) -> T:
-        """``fn(*args)`` of the pose chain; a transform in it that is no rotation is one
-        error line naming the file."""
+        """``fn(*args)`` of the pose chain; a transform in it that the tf buffer refused
+        (no rotation, another parent) is one error line naming the file."""
         try:
             return fn(*args)
         except MtsError as err:

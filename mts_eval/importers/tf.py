@@ -71,7 +71,7 @@ class TfBuffer:
     def __init__(self) -> None:
         self.static: dict[str, tuple[str, NDArray[np.float64]]] = {}
         self.dynamic: dict[str, _Edge] = {}
-        self.bad: dict[str, str] = {}  # child frame -> its first transform that is no rotation
+        self.bad: dict[str, str] = {}  # child frame -> its first refused transform
 
     def add_transform(
         self,
