@@ -324,17 +324,15 @@ def best_text(best: pd.Series, by: str, keys: list[str], summary: pd.DataFrame) 
     lo, hi = best[col + "_lo"], best[col + "_hi"]
     n = int(best["3dmts_n"])
     interval = f"({n} trial(s): no interval)" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
+    censored = int(best["3dmts_censored"])
     few = (
-        f"; it scores only {int(best['3dmts_n'])} of "
-        f"{int(best['3dmts_n'] + best['3dmts_censored'])} 3DMTS trials (the others censored), "
-        "as does every setting"
+        f"; it scores only {n} of {n + censored} 3DMTS trials"
+        + (" (the others censored)" if censored else "")
+        + ", as does every setting"
         if best.get("few_scored")
         else ""
     )
-    return (
-        f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} {interval}, "
-        f"n={int(best['3dmts_n'])}" + tied + few
-    )
+    return f"best by {stat} 3DMTS {by}: {setting}: {best[col]:.4g} {interval}, n={n}" + tied + few
 
 
 def held_out(rows: pd.DataFrame, fraction: float, seed: int = 0) -> pd.Series:
