@@ -95,7 +95,8 @@ def test_a_joint_in_two_sets_takes_the_nearer_and_a_one_off_set_is_constant():
     fresh = JointStates()
     fresh.add(0, ("g",), np.array([7.0]))
     fresh.add(100, ("a",), np.array([1.0]))
-    assert not fresh.reached(50) or fresh.at(50)[1] != "static"  # not yet known constant
+    assert not fresh.reached(50)  # g may still publish: not yet known to be constant
+    assert fresh.at(50)[1:] == ("nearest", 50)
 
 
 @settings(max_examples=50, deadline=None)
