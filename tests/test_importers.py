@@ -236,7 +236,11 @@ def test_mono_camera_images_are_refused(tmp_path):
         'name = "dvs"\ngeometry = "harvey-2019"\nn_cameras = 9\n'
         'camera_topics = ["/dvs/image_raw"]\n[pose]\nsource = "tf"\nparent = "a"\nchild = "b"\n'
     )
-    checks = doctor(FIXTURES / "ros1" / "tiny_images.bag", get_rig(str(rig_file)))
+    bag = FIXTURES / "ros1" / "tiny_images.bag"
+    # with the default rig: its two image topics, not "1 Image topics /dvs{i}/image_raw"
+    cameras = {c.name: c for c in doctor(bag, RIG)}["cameras"].detail
+    assert cameras.endswith("image topics here: /dvs/image_raw, /dvs1/image_raw")
+    checks = doctor(bag, get_rig(str(rig_file)))
     images = next(c for c in checks if c.name == "images")
     assert images.status == "FAIL" and "/dvs/image_raw" in images.detail
     assert "encoding mono8 is grey" in images.detail

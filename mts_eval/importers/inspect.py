@@ -123,10 +123,12 @@ def camera_suggestion(topics: dict[str, Any], rig: RigProfile) -> str:
         for m in re.finditer(r"\d+", name):  # each number in the name may be the index
             pattern = name[: m.start()] + "{i}" + name[m.end() :]
             families.setdefault((pattern, ti.msgtype), []).append(int(m.group()))
-    if not families:
+    (pattern, msgtype), idx = max(
+        families.items(), key=lambda kv: len(kv[1]), default=(("", ""), [])
+    )
+    if len(idx) < 2:  # one numbered topic is no family of cameras
         images = [n for n, ti in topics.items() if ti.msgtype in IMAGE_TYPES]
         return f"; image topics here: {', '.join(images)}" if images else "; no image topics here"
-    (pattern, msgtype), idx = max(families.items(), key=lambda kv: len(kv[1]))
     return (
         f"; this recording has {len(idx)} {msgtype.rsplit('/', 1)[-1]} topics "
         f"{pattern} (i = {min(idx)}..{max(idx)}): in a rig profile, "
