@@ -23,8 +23,9 @@ if TYPE_CHECKING:  # the library is imported where a command uses it: --help sta
 
 
 class _Group(click.Group):
-    """A click group that turns MtsError and usage errors into one ``error:`` line and
-    exit code 2, and an interruption (Ctrl-C, SIGTERM) into one line and exit code 130."""
+    """A click group that turns MtsError, an OSError (a full disk, say) and usage errors
+    into one ``error:`` line and exit code 2, and an interruption (Ctrl-C, SIGTERM) into
+    one line and exit code 130."""
 
     def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
         signal.signal(signal.SIGTERM, _interrupt)
@@ -58,6 +59,10 @@ class _Group(click.Group):
             sys.exit(2)
         except MtsError as err:
             click.echo(f"error: {err}", err=True)
+            sys.exit(2)
+        except OSError as err:  # the machine's, not the data's: a full disk, a path in use
+            where = f"{err.filename}: " if err.filename else ""
+            click.echo(f"error: {where}{err.strerror or err}", err=True)
             sys.exit(2)
 
 

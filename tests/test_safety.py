@@ -44,6 +44,14 @@ def test_an_output_over_an_input_is_refused(dataset, given, out):
     assert sorted(p.name for p in (dataset / "recordings").iterdir()) == before
 
 
+def test_an_os_error_is_one_line(dataset, tmp_path):
+    """An --out under a file (or a full disk: the OSError of a worker) was a traceback."""
+    (tmp_path / "f").write_text("")
+    res = run("replay", dataset, "--segmenter", "logged", "--out", tmp_path / "f" / "r")
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    assert res.output.strip().splitlines()[-1] == f"error: {tmp_path / 'f'}: File exists"
+
+
 def test_a_report_into_its_replay_folder_is_refused(dataset, tmp_path):
     assert run("replay", dataset, "--segmenter", "logged", "--out", tmp_path / "r").exit_code == 0
     for command in (["report", "--by", "theta", "--out"], ["view", "--save"]):
