@@ -1133,10 +1133,11 @@ def test_manifest_round_trip(condition):
 
 def test_joint_states_of_two_publishers_give_the_robots_m(tmp_path):
     """The lift's joint published apart from the UR5's six, 5 ms after each capture, on one
-    /joint_states topic (as two drivers would). Before, a capture took the nearer message
-    whole: the arm's six joints without the lift, so m(q) could not be computed and
-    counted as 0 for the whole trial. Now the sets are merged by name and the replay's
-    f equals that of the recording with one message per capture."""
+    /joint_states topic (as two drivers would), and a gripper's efforts (no positions).
+    Before, a capture took the nearer message whole: the arm's six joints without the
+    lift, so m(q) could not be computed and counted as 0 for the whole trial. Now the
+    sets are merged by name (the efforts skipped) and the replay's f equals that of the
+    recording with one message per capture."""
 
     def split_joints(topic, t, msg, t0):
         if topic != "/joint_states":
@@ -1152,12 +1153,14 @@ def test_joint_states_of_two_publishers_give_the_robots_m(tmp_path):
             name=["lift_joint"],
             position=pos[[lift]] + 0.01 * 0.1,  # its position 5 ms later
         )
-        return [(t, arm_msg), (t + 5_000_000, lift_msg)]
+        effort_only = replace(msg, name=["gripper"], position=np.zeros(0), effort=np.ones(1))
+        return [(t, arm_msg), (t + 1_000_000, effort_only), (t + 5_000_000, lift_msg)]
 
     path = write(tmp_path, "ros1", make_trial(n_steps=4))
     split = _rewrite(path, tmp_path / "split.bag", split_joints)
     sync = {c.name: c for c in doctor(split, RIG)}["joint-sync"]
     assert sync.status == "PASS" and "2 sets of joint names merged" in sync.detail
+    assert "4 message(s) with names but no positions skipped" in sync.detail  # effort only
     rows = [_replay_logged(p, tmp_path / p.stem, "--w2", "0.2")[1] for p in (path, split)]
     assert "m = 0" not in str(rows[1]["notes"]) and rows[1]["f_N"] == rows[0]["f_N"]
     one, two = (pd.read_parquet(tmp_path / p.stem / "steps.parquet") for p in (path, split))

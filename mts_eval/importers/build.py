@@ -64,6 +64,7 @@ class ImportReport:
     joint_method: set[str] = field(default_factory=set)
     joint_gap_ns: int = 0
     joint_sets: int = 0  # sets of joint names on the joint-state topic (one per publisher)
+    joint_states_without_positions: int = 0  # skipped: names with no positions
     # steps without the controller's logged values in a recording where others have them
     # (with steps = "captures": captures while the arm moved, say)
     unlogged_steps: int = 0
@@ -273,7 +274,13 @@ class RecordingTrial(TrialSource):
         return out
 
     def _add_joints(self, joints: JointStates, m: Message) -> None:
+        """One JointState into ``joints``; one with names but no positions (a driver that
+        publishes only velocities or efforts) is skipped, as robot_state_publisher does,
+        and counted; positions that do not match the names are an error."""
         names, q = tuple(m.msg.name), np.asarray(m.msg.position, dtype=np.float64)
+        if names and not q.size:
+            self.report.joint_states_without_positions += 1
+            return
         if q.shape != (len(names),):
             raise MtsError(
                 f"{_Where(self.path, m.topic, m.log_ns)}: {len(names)} joint names but "

@@ -347,6 +347,11 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
             text = f"{what} {'/'.join(sorted(methods))}, largest gap {gap / 1e6:.1f} ms"
             if what == "joints" and rep.joint_sets > 1:
                 text += f"; {rep.joint_sets} sets of joint names merged by name"
+            if what == "joints" and rep.joint_states_without_positions:
+                text += (
+                    f"; {rep.joint_states_without_positions} message(s) with names but no "
+                    "positions skipped"
+                )
             if far:
                 text += f"; {far} capture(s) from a sample further than the tolerance"
             out.append(Check(name, "WARN" if far else "PASS", text))
