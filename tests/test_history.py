@@ -106,7 +106,8 @@ def test_a_joint_in_two_sets_takes_the_nearer_and_a_one_off_set_is_constant():
 )
 def test_history_is_exact_on_samples_and_bounded_between(times, t):
     """For samples v = t (a linear signal): every lookup inside the span returns t itself
-    (exact on a sample, linear between two), and outside it the end sample."""
+    (exact on a sample, linear between two, bridged across a hole), and outside it the
+    end sample."""
     h = History()
     for s in sorted(times, key=lambda s: (s * 7919) % 1009):  # added out of order
         h.add(s, float(s))
@@ -114,7 +115,13 @@ def test_history_is_exact_on_samples_and_bounded_between(times, t):
     lo, hi = min(times), max(times)
     if lo <= t <= hi:
         assert value == pytest.approx(t, abs=1e-6)
-        assert method == ("exact" if t in times else "interpolated")
+        if t in times:
+            assert method == "exact"
+        else:  # a hole: the bracket is more than 3 mean spacings wide
+            t0, t1 = max(s for s in times if s < t), min(s for s in times if s > t)
+            hole = (t1 - t0) * (len(times) - 1) > 3 * (hi - lo)
+            assert method == ("bridged" if hole else "interpolated")
+            assert gap == (min if hole else max)(t - t0, t1 - t)
     else:
         assert value == (lo if t < lo else hi) and method == "nearest"
         assert gap == abs(value - t)

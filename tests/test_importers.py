@@ -1306,3 +1306,29 @@ def test_centring_is_measured_against_the_images_own_size(tmp_path):
     got = pd.read_parquet(tmp_path / "r" / "steps.parquet").sort_values("step")
     assert got["d_roll"].tolist() == pytest.approx([0.0, math.radians(62.2 * 19.5 / 64)])
     assert got["d_pitch"].tolist() == [0.0, 0.0]
+
+
+def test_a_pose_bridged_across_a_hole_in_tf_is_said(tmp_path):
+    """tf and the joint states stall for 8 of 20 captures (a hole of 450 ms where they
+    come every 50 ms). Before, the captures in the hole were interpolated between its two
+    ends without a word (doctor said PASS): a guess of where the arm was. Now they are
+    bridged, counted in far_samples, said, and strict refuses them."""
+    t_hole = (5 * 50_000_000, 12 * 50_000_000)
+
+    def stall(topic, t, msg, t0):
+        held = topic in ("/tf", "/joint_states") and t_hole[0] <= t - t0 <= t_hole[1]
+        return [] if held else [(t, msg)]
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=20))
+    bag = _rewrite(path, tmp_path / "stall.bag", stall)
+    checks = {c.name: c for c in doctor(bag, RIG)}
+    assert checks["pose-sync"].status == "WARN" and "bridged" in checks["pose-sync"].detail
+    assert checks["joint-sync"].status == "WARN"
+    assert {c.name: c for c in doctor(path, RIG)}["pose-sync"].status == "PASS"
+    res, row = _replay_logged(bag, tmp_path / "a")
+    assert row["far_samples"] == 8 and "8 capture(s) took their pose or joints" in res.output
+    assert (
+        "pose and joints interpolated across a hole in the samples, the nearer 50.0 ms away "
+        "(tolerance 25 ms)" in row["notes"]
+    )
+    assert _replay_logged(bag, tmp_path / "b", "--strict")[0].exit_code == 2

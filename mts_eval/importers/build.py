@@ -337,7 +337,7 @@ class RecordingTrial(TrialSource):
             raise MtsError(f"{where}: {src}: pose {parent} -> {child} contains NaN")
         self.report.pose_method.add(lk.method)
         self.report.pose_gap_ns = max(self.report.pose_gap_ns, lk.gap_ns)
-        far = {"pose": lk.gap_ns} if self._far(lk.method, lk.gap_ns) else {}
+        far = {"pose": (lk.method, lk.gap_ns)} if self._far(lk.method, lk.gap_ns) else {}
         names: tuple[str, ...] = ()
         q = np.zeros(0)
         if joints:
@@ -346,23 +346,31 @@ class RecordingTrial(TrialSource):
                 raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
             self.report.joint_method.add(method)
             self.report.joint_gap_ns = max(self.report.joint_gap_ns, gap)
-            far |= {"joints": gap} if self._far(method, gap) else {}
+            far |= {"joints": (method, gap)} if self._far(method, gap) else {}
         if far:
             self._note_far(t, far)
         return self._assemble(k, cap, order, streams, lk.T, names, q, mine)
 
     def _far(self, method: str, gap_ns: int) -> bool:
-        """A lookup that took the nearest sample, further away than the rig's sync
-        tolerance: a pose or joint state of another moment."""
-        return method == "nearest" and gap_ns > self.rig.sync_tolerance * 1e9
+        """A lookup of a pose or joint state of another moment: the nearest sample, or one
+        bridging a hole in the samples, further away than the rig's sync tolerance."""
+        return method in ("nearest", "bridged") and gap_ns > self.rig.sync_tolerance * 1e9
 
-    def _note_far(self, t_ns: int, far: dict[str, int]) -> None:
+    def _note_far(self, t_ns: int, far: dict[str, tuple[str, int]]) -> None:
         for what in far:
             self.report.far_counts[what] += 1
+        phrases = []
+        for method, text in (
+            ("nearest", "from the nearest sample, {} ms away"),
+            ("bridged", "interpolated across a hole in the samples, the nearer {} ms away"),
+        ):
+            mine = {w: gap for w, (m, gap) in far.items() if m == method}
+            if mine:
+                gap = f"{max(mine.values()) / 1e6:.1f}"
+                phrases.append(f"{' and '.join(mine)} {text.format(gap)}")
         tol_ms = self.rig.sync_tolerance * 1e3
         self.report.far_samples.append(
-            f"capture at t={t_ns / 1e9:.3f} s: {' and '.join(far)} from the nearest sample, "
-            f"{max(far.values()) / 1e6:.1f} ms away (tolerance {tol_ms:g} ms)"
+            f"capture at t={t_ns / 1e9:.3f} s: {'; '.join(phrases)} (tolerance {tol_ms:g} ms)"
         )
 
     def _assemble(

@@ -2,9 +2,11 @@
 tf's dynamic edges and the joint states (``JointStates``: one buffer per set of names).
 
 A lookup at a sample's own time is ``exact``; between two samples it is ``interpolated``
-by the caller's blend (or, where the two cannot be blended, the nearer sample:
-``nearest``); outside the sampled span it is the end sample (``nearest``). Each lookup also
-gives the largest gap (ns) to the samples it used.
+by the caller's blend, or ``bridged`` where the two lie more than ``HOLE`` times the mean
+sample spacing apart (a hole in the samples: the stream stalled, and the blend is a
+guess); outside the sampled span it is the end sample (``nearest``). Each lookup also
+gives a gap (ns): to the farther sample when interpolated, to the nearer one when bridged
+(a capture next to either end is not in the hole), to the end sample when nearest.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from numpy.typing import NDArray
 
 V = TypeVar("V")
 # how a value was obtained, tightest first (a lookup of several: the loosest of its parts)
-METHOD_RANK = ("static", "exact", "interpolated", "nearest")
+METHOD_RANK = ("static", "exact", "interpolated", "bridged", "nearest")
+HOLE = 3.0  # two samples this many mean spacings apart have a hole between them
 
 
 class History(Generic[V]):
@@ -36,22 +39,21 @@ class History(Generic[V]):
         if len(self.times) > self.cap:
             del self.times[0], self.values[0]
 
-    def at(self, t_ns: int, blend: Callable[[V, V, float], V | None]) -> tuple[V, str, int]:
-        """The value at ``t_ns``, how it was obtained, and the gap to the samples used.
-        ``blend(a, b, s)`` mixes the bracketing samples at fraction ``s`` (None: they
-        cannot be mixed)."""
-        i = bisect.bisect_left(self.times, t_ns)
-        if i < len(self.times) and self.times[i] == t_ns:
+    def at(self, t_ns: int, blend: Callable[[V, V, float], V]) -> tuple[V, str, int]:
+        """The value at ``t_ns``, how it was obtained and its gap (see the module).
+        ``blend(a, b, s)`` mixes the bracketing samples at fraction ``s``."""
+        times = self.times
+        i = bisect.bisect_left(times, t_ns)
+        if i < len(times) and times[i] == t_ns:
             return self.values[i], "exact", 0
-        if 0 < i < len(self.times):
-            t0, t1 = self.times[i - 1], self.times[i]
+        if 0 < i < len(times):
+            t0, t1 = times[i - 1], times[i]
             mixed = blend(self.values[i - 1], self.values[i], (t_ns - t0) / (t1 - t0))
-            if mixed is not None:
-                return mixed, "interpolated", max(t_ns - t0, t1 - t_ns)
-            j = i - 1 if t_ns - t0 < t1 - t_ns else i
-        else:
-            j = 0 if i == 0 else len(self.times) - 1
-        return self.values[j], "nearest", abs(self.times[j] - t_ns)
+            if (t1 - t0) * (len(times) - 1) > HOLE * (times[-1] - times[0]):
+                return mixed, "bridged", min(t_ns - t0, t1 - t_ns)
+            return mixed, "interpolated", max(t_ns - t0, t1 - t_ns)
+        j = 0 if i == 0 else len(times) - 1
+        return self.values[j], "nearest", abs(times[j] - t_ns)
 
 
 JointSample = tuple[tuple[str, ...], NDArray[np.float64]]  # names, positions

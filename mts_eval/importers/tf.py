@@ -26,7 +26,7 @@ class Lookup:
     """A looked-up transform, how it was obtained and the largest sample gap used."""
 
     T: NDArray[np.float64]
-    method: str  # "exact", "interpolated", "nearest" or "static"
+    method: str  # "static", "exact", "interpolated", "bridged" or "nearest" (METHOD_RANK)
     gap_ns: int
 
 

@@ -69,7 +69,7 @@ class ReplayRun:
 COUNT_WARNINGS = {
     "dropped_captures": "capture(s) dropped by the synchroniser (a camera had no image for them)",
     "far_samples": "capture(s) took their pose or joints from a sample further than the "
-    "rig's sync tolerance (outside the recorded span)",
+    "rig's sync tolerance (outside the recorded span, or across a hole in it)",
     "uniform_images": "camera image(s) of one colour throughout scored p = 0 (a dead or "
     "covered camera?)",
     "unlogged_steps": "step(s) without the controller's logged values where others have "
