@@ -903,6 +903,20 @@ def report(
     _exit_if_failed(run.failed)
 
 
+def _holdout_options(fn: Any) -> Any:
+    """--holdout and --holdout-seed (sweep, tune)."""
+    fn = click.option(
+        "--holdout-seed", type=int, default=0, show_default=True, help="Draws the held-out scenes."
+    )(fn)
+    return click.option(
+        "--holdout",
+        type=float,
+        default=None,
+        help="Hold out this share of the scenes (e.g. 0.3): the best setting is chosen on "
+        "the others and measured on these, so its figure is not the best of many noisy ones.",
+    )(fn)
+
+
 @main.command()
 @click.argument("inputs", nargs=-1, required=True)
 @click.option(
@@ -925,16 +939,7 @@ def report(
     help="What ranks the settings: mean 3DMTS dA or f_N (higher is better), or the median "
     "angle to the true gradient (lower is better; recordings that carry it).",
 )
-@click.option(
-    "--holdout",
-    type=float,
-    default=None,
-    help="Hold out this share of the scenes (e.g. 0.3): the best setting is chosen on the "
-    "others and measured on these, so its figure is not the best of many noisy ones.",
-)
-@click.option(
-    "--holdout-seed", type=int, default=0, show_default=True, help="Draws the held-out scenes."
-)
+@_holdout_options
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def sweep(
@@ -1017,6 +1022,7 @@ def sweep(
     help="SQLite file of the Optuna study [OUT.study.db beside --out]. Finished trials are "
     "kept there as they finish; the same command run again continues the study.",
 )
+@_holdout_options
 @_replay_options
 @click.option("--out", required=True, type=click.Path(file_okay=False))
 def tune(
@@ -1027,6 +1033,8 @@ def tune(
     seed: int,
     tau_levels: int,
     study_path: str | None,
+    holdout: float | None,
+    holdout_seed: int,
     out: str,
     **kw: Any,
 ) -> None:
@@ -1045,7 +1053,18 @@ def tune(
       mts-eval tune datasets/demo --space 'log_tau=-30:-10' --space 'w1=0.5:1' \\
           --n-trials 60 --out tunes/tau-w1 --force
     """
-    from mts_eval.tune import optimise, parse_space, prepare, require_optuna, setup_doc, study_table
+    import pandas as pd
+
+    from mts_eval.tune import (
+        held_out_rows,
+        optimise,
+        parse_space,
+        prepare,
+        require_optuna,
+        setup_doc,
+        split,
+        study_table,
+    )
     from mts_eval.tune import sweep_grid as grid_of
 
     require_optuna()  # the extra is installed, before any trial is read
@@ -1067,13 +1086,19 @@ def tune(
     if not tuning.data:
         raise MtsError(f"no trial could be read ({len(failed)} failed); nothing written")
     db = Path(study_path or f"{Path(out)}.study.db")
-    setup = setup_doc(trial_inputs, list(space_items), tau_levels, tuning)
+    split_by = None if holdout is None else (holdout, holdout_seed)
+    tuning, held = (tuning, None) if split_by is None else split(tuning, *split_by)
+    setup = setup_doc(trial_inputs, list(space_items), tau_levels, tuning, split_by)
     with _progress("tuning") as progress:
         study, rows = optimise(tuning, db, setup, n_trials, seed, progress)
     if rows.empty:
         raise MtsError(f"{db}: no Optuna trial scored a setting; nothing written")
+    if held is not None:  # the held-out scenes at every setting tried, never optimised on
+        rows = pd.concat([rows.assign(held_out=False), held_out_rows(study, held)])
     params = {"space": list(space_items), "best_by": best_by, "n_trials": n_trials}
     params |= {"seed": seed, "tau_levels": tau_levels}
+    if split_by is not None:
+        params |= {"holdout": holdout, "holdout_seed": holdout_seed}
     extra = {"study": str(db.resolve()), "optuna_trials": len(study.trials)}
     table = study_table(study)
     _rank_and_write(
@@ -1092,7 +1117,7 @@ def _held_out_line(
     if held is None:
         return (
             "chosen and measured on the same trials, its figure is biased up (the best of "
-            "many noisy ones); measure it on scenes it was not chosen on (sweep --holdout 0.3)"
+            "many noisy ones); measure it on scenes it was not chosen on (--holdout 0.3)"
         )
     row = held_out_row(rows, held, best, grid, by)
     n_scenes = int(pair_keys(rows[held]).nunique())

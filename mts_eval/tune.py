@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ from mts_eval.sweep import (
     STATISTIC,
     SweepGrid,
     counts_for,
+    held_out,
     parse_sweep_grid,
     setting_row,
     with_w2,
@@ -198,9 +199,36 @@ def prepare(
     return Tuning(data, space, base, by), failed
 
 
-def setup_doc(inputs: list[TrialInput], items: list[str], tau_levels: int, t: Tuning) -> str:
-    """What a study was run on (each input by path, manifest values and SHA-256): a study
-    is continued only with the same, so never over recordings changed in place."""
+def split(tuning: Tuning, fraction: float, seed: int = 0) -> tuple[Tuning, Tuning]:
+    """The trials the study is run on, and those of the held-out scenes (``held_out``),
+    which it never sees: the best setting is measured on them afterwards."""
+    ids = pd.DataFrame(
+        {
+            "trial": [d.trial_id for d in tuning.data],
+            "scene": [d.condition.get("scene") for d in tuning.data],
+        }
+    )
+    held = held_out(ids, fraction, seed).tolist()
+    kept = [d for d, h in zip(tuning.data, held, strict=True) if not h]
+    out = [d for d, h in zip(tuning.data, held, strict=True) if h]
+    return replace(tuning, data=kept), replace(tuning, data=out)
+
+
+def held_out_rows(study: Any, held: Tuning) -> pd.DataFrame:
+    """The held-out trials' rows at every setting the study finished (``held_out`` True)."""
+    return _all_rows(study, held, {}).assign(held_out=True)
+
+
+def setup_doc(
+    inputs: list[TrialInput],
+    items: list[str],
+    tau_levels: int,
+    t: Tuning,
+    holdout: tuple[float, int] | None = None,
+) -> str:
+    """What a study was run on (each input by path, manifest values and SHA-256, and the
+    held-out share and seed): a study is continued only with the same, so never over
+    recordings changed in place or another split of them."""
     read: list[dict[str, Any]] = [
         {"path": str(Path(i.path).resolve()), "manifest": i.overrides}
         | {"sha256": digest(i.path)[1] if Path(i.path).exists() else None}
@@ -213,6 +241,8 @@ def setup_doc(inputs: list[TrialInput], items: list[str], tau_levels: int, t: Tu
         "metric": t.by,
         "config": config_dict(t.base),
     }
+    if holdout is not None:
+        doc["holdout"] = list(holdout)
     return json.dumps(doc, sort_keys=True, default=str)
 
 

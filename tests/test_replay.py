@@ -801,6 +801,24 @@ def test_tune_continues_its_study_and_refuses_another(dataset, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_tune_holds_out_scenes_the_study_never_sees(dataset, tmp_path):
+    """--holdout 0.5: the study scores its settings on two of the four scenes only, and
+    the best is measured on the other two; another split is another study."""
+    args = ["tune", dataset, "--segmenter", "logged", "--space", "eps=0.5:3", "--n-trials", "4"]
+    res = run(*args, "--holdout", "0.5", "--out", tmp_path / "h")
+    assert res.exit_code == 0, res.output
+    assert "on the 2 held-out scene(s), not used to choose it: mean 3DMTS" in res.output
+    rows = pd.read_csv(tmp_path / "h" / "tune_trials.csv")
+    held = rows[rows["held_out"]]
+    assert held["trial"].str[:5].nunique() == 2 and (~rows["held_out"]).any()
+    assert set(held["trial"]).isdisjoint(rows.loc[~rows["held_out"], "trial"])
+    assert pd.read_csv(tmp_path / "h" / "tune.csv")["3dmts_n"].max() == 2
+    doc = json.loads((tmp_path / "h" / "run.json").read_text())
+    assert doc["held_out"]["3dmts_n"] == 2 and doc["parameters"]["holdout_seed"] == 0
+    res = run(*args, "--holdout", "0.5", "--holdout-seed", "1", "--out", tmp_path / "h", "--force")
+    assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
+
+
 def test_a_study_is_not_continued_over_a_recording_changed_in_place(dataset, tmp_path):
     """A tune study is continued only on the same inputs: the same paths whose bytes
     changed (a recording simulated again, say) are other inputs, and refused; before,
