@@ -198,10 +198,10 @@ def summarise(rows: pd.DataFrame, grid: SweepGrid, by: str = "delta_area_pct") -
     best setting on the trials both score, with its interval and the number of trials it
     pairs (``vs_best_n``), and ``tie_with_best`` unless that interval excludes 0 (the data
     cannot tell the two apart); and the paired 3DMTS - naive dA with its interval and
-    dropped pairs. A setting that scores no trial ranks
-    last; one that scores fewer than half of its 3DMTS trials, or fewer than 2
-    (``few_scored``: its statistic comes from the few trials the rule stopped within the
-    recording), ranks after every setting that scores more."""
+    dropped pairs. A setting that scores no trial ranks last; one that scores fewer than
+    half of its 3DMTS trials, or fewer than 2 (``few_scored``: its statistic comes from
+    the few trials the rule stopped within the recording), ranks after every setting that
+    scores more."""
     keys = setting_keys(rows, grid)
     stat = STATISTIC[by]
     out = []
