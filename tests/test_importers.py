@@ -1332,3 +1332,20 @@ def test_a_pose_bridged_across_a_hole_in_tf_is_said(tmp_path):
         "(tolerance 25 ms)" in row["notes"]
     )
     assert _replay_logged(bag, tmp_path / "b", "--strict")[0].exit_code == 2
+
+
+def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):
+    """A recording that names its array (the simulator's do) is replayed with it, not
+    with the rig profile's: before, without a word; now the trial's notes say so."""
+    geom = get_geometry("pyrep-grid")
+    path = write_trial(
+        tmp_path / "t.bag", "ros1", make_trial(n_steps=3), RIG, geom, {"geometry": "pyrep-grid"}
+    )
+    row = _replay_logged(path, tmp_path / "a")[1]
+    assert row["array"] == "pyrep-grid:a=0.03,z=0.03"
+    assert (
+        "geometry pyrep-grid:a=0.03,z=0.03 as recorded, not rig harvey-2019's harvey-2019"
+        in (row["notes"])
+    )
+    row = _replay_logged(write(tmp_path, "ros1", make_trial(n_steps=3)), tmp_path / "b")[1]
+    assert "as recorded, not rig" not in str(row["notes"])

@@ -202,6 +202,8 @@ def extract(
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
     notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
+    if geometry.spec != get_geometry(rig.geometry).spec:  # the recording names its own
+        notes.append(f"geometry {geometry.spec} as recorded, not rig {rig.name}'s {rig.geometry}")
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
