@@ -25,6 +25,7 @@ from mts_eval.report.plots import sweep_plot, tune_plot
 from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.stats import method_means
 from mts_eval.report.tables import (
+    COUNT_WARNINGS,
     ERROR_COLUMNS,
     SINGLE_VIEW_COLUMNS,
     gradient_error_table,
@@ -63,20 +64,6 @@ class ReplayRun:
     failed: list[dict[str, str]]
     sources: list[Path]  # what the results were computed from (for provenance)
     warnings: list[str] = field(default_factory=list)
-
-
-# trials.csv counts a replay must name per trial, and what they count
-COUNT_WARNINGS = {
-    "dropped_captures": "capture(s) dropped by the synchroniser (a camera had no image for them)",
-    "far_samples": "capture(s) took their pose or joints from a sample further than the "
-    "rig's sync tolerance (outside the recorded span, or across a hole in it)",
-    "uniform_images": "camera image(s) of one colour throughout scored p = 0 (a dead or "
-    "covered camera?)",
-    "unlogged_steps": "step(s) without the controller's logged values where others have "
-    'them: captures while the arm moved? (steps = "logged" in the rig profile)',
-    "unreachable_steps": "step(s) with a camera pose the arm cannot reach, where m = 0 was "
-    "assumed for it (w2 > 0)",
-}
 
 
 def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> list[str]:

@@ -22,12 +22,24 @@ METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
 
 
+# trials.csv counts a replay must name per trial, and what they count
+COUNT_WARNINGS = {
+    "dropped_captures": "capture(s) dropped by the synchroniser (a camera had no image for them)",
+    "far_samples": "capture(s) took their pose or joints from a sample further than the "
+    "rig's sync tolerance (outside the recorded span, or across a hole in it)",
+    "uniform_images": "camera image(s) of one colour throughout scored p = 0 (a dead or "
+    "covered camera?)",
+    "unlogged_steps": "step(s) without the controller's logged values where others have "
+    'them: captures while the arm moved? (steps = "logged" in the rig profile)',
+    "unreachable_steps": "step(s) with a camera pose the arm cannot reach, where m = 0 was "
+    "assumed for it (w2 > 0)",
+}
+
 # trials.csv columns that are results or bookkeeping, not conditions to group by
 NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
-NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "dropped_captures"}
-NOT_CONDITIONS |= {"far_samples", "offset_error_mm", "uniform_images", "unlogged_steps"}
-NOT_CONDITIONS |= {"unreachable_steps"}
+NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "offset_error_mm"}
 NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
+NOT_CONDITIONS |= set(COUNT_WARNINGS)
 
 
 def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
