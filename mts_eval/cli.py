@@ -1111,18 +1111,16 @@ def _held_out_line(
 ) -> str:
     """The best setting on the held-out scenes (recorded in ``extra``), or why its figure
     is optimistic without them."""
-    from mts_eval.report.stats import pair_keys
-    from mts_eval.sweep import held_out_row, held_out_text
+    from mts_eval.sweep import held_out_result
 
     if held is None:
         return (
             "chosen and measured on the same trials, its figure is biased up (the best of "
             "many noisy ones); measure it on scenes it was not chosen on (--holdout 0.3)"
         )
-    row = held_out_row(rows, held, best, grid, by)
-    n_scenes = int(pair_keys(rows[held]).nunique())
+    row, text = held_out_result(rows, held, best, grid, by)
     extra["held_out"] = None if row is None else row.to_dict()
-    return held_out_text(row, by, n_scenes)
+    return text
 
 
 def _rank_and_write(

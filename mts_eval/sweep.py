@@ -354,22 +354,18 @@ def held_out(rows: pd.DataFrame, fraction: float, seed: int = 0) -> pd.Series:
     return scene.isin({scenes[i] for i in chosen})
 
 
-def held_out_row(
+def held_out_result(
     rows: pd.DataFrame, held: pd.Series, best: pd.Series, grid: SweepGrid, by: str
-) -> pd.Series | None:
-    """The best setting's summary row (``summarise``) on the held-out scenes' trials; None
-    when it scores none of them."""
+) -> tuple[pd.Series | None, str]:
+    """The best setting's summary row (``summarise``) on the held-out scenes' trials (None
+    when it scores none of them), and one line that says it."""
     keys = setting_keys(rows, grid)
     mine = rows[held]
-    mine = mine[_setting_id(mine, keys) == "|".join(map(str, best[keys]))]
-    summary = summarise(mine, grid, by)
-    return None if summary.empty or "rank" not in summary else summary.iloc[0]
-
-
-def held_out_text(row: pd.Series | None, by: str, n_scenes: int) -> str:
-    """One line: the best setting measured on the held-out scenes."""
-    if row is None:
-        return f"held out ({n_scenes} scene(s)): the best setting scores none of their trials"
+    n_scenes = int(pair_keys(mine).nunique())
+    summary = summarise(mine[_setting_id(mine, keys) == "|".join(map(str, best[keys]))], grid, by)
+    if summary.empty or "rank" not in summary:
+        return None, f"held out ({n_scenes} scene(s)): the best setting scores none of their trials"
+    row = summary.iloc[0]
     col = f"3dmts_{by}"
     lo, hi = row[col + "_lo"], row[col + "_hi"]
     ci = "no interval" if pd.isna(lo) else f"[{lo:.4g}, {hi:.4g}]"
@@ -379,7 +375,7 @@ def held_out_text(row: pd.Series | None, by: str, n_scenes: int) -> str:
         if not pd.isna(row.get("paired_lo"))
         else ""
     )
-    return (
+    return row, (
         f"on the {n_scenes} held-out scene(s), not used to choose it: {STATISTIC[by]} 3DMTS "
         f"{by} {row[col]:.4g} {ci}, n={int(row['3dmts_n'])}" + paired
     )

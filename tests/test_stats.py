@@ -257,7 +257,7 @@ def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
     that ranks first on all trials looks better than it is, the best of 20 noisy means.
     Chosen on 28 scenes and measured on the 12 held out, it does not: that figure is an
     honest estimate. Both methods of a scene stay on one side."""
-    from mts_eval.sweep import SweepGrid, held_out, held_out_row, summarise
+    from mts_eval.sweep import SweepGrid, held_out, held_out_result, summarise
 
     rng = np.random.default_rng(5)
     rows = []
@@ -271,7 +271,7 @@ def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
     scenes = rows.assign(h=held, s=rows["trial"].str[:5]).groupby("s")["h"].nunique()
     assert (scenes == 1).all() and rows[held]["trial"].str[:5].nunique() == 12
     best = summarise(rows[~held], grid).iloc[0]
-    out = held_out_row(rows, held, best, grid, "delta_area_pct")
+    out = held_out_result(rows, held, best, grid, "delta_area_pct")[0]
     assert out["log_tau"] == best["log_tau"] and out["3dmts_n"] == 12
     mine = rows[held & (rows["log_tau"] == best["log_tau"]) & (rows["method"] == "3dmts")]
     assert out["3dmts_delta_area_pct"] == pytest.approx(mine["delta_area_pct"].mean())
