@@ -132,7 +132,9 @@ def condition_plot(
     difference with its 95 % interval (the paper table); beside it, where the steps carry
     a true gradient, the median and 90th-percentile angle of 3DMTS's gradient to it."""
     panels = 2 if errors is not None and len(errors) else 1
-    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4), squeeze=False)
+    groups = _error_groups(errors, by) if errors is not None and panels == 2 else []
+    height = 4 + 0.17 * (len(groups) + 3)  # room for the error panel's legend below it
+    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, height), squeeze=False)
     labels = [_fmt(v) for v in table[by]]
     x = range(len(labels))
     ax = axes[0][0]
@@ -153,14 +155,14 @@ def condition_plot(
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=3)
     if panels == 2:
         assert errors is not None
-        _error_panel(axes[0][1], errors, by, labels)
+        _error_panel(axes[0][1], errors, by, labels, groups)
     fig.tight_layout()
     save_figure(fig, path, force)
 
 
-def _error_panel(ax: Any, errors: pd.DataFrame, by: str, labels: list[str]) -> None:
-    """Median (solid) and 90th-percentile (dashed) angle to the true gradient by ``by``,
-    one colour per value of the other keys that vary on their own (e.g. sigma)."""
+def _error_groups(errors: pd.DataFrame, by: str) -> list[tuple[str, pd.DataFrame]]:
+    """The error panel's series: one per value of the other keys that vary on their own
+    (e.g. sigma), named by them."""
     others = [
         k
         for k in ("sigma", "gradient_form", "array")
@@ -170,13 +172,29 @@ def _error_panel(ax: Any, errors: pd.DataFrame, by: str, labels: list[str]) -> N
         and errors.groupby(by)[k].nunique().max() > 1  # not a mere alias of ``by``
     ]
     groups = errors.groupby(others, dropna=False) if others else [((), errors)]
-    for n, (key, g) in enumerate(groups):
+    out = []
+    for key, g in groups:
         values = list(key) if isinstance(key, tuple) else [key]
-        name = ", ".join(f"{k} {_fmt(v)}" for k, v in zip(others, values, strict=False))
+        out.append((", ".join(f"{k} {_fmt(v)}" for k, v in zip(others, values, strict=False)), g))
+    return out
+
+
+def _error_panel(
+    ax: Any,
+    errors: pd.DataFrame,
+    by: str,
+    labels: list[str],
+    groups: list[tuple[str, pd.DataFrame]],
+) -> None:
+    """Median (solid) and 90th-percentile (dashed) angle to the true gradient by ``by``,
+    one colour per group (``_error_groups``); the legend below the axes, one entry per
+    colour and one per line style (inside, a dozen series hid the lines)."""
+    for n, (name, g) in enumerate(groups):
         x = [labels.index(_fmt(v)) for v in g[by]]
-        color = f"C{n}"
-        ax.plot(x, g["angle_median_deg"], "o-", color=color, label=f"median {name}".strip())
-        ax.plot(x, g["angle_p90_deg"], "s--", color=color, label=f"p90 {name}".strip())
+        ax.plot(x, g["angle_median_deg"], "o-", color=f"C{n}", label=name or "3DMTS")
+        ax.plot(x, g["angle_p90_deg"], "s--", color=f"C{n}")
+    ax.plot([], [], "k-", label="solid: median")
+    ax.plot([], [], "k--", label="dashed: 90th percentile")
     ax.plot(
         [labels.index(_fmt(v)) for v in errors[by]],
         errors["noise_floor_median_deg"],
@@ -187,7 +205,7 @@ def _error_panel(ax: Any, errors: pd.DataFrame, by: str, labels: list[str]) -> N
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
     ax.set(xlabel=by, ylabel="angle to the true gradient [deg]", title="3DMTS gradient error")
     ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=1)
 
 
 def sweep_plot(
