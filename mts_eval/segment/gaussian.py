@@ -111,10 +111,12 @@ def colour_log_likelihood(model: GaussianModel) -> NDArray[np.float64]:
 
 
 @lru_cache(maxsize=8)
-def decision_bits(model: GaussianModel, log_tau: float) -> NDArray[np.uint8]:
+def decision_bits(model: GaussianModel, log_tau: float) -> NDArray[np.uint32]:
     """One bit per 24-bit colour, set where it is target (log-likelihood > log_tau):
-    bit ``i & 7`` of byte ``i >> 3`` for colour index i (2 MB; see ``lookup_bits``)."""
-    return np.packbits(colour_log_likelihood(model) > log_tau, bitorder="little")
+    bit ``i & 31`` of 32-bit word ``i >> 5`` for colour index i (2 MB; see
+    ``lookup_bits``). The words are the little-endian bytes of ``packbits``."""
+    bits = np.packbits(colour_log_likelihood(model) > log_tau, bitorder="little")
+    return bits.view("<u4").astype(np.uint32, copy=False)
 
 
 def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
@@ -162,7 +164,7 @@ class RotatedHsvGaussian:
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
 
     @property
-    def bits(self) -> NDArray[np.uint8]:
+    def bits(self) -> NDArray[np.uint32]:
         return decision_bits(self.model, self.log_tau)
 
     def postprocess(self, mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
