@@ -1349,3 +1349,49 @@ def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):
     )
     row = _replay_logged(write(tmp_path, "ros1", make_trial(n_steps=3)), tmp_path / "b")[1]
     assert "as recorded, not rig" not in str(row["notes"])
+
+
+def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path):
+    """The authors' ROS controller logged ``pixel_sizes`` through its moving average (the
+    first value of a camera is p / 5) and the measurement as ``pixel_sizes_unfiltered``.
+    A view that never changed (p_ref 0.3 throughout) scored delta-A +24 points from the
+    filtered values. Now the trial is scored on the unfiltered ones, and says so; the
+    gradient and the stop still come from the controller's filtered values."""
+    from mts_eval.method import moving_average
+
+    trial = make_trial(n_steps=5)
+    raw = np.linspace(0.2, 0.36, 9)
+    raw[4] = 0.3
+    filtered = moving_average(np.tile(raw, (5, 1)))
+    steps = tuple(
+        replace(
+            s,
+            logged=replace(s.logged, pixel_sizes=f, pixel_sizes_unfiltered=raw, p_ref=float(f[4])),
+        )
+        for s, f in zip(trial.steps, filtered, strict=True)
+    )
+    path = write(tmp_path, "ros1", replace(trial, steps=steps))
+    res, row = _replay_logged(path, tmp_path / "a", "--p-max", "0.25")
+    assert row["stop_reason"] == "p_max" and row["steps"] == 4  # filtered p_ref 0.06 .. 0.3
+    assert row["p_0"] == row["p_N"] == 0.3 and row["delta_area_pct"] == 0.0
+    assert row["p_source"].startswith("log, unfiltered")
+    assert "p_0, p_N, delta-A and f_N from the logged unfiltered" in row["notes"]
+    assert "1 trial(s) scored on p from the log, unfiltered" in res.output
+    steps_csv = pd.read_parquet(tmp_path / "a" / "steps.parquet")
+    assert steps_csv["p_ref"].tolist() == pytest.approx(filtered[:, 4].tolist())
+    assert steps_csv["p_ref_measured"].tolist() == [0.3] * 5
+
+
+def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):
+    """A simulated trial whose controller added N(0, sigma) to p, re-segmented from its
+    images, is scored on p without that noise: the replay says so, and segmenter 'logged'
+    (the p the controller used) does not."""
+    meta = {**META, "params": {"sigma": 0.01, "moving_average": False}}
+    path = write_trial(tmp_path / "n.bag", "ros1", make_trial(n_steps=3), RIG, GEOM, meta)
+    res = CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "scored on p from the images, without the N(0, 0.01) noise" in res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["p_source"].startswith("images, without")
+    res, row = _replay_logged(path, tmp_path / "b")
+    assert row["p_source"] == "log" and "scored on p" not in res.output

@@ -85,6 +85,21 @@ def test_a_trial_whose_final_p_is_not_known_is_censored_and_says_why():
     assert not evaluate(data, config).metrics["censored"]
 
 
+def test_the_moving_average_drives_the_stop_but_does_not_score_the_trial():
+    """With the authors' moving average, p_ref starts at p / 5: a trial whose view never
+    changed scored delta-A = 80 % of its p. The filter now feeds the gradient and the
+    stop only; p_0, p_N, delta-A and f_N are the images' p."""
+    data = _linear_trial("harvey-2019", 0.2, np.array([0.0, 0.0, 1.0]), n_steps=6)
+    config = ReplayConfig(segmenter="logged", w1=1, w2=0, p_max=0.2, moving_average=True)
+    ev = evaluate(data, config)
+    assert ev.steps["p_ref"].tolist() == pytest.approx([0.04, 0.08, 0.12, 0.16, 0.2, 0.2])
+    assert ev.steps["p_ref_measured"].tolist() == [0.2] * 6
+    m = ev.metrics
+    assert (m["steps"], m["stop_reason"]) == (4, "p_max")  # the filtered p_ref reaches 0.2
+    assert m["p_0"] == m["p_N"] == m["f_N"] == 0.2 and m["delta_area_pct"] == 0.0
+    assert m["p_source"].endswith("moving average for the gradient and stop")
+
+
 def test_true_gradient_of_an_unoccluded_target_matches_perspective():
     """Straight ahead of the camera, p of a round target of radius R at distance D goes as
     1/(D^2 - R^2), so dp/dz (moving toward it) = 2 D p / (D^2 - R^2)."""

@@ -215,8 +215,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     assumed = {**data.assumed, **config.assumed(data.recorded)}
     config = config.resolve(data.recorded)
     g = _geometry(data, config.geometry)
+    p_measured = data.p[:, :, tau_index] if data.p_measured is None else data.p_measured
     p = data.p[:, :, tau_index]
-    if config.moving_average:
+    if config.moving_average:  # the controller's p; the trial is scored on the images'
         p = moving_average(p, config.window)
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
@@ -230,13 +231,16 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         grad[data.from_log] = data.logged_grad[data.from_log]
     norms = np.linalg.norm(grad, axis=1)
     p_ref, f_ref = p[:, g.ref_index], f[:, g.ref_index]
+    p_score = p_measured[:, g.ref_index]  # what the images show: p_0, p_N, delta-A, f_N
+    filtered = data.p_measured is not None or config.moving_average
+    f_score = w1 * p_score + w2 * m[:, g.ref_index]
     rule = config.rule()
     zero = np.all(diffs == 0, axis=1)
     windows = window_means(rule, norms)
     method = data.method
     found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
     stop_at, reason = _final_step(data, config, found, len(p_ref))
-    unknown = [k for k in (0, stop_at) if not np.isfinite(f_ref[k])]
+    unknown = [k for k in (0, stop_at) if not np.isfinite(f_score[k])]
     if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
         reason = "censored"
     censored_because = (
@@ -264,6 +268,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "d_roll": angles[:, 0],
         "d_pitch": angles[:, 1],
         "logged_p_ref": data.logged_p_ref,
+        **({"p_ref_measured": p_score} if filtered else {}),
         "angle_to_logged_deg": angle_deg(grad, logged_dir),
         **_truth_columns(data, config, g, p),
         **_subset_columns(config, g, p, m, grad),
@@ -273,7 +278,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "z": data.position[:, 2],
         **{f"p_{i}": p[:, i] for i in range(p.shape[1])},
     }
-    p0, pn = float(p_ref[0]), float(p_ref[stop_at])
+    p0, pn = float(p_score[0]), float(p_score[stop_at])
     metrics = {
         "trial": data.trial_id,
         "method": method,
@@ -283,7 +288,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "p_N": pn,
         "delta_area_pct": delta_area_pct(p0, pn),
         "area_ratio": pn / p0 if p0 > 0 else math.nan,
-        "f_N": float(f_ref[stop_at]),
+        "f_N": float(f_score[stop_at]),
         "path_length": float(moved),
         "stop_reason": reason,
         "gradient_form": config.gradient,
@@ -294,6 +299,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "uniform_images": sum(data.uniform.values()),
         "unlogged_steps": data.unlogged,
         "unreachable_steps": unreachable,
+        "p_source": data.p_source
+        + (", moving average for the gradient and stop" if config.moving_average else ""),
         "offset_error_mm": offset_error_mm(data.camera_offsets, g),
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),

@@ -17,6 +17,7 @@ from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
 from mts_eval.kinematics import Robot, default_robot, load_robot
+from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
@@ -61,6 +62,10 @@ class TrialData:
     # (steps, 2); NaN at steps without a reference image or without pitch and roll
     est_dir: NDArray[np.float64] | None = None
     est_pitch_roll: NDArray[np.float64] | None = None
+    # (steps, cameras): the images' p where the controller logged filtered ones (its
+    # moving average), which then score the trial; None where p is the measurement
+    p_measured: NDArray[np.float64] | None = None
+    p_source: str = "images"  # where p comes from (``_p_source``)
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -75,7 +80,7 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
     """p and the reference centroid as the controller logged them (segmenter 'logged')."""
     lv = step.logged
     if lv is not None and lv.pixel_sizes is None and lv.p_ref is not None:
-        p = np.full((n, 1), np.nan)  # p_ref only (the authors' V-REP files)
+        p = np.full((n, 1), np.nan)  # p_ref only (the authors' files)
         p[ref] = lv.p_ref
         return p, {ref: None}
     if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
@@ -152,7 +157,7 @@ def extract(
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    columns = ("t", "p", "q", "c", "wh", "x", "lp", "lg", "ld", "gt", "est")
+    columns = ("t", "p", "pu", "q", "c", "wh", "x", "lp", "lg", "ld", "gt", "est")
     rows: dict[str, list[Any]] = {k: [] for k in columns}
     uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
     robot = rig_robot(rig)
@@ -170,6 +175,7 @@ def extract(
             lv = step.logged
             rows["t"].append(step.t_ns)
             rows["p"].append(p)
+            rows["pu"].append(_unfiltered(lv, n))
             if seg is not None:
                 uniform.update(uniform_cameras(step, p))
             rows["q"].append(q)
@@ -202,6 +208,8 @@ def extract(
     from_log = np.all(np.isnan(p_all[:, geometry.others, 0]), axis=1)
     logged_grad = np.array(rows["lg"], float)
     notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
+    p_measured = None if seg is not None else _measured(p_all, rows["pu"], src.meta, notes)
+    source = _p_source(seg is None, p_measured is not None, src.meta)
     if geometry.spec != get_geometry(rig.geometry).spec:  # the recording names its own
         notes.append(f"geometry {geometry.spec} as recorded, not rig {rig.name}'s {rig.geometry}")
     if uniform:
@@ -251,7 +259,65 @@ def extract(
         robot=robot,
         est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
         est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
+        p_measured=p_measured,
+        p_source=source,
     )
+
+
+def _p_source(logged: bool, unfiltered: bool, meta: dict[str, Any]) -> str:
+    """Where the trial's p come from, in a phrase that says what differs from the run."""
+    if logged:
+        return (
+            "log, unfiltered (the filtered p drive the gradient and stop)" if unfiltered else "log"
+        )
+    params = meta.get("params")
+    sigma = float(params.get("sigma") or 0) if isinstance(params, dict) else 0.0
+    if sigma > 0:
+        return (
+            f"images, without the N(0, {sigma:g}) noise the simulator's controller added "
+            "to p (segmenter 'logged' gives the p it used)"
+        )
+    return "images"
+
+
+def _unfiltered(lv: LoggedValues | None, n: int) -> NDArray[np.float64]:
+    """The step's logged unfiltered pixel sizes (n), NaN where it logged none."""
+    u = None if lv is None else lv.pixel_sizes_unfiltered
+    return np.asarray(u, float) if u is not None and u.size == n else np.full(n, np.nan)
+
+
+def _measured(
+    p: NDArray[np.float64],
+    unfiltered: list[NDArray[np.float64]],
+    meta: dict[str, Any],
+    notes: list[str],
+) -> NDArray[np.float64] | None:
+    """The images' p where the controller logged filtered ones (segmenter 'logged'), for
+    the trial's p_0, p_N, delta-A and f_N; None where its logged p are the measurement.
+
+    The authors' ROS controller logged ``pixel_sizes`` through its moving average (the
+    first value of a camera is p / 5) and the measurement as ``pixel_sizes_unfiltered``.
+    The simulator records whether its controller filtered; a recording that does not say
+    is taken as filtered where the two differ."""
+    params = meta.get("params")
+    if isinstance(params, dict) and not params.get("moving_average"):
+        return None
+    u, p0 = np.array(unfiltered, float), p[:, :, 0]
+    logged, both = np.isfinite(p0), np.isfinite(p0) & np.isfinite(u)
+    if np.array_equal(u[both], p0[both]):  # none logged, or the same: not filtered
+        return None
+    if not both[logged].all():
+        notes.append(
+            "the logged pixel sizes differ from the unfiltered ones, which some steps lack: "
+            "p_0, p_N, delta-A and f_N use the controller's (possibly filtered) values"
+        )
+        return None
+    notes.append(
+        "p_0, p_N, delta-A and f_N from the logged unfiltered pixel sizes; the gradient and "
+        f"the stop from the controller's filtered ones (up to "
+        f"{np.max(np.abs(u - p0)[both]):.3g} apart)"
+    )
+    return np.where(logged, u, np.nan)
 
 
 def _single_view(est: Any, step: Any, ref: int) -> list[float]:

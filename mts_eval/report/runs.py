@@ -79,6 +79,13 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
                 for t, n in zip(per_trial["trial"], per_trial[column], strict=True)
                 if n
             ]
+    if "p_source" in per_trial.columns:  # p other than the images' or the log's as it is
+        counts = per_trial["p_source"].astype(str).value_counts().sort_index()
+        lines += [
+            f"{n} trial(s) scored on p from the {source}"
+            for source, n in counts.items()
+            if source not in ("images", "log")
+        ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
     lines += offset_lines(trials)

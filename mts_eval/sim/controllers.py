@@ -189,9 +189,10 @@ def run_3dmts(
     for k in range(params.k_max + 2):
         step, segs = rig.capture(k, t0 + k * STEP_NS, pose, q, truth_h=truth)
         p_true = np.array([s.p for s in segs])
-        p = measured_p(p_true, params, g.ref_index, rig.rng)
+        p_measured = measured_p(p_true, params, g.ref_index, rig.rng)
+        p = p_measured
         if params.moving_average:
-            filt, p = filt.push(p)
+            filt, p = filt.push(p_measured)
         m = (
             rig.robot.camera_manipulabilities(q, g.offsets, unreachable="zero")
             if params.w2
@@ -219,7 +220,7 @@ def run_3dmts(
         centres = [s.centroid or (math.nan, math.nan) for s in segs]
         logged = LoggedValues(
             pixel_sizes=p,
-            pixel_sizes_unfiltered=p_true,
+            pixel_sizes_unfiltered=p_measured,  # as the rig logs them: before the filter
             p_ref=p_ref,
             centre_x=np.array([c[0] for c in centres]),
             centre_y=np.array([c[1] for c in centres]),
@@ -338,7 +339,7 @@ def run_single_view(
         delta = np.zeros(3) if reason else params.step_length * np.asarray(est.direction)
         logged = LoggedValues(
             pixel_sizes=p,
-            pixel_sizes_unfiltered=p_true,
+            pixel_sizes_unfiltered=p,  # it does not filter
             p_ref=p_ref,
             gradient=np.asarray(est.direction),  # the direction it moved along (unit)
             pose_delta=delta,
@@ -377,10 +378,19 @@ def naive_move(point: NDArray[np.float64], params: ControllerParams) -> NDArray[
     return point / dist * max(dist - params.standoff, 0.0)
 
 
+def measured_p_ref(step: Step, ref_index: int) -> float:
+    """The step's measured p_ref: before the moving average, when its controller had one
+    (the trial's p_0, p_N and f_N); 0 when it logged none."""
+    lv = step.logged
+    if lv is not None and lv.pixel_sizes_unfiltered is not None:
+        return float(lv.pixel_sizes_unfiltered[ref_index])
+    return float(lv.p_ref) if lv is not None and lv.p_ref is not None else 0.0
+
+
 def final_objective(steps: list[Step], params: ControllerParams, ref_index: int) -> float:
     """f_N = w1 p_N + w2 m_N at the last step (eq. 1)."""
     lv = steps[-1].logged
-    p_n = float(lv.p_ref) if lv and lv.p_ref is not None else 0.0
+    p_n = measured_p_ref(steps[-1], ref_index)
     m = lv.manipulability if lv is not None else None
     m_n = float(m[ref_index]) if m is not None and m.size > ref_index else 0.0
     return float(objective(p_n, m_n, params.w1, params.w2))

@@ -37,6 +37,7 @@ from mts_eval.sim.controllers import (
     ControllerParams,
     SimRig,
     final_objective,
+    measured_p_ref,
     run_3dmts,
     run_naive,
     run_single_view,
@@ -236,8 +237,7 @@ def simulate_trial(
         run = run_3dmts if method == "3dmts" else run_naive
         steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
     trial_id = f"t{spec.index:04d}-{method}"
-    p0 = float(steps[0].logged.p_ref)  # type: ignore[union-attr, arg-type]
-    pn = float(steps[-1].logged.p_ref)  # type: ignore[union-attr, arg-type]
+    p0, pn = (measured_p_ref(s, geometry.ref_index) for s in (steps[0], steps[-1]))
     summary = {
         "trial": trial_id,
         "method": method,
