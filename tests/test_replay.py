@@ -214,6 +214,8 @@ def test_sweep_recombines_and_names_the_best(dataset, tmp_path):
         tmp_path / "s",
     )
     assert res.exit_code == 0, res.output
+    assert "segmenter model built-in" in res.output  # the swept tau is no default
+    assert "segmenter log_tau" not in res.output
     summary = pd.read_csv(tmp_path / "s" / "sweep.csv")
     assert len(summary) == 8 and set(summary["w1"]) == {1.0, 0.8}
     assert "best by mean 3DMTS delta_area_pct" in res.output
@@ -878,3 +880,22 @@ def test_a_plugin_segmenter_with_a_sweep_takes_a_tau_grid(dataset, tmp_path, mon
     res = run("sweep", dataset, "--segmenter", "plain", "--grid", "log_tau=-3,-2",
               "--out", tmp_path / "p")  # fmt: skip
     assert res.exit_code != 0 and "needs a segmenter with a sweep" in res.output
+
+
+def test_a_segmenter_left_to_its_defaults_is_said(small_dataset, tmp_path):
+    """``rotated-hsv-gaussian`` without a model segments with the built-in one, fitted to
+    nothing the user recorded, at a threshold nobody chose: both are a warning line, in
+    run.json and in the trials' ``assumed`` column, until the spec names them."""
+    from mts_eval.segment import GaussianModel
+
+    res = run("replay", small_dataset, "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    said = [w for w in json.loads((tmp_path / "a" / "run.json").read_text())["warnings"]]
+    assert any("segmenter model built-in (mu 64, 190, 150; var 64, 1600, 3600" in w for w in said)
+    assert any("segmenter log_tau -17.12 (Mahalanobis distance 3)" in w for w in said)
+    assert pd.read_csv(tmp_path / "a" / "trials.csv")["assumed"].str.contains("segmenter").all()
+    GaussianModel().save(tmp_path / "m.toml")
+    spec = f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'},log_tau=-17.12"
+    res = run("replay", small_dataset, "--segmenter", spec, "--out", tmp_path / "b")
+    assert res.exit_code == 0, res.output
+    assert "segmenter" not in "".join(w for w in res.output.splitlines() if "warning" in w)

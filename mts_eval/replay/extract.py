@@ -255,13 +255,20 @@ def extract(
         unlogged,
         dict(getattr(src.report, "camera_offsets", None) or {}),
         recorded,
-        dict(src.meta.get("assumed") or {}),
+        {**dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
         robot=robot,
         est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
         est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
         p_measured=p_measured,
         p_source=source,
     )
+
+
+def _segmenter_assumed(seg: Any, taus: tuple[float, ...]) -> dict[str, str]:
+    """What the segmenter's spec left to its defaults (a segmenter that says), for the
+    trial's ``assumed``."""
+    said = getattr(seg, "assumed", None)
+    return dict(said(swept=bool(taus))) if callable(said) else {}
 
 
 def _p_source(logged: bool, unfiltered: bool, meta: dict[str, Any]) -> str:

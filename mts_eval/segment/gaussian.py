@@ -149,6 +149,8 @@ class RotatedHsvGaussian:
         spec: str = "rotated-hsv-gaussian",
     ) -> None:
         self.model = model or GaussianModel()
+        # what the spec left to defaults, for the run to say (see ``assumed``)
+        self._defaults = (model is None, tau is None and log_tau is None)
         if tau is not None and log_tau is not None:
             raise MtsError(f"{spec}: give tau or log_tau, not both")
         if tau is not None and tau <= 0:
@@ -162,6 +164,20 @@ class RotatedHsvGaussian:
             else self.model.log_tau_at_mahalanobis(3.0)
         )
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
+
+    def assumed(self, swept: bool = False) -> dict[str, str]:
+        """The settings the spec left to defaults, named for a warning line: the built-in
+        model (not fitted to the recordings) and, unless ``swept``, the threshold."""
+        out = {}
+        if self._defaults[0]:
+            m = self.model
+            out["segmenter model"] = (
+                f"built-in (mu {', '.join(f'{v:g}' for v in m.mu)}; var "
+                f"{', '.join(f'{v:g}' for v in m.var)}: not fitted to these images)"
+            )
+        if self._defaults[1] and not swept:
+            out["segmenter log_tau"] = f"{self.log_tau:.4g} (Mahalanobis distance 3)"
+        return out
 
     @property
     def bits(self) -> NDArray[np.uint32]:
