@@ -899,3 +899,21 @@ def test_a_segmenter_left_to_its_defaults_is_said(small_dataset, tmp_path):
     res = run("replay", small_dataset, "--segmenter", spec, "--out", tmp_path / "b")
     assert res.exit_code == 0, res.output
     assert "segmenter" not in "".join(w for w in res.output.splitlines() if "warning" in w)
+
+
+def test_an_eps_above_the_gradient_scale_is_said(small_dataset, tmp_path):
+    """eps 1.5 is in the relative form's units. With the paper form (|grad f| about 0.6
+    here) every 3DMTS trial stopped at step 5, when the authors' queue of 50s had emptied,
+    and showed a dA a tenth of the recorded one with nothing said. Now each such trial is
+    flagged and the replay says that the stop counts the window, not a falling gradient."""
+    res = run("replay", small_dataset, "--gradient", "paper", "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    assert "the eps rule stopped 2 of 2 3DMTS trial(s) whose |grad f| never exceeded" in res.output
+    mts = pd.read_csv(tmp_path / "a" / "trials.csv").query("method == '3dmts'")
+    assert mts["eps_above_gradient"].all() and (mts["steps"] == 5).all()
+    res = run(
+        "replay", small_dataset, "--gradient", "paper", "--eps", "0.3", "--out", tmp_path / "b"
+    )
+    assert res.exit_code == 0, res.output
+    assert "never exceeded" not in res.output
+    assert not pd.read_csv(tmp_path / "b" / "trials.csv")["eps_above_gradient"].any()

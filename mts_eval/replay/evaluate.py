@@ -291,6 +291,11 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "f_N": float(f_score[stop_at]),
         "path_length": float(moved),
         "stop_reason": reason,
+        # the eps rule stopped a trial whose |grad f| never exceeded eps: the stop is the
+        # window's length, not a gradient that fell (eps above this form's scale)
+        "eps_above_gradient": bool(
+            reason == "gradient" and np.all(norms[: stop_at + 1] <= config.eps)
+        ),
         "gradient_form": config.gradient,
         "array": g.spec,
         "censored": reason == "censored",

@@ -94,7 +94,10 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
             "a planar camera subset: its gradient is the least-squares one in the plane its "
             "cameras span (no component across it)"
         )
-    return [*lines, *filter(None, [eps_never_fired(trials, steps)])]
+    fired = [eps_never_fired(trials, steps)]
+    if "trial" in trials.columns and trials["trial"].is_unique:  # a replay, not a sweep's grid
+        fired.append(eps_above_gradient(trials, steps))
+    return [*lines, *filter(None, fired)]
 
 
 def offset_lines(trials: pd.DataFrame) -> list[str]:
@@ -122,6 +125,26 @@ def assumed_lines(trials: pd.DataFrame) -> list[str]:
         "the manifest, the recording or by option)"
         for a in sorted(set(groups) - {""})
     ]
+
+
+def eps_above_gradient(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> str | None:
+    """A warning when the eps rule stopped 3DMTS trials whose |grad f| was at or below
+    eps at every step (``eps_above_gradient``): each stopped as soon as its window let it,
+    so their steps count the window, not a gradient that fell."""
+    if "eps_above_gradient" not in trials.columns:
+        return None
+    mts = trials[trials["method"] == "3dmts"]
+    hit = mts[mts["eps_above_gradient"].astype(bool)]
+    if not len(hit):
+        return None
+    text = (
+        f"the eps rule stopped {len(hit)} of {len(mts)} 3DMTS trial(s) whose |grad f| never "
+        "exceeded eps: they stopped as soon as the stopping window let them"
+    )
+    if steps is not None and len(steps) and "grad_norm" in steps.columns:
+        norms = steps.loc[steps["trial"].isin(hit["trial"]), "grad_norm"]
+        text += f" (median |grad f| {norms.median():.3g})"
+    return text + "; eps may be far above the gradient scale of this form"
 
 
 def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> str | None:
