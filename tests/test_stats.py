@@ -119,7 +119,9 @@ def test_eps_warning_only_when_the_rule_never_fired():
             "stop_reason": ["p_max", "recorded end", "p_max"],
         }
     )
-    assert "stopped none of 1 3DMTS" in eps_never_fired(t)
+    assert "stopped none of 1 3DMTS trial(s) (their 2 runs at the settings ended: p_max 2)" in (
+        eps_never_fired(t)
+    )
     t.loc[2, "stop_reason"] = "gradient"
     assert eps_never_fired(t) is None
 

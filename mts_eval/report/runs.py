@@ -153,10 +153,13 @@ def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     mts = trials[trials["method"] == "3dmts"] if len(trials) else trials
     if not len(mts) or (mts["stop_reason"] == "gradient").any():
         return None
-    text = f"the eps rule stopped none of {mts['trial'].nunique()} 3DMTS trial(s)"
+    n = mts["trial"].nunique()
+    why = ", ".join(f"{r} {k}" for r, k in mts["stop_reason"].value_counts().items())
+    runs = "they ended" if len(mts) == n else f"their {len(mts)} runs at the settings ended"
+    text = f"the eps rule stopped none of {n} 3DMTS trial(s) ({runs}: {why})"
     if steps is not None and len(steps) and "grad_norm" in steps.columns:
         norms = steps.loc[steps["method"] == "3dmts", "grad_norm"]
-        text += f" (median |grad f| {norms.median():.3g}): eps may be far below the gradient scale"
+        text += f"; median |grad f| {norms.median():.3g}: eps may be far below the gradient scale"
     return text
 
 
