@@ -1386,7 +1386,7 @@ def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):
     """A simulated trial whose controller added N(0, sigma) to p, re-segmented from its
     images, is scored on p without that noise: the replay says so, and segmenter 'logged'
     (the p the controller used) does not."""
-    meta = {**META, "params": {"sigma": 0.01, "moving_average": False}}
+    meta = {**META, "params": {"sigma": 0.01, "moving_average": False}}  # a 3DMTS run
     path = write_trial(tmp_path / "n.bag", "ros1", make_trial(n_steps=3), RIG, GEOM, meta)
     res = CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "a")])
     assert res.exit_code == 0, res.output
@@ -1395,3 +1395,9 @@ def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):
     assert row["p_source"].startswith("images, without")
     res, row = _replay_logged(path, tmp_path / "b")
     assert row["p_source"] == "log" and "scored on p" not in res.output
+    naive = write_trial(  # the naive loop measures p without noise
+        tmp_path / "v.bag", "ros1", make_trial(n_steps=2), RIG, GEOM, {**meta, "method": "naive"}
+    )
+    res = CliRunner().invoke(main, ["replay", str(naive), "--out", str(tmp_path / "c")])
+    assert res.exit_code == 0, res.output
+    assert pd.read_csv(tmp_path / "c" / "trials.csv").iloc[0]["p_source"] == "images"
