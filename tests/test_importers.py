@@ -411,6 +411,22 @@ def test_authors_mat_and_pickle(tmp_path):
         open_trial(tmp_path / "trial.pickle", RIG)
     back = open_trial(tmp_path / "trial.pickle", RIG, trust_pickle=True).load()
     assert np.array_equal(back.steps[0].image(0).rgb, trial.steps[0].image(0).rgb)
+    # the end image has no logged p: segmenter 'logged' cannot score the trial, and says why
+    res = CliRunner().invoke(
+        main,
+        [
+            "replay",
+            str(tmp_path / "trial.mat"),
+            "--segmenter",
+            "logged",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+    )
+    assert res.exit_code == 2
+    assert "step 3: no logged pixel sizes for 9 cameras (segmenter 'logged'); it has 1 " in (
+        res.output
+    )
 
 
 @pytest.mark.parametrize(

@@ -84,8 +84,14 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
         p[ref] = lv.p_ref
         return p, {ref: None}
     if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
+        images = (
+            f"; it has {len(step.images)} image(s): an image segmenter scores it"
+            if step.images
+            else ""
+        )
         raise MtsError(
             f"step {step.index}: no logged pixel sizes for {n} cameras (segmenter 'logged')"
+            + images
         )
     cx = lv.centre_x[ref] if lv.centre_x is not None and lv.centre_x.size == n else np.nan
     cy = lv.centre_y[ref] if lv.centre_y is not None and lv.centre_y.size == n else np.nan
