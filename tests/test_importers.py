@@ -1417,3 +1417,40 @@ def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):
     res = CliRunner().invoke(main, ["replay", str(naive), "--out", str(tmp_path / "c")])
     assert res.exit_code == 0, res.output
     assert pd.read_csv(tmp_path / "c" / "trials.csv").iloc[0]["p_source"] == "images"
+
+
+def _shifted(msg, dt_ns):
+    """``msg`` with its header stamp moved by ``dt_ns`` (0 = no stamp at all)."""
+    ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + dt_ns
+    stamp = replace(msg.header.stamp, sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    if dt_ns == 0:
+        stamp = replace(msg.header.stamp, sec=0, nanosec=0)
+    return replace(msg, header=replace(msg.header, stamp=stamp))
+
+
+def test_cameras_on_a_clock_of_their_own_are_said(tmp_path):
+    """Pi cameras stamp with their own clocks. Images stamped 0.6 s ahead of the robot's
+    clock had their poses and joints looked up 0.6 s later: interpolated inside the
+    recorded span, so nothing was said. The cameras' receive delay (log time less stamp)
+    now stands beside tf's and the joints': 0.6 s apart, the replay warns, the notes say
+    so and doctor WARNs. Joint states without any stamp are counted too."""
+
+    def edit(topic, t, msg, t0):
+        if topic.startswith("/pi_camera_"):
+            return [(t, _shifted(msg, 600_000_000))]
+        return [(t, _shifted(msg, 0) if topic == "/joint_states" else msg)]
+
+    trial = make_trial(n_steps=40, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "clock.bag", edit)
+    res = CliRunner().invoke(main, ["replay", str(bag), "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["clock_offset_s"] == pytest.approx(-0.6)
+    assert row["unstamped_messages"] == 40
+    assert "the cameras' stamps are -0.6 s off the pose's or joints' clock" in row["notes"]
+    assert "embedded-id: the cameras' stamps are -0.6 s off" in res.output
+    assert "40 message(s) without a header stamp" in res.output
+    checks = {c.name: c for c in doctor(bag, RIG)}
+    assert checks["clocks"].status == "WARN" and "joint states 40" in checks["clocks"].detail
+    plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}
+    assert plain["clocks"].status == "PASS"

@@ -32,6 +32,11 @@ NEVER = 2**63 - 1
 T = TypeVar("T")
 
 
+# cameras whose stamps are further than this from the pose's or the joints' (in median
+# receive delay) keep another clock: the poses looked up at their stamps are of another time
+CLOCK_TOLERANCE_S = 0.5
+
+
 def stamp_ns(msg: Any, fallback: int) -> int:
     """The header stamp in ns, or ``fallback`` (log time) when the message has none or 0."""
     header = getattr(msg, "header", None)
@@ -39,6 +44,46 @@ def stamp_ns(msg: Any, fallback: int) -> int:
         return fallback
     t = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
     return t or fallback
+
+
+class Clocks:
+    """Per source (cameras, tf, joint states, ...): each message's receive delay, its log
+    time less its header stamp, and the messages whose header holds no stamp (placed at
+    their log time). Sources on one clock show about the same delay."""
+
+    def __init__(self) -> None:
+        self.delays: dict[str, list[int]] = {}
+        self.unstamped: dict[str, int] = {}
+
+    def stamp(self, source: str, msg: Any, log_ns: int) -> int:
+        """``stamp_ns(msg, log_ns)``, noted for ``source``."""
+        t = stamp_ns(msg, 0)
+        if t:
+            self.delays.setdefault(source, []).append(log_ns - t)
+        elif getattr(msg, "header", None) is not None:
+            self.unstamped[source] = self.unstamped.get(source, 0) + 1
+        return t or log_ns
+
+    def tf(self, msg: Any, log_ns: int) -> None:
+        """A dynamic tf message's delay, from its first transform's stamp."""
+        if msg.transforms:
+            stamp = msg.transforms[0].header.stamp
+            if t := int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec):
+                self.delays.setdefault("tf", []).append(log_ns - t)
+
+    def median_delays_s(self) -> dict[str, float]:
+        return {k: float(np.median(v)) / 1e9 for k, v in sorted(self.delays.items())}
+
+
+def clock_offset_s(delays: dict[str, float]) -> float:
+    """The cameras' median receive delay less that of the pose source (tf or the pose
+    topic) or of the joint states, whichever differs more; NaN when unknown. Far from 0
+    (``CLOCK_TOLERANCE_S``), the cameras stamp with another clock."""
+    if "cameras" not in delays:
+        return float("nan")
+    cam = delays["cameras"]
+    others = [cam - delays[k] for k in ("tf", "pose topic", "joint states") if k in delays]
+    return max(others, key=abs) if others else float("nan")
 
 
 class _Where:
@@ -77,6 +122,14 @@ class ImportReport:
     # each camera's position in the pose frame (pi_camera_link) as the recording's tf has
     # it, from its images' frame_id: what the array geometry's offsets should be
     camera_offsets: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    # median receive delay (log time less header stamp, s) per source, and the messages
+    # whose header had no stamp (placed at their log time), per source
+    stamp_delays_s: dict[str, float] = field(default_factory=dict)
+    unstamped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def clock_offset_s(self) -> float:
+        return clock_offset_s(self.stamp_delays_s)
 
 
 @dataclass
@@ -191,29 +244,32 @@ class RecordingTrial(TrialSource):
         )
         k, n_logged, index = 0, 0, {topic: i for i, topic in enumerate(order)}
         frames: dict[int, str] = {}  # camera -> its images' frame_id
+        clocks = Clocks()
         for m in self.recording.messages(watch):
             if (s := streams.get(m.topic)) is not None:
                 if s.kind == "camera" and s.camera not in frames:
                     frames[s.camera] = _frame_id(m.msg)
-                t = stamp_ns(m.msg, m.log_ns)
+                t = clocks.stamp("cameras" if s.kind == "camera" else s.kind, m.msg, m.log_ns)
                 pending += sync.push(index[m.topic], t, self._decode(s, m))
             elif m.topic in ("/tf", "/tf_static"):
+                if m.topic == "/tf":
+                    clocks.tf(m.msg, m.log_ns)
                 tf.add_message(m.msg, static=m.topic == "/tf_static")
             elif m.topic == pose.get("topic"):
                 p = m.msg.pose
                 tf.add_transform(
                     "pose_parent",
                     "pose_child",
-                    stamp_ns(m.msg, m.log_ns),
+                    clocks.stamp("pose topic", m.msg, m.log_ns),
                     p.position,
                     p.orientation,
                     static=False,
                     topic=m.topic,
                 )
             elif m.topic == self.rig.joint_states:
-                self._add_joints(joints, m)
+                self._add_joints(joints, m, clocks.stamp("joint states", m.msg, m.log_ns))
             else:
-                logged.append((stamp_ns(m.msg, m.log_ns), m.topic, m.msg))
+                logged.append((clocks.stamp("logged", m.msg, m.log_ns), m.topic, m.msg))
             while len(pending) > 1 and self._ready(pending[0], tf, joints):
                 step = self._step(
                     k, pending.pop(0), pending[0].t_ns, order, streams, tf, joints, logged
@@ -234,6 +290,8 @@ class RecordingTrial(TrialSource):
         self.report.unlogged_steps = k - n_logged if n_logged else 0
         self.report.joint_sets = len(joints.sets)
         self.report.camera_offsets = self._camera_offsets(tf, frames)
+        self.report.stamp_delays_s = clocks.median_delays_s()
+        self.report.unstamped = dict(clocks.unstamped)
         if k == 0:
             raise MtsError(
                 f"{self.path}: no complete array capture (rig {self.rig.name}, "
@@ -273,7 +331,7 @@ class RecordingTrial(TrialSource):
                 out[i] = (float(lk.T[0, 3]), float(lk.T[1, 3]), float(lk.T[2, 3]))
         return out
 
-    def _add_joints(self, joints: JointStates, m: Message) -> None:
+    def _add_joints(self, joints: JointStates, m: Message, t_ns: int) -> None:
         """One JointState into ``joints``; one with names but no positions (a driver that
         publishes only velocities or efforts) is skipped, as robot_state_publisher does,
         and counted; positions that do not match the names are an error."""
@@ -286,7 +344,7 @@ class RecordingTrial(TrialSource):
                 f"{_Where(self.path, m.topic, m.log_ns)}: {len(names)} joint names but "
                 f"{q.size} positions"
             )
-        joints.add(stamp_ns(m.msg, m.log_ns), names, q)
+        joints.add(t_ns, names, q)
 
     def _pose_frames(self) -> tuple[str, str]:
         if self.rig.pose.get("source") == "topic":

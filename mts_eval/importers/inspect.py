@@ -12,7 +12,7 @@ import numpy as np
 from mts_eval.errors import MtsError
 from mts_eval.geometry import OFFSET_TOLERANCE_MM, get_geometry
 from mts_eval.importers.base import RecordingInfo
-from mts_eval.importers.build import RecordingTrial
+from mts_eval.importers.build import CLOCK_TOLERANCE_S, ImportReport, RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.mcap_reader import chunks_without_crc
 from mts_eval.importers.open import open_recording
@@ -366,7 +366,25 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
             )
         )
     out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
-    return out
+    return [*out, _clock_check(rep)]
+
+
+def _clock_check(rep: ImportReport) -> Check:
+    """Whether the cameras stamp with the clock the pose and joints stamp with (their
+    median receive delays agree), and the messages without a stamp."""
+    delays = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in rep.stamp_delays_s.items())
+    off = rep.clock_offset_s
+    problems = []
+    if abs(off) > CLOCK_TOLERANCE_S:
+        problems.append(
+            f"the cameras' stamps are {off:+.3g} s off the pose's or joints' clock: poses "
+            "and joints looked up at them are of another time"
+        )
+    if rep.unstamped:
+        said = ", ".join(f"{k} {n}" for k, n in sorted(rep.unstamped.items()))
+        problems.append(f"message(s) without a header stamp, placed at their receive time: {said}")
+    text = "; ".join([f"median receive delays: {delays or 'none stamped'}", *problems])
+    return Check("clocks", "WARN" if problems else "PASS" if np.isfinite(off) else "INFO", text)
 
 
 def _camera_frames_check(recorded: dict[int, tuple[float, float, float]], spec: str) -> Check:

@@ -303,6 +303,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "far_samples": len(data.far),
         "uniform_images": sum(data.uniform.values()),
         "unlogged_steps": data.unlogged,
+        "unstamped_messages": data.unstamped,
+        "clock_offset_s": data.clock_offset_s,
         "unreachable_steps": unreachable,
         "p_source": data.p_source
         + (", moving average for the gradient and stop" if config.moving_average else ""),

@@ -16,6 +16,7 @@ from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
+from mts_eval.importers.build import CLOCK_TOLERANCE_S, clock_offset_s
 from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
@@ -66,6 +67,8 @@ class TrialData:
     # moving average), which then score the trial; None where p is the measurement
     p_measured: NDArray[np.float64] | None = None
     p_source: str = "images"  # where p comes from (``_p_source``)
+    clock_offset_s: float = math.nan  # the cameras' clock less the pose's or joints'
+    unstamped: int = 0  # messages without a header stamp, placed at their receive time
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -221,6 +224,8 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
+    clock = _clock_notes(src.report)
+    notes += clock[2]
     unlogged = int(getattr(src.report, "unlogged_steps", 0))
     if unlogged:
         notes.append(
@@ -267,7 +272,29 @@ def extract(
         est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
         p_measured=p_measured,
         p_source=source,
+        clock_offset_s=clock[0],
+        unstamped=clock[1],
     )
+
+
+def _clock_notes(report: Any) -> tuple[float, int, list[str]]:
+    """The cameras' clock offset (``ImportReport.clock_offset_s``), the messages without a
+    stamp, and a note on each that needs saying (authors' files report neither)."""
+    delays = dict(getattr(report, "stamp_delays_s", None) or {})
+    unstamped = dict(getattr(report, "unstamped", None) or {})
+    offset = clock_offset_s(delays)
+    notes = []
+    if abs(offset) > CLOCK_TOLERANCE_S:
+        said = ", ".join(f"{k} {v:.3g} s" for k, v in delays.items())
+        notes.append(
+            f"the cameras' stamps are {offset:+.3g} s off the pose's or joints' clock (median "
+            f"receive delays: {said}): poses and joints looked up at the cameras' stamps are "
+            "of another time"
+        )
+    if unstamped:
+        said = ", ".join(f"{k} {n}" for k, n in sorted(unstamped.items()))
+        notes.append(f"message(s) without a header stamp, placed at their receive time: {said}")
+    return offset, sum(unstamped.values()), notes
 
 
 def _segmenter_assumed(seg: Any, taus: tuple[float, ...]) -> dict[str, str]:

@@ -33,13 +33,14 @@ COUNT_WARNINGS = {
     'them: captures while the arm moved? (steps = "logged" in the rig profile)',
     "unreachable_steps": "step(s) with a camera pose the arm cannot reach, where m = 0 was "
     "assumed for it (w2 > 0)",
+    "unstamped_messages": "message(s) without a header stamp, placed at their receive time",
 }
 
 # trials.csv columns that are results or bookkeeping, not conditions to group by
 NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
 NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "offset_error_mm"}
 NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
-NOT_CONDITIONS |= {"p_source", "eps_above_gradient"}
+NOT_CONDITIONS |= {"p_source", "eps_above_gradient", "clock_offset_s"}
 NOT_CONDITIONS |= set(COUNT_WARNINGS)
 
 
