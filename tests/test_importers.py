@@ -1454,3 +1454,26 @@ def test_cameras_on_a_clock_of_their_own_are_said(tmp_path):
     assert checks["clocks"].status == "WARN" and "joint states 40" in checks["clocks"].detail
     plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}
     assert plain["clocks"].status == "PASS"
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ("{not json", "/mts/controller at t="),
+        ("[1, 2]", "controller record must be a JSON object"),
+        ('{"gradient": "up"}', "logged values that are not numbers"),
+    ],
+)
+def test_a_malformed_controller_record_is_one_line(tmp_path, data, message):
+    """The controller topic's JSON was parsed unguarded: a damaged record was a Python
+    traceback, and a batch stopped there. Now it is the trial's one failure line."""
+
+    def edit(topic, t, msg, t0):
+        return [(t, replace(msg, data=data) if topic == "/mts/controller" else msg)]
+
+    bag = _rewrite(write(tmp_path, "ros1", make_trial(n_steps=3)), tmp_path / "b.bag", edit)
+    res = CliRunner().invoke(main, ["replay", str(bag), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and isinstance(res.exception, SystemExit)  # no traceback
+    assert f"failed: {bag}: " in res.output and message in res.output
+    if data.startswith("{not"):
+        assert "controller record is not JSON" in res.output

@@ -174,7 +174,9 @@ class RecordingTrial(TrialSource):
                     raise MtsError(
                         f"{self.path}: {topic}: trial metadata is not JSON: {err}"
                     ) from None
-                meta.update(doc if isinstance(doc, dict) else {})
+                if not isinstance(doc, dict):
+                    raise MtsError(f"{self.path}: {topic}: trial metadata must be a JSON object")
+                meta.update(doc)
                 break
         meta.update({k: v for k, v in overrides.items() if k != "condition"})
         if "condition" in overrides:
@@ -476,22 +478,40 @@ class RecordingTrial(TrialSource):
         return None
 
     def _logged(self, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
+        """The controller's logged values of a step (the rig's logged topic, a moveToSee,
+        and its controller topic, JSON); one that is not of that form is an error line."""
         values: dict[str, Any] = {}
-        for _, topic, msg in mine:
+        for t, topic, msg in mine:
+            where = f"{self.path}: {topic} at t={t / 1e9:.3f} s"
             if topic == self.rig.logged_topic:
-                values.update(
-                    pixel_sizes=msg.pixel_sizes,
-                    p_ref=float(msg.ref_pixel_size),
-                    pixel_sizes_unfiltered=msg.pixel_sizes_unfiltered,
-                    centre_x=msg.centre_x,
-                    centre_y=msg.centre_y,
-                )
+                try:
+                    values.update(
+                        pixel_sizes=msg.pixel_sizes,
+                        p_ref=float(msg.ref_pixel_size),
+                        pixel_sizes_unfiltered=msg.pixel_sizes_unfiltered,
+                        centre_x=msg.centre_x,
+                        centre_y=msg.centre_y,
+                    )
+                except AttributeError as err:
+                    raise MtsError(f"{where}: not a moveToSee message: {err}") from None
             elif topic == self.rig.controller_topic:
-                doc = json.loads(msg.data)
+                try:
+                    doc = json.loads(msg.data)
+                except (AttributeError, TypeError, json.JSONDecodeError) as err:
+                    raise MtsError(f"{where}: controller record is not JSON: {err}") from None
+                if not isinstance(doc, dict):
+                    raise MtsError(f"{where}: controller record must be a JSON object")
                 values.update(
                     {k: doc[k] for k in ("gradient", "pose_delta", "manipulability") if k in doc}
                 )
-        return LoggedValues(**values) if values else None
+        try:
+            return LoggedValues(**values) if values else None
+        except (TypeError, ValueError) as err:
+            topics = ", ".join(sorted({topic for _, topic, _ in mine}))
+            raise MtsError(
+                f"{self.path}: {topics} at t={mine[0][0] / 1e9:.3f} s: logged values that are "
+                f"not numbers: {err}"
+            ) from None
 
     def close(self) -> None:
         self.recording.close()
