@@ -1477,3 +1477,22 @@ def test_a_malformed_controller_record_is_one_line(tmp_path, data, message):
     assert f"failed: {bag}: " in res.output and message in res.output
     if data.startswith("{not"):
         assert "controller record is not JSON" in res.output
+
+
+def test_a_topic_of_another_type_than_the_rig_reads_is_one_line(tmp_path):
+    """A rig profile whose pose topic carries no pose (here the joint states, as a typo
+    would give): reading ``msg.pose`` was an AttributeError traceback. Now it is one line
+    naming the file, the topic, the time and the message type."""
+    rig_file = tmp_path / "typo.toml"
+    text = Path(RIG.source_file).read_text().replace('name = "harvey-2019"', 'name = "typo"')
+    text = text.replace('source = "tf"', 'source = "topic"\ntopic = "/joint_states"')
+    rig_file.write_text(text)
+    bag = write(tmp_path, "ros1", make_trial(n_steps=2))
+    with pytest.raises(
+        MtsError, match=r"/joint_states at t=.* a sensor_msgs/msg/JointState is not"
+    ):
+        open_trial(bag, get_rig(str(rig_file))).load()
+    res = CliRunner().invoke(
+        main, ["replay", str(bag), "--rig", str(rig_file), "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 2 and "is not what the rig profile reads there" in res.output

@@ -248,30 +248,37 @@ class RecordingTrial(TrialSource):
         frames: dict[int, str] = {}  # camera -> its images' frame_id
         clocks = Clocks()
         for m in self.recording.messages(watch):
-            if (s := streams.get(m.topic)) is not None:
-                if s.kind == "camera" and s.camera not in frames:
-                    frames[s.camera] = _frame_id(m.msg)
-                t = clocks.stamp("cameras" if s.kind == "camera" else s.kind, m.msg, m.log_ns)
-                pending += sync.push(index[m.topic], t, self._decode(s, m))
-            elif m.topic in ("/tf", "/tf_static"):
-                if m.topic == "/tf":
-                    clocks.tf(m.msg, m.log_ns)
-                tf.add_message(m.msg, static=m.topic == "/tf_static")
-            elif m.topic == pose.get("topic"):
-                p = m.msg.pose
-                tf.add_transform(
-                    "pose_parent",
-                    "pose_child",
-                    clocks.stamp("pose topic", m.msg, m.log_ns),
-                    p.position,
-                    p.orientation,
-                    static=False,
-                    topic=m.topic,
-                )
-            elif m.topic == self.rig.joint_states:
-                self._add_joints(joints, m, clocks.stamp("joint states", m.msg, m.log_ns))
-            else:
-                logged.append((clocks.stamp("logged", m.msg, m.log_ns), m.topic, m.msg))
+            try:  # a message of another type than the rig profile reads there: one line
+                if (s := streams.get(m.topic)) is not None:
+                    if s.kind == "camera" and s.camera not in frames:
+                        frames[s.camera] = _frame_id(m.msg)
+                    kind = "cameras" if s.kind == "camera" else s.kind
+                    t = clocks.stamp(kind, m.msg, m.log_ns)
+                    pending += sync.push(index[m.topic], t, self._decode(s, m))
+                elif m.topic in ("/tf", "/tf_static"):
+                    if m.topic == "/tf":
+                        clocks.tf(m.msg, m.log_ns)
+                    tf.add_message(m.msg, static=m.topic == "/tf_static")
+                elif m.topic == pose.get("topic"):
+                    p = m.msg.pose
+                    tf.add_transform(
+                        "pose_parent",
+                        "pose_child",
+                        clocks.stamp("pose topic", m.msg, m.log_ns),
+                        p.position,
+                        p.orientation,
+                        static=False,
+                        topic=m.topic,
+                    )
+                elif m.topic == self.rig.joint_states:
+                    self._add_joints(joints, m, clocks.stamp("joint states", m.msg, m.log_ns))
+                else:
+                    logged.append((clocks.stamp("logged", m.msg, m.log_ns), m.topic, m.msg))
+            except (AttributeError, TypeError) as err:
+                raise MtsError(
+                    f"{_Where(self.path, m.topic, m.log_ns)}: a {m.msgtype} is not what the rig "
+                    f"profile reads there: {type(err).__name__}: {err}"
+                ) from None
             while len(pending) > 1 and self._ready(pending[0], tf, joints):
                 step = self._step(
                     k, pending.pop(0), pending[0].t_ns, order, streams, tf, joints, logged
