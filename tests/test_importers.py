@@ -1496,3 +1496,35 @@ def test_a_topic_of_another_type_than_the_rig_reads_is_one_line(tmp_path):
         main, ["replay", str(bag), "--rig", str(rig_file), "--out", str(tmp_path / "o")]
     )
     assert res.exit_code == 2 and "is not what the rig profile reads there" in res.output
+
+
+def test_logged_values_are_the_nearest_and_late_ones_are_said(tmp_path):
+    """Two /move_to_see_data messages in one capture's window: the later one replaced the
+    earlier, silently. Now the one nearest the capture is used and the other counted.
+    Values logged 0.3 s after their capture (the authors' ROS controller stamped them
+    after the move) are matched to it, counted as late and said (notes, warning, doctor)."""
+
+    def twice(topic, t, msg, t0):
+        if topic != "/move_to_see_data":
+            return [(t, msg)]
+        later = replace(_shifted(msg, 20_000_000), pixel_sizes=msg.pixel_sizes * 2)
+        return [(t, msg), (t + 20_000_000, later)]
+
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "twice.bag", twice)
+    res, row = _replay_logged(bag, tmp_path / "a")
+    steps = pd.read_parquet(tmp_path / "a" / "steps.parquet")
+    assert steps["p_4"].tolist() == pytest.approx([s.logged.pixel_sizes[4] for s in trial.steps])
+    assert row["extra_logged"] == 3 and "3 logged message(s) beside another" in res.output
+
+    def late(topic, t, msg, t0):
+        shift = 300_000_000 if topic == "/move_to_see_data" else 0
+        return [(t + shift, _shifted(msg, shift) if shift else msg)]
+
+    sparse = make_trial(n_steps=3, size=(8, 6), labels=False, dt_ns=500_000_000)
+    bag = _rewrite(write(tmp_path, "ros1", sparse, name="s"), tmp_path / "late.bag", late)
+    res, row = _replay_logged(bag, tmp_path / "b")
+    assert row["logged_late_steps"] == 3 and "median 0.3 s" in row["notes"]
+    assert "3 step(s) whose logged values came later than the rig's sync tolerance" in res.output
+    check = {c.name: c for c in doctor(bag, RIG)}["logged-timing"]
+    assert check.status == "WARN" and "median 300.0 ms" in check.detail

@@ -126,6 +126,10 @@ class ImportReport:
     # whose header had no stamp (placed at their log time), per source
     stamp_delays_s: dict[str, float] = field(default_factory=dict)
     unstamped: dict[str, int] = field(default_factory=dict)
+    # logged messages beside another of their topic in one capture's window (the nearest
+    # to the capture is used), and each logged message's time less its capture's
+    extra_logged: int = 0
+    logged_lag_ns: list[int] = field(default_factory=list)
 
     @property
     def clock_offset_s(self) -> float:
@@ -466,7 +470,7 @@ class RecordingTrial(TrialSource):
             cams.append(CameraImage(i, rgb, ti, d, data, fmt))
         truth = self._truth(mine)
         gt = GroundTruth(labels, self.meta.get("scene"), truth) if labels or truth else None
-        return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(mine), gt)
+        return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(cap.t_ns, mine), gt)
 
     def _truth(self, mine: list[tuple[int, str, Any]]) -> TrueGradient | None:
         """The step's true gradient of p from the ground-truth topic (simulation)."""
@@ -484,11 +488,26 @@ class RecordingTrial(TrialSource):
                     ) from None
         return None
 
-    def _logged(self, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
+    def _nearest(self, t_ns: int, mine: list[tuple[int, str, Any]]) -> list[tuple[int, str, Any]]:
+        """Per topic, the message nearest the capture; the others of the capture's window
+        are counted (``extra_logged``), and the logged topic's lag is kept."""
+        chosen: dict[str, tuple[int, str, Any]] = {}
+        for item in mine:
+            best = chosen.get(item[1])
+            if best is None or abs(item[0] - t_ns) < abs(best[0] - t_ns):
+                chosen[item[1]] = item
+        logs = (self.rig.logged_topic, self.rig.controller_topic)
+        self.report.extra_logged += sum(x[1] in logs for x in mine) - sum(t in logs for t in chosen)
+        if (log := chosen.get(str(self.rig.logged_topic))) is not None:
+            self.report.logged_lag_ns.append(log[0] - t_ns)
+        return list(chosen.values())
+
+    def _logged(self, t_ns: int, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
         """The controller's logged values of a step (the rig's logged topic, a moveToSee,
-        and its controller topic, JSON); one that is not of that form is an error line."""
+        and its controller topic, JSON), each the message nearest the capture; one that is
+        not of that form is an error line."""
         values: dict[str, Any] = {}
-        for t, topic, msg in mine:
+        for t, topic, msg in self._nearest(t_ns, mine):
             where = f"{self.path}: {topic} at t={t / 1e9:.3f} s"
             if topic == self.rig.logged_topic:
                 try:

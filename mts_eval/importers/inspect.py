@@ -366,7 +366,28 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
             )
         )
     out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
+    if rep.logged_lag_ns:
+        out.append(_logged_timing_check(rep, rig))
     return [*out, _clock_check(rep)]
+
+
+def _logged_timing_check(rep: ImportReport, rig: RigProfile) -> Check:
+    """How long after their captures the controller's values were logged, and the logged
+    messages left over where a capture's window held more than one."""
+    lags = np.asarray(rep.logged_lag_ns, float) / 1e6
+    late = int((lags > rig.sync_tolerance * 1e3).sum())
+    text = (
+        f"logged values a median {np.median(lags):.1f} ms after their capture, at most "
+        f"{lags.max():.1f} ms"
+    )
+    if late:
+        text += (
+            f"; {late} later than the sync tolerance: stamped after the move? They may be of "
+            "the view before"
+        )
+    if rep.extra_logged:
+        text += f"; {rep.extra_logged} message(s) beside another for one capture, not used"
+    return Check("logged-timing", "WARN" if late or rep.extra_logged else "PASS", text)
 
 
 def _clock_check(rep: ImportReport) -> Check:

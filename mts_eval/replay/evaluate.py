@@ -304,6 +304,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "uniform_images": sum(data.uniform.values()),
         "unlogged_steps": data.unlogged,
         "unstamped_messages": data.unstamped,
+        "extra_logged": data.extra_logged,
+        "logged_late_steps": data.logged_late,
         "clock_offset_s": data.clock_offset_s,
         "unreachable_steps": unreachable,
         "p_source": data.p_source

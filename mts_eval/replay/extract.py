@@ -69,6 +69,8 @@ class TrialData:
     p_source: str = "images"  # where p comes from (``_p_source``)
     clock_offset_s: float = math.nan  # the cameras' clock less the pose's or joints'
     unstamped: int = 0  # messages without a header stamp, placed at their receive time
+    extra_logged: int = 0  # logged messages beside another for one capture, not used
+    logged_late: int = 0  # steps whose logged values came later than the sync tolerance
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -225,7 +227,8 @@ def extract(
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
     clock = _clock_notes(src.report)
-    notes += clock[2]
+    late, logged_said = _logged_notes(src.report, rig.sync_tolerance)
+    notes += clock[2] + logged_said
     unlogged = int(getattr(src.report, "unlogged_steps", 0))
     if unlogged:
         notes.append(
@@ -274,7 +277,28 @@ def extract(
         p_source=source,
         clock_offset_s=clock[0],
         unstamped=clock[1],
+        extra_logged=int(getattr(src.report, "extra_logged", 0)),
+        logged_late=late,
     )
+
+
+def _logged_notes(report: Any, tolerance_s: float) -> tuple[int, list[str]]:
+    """How the controller's logged values were matched to the captures: the steps whose
+    values came later than the tolerance after their capture (the authors' ROS controller
+    stamped them after the move: they may be of the view before), and notes on those and
+    on extra messages in one capture's window."""
+    notes = []
+    if n := int(getattr(report, "extra_logged", 0)):
+        notes.append(f"{n} logged message(s) beside another for the same capture, not used")
+    lags = np.asarray(getattr(report, "logged_lag_ns", None) or [], float) / 1e9
+    late = int((lags > tolerance_s).sum())
+    if late:
+        notes.append(
+            f"{late} step(s) with logged values from later than the sync tolerance after their "
+            f"capture (median {np.median(lags):.3g} s, up to {lags.max():.3g} s): stamped "
+            "after the move? They may be of the view before that capture's"
+        )
+    return late, notes
 
 
 def _clock_notes(report: Any) -> tuple[float, int, list[str]]:

@@ -34,6 +34,10 @@ COUNT_WARNINGS = {
     "unreachable_steps": "step(s) with a camera pose the arm cannot reach, where m = 0 was "
     "assumed for it (w2 > 0)",
     "unstamped_messages": "message(s) without a header stamp, placed at their receive time",
+    "extra_logged": "logged message(s) beside another for the same capture, not used (the one "
+    "nearest the capture is)",
+    "logged_late_steps": "step(s) whose logged values came later than the rig's sync tolerance "
+    "after the capture: stamped after the move? They may be of the view before",
 }
 
 # trials.csv columns that are results or bookkeeping, not conditions to group by
