@@ -1528,3 +1528,35 @@ def test_logged_values_are_the_nearest_and_late_ones_are_said(tmp_path):
     assert "3 step(s) whose logged values came later than the rig's sync tolerance" in res.output
     check = {c.name: c for c in doctor(bag, RIG)}["logged-timing"]
     assert check.status == "WARN" and "median 300.0 ms" in check.detail
+
+
+def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
+    """The authors' synchroniser had a slop of 0.4 s; as a rig's sync tolerance at 20 Hz,
+    a capture camera 3 missed took camera 3's next image, and camera 3 stayed a capture
+    behind for the rest of the trial, with nothing said. Now the synchroniser keeps camera
+    3 in step (the capture it missed is dropped); where two cameras miss neighbouring
+    captures their images can still pair, so the tolerance's share of the frame period is
+    in trials.csv, the notes and a warning line, and doctor WARNs."""
+    trial = make_trial(n_steps=4, size=(8, 6), labels=False)
+    s = trial.steps[1]
+    gap = replace(s, images=tuple(im for im in s.images if im.index != 3))
+    bag = write(tmp_path, "ros1", replace(trial, steps=(trial.steps[0], gap, *trial.steps[2:])))
+    rig_file = tmp_path / "slop.toml"
+    text = Path(RIG.source_file).read_text().replace('name = "harvey-2019"', 'name = "slop"')
+    rig_file.write_text(text.replace("sync_tolerance = 0.025", "sync_tolerance = 0.4"))
+    back = open_trial(bag, get_rig(str(rig_file))).load()
+    assert [s.t_ns for s in back.steps] == [trial.steps[k].t_ns for k in (0, 2, 3)]
+    for got, want in zip(back.steps, (trial.steps[k] for k in (0, 2, 3)), strict=True):
+        assert np.array_equal(got.image(3).rgb, want.image(3).rgb)  # in step
+    res = CliRunner().invoke(
+        main, ["replay", str(bag), "--rig", str(rig_file), "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "o" / "trials.csv").iloc[0]
+    assert row["sync_tolerance_share"] == pytest.approx(8.0)
+    assert "embedded-id: the rig's sync tolerance is 8 of the cameras' frame period" in res.output
+    assert "its next image can join it" in row["notes"]
+    check = {c.name: c for c in doctor(bag, get_rig(str(rig_file)))}["sync"]
+    assert check.status == "WARN" and "8 of the cameras' frame period (50.0 ms)" in check.detail
+    plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}
+    assert plain["sync"].status == "PASS"

@@ -16,6 +16,7 @@ def run(streams, tol_ms):
     caps = []
     for t, s in events:
         caps += sync.push(s, int(t * MS), (s, t))
+    caps += sync.flush()
     return caps, sync.finish()
 
 
@@ -65,3 +66,61 @@ def test_each_message_used_once_and_spread_within_tolerance(n, frames, seed, p_d
     assert all(c.spread_ns <= 20 * MS for c in caps)
     complete = sum(1 for k in range(frames) if all(np.any(np.abs(s - k * 50) < 9) for s in streams))
     assert stats.captures >= complete
+
+
+def _frames(n, frames, seed, p_drop, jitter=5.0):
+    """Per stream (frame index, time ms) of a 20 Hz trigger, jittered, frames dropped."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        t = np.arange(frames) * 50.0 + rng.uniform(-jitter, jitter, frames)
+        keep = rng.uniform(size=frames) >= p_drop
+        out.append([(k, t[k]) for k in range(frames) if keep[k]])
+    return out
+
+
+def run_frames(streams, tol_ms):
+    events = sorted((t, s, k) for s, fs in enumerate(streams) for k, t in fs)
+    sync = ApproximateSync(len(streams), tol_ms * MS)
+    caps = []
+    for t, s, k in events:
+        caps += sync.push(s, int(t * MS), k)
+    return caps + sync.flush(), sync.finish()
+
+
+def test_a_wide_tolerance_does_not_lend_a_missed_capture_the_next_image():
+    """Stream 2 misses frame 3. With the authors' 0.4 s slop as tolerance, earliest-first
+    matching took stream 2's frame 4 into capture 3, and stream 2 stayed a frame behind
+    for the rest; now capture 3 is dropped and every capture holds one frame."""
+    streams = [[(k, k * 50.0) for k in range(10)] for _ in range(4)]
+    streams[2] = [f for f in streams[2] if f[0] != 3]
+    caps, stats = run_frames(streams, 400)
+    assert [{k for _, k in c.items} for c in caps] == [{k} for k in range(10) if k != 3]
+    assert stats.dropped == [1, 1, 0, 1]
+
+
+def test_of_two_images_in_one_window_the_nearer_is_used():
+    streams = [[(0, 0.0), (1, 10.0)], [(1, 12.0)], [(1, 12.0)]]
+    caps, stats = run_frames(streams, 25)
+    assert [k for _, k in caps[0].items] == [1, 1, 1] and stats.dropped == [1, 0, 0]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 6),
+    frames=st.integers(1, 30),
+    seed=st.integers(0, 10**6),
+    p_drop=st.floats(0, 0.5),
+    tol=st.floats(12, 300),
+)
+def test_one_camera_missing_frames_never_mixes_them_whatever_the_tolerance(
+    n, frames, seed, p_drop, tol
+):
+    """One stream misses frames (the others have all; jitter 5 ms at 50 ms): at any
+    tolerance every capture holds one frame, and every frame it has is a capture. (Where
+    two streams miss neighbouring frames and the tolerance exceeds the period less the
+    jitter, their images can pair: the sync tolerance's share of the period says so.)"""
+    streams = _frames(1, frames, seed, p_drop) + _frames(n - 1, frames, seed + 1, 0.0)
+    caps, _ = run_frames(streams, tol)
+    assert all(len({k for _, k in c.items}) == 1 for c in caps)
+    assert [c.items[0][1] for c in caps] == [k for k, _ in streams[0]]

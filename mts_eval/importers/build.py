@@ -9,6 +9,7 @@ logged values for it have arrived).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,8 @@ T = TypeVar("T")
 # cameras whose stamps are further than this from the pose's or the joints' (in median
 # receive delay) keep another clock: the poses looked up at their stamps are of another time
 CLOCK_TOLERANCE_S = 0.5
+# a sync tolerance above this share of the frame period can group images of two captures
+MIXABLE_SHARE = 0.5
 
 
 def stamp_ns(msg: Any, fallback: int) -> int:
@@ -130,6 +133,13 @@ class ImportReport:
     # to the capture is used), and each logged message's time less its capture's
     extra_logged: int = 0
     logged_lag_ns: list[int] = field(default_factory=list)
+    frame_period_ns: int = 0  # each camera's median time between images (0: unknown)
+
+    def tolerance_share(self, tolerance_s: float) -> float:
+        """The sync tolerance as a share of the cameras' frame period (NaN if unknown):
+        above 1/2, an image of the next capture can join a capture a camera dropped out of,
+        and the camera then stays a capture off (``MIXABLE_SHARE``)."""
+        return tolerance_s * 1e9 / self.frame_period_ns if self.frame_period_ns else math.nan
 
     @property
     def clock_offset_s(self) -> float:
@@ -251,6 +261,7 @@ class RecordingTrial(TrialSource):
         k, n_logged, index = 0, 0, {topic: i for i, topic in enumerate(order)}
         frames: dict[int, str] = {}  # camera -> its images' frame_id
         clocks = Clocks()
+        frame_times: dict[int, list[int]] = {}  # camera -> its images' times
         for m in self.recording.messages(watch):
             try:  # a message of another type than the rig profile reads there: one line
                 if (s := streams.get(m.topic)) is not None:
@@ -258,6 +269,8 @@ class RecordingTrial(TrialSource):
                         frames[s.camera] = _frame_id(m.msg)
                     kind = "cameras" if s.kind == "camera" else s.kind
                     t = clocks.stamp(kind, m.msg, m.log_ns)
+                    if s.kind == "camera":
+                        frame_times.setdefault(s.camera, []).append(t)
                     pending += sync.push(index[m.topic], t, self._decode(s, m))
                 elif m.topic in ("/tf", "/tf_static"):
                     if m.topic == "/tf":
@@ -290,6 +303,7 @@ class RecordingTrial(TrialSource):
                 if step is not None:
                     k, n_logged = k + 1, n_logged + (step.logged is not None)
                     yield step
+        pending += sync.flush()
         self.report.sync = sync.finish()
         self.report.dropped_captures = self._incomplete(order, streams, self.report.sync)
         while pending:
@@ -304,6 +318,9 @@ class RecordingTrial(TrialSource):
         self.report.joint_sets = len(joints.sets)
         self.report.camera_offsets = self._camera_offsets(tf, frames)
         self.report.stamp_delays_s = clocks.median_delays_s()
+        periods = [np.diff(sorted(v)) for v in frame_times.values() if len(v) > 1]
+        if periods:
+            self.report.frame_period_ns = int(np.median(np.concatenate(periods)))
         self.report.unstamped = dict(clocks.unstamped)
         if k == 0:
             raise MtsError(

@@ -12,7 +12,12 @@ import numpy as np
 from mts_eval.errors import MtsError
 from mts_eval.geometry import OFFSET_TOLERANCE_MM, get_geometry
 from mts_eval.importers.base import RecordingInfo
-from mts_eval.importers.build import CLOCK_TOLERANCE_S, ImportReport, RecordingTrial
+from mts_eval.importers.build import (
+    CLOCK_TOLERANCE_S,
+    MIXABLE_SHARE,
+    ImportReport,
+    RecordingTrial,
+)
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.mcap_reader import chunks_without_crc
 from mts_eval.importers.open import open_recording
@@ -320,14 +325,18 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
     sync = rep.sync
     assert sync is not None
     dropped = sum(sync.dropped)
-    out = [
-        Check(
-            "sync",
-            "WARN" if dropped else "PASS",
-            f"{sync.captures} captures, {dropped} unmatched images, max spread "
-            f"{sync.max_spread_ns / 1e6:.1f} ms (tolerance {rig.sync_tolerance * 1e3:.0f} ms)",
+    text = (
+        f"{sync.captures} captures, {dropped} unmatched images, max spread "
+        f"{sync.max_spread_ns / 1e6:.1f} ms (tolerance {rig.sync_tolerance * 1e3:.0f} ms)"
+    )
+    share = rep.tolerance_share(rig.sync_tolerance)
+    if share > MIXABLE_SHARE:
+        text += (
+            f"; the tolerance is {share:.2g} of the cameras' frame period "
+            f"({rep.frame_period_ns / 1e6:.1f} ms): an image of the next capture can join a "
+            "capture a camera missed"
         )
-    ]
+    out = [Check("sync", "WARN" if dropped or share > MIXABLE_SHARE else "PASS", text)]
     gaps = np.diff(times) if len(times) > 1 else np.zeros(0)
     if gaps.size:
         med, worst = float(np.median(gaps)), float(gaps.max())

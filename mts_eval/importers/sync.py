@@ -1,9 +1,13 @@
 """Group n time-stamped streams into captures: one message per stream, spread <= tolerance.
 
 Like ROS message_filters' ApproximateTime, each message is used at most once and a set is
-emitted only when every stream contributes. Matching is greedy and earliest first: the
-oldest waiting message is dropped as soon as some other stream can no longer supply a
-partner within the tolerance (its next message is already later than oldest + tolerance).
+emitted only when every stream contributes. The oldest waiting message is dropped as soon
+as some other stream can no longer supply a partner within the tolerance (its next message
+is already later than oldest + tolerance). A set of heads within the tolerance is emitted
+once no stream's next message lies nearer the set's latest time than its head does; a head
+that is farther is dropped instead (it belongs to a capture another stream missed, or a
+camera sent two images for one capture). So a camera that missed a capture does not lend
+it its next image, whatever the tolerance, and stays in step with the others.
 Streams are assumed to be ordered in time, as recorded.
 """
 
@@ -63,6 +67,7 @@ class ApproximateSync:
         self.last_seen: list[int | None] = [None] * n_streams
         self.tol = int(tolerance_ns)
         self.stats = SyncStats(dropped=[0] * n_streams)
+        self.flushed = False  # no more messages: sets are decided on what is there
 
     def push(self, stream: int, t_ns: int, payload: Any) -> list[Capture]:
         self.queues[stream].append((t_ns, payload))
@@ -82,15 +87,50 @@ class ApproximateSync:
             t_min = min(present)
             j = heads.index(t_min)
             if len(present) == len(queues) and max(present) - t_min <= tol:
-                cap = Capture(tuple(q.popleft() for q in queues))
-                self.stats.captures += 1
-                self.stats.spreads_ns.append(cap.spread_ns)
-                return cap
+                farther = self._farther(max(present))
+                if farther is None:  # a stream's next message may still match it better
+                    return None
+                if farther < 0:
+                    cap = Capture(tuple(q.popleft() for q in queues))
+                    self.stats.captures += 1
+                    self.stats.spreads_ns.append(cap.spread_ns)
+                    return cap
+                self._drop(farther)
+                continue
             if not self._unmatchable(t_min, j, heads):
                 return None
-            t_dropped, _ = queues[j].popleft()
-            self.stats.dropped[j] += 1
-            self.stats.dropped_at.append((j, t_dropped))
+            self._drop(j)
+
+    def _drop(self, i: int) -> None:
+        t_dropped, _ = self.queues[i].popleft()
+        self.stats.dropped[i] += 1
+        self.stats.dropped_at.append((i, t_dropped))
+
+    def _farther(self, t_max: int) -> int | None:
+        """Of a set of heads within the tolerance whose latest time is ``t_max``: a stream
+        whose next message lies nearer ``t_max`` than its head (its head is then dropped),
+        -1 when there is none, None when a stream's next message is yet to come."""
+        horizon = max(t for t in self.last_seen if t is not None)
+        for i, q in enumerate(self.queues):
+            head = q[0][0]
+            if head == t_max:
+                continue  # a later message cannot be nearer
+            if len(q) < 2:
+                # a nearer one would be stamped before 2 t_max - head; the others' messages
+                # read past that (and the tolerance) say that none is coming
+                if not self.flushed and horizon <= 2 * t_max - head + self.tol:
+                    return None
+            elif abs(q[1][0] - t_max) < t_max - head:
+                return i
+        return -1
+
+    def flush(self) -> list[Capture]:
+        """End of stream: the sets that the waiting messages still form."""
+        self.flushed = True
+        out = []
+        while (cap := self._next()) is not None:
+            out.append(cap)
+        return out
 
     def _unmatchable(self, t_min: int, j: int, heads: list[int | None]) -> bool:
         """True when some stream can no longer supply a partner for stream j's head."""
@@ -102,7 +142,7 @@ class ApproximateSync:
         return False
 
     def finish(self) -> SyncStats:
-        """End of stream: whatever still waits is unmatched."""
+        """After ``flush``: whatever still waits is unmatched."""
         for i, q in enumerate(self.queues):
             self.stats.dropped[i] += len(q)
             self.stats.dropped_at += [(i, t) for t, _ in q]

@@ -306,6 +306,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "unstamped_messages": data.unstamped,
         "extra_logged": data.extra_logged,
         "logged_late_steps": data.logged_late,
+        "sync_tolerance_share": data.tolerance_share,
         "clock_offset_s": data.clock_offset_s,
         "unreachable_steps": unreachable,
         "p_source": data.p_source

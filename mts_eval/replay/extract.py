@@ -16,7 +16,7 @@ from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
-from mts_eval.importers.build import CLOCK_TOLERANCE_S, clock_offset_s
+from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE, clock_offset_s
 from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
@@ -71,6 +71,7 @@ class TrialData:
     unstamped: int = 0  # messages without a header stamp, placed at their receive time
     extra_logged: int = 0  # logged messages beside another for one capture, not used
     logged_late: int = 0  # steps whose logged values came later than the sync tolerance
+    tolerance_share: float = math.nan  # the sync tolerance over the cameras' frame period
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -229,6 +230,14 @@ def extract(
     clock = _clock_notes(src.report)
     late, logged_said = _logged_notes(src.report, rig.sync_tolerance)
     notes += clock[2] + logged_said
+    of_period = getattr(src.report, "tolerance_share", None)
+    share = of_period(rig.sync_tolerance) if of_period else math.nan
+    if share > MIXABLE_SHARE:
+        notes.append(
+            f"the rig's sync tolerance ({rig.sync_tolerance:g} s) is {share:.2g} of the "
+            "cameras' frame period: where a camera missed a capture, its next image can "
+            "join it, and that camera's images then belong to the capture after"
+        )
     unlogged = int(getattr(src.report, "unlogged_steps", 0))
     if unlogged:
         notes.append(
@@ -279,6 +288,7 @@ def extract(
         unstamped=clock[1],
         extra_logged=int(getattr(src.report, "extra_logged", 0)),
         logged_late=late,
+        tolerance_share=share,
     )
 
 
