@@ -1555,7 +1555,7 @@ def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
     row = pd.read_csv(tmp_path / "o" / "trials.csv").iloc[0]
     assert row["sync_tolerance_share"] == pytest.approx(8.0)
     assert "embedded-id: the rig's sync tolerance is 8 of the cameras' frame period" in res.output
-    assert "its next image can join it" in row["notes"]
+    assert "(0.4 s) is 8 of the cameras' frame period (50.0 ms): images of two" in row["notes"]
     check = {c.name: c for c in doctor(bag, get_rig(str(rig_file)))}["sync"]
     assert check.status == "WARN" and "8 of the cameras' frame period (50.0 ms)" in check.detail
     plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}

@@ -135,15 +135,62 @@ class ImportReport:
     logged_lag_ns: list[int] = field(default_factory=list)
     frame_period_ns: int = 0  # each camera's median time between images (0: unknown)
 
-    def tolerance_share(self, tolerance_s: float) -> float:
+    sync_tolerance_s: float = 0.0  # the rig's
+
+    @property
+    def tolerance_share(self) -> float:
         """The sync tolerance as a share of the cameras' frame period (NaN if unknown):
-        above 1/2, an image of the next capture can join a capture a camera dropped out of,
-        and the camera then stays a capture off (``MIXABLE_SHARE``)."""
-        return tolerance_s * 1e9 / self.frame_period_ns if self.frame_period_ns else math.nan
+        above ``MIXABLE_SHARE``, images of two cameras that missed neighbouring captures
+        can pair."""
+        return (
+            self.sync_tolerance_s * 1e9 / self.frame_period_ns if self.frame_period_ns else math.nan
+        )
 
     @property
     def clock_offset_s(self) -> float:
         return clock_offset_s(self.stamp_delays_s)
+
+    @property
+    def logged_late(self) -> int:
+        """Steps whose logged values came later than the sync tolerance after the capture."""
+        return sum(lag > self.sync_tolerance_s * 1e9 for lag in self.logged_lag_ns)
+
+    def timing_notes(self) -> dict[str, list[str]]:
+        """What must be said of the import's timing, by ``doctor`` check: cameras on
+        another clock and messages without a stamp (clocks), logged values extra or late
+        (logged-timing), a sync tolerance wide for the frame period (sync)."""
+        notes: dict[str, list[str]] = {"clocks": [], "logged-timing": [], "sync": []}
+        if abs(off := self.clock_offset_s) > CLOCK_TOLERANCE_S:
+            said = ", ".join(f"{k} {v:.3g} s" for k, v in self.stamp_delays_s.items())
+            notes["clocks"].append(
+                f"the cameras' stamps are {off:+.3g} s off the pose's or joints' clock "
+                f"(median receive delays: {said}): poses and joints looked up at the "
+                "cameras' stamps are of another time"
+            )
+        if self.unstamped:
+            said = ", ".join(f"{k} {n}" for k, n in sorted(self.unstamped.items()))
+            notes["clocks"].append(
+                f"message(s) without a header stamp, placed at their receive time: {said}"
+            )
+        if self.extra_logged:
+            notes["logged-timing"].append(
+                f"{self.extra_logged} logged message(s) beside another for the same capture, "
+                "not used (the one nearest the capture is)"
+            )
+        if late := self.logged_late:
+            lags = np.asarray(self.logged_lag_ns, float) / 1e9
+            notes["logged-timing"].append(
+                f"{late} step(s) with logged values from later than the sync tolerance after "
+                f"their capture (median {np.median(lags):.3g} s, up to {lags.max():.3g} s): "
+                "stamped after the move? They may be of the view before that capture's"
+            )
+        if (share := self.tolerance_share) > MIXABLE_SHARE:
+            notes["sync"].append(
+                f"the rig's sync tolerance ({self.sync_tolerance_s:g} s) is {share:.2g} of the "
+                f"cameras' frame period ({self.frame_period_ns / 1e6:.1f} ms): images of two "
+                "cameras that missed neighbouring captures can pair"
+            )
+        return notes
 
 
 @dataclass
@@ -237,7 +284,10 @@ class RecordingTrial(TrialSource):
         """Stream the trial's Steps in time order."""
         streams = self._streams()
         order = list(streams)
-        self.report = ImportReport(camera_topics=[t for t in order if streams[t].kind == "camera"])
+        self.report = ImportReport(
+            camera_topics=[t for t in order if streams[t].kind == "camera"],
+            sync_tolerance_s=self.rig.sync_tolerance,
+        )
         sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))
         tf, joints = TfBuffer(), JointStates()
         logged: list[tuple[int, str, Any]] = []

@@ -12,12 +12,7 @@ import numpy as np
 from mts_eval.errors import MtsError
 from mts_eval.geometry import OFFSET_TOLERANCE_MM, get_geometry
 from mts_eval.importers.base import RecordingInfo
-from mts_eval.importers.build import (
-    CLOCK_TOLERANCE_S,
-    MIXABLE_SHARE,
-    ImportReport,
-    RecordingTrial,
-)
+from mts_eval.importers.build import ImportReport, RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.mcap_reader import chunks_without_crc
 from mts_eval.importers.open import open_recording
@@ -329,14 +324,9 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
         f"{sync.captures} captures, {dropped} unmatched images, max spread "
         f"{sync.max_spread_ns / 1e6:.1f} ms (tolerance {rig.sync_tolerance * 1e3:.0f} ms)"
     )
-    share = rep.tolerance_share(rig.sync_tolerance)
-    if share > MIXABLE_SHARE:
-        text += (
-            f"; the tolerance is {share:.2g} of the cameras' frame period "
-            f"({rep.frame_period_ns / 1e6:.1f} ms): an image of the next capture can join a "
-            "capture a camera missed"
-        )
-    out = [Check("sync", "WARN" if dropped or share > MIXABLE_SHARE else "PASS", text)]
+    timing = rep.timing_notes()
+    text = "; ".join([text, *timing["sync"]])
+    out = [Check("sync", "WARN" if dropped or timing["sync"] else "PASS", text)]
     gaps = np.diff(times) if len(times) > 1 else np.zeros(0)
     if gaps.size:
         med, worst = float(np.median(gaps)), float(gaps.max())
@@ -376,45 +366,28 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
         )
     out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
     if rep.logged_lag_ns:
-        out.append(_logged_timing_check(rep, rig))
-    return [*out, _clock_check(rep)]
+        out.append(_logged_timing_check(rep, timing["logged-timing"]))
+    return [*out, _clock_check(rep, timing["clocks"])]
 
 
-def _logged_timing_check(rep: ImportReport, rig: RigProfile) -> Check:
-    """How long after their captures the controller's values were logged, and the logged
-    messages left over where a capture's window held more than one."""
+def _logged_timing_check(rep: ImportReport, said: list[str]) -> Check:
+    """How long after their captures the controller's values were logged, and what the
+    import must say of that (``ImportReport.timing_notes``)."""
     lags = np.asarray(rep.logged_lag_ns, float) / 1e6
-    late = int((lags > rig.sync_tolerance * 1e3).sum())
     text = (
         f"logged values a median {np.median(lags):.1f} ms after their capture, at most "
         f"{lags.max():.1f} ms"
     )
-    if late:
-        text += (
-            f"; {late} later than the sync tolerance: stamped after the move? They may be of "
-            "the view before"
-        )
-    if rep.extra_logged:
-        text += f"; {rep.extra_logged} message(s) beside another for one capture, not used"
-    return Check("logged-timing", "WARN" if late or rep.extra_logged else "PASS", text)
+    return Check("logged-timing", "WARN" if said else "PASS", "; ".join([text, *said]))
 
 
-def _clock_check(rep: ImportReport) -> Check:
-    """Whether the cameras stamp with the clock the pose and joints stamp with (their
-    median receive delays agree), and the messages without a stamp."""
+def _clock_check(rep: ImportReport, said: list[str]) -> Check:
+    """The sources' median receive delays (cameras on the pose's and joints' clock show
+    about the same), and what the import must say of them."""
     delays = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in rep.stamp_delays_s.items())
-    off = rep.clock_offset_s
-    problems = []
-    if abs(off) > CLOCK_TOLERANCE_S:
-        problems.append(
-            f"the cameras' stamps are {off:+.3g} s off the pose's or joints' clock: poses "
-            "and joints looked up at them are of another time"
-        )
-    if rep.unstamped:
-        said = ", ".join(f"{k} {n}" for k, n in sorted(rep.unstamped.items()))
-        problems.append(f"message(s) without a header stamp, placed at their receive time: {said}")
-    text = "; ".join([f"median receive delays: {delays or 'none stamped'}", *problems])
-    return Check("clocks", "WARN" if problems else "PASS" if np.isfinite(off) else "INFO", text)
+    text = "; ".join([f"median receive delays: {delays or 'none stamped'}", *said])
+    verdict = "WARN" if said else "PASS" if np.isfinite(rep.clock_offset_s) else "INFO"
+    return Check("clocks", verdict, text)
 
 
 def _camera_frames_check(recorded: dict[int, tuple[float, float, float]], spec: str) -> Check:

@@ -16,7 +16,7 @@ from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input
-from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE, clock_offset_s
+from mts_eval.importers.build import ImportReport
 from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
@@ -207,8 +207,9 @@ def extract(
             )
     finally:
         src.close()
-    dropped = list(getattr(src.report, "dropped_captures", None) or [])
-    far = list(getattr(src.report, "far_samples", None) or [])
+    # what the import did (an authors' file has no report: nothing to say)
+    rep = src.report if isinstance(src.report, ImportReport) else ImportReport()
+    dropped, far = list(rep.dropped_captures), list(rep.far_samples)
     if (dropped or far) and strict:
         said = dropped + far
         more = f" (and {len(said) - 1} more)" if len(said) > 1 else ""
@@ -227,18 +228,8 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
-    clock = _clock_notes(src.report)
-    late, logged_said = _logged_notes(src.report, rig.sync_tolerance)
-    notes += clock[2] + logged_said
-    of_period = getattr(src.report, "tolerance_share", None)
-    share = of_period(rig.sync_tolerance) if of_period else math.nan
-    if share > MIXABLE_SHARE:
-        notes.append(
-            f"the rig's sync tolerance ({rig.sync_tolerance:g} s) is {share:.2g} of the "
-            "cameras' frame period: where a camera missed a capture, its next image can "
-            "join it, and that camera's images then belong to the capture after"
-        )
-    unlogged = int(getattr(src.report, "unlogged_steps", 0))
+    notes += [note for said in rep.timing_notes().values() for note in said]
+    unlogged = rep.unlogged_steps
     if unlogged:
         notes.append(
             f"{unlogged} of {len(rows['t'])} step(s) without the controller's logged "
@@ -276,7 +267,7 @@ def extract(
         far,
         dict(uniform),
         unlogged,
-        dict(getattr(src.report, "camera_offsets", None) or {}),
+        dict(rep.camera_offsets),
         recorded,
         {**dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
         robot=robot,
@@ -284,51 +275,12 @@ def extract(
         est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
         p_measured=p_measured,
         p_source=source,
-        clock_offset_s=clock[0],
-        unstamped=clock[1],
-        extra_logged=int(getattr(src.report, "extra_logged", 0)),
-        logged_late=late,
-        tolerance_share=share,
+        clock_offset_s=rep.clock_offset_s,
+        unstamped=sum(rep.unstamped.values()),
+        extra_logged=rep.extra_logged,
+        logged_late=rep.logged_late,
+        tolerance_share=rep.tolerance_share,
     )
-
-
-def _logged_notes(report: Any, tolerance_s: float) -> tuple[int, list[str]]:
-    """How the controller's logged values were matched to the captures: the steps whose
-    values came later than the tolerance after their capture (the authors' ROS controller
-    stamped them after the move: they may be of the view before), and notes on those and
-    on extra messages in one capture's window."""
-    notes = []
-    if n := int(getattr(report, "extra_logged", 0)):
-        notes.append(f"{n} logged message(s) beside another for the same capture, not used")
-    lags = np.asarray(getattr(report, "logged_lag_ns", None) or [], float) / 1e9
-    late = int((lags > tolerance_s).sum())
-    if late:
-        notes.append(
-            f"{late} step(s) with logged values from later than the sync tolerance after their "
-            f"capture (median {np.median(lags):.3g} s, up to {lags.max():.3g} s): stamped "
-            "after the move? They may be of the view before that capture's"
-        )
-    return late, notes
-
-
-def _clock_notes(report: Any) -> tuple[float, int, list[str]]:
-    """The cameras' clock offset (``ImportReport.clock_offset_s``), the messages without a
-    stamp, and a note on each that needs saying (authors' files report neither)."""
-    delays = dict(getattr(report, "stamp_delays_s", None) or {})
-    unstamped = dict(getattr(report, "unstamped", None) or {})
-    offset = clock_offset_s(delays)
-    notes = []
-    if abs(offset) > CLOCK_TOLERANCE_S:
-        said = ", ".join(f"{k} {v:.3g} s" for k, v in delays.items())
-        notes.append(
-            f"the cameras' stamps are {offset:+.3g} s off the pose's or joints' clock (median "
-            f"receive delays: {said}): poses and joints looked up at the cameras' stamps are "
-            "of another time"
-        )
-    if unstamped:
-        said = ", ".join(f"{k} {n}" for k, n in sorted(unstamped.items()))
-        notes.append(f"message(s) without a header stamp, placed at their receive time: {said}")
-    return offset, sum(unstamped.values()), notes
 
 
 def _segmenter_assumed(seg: Any, taus: tuple[float, ...]) -> dict[str, str]:

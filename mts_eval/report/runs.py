@@ -90,8 +90,8 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     if "sync_tolerance_share" in per_trial.columns:
         wide = per_trial[per_trial["sync_tolerance_share"] > MIXABLE_SHARE]
         lines += [
-            f"{t}: the rig's sync tolerance is {s:.2g} of the cameras' frame period: an image "
-            "of the next capture can join a capture a camera missed; see its notes"
+            f"{t}: the rig's sync tolerance is {s:.2g} of the cameras' frame period: images "
+            "of two cameras that missed neighbouring captures can pair; see its notes"
             for t, s in zip(wide["trial"], wide["sync_tolerance_share"], strict=True)
         ]
     if "p_source" in per_trial.columns:  # p other than the images' or the log's as it is
