@@ -78,17 +78,6 @@ class Clocks:
         return {k: float(np.median(v)) / 1e9 for k, v in sorted(self.delays.items())}
 
 
-def clock_offset_s(delays: dict[str, float]) -> float:
-    """The cameras' median receive delay less that of the pose source (tf or the pose
-    topic) or of the joint states, whichever differs more; NaN when unknown. Far from 0
-    (``CLOCK_TOLERANCE_S``), the cameras stamp with another clock."""
-    if "cameras" not in delays:
-        return float("nan")
-    cam = delays["cameras"]
-    others = [cam - delays[k] for k in ("tf", "pose topic", "joint states") if k in delays]
-    return max(others, key=abs) if others else float("nan")
-
-
 class _Where:
     """ "<file>: <topic> at t=<s> s" for an error line, formatted only if one is raised."""
 
@@ -134,7 +123,6 @@ class ImportReport:
     extra_logged: int = 0
     logged_lag_ns: list[int] = field(default_factory=list)
     frame_period_ns: int = 0  # each camera's median time between images (0: unknown)
-
     sync_tolerance_s: float = 0.0  # the rig's
 
     @property
@@ -148,7 +136,15 @@ class ImportReport:
 
     @property
     def clock_offset_s(self) -> float:
-        return clock_offset_s(self.stamp_delays_s)
+        """The cameras' median receive delay less that of the pose source (tf or the pose
+        topic) or of the joint states, whichever differs more; NaN when unknown. Far from
+        0 (``CLOCK_TOLERANCE_S``), the cameras stamp with another clock."""
+        delays = self.stamp_delays_s
+        if "cameras" not in delays:
+            return math.nan
+        cam = delays["cameras"]
+        others = [cam - delays[k] for k in ("tf", "pose topic", "joint states") if k in delays]
+        return max(others, key=abs) if others else math.nan
 
     @property
     def logged_late(self) -> int:
