@@ -18,7 +18,6 @@ import pandas as pd
 from mts_eval.errors import MtsError, OutputExistsError
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
-from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE
 from mts_eval.replay import ReplayConfig, config_dict
 from mts_eval.report.figures import thumbnails, write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
@@ -28,6 +27,7 @@ from mts_eval.report.stats import method_means
 from mts_eval.report.tables import (
     COUNT_WARNINGS,
     ERROR_COLUMNS,
+    LIMIT_WARNINGS,
     SINGLE_VIEW_COLUMNS,
     gradient_error_table,
     header_html,
@@ -80,20 +80,13 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
                 for t, n in zip(per_trial["trial"], per_trial[column], strict=True)
                 if n
             ]
-    if "clock_offset_s" in per_trial.columns:
-        off = per_trial[per_trial["clock_offset_s"].abs() > CLOCK_TOLERANCE_S]
-        lines += [
-            f"{t}: the cameras' stamps are {s:+.3g} s off the pose's or joints' clock: its "
-            "poses and joints are of another time than its images; see its notes"
-            for t, s in zip(off["trial"], off["clock_offset_s"], strict=True)
-        ]
-    if "sync_tolerance_share" in per_trial.columns:
-        wide = per_trial[per_trial["sync_tolerance_share"] > MIXABLE_SHARE]
-        lines += [
-            f"{t}: the rig's sync tolerance is {s:.2g} of the cameras' frame period: images "
-            "of two cameras that missed neighbouring captures can pair; see its notes"
-            for t, s in zip(wide["trial"], wide["sync_tolerance_share"], strict=True)
-        ]
+    for column, (limit, what) in LIMIT_WARNINGS.items():
+        if column in per_trial.columns:
+            over = per_trial[per_trial[column].abs() > limit]
+            lines += [
+                f"{t}: {what.format(v)}; see its notes"
+                for t, v in zip(over["trial"], over[column], strict=True)
+            ]
     if "p_source" in per_trial.columns:  # p other than the images' or the log's as it is
         counts = per_trial["p_source"].astype(str).value_counts().sort_index()
         lines += [

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
+from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE
 from mts_eval.report.rerun_view import rrd_name
 from mts_eval.report.stats import counts_text, mean_ci, method_means, pairs
 
@@ -40,12 +41,27 @@ COUNT_WARNINGS = {
     "after the capture: stamped after the move? They may be of the view before",
 }
 
+# trials.csv measurements a replay must name per trial where their size exceeds a limit:
+# (limit, what it means, with the value's format)
+LIMIT_WARNINGS = {
+    "clock_offset_s": (
+        CLOCK_TOLERANCE_S,
+        "the cameras' stamps are {:+.3g} s off the pose's or joints' clock: its poses and "
+        "joints are of another time than its images",
+    ),
+    "sync_tolerance_share": (
+        MIXABLE_SHARE,
+        "the rig's sync tolerance is {:.2g} of the cameras' frame period: images of two "
+        "cameras that missed neighbouring captures can pair",
+    ),
+}
+
 # trials.csv columns that are results or bookkeeping, not conditions to group by
 NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
 NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "offset_error_mm"}
 NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
-NOT_CONDITIONS |= {"p_source", "eps_above_gradient", "clock_offset_s", "sync_tolerance_share"}
-NOT_CONDITIONS |= set(COUNT_WARNINGS)
+NOT_CONDITIONS |= {"p_source", "eps_above_gradient"}
+NOT_CONDITIONS |= set(COUNT_WARNINGS) | set(LIMIT_WARNINGS)
 
 
 def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
