@@ -164,6 +164,7 @@ class RotatedHsvGaussian:
             else self.model.log_tau_at_mahalanobis(3.0)
         )
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
+        self._bits: NDArray[np.uint32] | None = None
 
     def assumed(self, swept: bool = False) -> dict[str, str]:
         """The settings the spec left to defaults, named for a warning line: the built-in
@@ -181,7 +182,10 @@ class RotatedHsvGaussian:
 
     @property
     def bits(self) -> NDArray[np.uint32]:
-        return decision_bits(self.model, self.log_tau)
+        """The decision table of this model and threshold (built once, then kept)."""
+        if self._bits is None:
+            self._bits = decision_bits(self.model, self.log_tau)
+        return self._bits
 
     def postprocess(self, mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Morphological opening and the largest-component filter, if enabled."""
