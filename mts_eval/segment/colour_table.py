@@ -55,22 +55,20 @@ def _shares_above(words, last, table, k):  # type: ignore[no-untyped-def]
     histogram (counted in 4 lanes, ``hist4[4 * v + lane]``, 8 pixels at a time).
 
     Blocks of 8 level-0 pixels (background) are skipped without a branch per pixel; the
-    others spread their increments over 4 lanes, so runs of one level do not wait on
-    each other's memory updates. The shares are the counts over the pixel count, each
-    one float division, as numpy's ``counts / n`` gives them."""
+    others look their levels up again (in cache now) and spread their increments over 4
+    lanes, so runs of one level do not wait on each other's memory updates. The shares
+    are the counts over the pixel count, each one float division, as numpy's
+    ``counts / n`` gives them."""
     hist4 = np.zeros(1024, np.int64)
     hist4[4 * np.int64(table[last])] += 1
-    block = np.empty(8, np.int64)
     n8 = words.size // 8
     for j in range(n8):
-        seen = np.int64(0)
+        seen = np.uint8(0)
         for q in range(8):
-            v = np.int64(table[words[8 * j + q] & _COLOUR])
-            block[q] = v
-            seen |= v
+            seen |= table[words[8 * j + q] & _COLOUR]
         if seen:
             for q in range(8):
-                hist4[4 * block[q] + (q & 3)] += 1
+                hist4[4 * np.int64(table[words[8 * j + q] & _COLOUR]) + (q & 3)] += 1
     for i in range(8 * n8, words.size):
         hist4[4 * np.int64(table[words[i] & _COLOUR])] += 1
     shares = np.zeros(k, np.float64)
@@ -120,9 +118,9 @@ def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArra
 def lookup_bits(bits: NDArray[np.uint32], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
     """The 0/255 mask of the colours whose bit is set in ``bits`` (HxW)."""
     words, last = _words(rgb, who)
-    out = np.empty(rgb.shape[:2], np.uint8)
-    _gather_bits(words, last, bits, out.reshape(-1))
-    return out
+    out = np.empty(words.size + 1, np.uint8)
+    _gather_bits(words, last, bits, out)
+    return out.reshape(rgb.shape[:2])
 
 
 def shares_above(
