@@ -1560,3 +1560,47 @@ def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
     assert check.status == "WARN" and "8 of the cameras' frame period (50.0 ms)" in check.detail
     plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}
     assert plain["sync"].status == "PASS"
+
+
+def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):
+    """A /tf_static transform published again with another value (a calibration updated
+    mid-recording) gave every capture the last value, earlier ones too, unsaid. Now a
+    static edge of the pose chain that changes is noted, counted and said, and doctor's
+    pose-sync WARNs. (The pose here is the reference camera's frame, whose edge from
+    pi_camera_link is static.)"""
+
+    def moved(topic, t, msg, t0):
+        if topic != "/tf_static":
+            return [(t, msg)]
+        shifted = [
+            replace(
+                ts,
+                transform=replace(
+                    ts.transform,
+                    translation=replace(
+                        ts.transform.translation, x=ts.transform.translation.x + 0.002
+                    ),
+                ),
+            )
+            for ts in msg.transforms
+        ]
+        return [(t, msg), (t + 60_000_000, replace(msg, transforms=shifted))]
+
+    rig_file = tmp_path / "ref.toml"
+    text = Path(RIG.source_file).read_text().replace('name = "harvey-2019"', 'name = "ref"')
+    rig_file.write_text(text.replace('child = "pi_camera_link"', 'child = "pi_camera_4"'))
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "moved.bag", moved)
+    res = CliRunner().invoke(
+        main, ["replay", str(bag), "--rig", str(rig_file), "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "o" / "trials.csv").iloc[0]
+    assert row["static_changes"] == 1
+    assert "pi_camera_link -> pi_camera_4 published again at t=" in row["notes"]
+    assert "moved by 2 mm and 0 deg: every capture takes the last" in row["notes"]
+    assert "1 static transform(s) of the pose chain published again" in res.output
+    check = {c.name: c for c in doctor(bag, get_rig(str(rig_file)))}["pose-sync"]
+    assert check.status == "WARN" and "published again" in check.detail
+    plain = write(tmp_path, "ros1", trial, name="p")
+    assert {c.name: c for c in doctor(plain, get_rig(str(rig_file)))}["pose-sync"].status == "PASS"

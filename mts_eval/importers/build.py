@@ -123,6 +123,9 @@ class ImportReport:
     extra_logged: int = 0
     logged_lag_ns: list[int] = field(default_factory=list)
     frame_period_ns: int = 0  # each camera's median time between images (0: unknown)
+    # static transforms of the pose chain published again with another value (the last is
+    # used for every capture), said
+    static_changes: list[str] = field(default_factory=list)
     sync_tolerance_s: float = 0.0  # the rig's
 
     @property
@@ -151,11 +154,17 @@ class ImportReport:
         """Steps whose logged values came later than the sync tolerance after the capture."""
         return sum(lag > self.sync_tolerance_s * 1e9 for lag in self.logged_lag_ns)
 
-    def timing_notes(self) -> dict[str, list[str]]:
-        """What must be said of the import's timing, by ``doctor`` check: cameras on
-        another clock and messages without a stamp (clocks), logged values extra or late
-        (logged-timing), a sync tolerance wide for the frame period (sync)."""
-        notes: dict[str, list[str]] = {"clocks": [], "logged-timing": [], "sync": []}
+    def check_notes(self) -> dict[str, list[str]]:
+        """What a trial's notes must say of its import, by the ``doctor`` check that shows
+        it: cameras on another clock and messages without a stamp (clocks), logged values
+        extra or late (logged-timing), a sync tolerance wide for the frame period (sync), a
+        static transform of the pose chain published again with another value (pose-sync)."""
+        notes: dict[str, list[str]] = {
+            "clocks": [],
+            "logged-timing": [],
+            "sync": [],
+            "pose-sync": list(self.static_changes),
+        }
         if abs(off := self.clock_offset_s) > CLOCK_TOLERANCE_S:
             said = ", ".join(f"{k} {v:.3g} s" for k, v in self.stamp_delays_s.items())
             notes["clocks"].append(
@@ -373,6 +382,8 @@ class RecordingTrial(TrialSource):
                 f"{self.path}: no complete array capture (rig {self.rig.name}, "
                 f"tolerance {self.rig.sync_tolerance} s)"
             )
+        chain = self._pose_tf(tf.chain, *self._pose_frames()) or []
+        self.report.static_changes = [tf.static_changed[f] for f in chain if f in tf.static_changed]
 
     def _incomplete(
         self, order: list[str], streams: dict[str, _Stream], stats: SyncStats

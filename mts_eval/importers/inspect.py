@@ -324,9 +324,9 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
         f"{sync.captures} captures, {dropped} unmatched images, max spread "
         f"{sync.max_spread_ns / 1e6:.1f} ms (tolerance {rig.sync_tolerance * 1e3:.0f} ms)"
     )
-    timing = rep.timing_notes()
-    text = "; ".join([text, *timing["sync"]])
-    out = [Check("sync", "WARN" if dropped or timing["sync"] else "PASS", text)]
+    said = rep.check_notes()
+    text = "; ".join([text, *said["sync"]])
+    out = [Check("sync", "WARN" if dropped or said["sync"] else "PASS", text)]
     gaps = np.diff(times) if len(times) > 1 else np.zeros(0)
     if gaps.size:
         med, worst = float(np.median(gaps)), float(gaps.max())
@@ -353,7 +353,9 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
                 )
             if far:
                 text += f"; {far} capture(s) from a sample further than the tolerance"
-            out.append(Check(name, "WARN" if far else "PASS", text))
+            notes = said.get(name, [])
+            text = "; ".join([text, *notes])
+            out.append(Check(name, "WARN" if far or notes else "PASS", text))
     if rep.unlogged_steps:
         out.append(
             Check(
@@ -366,13 +368,13 @@ def _import_checks(path: str | Path, rig: RigProfile) -> list[Check]:
         )
     out.append(_camera_frames_check(rep.camera_offsets, src.meta.get("geometry") or rig.geometry))
     if rep.logged_lag_ns:
-        out.append(_logged_timing_check(rep, timing["logged-timing"]))
-    return [*out, _clock_check(rep, timing["clocks"])]
+        out.append(_logged_timing_check(rep, said["logged-timing"]))
+    return [*out, _clock_check(rep, said["clocks"])]
 
 
 def _logged_timing_check(rep: ImportReport, said: list[str]) -> Check:
     """How long after their captures the controller's values were logged, and what the
-    import must say of that (``ImportReport.timing_notes``)."""
+    import must say of that (``ImportReport.check_notes``)."""
     lags = np.asarray(rep.logged_lag_ns, float) / 1e6
     text = (
         f"logged values a median {np.median(lags):.1f} ms after their capture, at most "

@@ -72,6 +72,9 @@ class TfBuffer:
         self.static: dict[str, tuple[str, NDArray[np.float64]]] = {}
         self.dynamic: dict[str, _Edge] = {}
         self.bad: dict[str, str] = {}  # child frame -> its first refused transform
+        # child frame -> how its static transform changed when published again (tf2, and
+        # this buffer, keep the last for every time)
+        self.static_changed: dict[str, str] = {}
 
     def add_transform(
         self,
@@ -98,7 +101,10 @@ class TfBuffer:
             return
         q /= np.sqrt(norm2)
         if static:
-            self.static[child] = (parent, to_matrix(tr, q))
+            T = to_matrix(tr, q)
+            if child in self.static and child not in self.static_changed:
+                self._note_static_change(child, parent, T, t_ns)
+            self.static[child] = (parent, T)
             return
         edge = self.dynamic.setdefault(child, _Edge(parent))
         if edge.parent == parent:
@@ -122,6 +128,22 @@ class TfBuffer:
                 ts.transform.translation,
                 ts.transform.rotation,
                 static,
+            )
+
+    def _note_static_change(
+        self, child: str, parent: str, T: NDArray[np.float64], t_ns: int
+    ) -> None:
+        """Say how a static transform published again differs from the earlier one (more
+        than 0.1 mm or 0.01 degrees, or another parent)."""
+        old_parent, old = self.static[child]
+        moved_mm = float(np.linalg.norm(T[:3, 3] - old[:3, 3])) * 1e3
+        cos = (np.trace(old[:3, :3].T @ T[:3, :3]) - 1) / 2
+        turned_deg = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        if old_parent != parent or moved_mm > 0.1 or turned_deg > 0.01:
+            self.static_changed[child] = (
+                f"/tf_static {old_parent} -> {child} published again at t={t_ns / 1e9:.3f} s "
+                f"{'from ' + parent + ' ' if old_parent != parent else ''}moved by "
+                f"{moved_mm:.3g} mm and {turned_deg:.3g} deg: every capture takes the last"
             )
 
     def chain(self, parent: str, child: str) -> list[str] | None:

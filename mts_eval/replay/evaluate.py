@@ -305,6 +305,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "unlogged_steps": data.unlogged,
         "unstamped_messages": data.unstamped,
         "extra_logged": data.extra_logged,
+        "static_changes": data.static_changes,
         "logged_late_steps": data.logged_late,
         "sync_tolerance_share": data.tolerance_share,
         "clock_offset_s": data.clock_offset_s,

@@ -70,6 +70,7 @@ class TrialData:
     clock_offset_s: float = math.nan  # the cameras' clock less the pose's or joints'
     unstamped: int = 0  # messages without a header stamp, placed at their receive time
     extra_logged: int = 0  # logged messages beside another for one capture, not used
+    static_changes: int = 0  # static transforms of the pose chain that changed value
     logged_late: int = 0  # steps whose logged values came later than the sync tolerance
     tolerance_share: float = math.nan  # the sync tolerance over the cameras' frame period
 
@@ -228,7 +229,7 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
-    notes += [note for said in rep.timing_notes().values() for note in said]
+    notes += [note for said in rep.check_notes().values() for note in said]
     unlogged = rep.unlogged_steps
     if unlogged:
         notes.append(
@@ -278,6 +279,7 @@ def extract(
         clock_offset_s=rep.clock_offset_s,
         unstamped=sum(rep.unstamped.values()),
         extra_logged=rep.extra_logged,
+        static_changes=len(rep.static_changes),
         logged_late=rep.logged_late,
         tolerance_share=rep.tolerance_share,
     )

@@ -39,6 +39,8 @@ COUNT_WARNINGS = {
     "nearest the capture is)",
     "logged_late_steps": "step(s) whose logged values came later than the rig's sync tolerance "
     "after the capture: stamped after the move? They may be of the view before",
+    "static_changes": "static transform(s) of the pose chain published again with another "
+    "value: every capture took the last",
 }
 
 # trials.csv measurements a replay must name per trial where their size exceeds a limit:
