@@ -1396,6 +1396,14 @@ def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path):
     steps_csv = pd.read_parquet(tmp_path / "a" / "steps.parquet")
     assert steps_csv["p_ref"].tolist() == pytest.approx(filtered[:, 4].tolist())
     assert steps_csv["p_ref_measured"].tolist() == [0.3] * 5
+    from tests.test_view import read_rrd  # the viewer plots both
+
+    rrd = tmp_path / "t.rrd"
+    res = CliRunner().invoke(
+        main, ["view", str(path), "--segmenter", "logged", "--p-max", "0.25", "--save", str(rrd)]
+    )
+    assert res.exit_code == 0, res.output
+    assert len(read_rrd(rrd)[1]["/plots/p_ref_measured"]) == 5
 
 
 def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):

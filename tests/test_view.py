@@ -98,6 +98,7 @@ def test_view_rrd_contents(one_trial, tmp_path):
         assert [s for s, _ in sorted(rows[entity])] == [k for k, _ in expected], entity
     assert "/world/scene/target" in rows and "/world/scene/leaf_0" in rows
     assert "/plots/m_ref" not in rows  # w2 = 0: m is not weighted, so not plotted
+    assert "/plots/p_ref_measured" not in rows  # p_ref is the measurement itself
     props = widths["properties"]
     res = CliRunner().invoke(
         main,

@@ -77,8 +77,12 @@ def trial_plot(steps: pd.DataFrame, trial: str, path: Path, force: bool = False)
     _equal_3d(ax, s[["x", "y", "z"]].to_numpy())
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)
-    ax2.plot(s["step"], s["f_ref"], "k-", label="f")
-    ax2.plot(s["step"], s["p_ref"], "r--", label="p_ref")
+    measured = "p_ref_measured" in s and s["p_ref_measured"].notna().any()  # p_ref filtered
+    of = " (controller's, filtered)" if measured else ""
+    ax2.plot(s["step"], s["f_ref"], "k-", label=f"f{of}")
+    ax2.plot(s["step"], s["p_ref"], "r--", label=f"p_ref{of}")
+    if measured:
+        ax2.plot(s["step"], s["p_ref_measured"], "m:", label="p_ref measured (unfiltered)")
     ax2.set(xlabel="step k", ylabel="f, p_ref", title="objective at the reference camera")
     ax2.grid(alpha=0.3)
     ax2.legend()

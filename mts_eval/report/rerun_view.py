@@ -30,7 +30,9 @@ CLASSES = [
     (LABEL_OCCLUDER, "occluder", (40, 200, 60)),
     (LABEL_STEM, "stem", (160, 120, 40)),
 ]
-SCALARS = ("f_ref", "p_ref", "m_ref", "grad_norm", "angle_to_logged_deg", "angle_to_true_deg")
+# per-step scalars plotted; p_ref_measured only where the controller's p_ref was filtered
+SCALARS: tuple[str, ...] = ("f_ref", "p_ref", "m_ref", "grad_norm", "angle_to_logged_deg")
+SCALARS += ("angle_to_true_deg", "p_ref_measured")
 JPEG_QUALITY = 90  # colour images are JPEG-encoded unless raw images are asked for
 
 
@@ -225,6 +227,7 @@ def save_rrd(
     returns steps logged. m is plotted only where the replay weighted it (some m != 0)."""
     m = [r.get("m_ref", 0.0) for r in rows.values()]
     scalars = [s for s in SCALARS if s != "m_ref" or any(v and np.isfinite(v) for v in m)]
+    scalars = [s for s in scalars if s != "p_ref_measured" or any(s in r for r in rows.values())]
     rec = rr.RecordingStream("mts-eval", recording_id=trial_id)
     rec.save(str(path), default_blueprint=blueprint(geometry, scalars))
     rec.send_recording_name(trial_id)
