@@ -656,6 +656,15 @@ def _warn(lines: list[str]) -> list[str]:
     return lines
 
 
+def _reading_args(kw: dict[str, Any]) -> tuple[str, ...]:
+    """The options given that change how the recordings are read, as command-line
+    arguments (for a replay command that reproduces a result)."""
+    args: tuple[str, ...] = ("--rig", kw["rig_name"]) if kw.get("rig_name") else ()
+    return args + tuple(
+        f for f, on in (("--strict", "strict"), ("--trust-pickle", "trust_pickle")) if kw.get(on)
+    )
+
+
 def _rig(kw: dict[str, Any]) -> RigProfile | None:
     """The --rig profile, or None: each trial then takes its manifest's rig."""
     from mts_eval.importers import get_rig
@@ -1157,7 +1166,11 @@ def _rank_and_write(
     # which parameter changes nothing is read off a full grid, not off a tune's samples
     inert = inert_parameters(rows, grid, best_by) if study is None else []
     keys = setting_keys(rows, grid)
-    command = None if best is None else replay_command(best, keys, list(inputs))
+    command = (
+        None
+        if best is None
+        else replay_command(best, keys, list(inputs), _config(kw), _reading_args(kw))
+    )
     params = {**params, **config_dict(_config(kw))}
     warnings = _warn(replay_warnings(rows))
     if inert:

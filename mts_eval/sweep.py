@@ -381,19 +381,35 @@ def held_out_result(
     )
 
 
-def replay_command(best: pd.Series, keys: list[str], inputs: list[str]) -> str:
-    """The ``mts-eval replay`` command line that reproduces ``best``: every number as the
-    shortest text that reads back to the same float (rounded, a threshold between the two
-    values would give another result)."""
+# the replay settings a replay command states when the sweep's base gave them (swept ones
+# are stated from the best setting)
+BASE_SETTINGS = (*NUMERIC, "gradient", "queue_init")
+
+
+def replay_command(
+    best: pd.Series,
+    keys: list[str],
+    inputs: list[str],
+    base: ReplayConfig | None = None,
+    extra: tuple[str, ...] = (),
+) -> str:
+    """The ``mts-eval replay`` command line that reproduces ``best``: the swept settings
+    from ``best``, every other setting the sweep's ``base`` gave (an eps, a queue start
+    it ran with), and the ``extra`` arguments (a rig, say); every number as the shortest
+    text that reads back to the same float (rounded, a threshold between the two values
+    would give another result)."""
     seg = str(best["segmenter"])
     if "log_tau" in keys and not pd.isna(best["log_tau"]):
         seg += ("," if ":" in seg else ":") + f"log_tau={number_text(best['log_tau'])}"
     args = ["mts-eval", "replay", *inputs, "--segmenter", seg]
-    if best.get("geometry") not in (None, "recorded"):
-        args += ["--geometry", str(best["geometry"])]
-    for k in (*NUMERIC, "gradient"):
-        if k in keys:
-            value = best[k]
+    geometry = best.get("geometry")
+    if geometry in (None, "recorded") and base is not None:
+        geometry = base.geometry
+    if geometry not in (None, "recorded"):
+        args += ["--geometry", str(geometry)]
+    for k in BASE_SETTINGS:
+        value = best[k] if k in keys else getattr(base, k, None)
+        if value is not None:
             flag = "--" + k.replace("_", "-")
             args += [flag, number_text(value) if isinstance(value, float) else str(value)]
-    return " ".join(shlex.quote(a) for a in args) + " --out REPLAY_DIR"
+    return " ".join(shlex.quote(a) for a in [*args, *extra]) + " --out REPLAY_DIR"

@@ -917,3 +917,37 @@ def test_an_eps_above_the_gradient_scale_is_said(small_dataset, tmp_path):
     assert res.exit_code == 0, res.output
     assert "never exceeded" not in res.output
     assert not pd.read_csv(tmp_path / "b" / "trials.csv")["eps_above_gradient"].any()
+
+
+def test_the_sweeps_replay_command_reproduces_its_best(small_dataset, tmp_path):
+    """The command printed to reproduce a sweep's best gave only the swept settings: a
+    sweep run at --p-max 0.2 printed a replay without it, which stopped later and gave
+    another dA (30 against 20 on the shared dataset), unsaid. Now it states the base
+    settings too, and running it gives the sweep's figures."""
+    import shlex
+
+    res = run(
+        "sweep",
+        small_dataset,
+        "--segmenter",
+        "logged",
+        "--p-max",
+        "0.2",
+        "--queue-init",
+        "0",
+        "--grid",
+        "w1=1,0.8",
+        "--out",
+        tmp_path / "s",
+    )
+    assert res.exit_code == 0, res.output
+    command = json.loads((tmp_path / "s" / "run.json").read_text())["replay_command"]
+    assert "--p-max 0.2 --queue-init 0" in command
+    args = shlex.split(command.replace("REPLAY_DIR", str(tmp_path / "r")))[1:]
+    res = run(*args)
+    assert res.exit_code == 0, res.output
+    best = pd.read_csv(tmp_path / "s" / "sweep.csv").iloc[0]
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    scored = trials[(trials["method"] == "3dmts") & ~trials["censored"]]
+    assert scored["delta_area_pct"].mean() == pytest.approx(best["3dmts_delta_area_pct"])
+    assert len(scored) == best["3dmts_n"]
