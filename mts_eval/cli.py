@@ -630,6 +630,12 @@ def _replay_options(fn: Any) -> Any:
             default=None,
             help="Authors' stopping-queue start value, 0 = the paper's window [recorded, else 50].",
         ),
+        click.option(
+            "--moving-average",
+            is_flag=True,
+            help="Feed the gradient and the stop the authors' ROS filter of p (mean of each "
+            "camera's last 5 readings, from zeros); p_0, p_N, dA and f_N stay the images'.",
+        ),
         click.option("--jobs", type=int, default=1, show_default=True),
         click.option(
             "--dask",
@@ -660,6 +666,7 @@ def _reading_args(kw: dict[str, Any]) -> tuple[str, ...]:
     """The options given that change how the recordings are read, as command-line
     arguments (for a replay command that reproduces a result)."""
     args: tuple[str, ...] = ("--rig", kw["rig_name"]) if kw.get("rig_name") else ()
+    args += ("--moving-average",) if kw.get("moving_average") else ()
     return args + tuple(
         f for f, on in (("--strict", "strict"), ("--trust-pickle", "trust_pickle")) if kw.get(on)
     )
@@ -685,6 +692,7 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
         p_max=kw["p_max"],
         k_max=kw["k_max"],
         queue_init=kw["queue_init"],
+        moving_average=bool(kw.get("moving_average")),
         estimator=kw.get("estimator"),
     )
 
@@ -808,7 +816,7 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 # the parameters of _replay_options that change what a replay computes
 REPLAY_SETTINGS: tuple[str, ...] = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps")
 REPLAY_SETTINGS += ("p_max", "k_max")
-REPLAY_SETTINGS += ("queue_init", "strict")
+REPLAY_SETTINGS += ("queue_init", "strict", "moving_average")
 
 
 # What the command line adds to a library error of these kinds: the flag that answers it.

@@ -1404,6 +1404,19 @@ def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert len(read_rrd(rrd)[1]["/plots/p_ref_measured"]) == 5
+    res = CliRunner().invoke(  # the logged p are filtered: the replay's filter is refused
+        main,
+        [
+            "replay",
+            str(path),
+            "--segmenter",
+            "logged",
+            "--moving-average",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+    )
+    assert res.exit_code == 2 and "would filter p twice" in res.output
 
 
 def test_image_p_of_a_noisy_simulation_is_said_to_lack_its_noise(tmp_path):

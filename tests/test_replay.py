@@ -951,3 +951,18 @@ def test_the_sweeps_replay_command_reproduces_its_best(small_dataset, tmp_path):
     scored = trials[(trials["method"] == "3dmts") & ~trials["censored"]]
     assert scored["delta_area_pct"].mean() == pytest.approx(best["3dmts_delta_area_pct"])
     assert len(scored) == best["3dmts_n"]
+
+
+def test_the_authors_filter_feeds_the_rule_and_the_images_score(small_dataset, tmp_path):
+    """--moving-average gives the gradient and the stop the authors' ROS filter (each
+    camera's p from a buffer of zeros: p / 5 at the first step); p_0, p_N and dA stay the
+    images' own, as in a replay without it."""
+    res = run("replay", small_dataset, "--moving-average", "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    assert "scored on p from the images, moving average for the gradient and stop" in res.output
+    steps = pd.read_parquet(tmp_path / "a" / "steps.parquet").query("step == 0")
+    assert steps["p_ref"].to_numpy() == pytest.approx(steps["p_ref_measured"].to_numpy() / 5)
+    res = run("replay", small_dataset, "--out", tmp_path / "b")
+    plain = pd.read_csv(tmp_path / "b" / "trials.csv")
+    filtered = pd.read_csv(tmp_path / "a" / "trials.csv")
+    assert filtered["p_0"].tolist() == plain["p_0"].tolist()

@@ -218,6 +218,11 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     p_measured = data.p[:, :, tau_index] if data.p_measured is None else data.p_measured
     p = data.p[:, :, tau_index]
     if config.moving_average:  # the controller's p; the trial is scored on the images'
+        if data.p_measured is not None:
+            raise MtsError(
+                "the moving average would filter p twice: the logged pixel sizes are the "
+                "controller's filtered ones already"
+            )
         p = moving_average(p, config.window)
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
