@@ -47,13 +47,17 @@ def test_a_stream_that_stops_releases_the_others():
     assert stats.captures == 4 and stats.dropped == [6, 0]
 
 
+# streams of a 20 Hz trigger: how many, how many frames, their jitter's seed, drop rate
+STREAMS = {
+    "n": st.integers(2, 6),
+    "frames": st.integers(1, 30),
+    "seed": st.integers(0, 10**6),
+    "p_drop": st.floats(0, 0.5),
+}
+
+
 @settings(max_examples=60, deadline=None)
-@given(
-    n=st.integers(2, 6),
-    frames=st.integers(1, 30),
-    seed=st.integers(0, 10**6),
-    p_drop=st.floats(0, 0.4),
-)
+@given(**STREAMS)
 def test_each_message_used_once_and_spread_within_tolerance(n, frames, seed, p_drop):
     rng = np.random.default_rng(seed)
     streams = []
@@ -106,13 +110,7 @@ def test_of_two_images_in_one_window_the_nearer_is_used():
 
 
 @settings(max_examples=60, deadline=None)
-@given(
-    n=st.integers(2, 6),
-    frames=st.integers(1, 30),
-    seed=st.integers(0, 10**6),
-    p_drop=st.floats(0, 0.5),
-    tol=st.floats(12, 300),
-)
+@given(**STREAMS, tol=st.floats(12, 300))
 def test_one_camera_missing_frames_never_mixes_them_whatever_the_tolerance(
     n, frames, seed, p_drop, tol
 ):
