@@ -122,3 +122,14 @@ def test_one_camera_missing_frames_never_mixes_them_whatever_the_tolerance(
     caps, _ = run_frames(streams, tol)
     assert all(len({k for _, k in c.items}) == 1 for c in caps)
     assert [c.items[0][1] for c in caps] == [k for k, _ in streams[0]]
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 9), frames=st.integers(1, 30), seed=st.integers(0, 10**6))
+def test_jitter_up_to_a_quarter_period_loses_and_mixes_nothing(n, frames, seed):
+    """The rig's default: 20 Hz, 25 ms tolerance; cameras jittered by up to ±12 ms and
+    none missing a frame: every frame is one capture of its own images."""
+    streams = _frames(n, frames, seed, 0.0, jitter=12.0)
+    caps, stats = run_frames(streams, 25)
+    assert [{k for _, k in c.items} for c in caps] == [{k} for k in range(frames)]
+    assert sum(stats.dropped) == 0

@@ -4,10 +4,14 @@ Like ROS message_filters' ApproximateTime, each message is used at most once and
 emitted only when every stream contributes. The oldest waiting message is dropped as soon
 as some other stream can no longer supply a partner within the tolerance (its next message
 is already later than oldest + tolerance). A set of heads within the tolerance is emitted
-once no stream's next message lies nearer the set's latest time than its head does; a head
-that is farther is dropped instead (it belongs to a capture another stream missed, or a
-camera sent two images for one capture). So a camera that missed a capture does not lend
-it its next image, whatever the tolerance, and stays in step with the others.
+unless the streams whose next message lies nearer the set's latest time than their head
+make, with their next messages, a tighter set (a smaller spread): then their heads belong
+to a capture another stream missed (or a camera sent two images for one capture) and are
+dropped. So a camera that missed a capture does not lend it its next image, whatever the
+tolerance, and stays in step with the others. (With jitter near half the frame period
+and a tolerance above it, frames are ambiguous: in a test at 20 Hz, ±20 ms and 45 ms,
+3 % of the captures were dropped, said, and 1.5 % paired two frames; earliest first had
+kept them all, but after a dropped frame it paired every later one.)
 Streams are assumed to be ordered in time, as recorded.
 """
 
@@ -108,21 +112,26 @@ class ApproximateSync:
 
     def _farther(self, t_max: int) -> int | None:
         """Of a set of heads within the tolerance whose latest time is ``t_max``: a stream
-        whose next message lies nearer ``t_max`` than its head (its head is then dropped),
-        -1 when there is none, None when a stream's next message is yet to come."""
+        whose head is to be dropped, -1 when the set stands, None when a stream's next
+        message is yet to come. The streams whose next message lies nearer ``t_max`` than
+        their head are taken with their next instead if that set is tighter (a smaller
+        spread): then their heads belong to a capture another stream missed."""
+        heads = [q[0][0] for q in self.queues]
         horizon = max(t for t in self.last_seen if t is not None)
+        moved = list(heads)
         for i, q in enumerate(self.queues):
-            head = q[0][0]
-            if head == t_max:
+            if heads[i] == t_max:
                 continue  # a later message cannot be nearer
             if len(q) < 2:
                 # a nearer one would be stamped before 2 t_max - head; the others' messages
                 # read past that (and the tolerance) say that none is coming
-                if not self.flushed and horizon <= 2 * t_max - head + self.tol:
+                if not self.flushed and horizon <= 2 * t_max - heads[i] + self.tol:
                     return None
-            elif abs(q[1][0] - t_max) < t_max - head:
-                return i
-        return -1
+            elif abs(q[1][0] - t_max) < t_max - heads[i]:
+                moved[i] = q[1][0]
+        later = [i for i in range(len(heads)) if moved[i] != heads[i]]
+        tighter = max(moved) - min(moved) < t_max - min(heads)
+        return later[0] if later and tighter else -1
 
     def flush(self) -> list[Capture]:
         """End of stream: the sets that the waiting messages still form."""
