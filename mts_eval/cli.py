@@ -665,11 +665,9 @@ def _warn(lines: list[str]) -> list[str]:
 def _reading_args(kw: dict[str, Any]) -> tuple[str, ...]:
     """The options given that change how the recordings are read, as command-line
     arguments (for a replay command that reproduces a result)."""
-    args: tuple[str, ...] = ("--rig", kw["rig_name"]) if kw.get("rig_name") else ()
-    args += ("--moving-average",) if kw.get("moving_average") else ()
-    return args + tuple(
-        f for f, on in (("--strict", "strict"), ("--trust-pickle", "trust_pickle")) if kw.get(on)
-    )
+    rig = ("--rig", kw["rig_name"]) if kw.get("rig_name") else ()
+    flags = [("--strict", "strict"), ("--trust-pickle", "trust_pickle")]
+    return (*rig, *(flag for flag, name in flags if kw.get(name)))
 
 
 def _rig(kw: dict[str, Any]) -> RigProfile | None:

@@ -394,10 +394,10 @@ def replay_command(
     extra: tuple[str, ...] = (),
 ) -> str:
     """The ``mts-eval replay`` command line that reproduces ``best``: the swept settings
-    from ``best``, every other setting the sweep's ``base`` gave (an eps, a queue start
-    it ran with), and the ``extra`` arguments (a rig, say); every number as the shortest
-    text that reads back to the same float (rounded, a threshold between the two values
-    would give another result)."""
+    from ``best``, every other setting the sweep's ``base`` gave (an eps, a queue start,
+    the moving average it ran with), and the ``extra`` arguments (a rig, say); every
+    number as the shortest text that reads back to the same float (rounded, a threshold
+    between the two values would give another result)."""
     seg = str(best["segmenter"])
     if "log_tau" in keys and not pd.isna(best["log_tau"]):
         seg += ("," if ":" in seg else ":") + f"log_tau={number_text(best['log_tau'])}"
@@ -412,4 +412,6 @@ def replay_command(
         if value is not None:
             flag = "--" + k.replace("_", "-")
             args += [flag, number_text(value) if isinstance(value, float) else str(value)]
+    if base is not None and base.moving_average:
+        args.append("--moving-average")
     return " ".join(shlex.quote(a) for a in [*args, *extra]) + " --out REPLAY_DIR"

@@ -252,6 +252,12 @@ def test_the_replay_command_carries_each_number_exactly():
     assert args[args.index("--segmenter") + 1] == "rotated-hsv-gaussian:log_tau=-28.666666666666668"
     assert float(args[args.index("--eps") + 1]) == best["eps"]
     assert args[args.index("--p-max") + 1] == "0.3" and args[args.index("--k-max") + 1] == "125"
+    from mts_eval.replay import ReplayConfig  # and the settings the sweep itself ran with
+
+    base = ReplayConfig(queue_init=0.0, moving_average=True)
+    args = shlex.split(replay_command(best, ["eps"], ["d"], base, ("--rig", "r.toml")))
+    assert args[args.index("--queue-init") + 1] == "0" and "--moving-average" in args
+    assert args[args.index("--rig") + 1] == "r.toml" and "--p-max" not in args
 
 
 def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():

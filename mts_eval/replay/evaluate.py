@@ -215,8 +215,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     assumed = {**data.assumed, **config.assumed(data.recorded)}
     config = config.resolve(data.recorded)
     g = _geometry(data, config.geometry)
-    p_measured = data.p[:, :, tau_index] if data.p_measured is None else data.p_measured
     p = data.p[:, :, tau_index]
+    p_measured = p if data.p_measured is None else data.p_measured
     if config.moving_average:  # the controller's p; the trial is scored on the images'
         if data.p_measured is not None:
             raise MtsError(

@@ -226,8 +226,11 @@ def save_rrd(
     ``properties`` (method, condition, dA, stop reason, settings) as recording properties;
     returns steps logged. m is plotted only where the replay weighted it (some m != 0)."""
     m = [r.get("m_ref", 0.0) for r in rows.values()]
-    scalars = [s for s in SCALARS if s != "m_ref" or any(v and np.isfinite(v) for v in m)]
-    scalars = [s for s in scalars if s != "p_ref_measured" or any(s in r for r in rows.values())]
+    shown = {
+        "m_ref": any(v and np.isfinite(v) for v in m),
+        "p_ref_measured": any("p_ref_measured" in r for r in rows.values()),
+    }
+    scalars = [s for s in SCALARS if shown.get(s, True)]
     rec = rr.RecordingStream("mts-eval", recording_id=trial_id)
     rec.save(str(path), default_blueprint=blueprint(geometry, scalars))
     rec.send_recording_name(trial_id)
