@@ -18,6 +18,7 @@ from mts_eval.errors import MtsError
 from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_TARGET
 from mts_eval.segment import GaussianModel, fit, get_segmenter, segment_batch
+from mts_eval.segment.colour_table import colour_hull
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
 from tests.synthetic import pepper_image
@@ -29,8 +30,8 @@ MODELS = [
 ]
 
 
-def reference_mask(rgb, mu, var, log_tau):
-    """Eq. 10 evaluated per pixel in float64, written out independently of the package."""
+def reference_ll(rgb, mu, var):
+    """Eq. 10's log-likelihood per pixel in float64, written out independently of the package."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float64)
     hsv[..., 0] = (hsv[..., 0] + 64) % 256  # rotate hue by 90 degrees
     ll = np.zeros(rgb.shape[:2])
@@ -38,7 +39,11 @@ def reference_mask(rgb, mu, var, log_tau):
         ll = ll + (
             -((hsv[..., c] - mu[c]) ** 2) / (2.0 * var[c]) - 0.5 * math.log(2.0 * math.pi * var[c])
         )
-    return ll > log_tau
+    return ll
+
+
+def reference_mask(rgb, mu, var, log_tau):
+    return reference_ll(rgb, mu, var) > log_tau
 
 
 images = st.integers(1, 24).flatmap(
@@ -67,6 +72,54 @@ def test_fast_path_equals_float_reference_on_synthetic_scenes(seed, d):
     seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(d))
     ref = reference_mask(rgb, m.mu, m.var, seg.log_tau)
     assert np.array_equal(seg.segment(rgb).mask, ref)
+
+
+@pytest.fixture(scope="module")
+def every_colour():
+    """A 4096 x 4096 image holding each 24-bit colour once, at index r | g << 8 | b << 16."""
+    c = np.arange(1 << 24, dtype=np.uint32)
+    return (
+        np.stack([c & 255, (c >> 8) & 255, c >> 16], axis=-1)
+        .astype(np.uint8)
+        .reshape(4096, 4096, 3)
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("m", "d"), [(MODELS[0], 3.0), (MODELS[1], 0.7), (MODELS[2], 6.0)])
+def test_fast_path_is_exact_on_every_colour(every_colour, m, d):
+    """Over all 2^24 colours at once, the hull pass and the two-level table give the
+    float reference's mask, and a sweep's shares are the reference's counts."""
+    ll = reference_ll(every_colour, m.mu, m.var)
+    seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(d))
+    assert np.array_equal(seg.segment(every_colour).mask, ll > seg.log_tau)
+    taus = np.linspace(m.log_tau_at_mahalanobis(6), m.log_tau_at_mahalanobis(0.5), 4)
+    assert seg.sweep(every_colour, taus).tolist() == [
+        np.count_nonzero(ll > t) / ll.size for t in taus
+    ]
+
+
+@pytest.mark.parametrize("log_tau", [math.inf, -math.inf])
+def test_a_table_of_no_colour_or_every_colour(log_tau):
+    rgb = np.random.default_rng(0).integers(0, 256, (31, 17, 3), np.uint8)
+    seg = RotatedHsvGaussian(log_tau=log_tau)
+    assert seg.segment(rgb).p == (0.0 if log_tau > 0 else 1.0)
+    assert seg.sweep(rgb, [log_tau]).tolist() == [seg.segment(rgb).p]
+
+
+@settings(max_examples=60, deadline=None)
+@given(colours=st.lists(st.integers(0, (1 << 24) - 1), min_size=0, max_size=40))
+def test_colour_hull_is_the_least_bounds_holding_every_colour(colours):
+    accepted = np.zeros(1 << 24, bool)
+    accepted[colours] = True
+    c = np.array(colours, np.int64)
+    r, g, b = c & 255, (c >> 8) & 255, c >> 16
+    want = (
+        [int(f(x)) for x in (r, g, b, r - g, g - b, b - r) for f in (np.min, np.max)]
+        if colours
+        else [1, 0] * 6
+    )
+    assert colour_hull(accepted).tolist() == want
 
 
 VIEWS = {

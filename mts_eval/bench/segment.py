@@ -75,7 +75,7 @@ def run() -> Figures:
         "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 15"),
         "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
         "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
-        "seg_table_kib": figure(seg.bits.nbytes / 1024, "KiB", "a few hundred (in cache)"),
+        "seg_table_kib": figure(seg.table.nbytes / 1024, "KiB", "a few hundred (in cache)"),
         "seg_fast_fps_224_crowded": figure(1 / t_crowded, "frames/s", "none set (with CROWD)"),
         "seg_crowded_cost": figure(t_crowded / t["fast224"], "x", "none set (crowded / alone)"),
     }

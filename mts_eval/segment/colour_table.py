@@ -1,22 +1,29 @@
-"""Exact per-colour table lookups over an image, in one compiled pass.
+"""Exact per-colour decisions over an image, in compiled passes.
 
-A table has one entry per 24-bit colour, indexed ``r | g << 8 | b << 16``. The pass reads
-the RGB buffer itself: pixel i is the low three bytes of the little-endian 32-bit word at
-byte 3i (the last pixel, whose word would run past the buffer, is read on its own), so no
-widened copy is made.
+A colour is indexed ``r | g << 8 | b << 16``. The passes read the RGB buffer itself
+(pixel i at bytes 3i..3i+2), so no widened copy is made.
 
-A yes/no decision is kept as one bit per colour (2 MB, ``lookup_bits``) rather than one
-byte (16 MB): the colours of an image touch 8 times fewer cache lines, so the table stays
-in cache where another process crowds the shared cache. Measured on a 2-core VM, per
-224 x 224 image (best of 15): 31 against 29 us alone, 33-35 against 48-56 us while the
-other core reads at random through 24-96 MB. The bits are read as 32-bit words, bit
-``c & 31`` of word ``c >> 5``: x86's bit test takes its offset modulo 32 from the pixel's
-word as it is, one shift and mask fewer per pixel (28 against 31 us).
+A decision (or a sweep's level) depends on the colour only, but most pixels of an image
+are background that no table needs to be asked about. Each table carries the **colour
+hull** of what it accepts: the least box in r, g, b and bounds on r - g, g - b and b - r
+that holds every accepted colour, taken from the table itself, so it is exact. A first,
+vectorised pass tests every pixel against the hull in 8-bit operations; a block of 8
+pixels that has none inside is 0 without a lookup, the others are looked up. Measured on
+a 2-core AMD EPYC VM per 224 x 224 scene (green leaves, a red target), best of 15:
+12 us for the hull pass, 28 us in all, against 46 us looking every pixel up (a random
+image, all inside the hull, costs what a plain lookup does).
+
+The yes/no table has two levels: per (g, b) the number of a distinct 256-bit row over r
+(uint16, 128 KiB) and the distinct rows (32 B each; for the default Gaussian 1,338 rows,
+42 KiB): 170 KiB in all, which stays in a core's cache, where a table of one bit per
+colour (2 MiB) did not. Looking a pixel up is two loads: its row number at its word's
+bits 8-23, then bit ``r & 31`` of word ``r >> 5`` of that row.
 """
 
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -25,56 +32,171 @@ from numpy.typing import NDArray
 from mts_eval.images import contiguous_rgb
 from mts_eval.segment.base import require_rgb
 
-_COLOUR = np.uint32(0xFFFFFF)
+NOTHING = np.array([1, 0] * 6, np.int16)  # the hull of no colour: r >= 1 and r <= 0
+
+
+def colour_hull(accepted: NDArray[np.bool_]) -> NDArray[np.int16]:
+    """The least bounds (lo, hi) on r, g, b, r - g, g - b and b - r that every colour of
+    ``accepted`` (one bool per colour index) satisfies, as 12 int16 in that order."""
+    a = accepted.reshape(256, 256, 256)  # [b, g, r]
+    if not a.any():
+        return NOTHING.copy()
+    g_r, b_g, b_r = a.any(axis=0), a.any(axis=2), a.any(axis=1)
+    g, r = np.nonzero(g_r)
+    b, g2 = np.nonzero(b_g)
+    b2, r2 = np.nonzero(b_r)
+    spans = [r, g, b, r - g, g2 - b, b2 - r2]
+    return np.array([f(x) for x in spans for f in (np.min, np.max)], np.int16)
+
+
+@dataclass(frozen=True)
+class DecisionTable:
+    """A yes/no decision per colour: its ``hull``, and per (g, b) (``index``, at
+    ``g | b << 8``) the number of its 256-bit row over r in ``rows`` (8 uint32 each)."""
+
+    hull: NDArray[np.int16]
+    index: NDArray[np.uint16]
+    rows: NDArray[np.uint32]
+
+    @classmethod
+    def of(cls, accepted: NDArray[np.bool_]) -> DecisionTable:
+        """The table of one bool per colour index."""
+        packed = np.packbits(accepted.reshape(65536, 256), axis=1, bitorder="little")
+        # rows compared as 32-byte strings: 60 times faster than unique(axis=0)
+        rows, index = np.unique(packed.view("V32").reshape(-1), return_inverse=True)
+        words = rows.view("<u4").astype(np.uint32, copy=False)
+        return cls(colour_hull(accepted), index.reshape(-1).astype(np.uint16), words)
+
+    @property
+    def nbytes(self) -> int:
+        """What a lookup may read: the row numbers and the rows."""
+        return int(self.index.nbytes + self.rows.nbytes)
+
+
+@dataclass(frozen=True)
+class LevelTable:
+    """Per colour (``levels``, by colour index) how many of K thresholds it passes, and
+    the ``hull`` of the colours that pass any."""
+
+    hull: NDArray[np.int16]
+    levels: NDArray[np.uint8]
+
+    @classmethod
+    def of(cls, levels: NDArray[np.uint8]) -> LevelTable:
+        return cls(colour_hull(levels > 0), levels)
+
+
+@numba.njit(inline="always")
+def _diff_at_least(x, y, c):  # type: ignore[no-untyped-def]
+    """x - y >= c for bytes x, y and c in -255..255, in 8-bit operations (saturating
+    subtraction), which the compiler vectorises."""
+    if c <= 0:
+        k = np.uint8(-c)
+        return np.uint8(y - min(y, k)) <= x
+    k = np.uint8(c)
+    return (x >= k) & (np.uint8(x - min(x, k)) >= y)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather(words, last, table, out):  # type: ignore[no-untyped-def]
-    for i in range(words.size):
-        out[i] = table[words[i] & _COLOUR]
-    out[words.size] = table[last]
+def _inside(flat, hull, out):  # type: ignore[no-untyped-def]
+    """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``) lies in ``hull``, else 0."""
+    r0, r1, g0, g1 = np.uint8(hull[0]), np.uint8(hull[1]), np.uint8(hull[2]), np.uint8(hull[3])
+    b0, b1 = np.uint8(hull[4]), np.uint8(hull[5])
+    rg0, rg1, gb0, gb1 = int(hull[6]), int(hull[7]), int(hull[8]), int(hull[9])
+    br0, br1 = int(hull[10]), int(hull[11])
+    for j in range(out.size):
+        r, g, b = flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]
+        box = (r >= r0) & (r <= r1) & (g >= g0) & (g <= g1) & (b >= b0) & (b <= b1)
+        rg = _diff_at_least(r, g, rg0) & _diff_at_least(g, r, -rg1)
+        gb = _diff_at_least(g, b, gb0) & _diff_at_least(b, g, -gb1)
+        br = _diff_at_least(b, r, br0) & _diff_at_least(r, b, -br1)
+        out[j] = np.uint8(box & rg & gb & br)
+
+
+@numba.njit(inline="always")
+def _colour(flat, i):  # type: ignore[no-untyped-def]
+    """Pixel i's colour index: r | g << 8 | b << 16."""
+    return (
+        np.uint32(flat[3 * i]) | np.uint32(flat[3 * i + 1]) << 8 | np.uint32(flat[3 * i + 2]) << 16
+    )
+
+
+@numba.njit(inline="always")
+def _accepted(flat, i, index, rows):  # type: ignore[no-untyped-def]
+    """1 if pixel i's colour is accepted, else 0: bit ``r & 31`` of word ``r >> 5`` of
+    the row numbered at g | b << 8."""
+    r = np.uint32(flat[3 * i])
+    row = np.uint32(index[np.uint32(flat[3 * i + 1]) | np.uint32(flat[3 * i + 2]) << 8])
+    return (rows[(row << np.uint32(3)) | (r >> np.uint32(5))] >> (r & np.uint32(31))) & 1
+
+
+BYTE_ONES = np.uint64(0x0101010101010101)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather_bits(words, last, bits32, out):  # type: ignore[no-untyped-def]
-    """``out[i]`` = 255 where pixel i's bit is set, else 0 (colour c: bit ``c & 31`` of
-    word ``c >> 5``; the word's top byte, the next pixel's red, shifts out). The bits are
-    gathered as 0/1 and then negated in a second, vectorised pass: one instruction per
-    pixel fewer in the gather (27 against 29 us)."""
-    for i in range(words.size):
-        w = words[i]
-        out[i] = np.uint8((bits32[(w & _COLOUR) >> np.uint32(5)] >> (w & np.uint32(31))) & 1)
-    out[words.size] = np.uint8((bits32[last >> 5] >> (last & 31)) & 1)
-    for i in range(out.size):
-        out[i] = np.uint8(0) - out[i]
-
-
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _shares_above(words, last, table, k):  # type: ignore[no-untyped-def]
-    """For each level j < k, the share of pixels whose level ``v`` exceeds j, from their
-    histogram (counted in 4 lanes, ``hist4[4 * v + lane]``, 8 pixels at a time).
-
-    Blocks of 8 level-0 pixels (background) are skipped without a branch per pixel; the
-    others look their levels up again (in cache now) and spread their increments over 4
-    lanes, so runs of one level do not wait on each other's memory updates. The shares
-    are the counts over the pixel count, each one float division, as numpy's
-    ``counts / n`` gives them."""
-    hist4 = np.zeros(1024, np.int64)
-    hist4[4 * np.int64(table[last])] += 1
-    n8 = words.size // 8
-    for j in range(n8):
-        seen = np.uint8(0)
-        for q in range(8):
-            seen |= table[words[8 * j + q] & _COLOUR]
-        if seen:
+def _mask(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
+    """``out[i]`` = 255 where pixel i's colour is accepted, else 0, and how many are: the
+    hull pass, then for each block of 8 pixels with any inside their 8 decisions, packed
+    as the bytes of one word (which, times 255, is the block's mask, and times
+    ``BYTE_ONES``, has their sum in its top byte)."""
+    _inside(flat, hull, out)
+    n = out.size
+    blocks = out[: n - n % 8].view(np.uint64)
+    count = np.uint64(0)
+    for k in range(blocks.size):
+        if blocks[k]:
+            b = np.uint64(0)
             for q in range(8):
-                hist4[4 * np.int64(table[words[8 * j + q] & _COLOUR]) + (q & 3)] += 1
-    for i in range(8 * n8, words.size):
-        hist4[4 * np.int64(table[words[i] & _COLOUR])] += 1
+                b |= np.uint64(_accepted(flat, 8 * k + q, index, rows)) << np.uint64(8 * q)
+            blocks[k] = b * np.uint64(255)
+            count += (b * BYTE_ONES) >> np.uint64(56)
+    for i in range(n - n % 8, n):
+        bit = _accepted(flat, i, index, rows)
+        count += np.uint64(bit)
+        out[i] = np.uint8(0) - np.uint8(bit)
+    return count
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _gather(flat, hull, table, out):  # type: ignore[no-untyped-def]
+    """``out[i]`` = ``table[colour of pixel i]``, 0 outside the hull (of the colours
+    whose entry is not 0): looked up for the pixels inside, found block by block of 8."""
+    _inside(flat, hull, out)
+    n = out.size
+    blocks = out[: n - n % 8].view(np.uint64)
+    for k in range(blocks.size):
+        if blocks[k]:
+            for i in range(8 * k, 8 * k + 8):
+                if out[i]:
+                    out[i] = table[_colour(flat, i)]
+    for i in range(n - n % 8, n):
+        out[i] = table[_colour(flat, i)]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _shares_above(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
+    """For each level j < k, the share of pixels whose level exceeds j, from their
+    histogram.
+
+    The levels are gathered first (``_gather``, into ``levels``), then the blocks of 8
+    with any above 0 are counted in 8 lanes (``hist[q, level]`` for pixel q of a block),
+    so runs of one level do not wait on each other's memory updates: 40 against 80 us per
+    224 x 224 scene counting as each level is looked up. The shares are the counts over
+    the pixel count, each one float division, as numpy's ``counts / n`` gives them."""
+    _gather(flat, hull, table, levels)
+    hist = np.zeros((8, 256), np.int64)
+    n = levels.size
+    blocks = levels[: n - n % 8].view(np.uint64)
+    for j in range(blocks.size):
+        if blocks[j]:
+            for q in range(8):
+                hist[q, levels[8 * j + q]] += 1
+    for i in range(n - n % 8, n):
+        hist[0, levels[i]] += 1
     shares = np.zeros(k, np.float64)
-    above, n = 0, words.size + 1
+    above = 0
     for level in range(255, 0, -1):  # level 0 counts for no threshold
-        above += hist4[4 * level : 4 * level + 4].sum()
+        above += hist[:, level].sum()
         if level <= k:
             shares[level - 1] = above / n
     return shares
@@ -91,42 +213,37 @@ def _scratch(shape: tuple[int, ...]) -> NDArray[np.uint8]:
     return buf
 
 
-def _words(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint32], int]:
-    """The pixels as the compiled passes read them: an unaligned uint32 view holding
-    pixel i in the low bytes of word i, for all but the last pixel, and the last pixel's
-    table index.
+def _bytes(rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
+    """The image's bytes, pixel i at 3i..3i+2, as the compiled passes read them.
 
     A view that is not contiguous (a rotated or BGR camera's message buffer, cold in
     memory) is first copied by one streaming OpenCV pass into a per-thread buffer, which
-    the pass then reads from cache: measured faster than gathering from the view."""
+    the passes then read from cache: measured faster than gathering from the view."""
     require_rgb(rgb, who)
     buf = rgb if rgb.flags.c_contiguous else contiguous_rgb(rgb, _scratch(rgb.shape))
-    flat = buf.reshape(-1)
-    words = np.ndarray((flat.size // 3 - 1,), np.uint32, buffer=flat, strides=(3,))
-    r, g, b = flat[-3:].tolist()
-    return words, r | g << 8 | b << 16
+    return buf.reshape(-1)
 
 
-def lookup(table: NDArray[np.uint8], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
-    """``table[colour]`` for every pixel (HxW)."""
-    words, last = _words(rgb, who)
+def lookup(table: LevelTable, rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
+    """Each pixel's level (HxW)."""
     out = np.empty(rgb.shape[:2], np.uint8)
-    _gather(words, last, table, out.reshape(-1))
+    _gather(_bytes(rgb, who), table.hull, table.levels, out.reshape(-1))
     return out
 
 
-def lookup_bits(bits: NDArray[np.uint32], rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
-    """The 0/255 mask of the colours whose bit is set in ``bits`` (HxW)."""
-    words, last = _words(rgb, who)
-    out = np.empty(words.size + 1, np.uint8)
-    _gather_bits(words, last, bits, out)
-    return out.reshape(rgb.shape[:2])
+def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], int]:
+    """The 0/255 mask of the pixels whose colour ``table`` accepts (HxW), and their count."""
+    out = np.empty(rgb.shape[:2], np.uint8)
+    count = _mask(_bytes(rgb, who), table.hull, table.index, table.rows, out.reshape(-1))
+    return out, int(count)
 
 
 def shares_above(
-    table: NDArray[np.uint8], rgb: NDArray[np.uint8], k: int, who: str
+    table: LevelTable, rgb: NDArray[np.uint8], k: int, who: str
 ) -> NDArray[np.float64]:
-    """For each j < k, the share of the image's pixels with ``table[colour] > j``."""
-    words, last = _words(rgb, who)
-    shares: NDArray[np.float64] = _shares_above(words, last, table, k)
+    """For each j < k, the share of the image's pixels with a level above j."""
+    inside = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
+    shares: NDArray[np.float64] = _shares_above(
+        _bytes(rgb, who), table.hull, table.levels, k, inside
+    )
     return shares

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
-from mts_eval.segment.colour_table import lookup, lookup_bits, shares_above
+from mts_eval.segment.colour_table import DecisionTable, LevelTable, decide, lookup, shares_above
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -111,12 +111,10 @@ def colour_log_likelihood(model: GaussianModel) -> NDArray[np.float64]:
 
 
 @lru_cache(maxsize=8)
-def decision_bits(model: GaussianModel, log_tau: float) -> NDArray[np.uint32]:
-    """One bit per 24-bit colour, set where it is target (log-likelihood > log_tau):
-    bit ``i & 31`` of 32-bit word ``i >> 5`` for colour index i (2 MB; see
-    ``lookup_bits``). The words are the little-endian bytes of ``packbits``."""
-    bits = np.packbits(colour_log_likelihood(model) > log_tau, bitorder="little")
-    return bits.view("<u4").astype(np.uint32, copy=False)
+def decision_table(model: GaussianModel, log_tau: float) -> DecisionTable:
+    """Which colours are target (log-likelihood > log_tau), as the two-level table the
+    segmentation pass reads (see ``colour_table``)."""
+    return DecisionTable.of(colour_log_likelihood(model) > log_tau)
 
 
 def level_table(model: GaussianModel, log_taus: tuple[float, ...]) -> NDArray[np.uint8]:
@@ -164,7 +162,7 @@ class RotatedHsvGaussian:
             else self.model.log_tau_at_mahalanobis(3.0)
         )
         self.morph, self.largest, self.spec = int(morph), bool(largest), spec
-        self._bits: NDArray[np.uint32] | None = None
+        self._table: DecisionTable | None = None
 
     def assumed(self, swept: bool = False) -> dict[str, str]:
         """The settings the spec left to defaults, named for a warning line: the built-in
@@ -181,11 +179,11 @@ class RotatedHsvGaussian:
         return out
 
     @property
-    def bits(self) -> NDArray[np.uint32]:
+    def table(self) -> DecisionTable:
         """The decision table of this model and threshold (built once, then kept)."""
-        if self._bits is None:
-            self._bits = decision_bits(self.model, self.log_tau)
-        return self._bits
+        if self._table is None:
+            self._table = decision_table(self.model, self.log_tau)
+        return self._table
 
     def postprocess(self, mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Morphological opening and the largest-component filter, if enabled."""
@@ -197,7 +195,10 @@ class RotatedHsvGaussian:
     def segment(
         self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
     ) -> Segmentation:
-        return from_mask(self.postprocess(lookup_bits(self.bits, rgb, self.name)))
+        mask8, count = decide(self.table, rgb, self.name)
+        if self.morph > 1 or self.largest:
+            return from_mask(self.postprocess(mask8))
+        return Segmentation(mask8, count / mask8.size)
 
     def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
@@ -216,9 +217,9 @@ class RotatedHsvGaussian:
 
 
 @lru_cache(maxsize=4)
-def _cached_levels(model: GaussianModel, log_taus: bytes) -> NDArray[np.uint8]:
+def _cached_levels(model: GaussianModel, log_taus: bytes) -> LevelTable:
     """The level table of thresholds given as float64 bytes (a cheap cache key)."""
-    return level_table(model, tuple(np.frombuffer(log_taus, np.float64).tolist()))
+    return LevelTable.of(level_table(model, tuple(np.frombuffer(log_taus, np.float64).tolist())))
 
 
 def fit(images: list[NDArray[np.uint8]], masks: list[NDArray[np.bool_]]) -> GaussianModel:
