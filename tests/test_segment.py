@@ -114,11 +114,17 @@ def test_colour_hull_is_the_least_bounds_holding_every_colour(colours):
     accepted[colours] = True
     c = np.array(colours, np.int64)
     r, g, b = c & 255, (c >> 8) & 255, c >> 16
-    want = (
-        [int(f(x)) for x in (r, g, b, r - g, g - b, b - r) for f in (np.min, np.max)]
-        if colours
-        else [1, 0] * 6
-    )
+    if not colours:
+        assert colour_hull(accepted).tolist() == [1, 0] * 6 + [0, 0]
+        return
+    want = [int(f(x)) for x in (r, g, b, r - g, g - b, b - r) for f in (np.min, np.max)]
+    for y in (g, b):  # the largest k in 0..31 with 32 (r - y) >= k r wherever r > 0
+        ks = [
+            k
+            for k in range(32)
+            if all(32 * (ri - yi) >= k * ri for ri, yi in zip(r, y, strict=True) if ri)
+        ]
+        want.append(max(ks, default=0))
     assert colour_hull(accepted).tolist() == want
 
 

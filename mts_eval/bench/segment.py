@@ -26,6 +26,14 @@ def _scene(w: int, h: int, seed: int = 0) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def _sim_view() -> np.ndarray:
+    """The simulator's centre view of a pepper behind a leaf (brown ground, whose colours
+    lie near the red target's: most of its pixels pass a hull of differences alone)."""
+    from mts_eval.bench.imports import bench_trial
+
+    return bench_trial(1).steps[0].images[4].rgb
+
+
 # another process reading at random through 64 MB: a neighbour that crowds the shared cache
 CROWD = """
 import numpy as np
@@ -55,7 +63,7 @@ def run() -> Figures:
         model = GaussianModel()
         seg = RotatedHsvGaussian(model)
         seg.segment(_scene(8, 8))  # build the colour table outside the timing
-        img224, img640 = _scene(224, 224), _scene(640, 480)
+        img224, img640, sim224 = _scene(224, 224), _scene(640, 480), _sim_view()
         taus = np.linspace(model.log_tau_at_mahalanobis(6), model.log_tau_at_mahalanobis(0.5), 64)
         seg.sweep(img224, taus)  # build the level table outside the timing
         t = interleaved_best(
@@ -64,6 +72,8 @@ def run() -> Figures:
                 "ref224": (lambda: log_likelihood(model, rotated_hsv(img224)) > seg.log_tau, 30),
                 "sweep224": (lambda: seg.sweep(img224, taus), 300),
                 "fast640": (lambda: seg.segment(img640), 50),
+                "sim224": (lambda: seg.segment(sim224), 300),
+                "simref224": (lambda: log_likelihood(model, rotated_hsv(sim224)) > seg.log_tau, 30),
             },
             7,
         )
@@ -73,6 +83,7 @@ def run() -> Figures:
     return {
         "seg_fast_fps_224": figure(1 / t["fast224"], "frames/s", ">= 3000"),
         "seg_fast_speedup_224": figure(t["ref224"] / t["fast224"], "x", ">= 15"),
+        "seg_fast_speedup_224_sim": figure(t["simref224"] / t["sim224"], "x", "none set"),
         "seg_fast_fps_640": figure(1 / t["fast640"], "frames/s", "none set"),
         "tau_sweep64_cost_ratio": figure(t["sweep224"] / t["fast224"], "x", "<= 1.5"),
         "seg_table_kib": figure(seg.table.nbytes / 1024, "KiB", "a few hundred (in cache)"),

@@ -5,19 +5,26 @@ A colour is indexed ``r | g << 8 | b << 16``. The passes read the RGB buffer its
 
 A decision (or a sweep's level) depends on the colour only, but most pixels of an image
 are background that no table needs to be asked about. Each table carries the **colour
-hull** of what it accepts: the least box in r, g, b and bounds on r - g, g - b and b - r
-that holds every accepted colour, taken from the table itself, so it is exact. A first,
-vectorised pass tests every pixel against the hull in 8-bit operations; a block of 8
-pixels that has none inside is 0 without a lookup, the others are looked up. Measured on
-a 2-core AMD EPYC VM per 224 x 224 scene (green leaves, a red target), best of 15:
-12 us for the hull pass, 28 us in all, against 46 us looking every pixel up (a random
-image, all inside the hull, costs what a plain lookup does).
+hull** of what it accepts (``colour_hull``): the least box in r, g, b, bounds on r - g,
+g - b and b - r, and bounds on the share of r that g and b may reach, all taken from the
+table itself, so they are exact. A first, vectorised pass tests every pixel against the
+hull in 8-bit operations; a block of 8 pixels that has none inside is 0 without a lookup,
+the others are looked up. Measured on a 2-core AMD EPYC VM per 224 x 224 image (best of
+15), against one bit per colour looked up for every pixel (the session-10 kernel):
+
+- a noisy scene of green leaves and a red target: 17 us for the hull pass, 35 us in all,
+  against 45 us;
+- the simulator's view (brown ground, whose colours are near the target's: the
+  differences alone let 46 % of its pixels through, the red shares 10 %): 40 against 36
+  us; without the red shares it took 60 us, and the scene 29 us;
+- a random image, every block inside the hull: about 70 us, what a plain lookup costs.
 
 The yes/no table has two levels: per (g, b) the number of a distinct 256-bit row over r
 (uint16, 128 KiB) and the distinct rows (32 B each; for the default Gaussian 1,338 rows,
-42 KiB): 170 KiB in all, which stays in a core's cache, where a table of one bit per
-colour (2 MiB) did not. Looking a pixel up is two loads: its row number at its word's
-bits 8-23, then bit ``r & 31`` of word ``r >> 5`` of that row.
+42 KiB): 170 KiB in all, which stays in a core's cache beside another process that
+crowds the shared cache, where one bit per colour (2 MiB) did not (1.0 against 1.7-1.9
+times the time alone). Looking a pixel up is two loads: its row number at g | b << 8,
+then bit ``r & 31`` of word ``r >> 5`` of that row.
 """
 
 from __future__ import annotations
@@ -32,12 +39,18 @@ from numpy.typing import NDArray
 from mts_eval.images import contiguous_rgb
 from mts_eval.segment.base import require_rgb
 
-NOTHING = np.array([1, 0] * 6, np.int16)  # the hull of no colour: r >= 1 and r <= 0
+NOTHING = np.array([1, 0] * 6 + [0, 0], np.int16)  # the hull of no colour: r >= 1 and r <= 0
+SHARE_STEPS = 32  # the red-share bounds in 32nds: r >> 1 ... r >> 5
 
 
 def colour_hull(accepted: NDArray[np.bool_]) -> NDArray[np.int16]:
-    """The least bounds (lo, hi) on r, g, b, r - g, g - b and b - r that every colour of
-    ``accepted`` (one bool per colour index) satisfies, as 12 int16 in that order."""
+    """The bounds every colour of ``accepted`` (one bool per colour index) satisfies, as
+    14 int16: the least (lo, hi) on r, g, b, r - g, g - b and b - r, then k_g and k_b,
+    the largest k such that r - g >= r k / 32 (and r - b >= r k / 32) for every accepted
+    colour with r > 0 (0 where one has g > r, or b > r).
+
+    The last two separate a red target from brown and dark-orange background, which the
+    differences alone do not (r - g >= 1 holds for both)."""
     a = accepted.reshape(256, 256, 256)  # [b, g, r]
     if not a.any():
         return NOTHING.copy()
@@ -46,7 +59,17 @@ def colour_hull(accepted: NDArray[np.bool_]) -> NDArray[np.int16]:
     b, g2 = np.nonzero(b_g)
     b2, r2 = np.nonzero(b_r)
     spans = [r, g, b, r - g, g2 - b, b2 - r2]
-    return np.array([f(x) for x in spans for f in (np.min, np.max)], np.int16)
+    bounds = [int(f(x)) for x in spans for f in (np.min, np.max)]
+    return np.array([*bounds, _red_share(r, g), _red_share(r2, b2)], np.int16)
+
+
+def _red_share(r: NDArray[np.intp], y: NDArray[np.intp]) -> int:
+    """The largest k in 0..31 with 32 (r - y) >= k r at every (r, y) with r > 0."""
+    lit = r > 0
+    if not lit.any():
+        return SHARE_STEPS - 1  # every k holds
+    k = int((SHARE_STEPS * (r[lit] - y[lit]) // r[lit]).min())
+    return min(max(k, 0), SHARE_STEPS - 1)
 
 
 @dataclass(frozen=True)
@@ -97,20 +120,44 @@ def _diff_at_least(x, y, c):  # type: ignore[no-untyped-def]
     return (x >= k) & (np.uint8(x - min(x, k)) >= y)
 
 
+@numba.njit(inline="always")
+def _share_masks(k):  # type: ignore[no-untyped-def]
+    """0xFF or 0 for each of x >> 1 ... x >> 5 by the bits of k in 0..31 (16 = x >> 1)."""
+    return [np.uint8(0xFF) if (k >> (5 - i)) & 1 else np.uint8(0) for i in range(1, 6)]
+
+
+@numba.njit(inline="always")
+def _share(x, m1, m2, m3, m4, m5):  # type: ignore[no-untyped-def]
+    """A lower bound on x k / 32 for a byte x (``_share_masks(k)``), in 8-bit operations."""
+    return np.uint8(
+        (np.uint8(x >> 1) & m1)
+        + (np.uint8(x >> 2) & m2)
+        + (np.uint8(x >> 3) & m3)
+        + (np.uint8(x >> 4) & m4)
+        + (np.uint8(x >> 5) & m5)
+    )
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _inside(flat, hull, out):  # type: ignore[no-untyped-def]
-    """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``) lies in ``hull``, else 0."""
+    """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``) lies in ``hull``, else 0
+    (``colour_hull``; a red share as ``r - min(r, y) >= _share(r, k)``, which is at most
+    the share's floor, so no accepted colour is left out)."""
     r0, r1, g0, g1 = np.uint8(hull[0]), np.uint8(hull[1]), np.uint8(hull[2]), np.uint8(hull[3])
     b0, b1 = np.uint8(hull[4]), np.uint8(hull[5])
     rg0, rg1, gb0, gb1 = int(hull[6]), int(hull[7]), int(hull[8]), int(hull[9])
     br0, br1 = int(hull[10]), int(hull[11])
+    g1_, g2_, g3_, g4_, g5_ = _share_masks(int(hull[12]))
+    b1_, b2_, b3_, b4_, b5_ = _share_masks(int(hull[13]))
     for j in range(out.size):
         r, g, b = flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]
         box = (r >= r0) & (r <= r1) & (g >= g0) & (g <= g1) & (b >= b0) & (b <= b1)
         rg = _diff_at_least(r, g, rg0) & _diff_at_least(g, r, -rg1)
         gb = _diff_at_least(g, b, gb0) & _diff_at_least(b, g, -gb1)
         br = _diff_at_least(b, r, br0) & _diff_at_least(r, b, -br1)
-        out[j] = np.uint8(box & rg & gb & br)
+        red_g = np.uint8(r - min(r, g)) >= _share(r, g1_, g2_, g3_, g4_, g5_)
+        red_b = np.uint8(r - min(r, b)) >= _share(r, b1_, b2_, b3_, b4_, b5_)
+        out[j] = np.uint8(box & rg & gb & br & red_g & red_b)
 
 
 @numba.njit(inline="always")
