@@ -67,6 +67,21 @@ def test_a_re_parented_frame_is_refused_not_mixed():
     assert tf.lookup("base", "arm", 1).T[0, 3] == 1.0
 
 
+def test_a_static_transform_published_again_holds_from_its_time():
+    """Values 1 (t=10), the same again (t=20: no change), 3 (t=30): before 30 the first
+    holds, earlier than its own time too; from 30 on the new one. From another parent, a
+    static edge is replaced for every time, as in tf2. Both are noted once."""
+    tf = TfBuffer()
+    for t, x in ((10, 1.0), (20, 1.0), (30, 3.0)):
+        tf.add_transform("base", "cam", t, _v(x, 0, 0), _yaw(0.0), static=True)
+    assert [tf.lookup("base", "cam", t).T[0, 3] for t in (0, 10, 29, 30, 99)] == [1, 1, 1, 3, 3]
+    assert tf.static_changed["cam"].startswith("/tf_static base -> cam published again at")
+    tf.add_transform("world", "lens", 0, _v(1, 0, 0), _yaw(0.0), static=True)
+    tf.add_transform("base", "lens", 50, _v(2, 0, 0), _yaw(0.0), static=True)
+    assert tf.lookup("base", "lens", 0).T[0, 3] == 2 and tf.chain("world", "lens") is None
+    assert "from base: every capture takes the last" in tf.static_changed["lens"]
+
+
 def test_joint_states_of_two_publishers_are_merged_by_name():
     """An arm driver (a, b) and a lift (c) on one topic, 5 ms apart: each is sampled on its
     own and a lookup joins them. Before, the nearer message was taken whole, so a capture

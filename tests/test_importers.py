@@ -1585,10 +1585,12 @@ def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
 
 def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):
     """A /tf_static transform published again with another value (a calibration updated
-    mid-recording) gave every capture the last value, earlier ones too, unsaid. Now a
+    mid-recording) gave the captures read after it the new value, some captured before it
+    too, unsaid. Now each capture takes the value published at or before its time, and a
     static edge of the pose chain that changes is noted, counted and said, and doctor's
     pose-sync WARNs. (The pose here is the reference camera's frame, whose edge from
-    pi_camera_link is static.)"""
+    pi_camera_link is static; the new value is recorded 60 ms after the first, between
+    captures 1 and 2.)"""
 
     def moved(topic, t, msg, t0):
         if topic != "/tf_static":
@@ -1610,8 +1612,13 @@ def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):
     rig_file = tmp_path / "ref.toml"
     text = Path(RIG.source_file).read_text().replace('name = "harvey-2019"', 'name = "ref"')
     rig_file.write_text(text.replace('child = "pi_camera_link"', 'child = "pi_camera_4"'))
-    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    trial = make_trial(n_steps=4, size=(8, 6), labels=False)
     bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "moved.bag", moved)
+    read = [s.ee_pose[:3, 3] for s in open_trial(bag, get_rig(str(rig_file))).steps()]
+    offsets_mm = [
+        np.linalg.norm(r - s.ee_pose[:3, 3]) * 1e3 for r, s in zip(read, trial.steps, strict=True)
+    ]
+    assert offsets_mm == pytest.approx([0, 0, 2, 2], abs=1e-6)
     res = CliRunner().invoke(
         main, ["replay", str(bag), "--rig", str(rig_file), "--out", str(tmp_path / "o")]
     )
@@ -1619,7 +1626,7 @@ def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):
     row = pd.read_csv(tmp_path / "o" / "trials.csv").iloc[0]
     assert row["static_changes"] == 1
     assert "pi_camera_link -> pi_camera_4 published again at t=" in row["notes"]
-    assert "moved by 2 mm and 0 deg: every capture takes the last" in row["notes"]
+    assert "moved by 2 mm and 0 deg: the captures from then on take the new value" in row["notes"]
     assert "1 static transform(s) of the pose chain published again" in res.output
     check = {c.name: c for c in doctor(bag, get_rig(str(rig_file)))}["pose-sync"]
     assert check.status == "WARN" and "published again" in check.detail

@@ -330,7 +330,7 @@ class RecordingTrial(TrialSource):
                 elif m.topic in ("/tf", "/tf_static"):
                     if m.topic == "/tf":
                         clocks.tf(m.msg, m.log_ns)
-                    tf.add_message(m.msg, static=m.topic == "/tf_static")
+                    tf.add_message(m.msg, m.topic == "/tf_static", m.log_ns)
                 elif m.topic == pose.get("topic"):
                     p = m.msg.pose
                     tf.add_transform(

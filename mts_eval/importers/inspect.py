@@ -217,7 +217,7 @@ def _pose_check(rec: Any, rig: RigProfile) -> Check:
     buf = TfBuffer()
     for m in rec.messages(tf_topics):
         if hasattr(m.msg, "transforms"):
-            buf.add_message(m.msg, static=m.topic == "/tf_static")
+            buf.add_message(m.msg, m.topic == "/tf_static", m.log_ns)
     parent, child = rig.pose["parent"], rig.pose["child"]
     if buf.chain(parent, child) is None:
         frames = sorted(set(buf.dynamic) | set(buf.static))

@@ -69,11 +69,11 @@ class TfBuffer:
     changes, is refused, naming the transform."""
 
     def __init__(self) -> None:
-        self.static: dict[str, tuple[str, NDArray[np.float64]]] = {}
+        # child frame -> (parent, the values it was published with: (from time, T))
+        self.static: dict[str, tuple[str, list[tuple[int, NDArray[np.float64]]]]] = {}
         self.dynamic: dict[str, _Edge] = {}
         self.bad: dict[str, str] = {}  # child frame -> its first refused transform
-        # child frame -> how its static transform changed when published again (tf2, and
-        # this buffer, keep the last for every time)
+        # child frame -> how its static transform first changed when published again
         self.static_changed: dict[str, str] = {}
 
     def add_transform(
@@ -101,10 +101,7 @@ class TfBuffer:
             return
         q /= np.sqrt(norm2)
         if static:
-            T = to_matrix(tr, q)
-            if child in self.static and child not in self.static_changed:
-                self._note_static_change(child, parent, T, t_ns)
-            self.static[child] = (parent, T)
+            self._add_static(parent, child, t_ns, to_matrix(tr, q))
             return
         edge = self.dynamic.setdefault(child, _Edge(parent))
         if edge.parent == parent:
@@ -117,34 +114,57 @@ class TfBuffer:
                 f"to {parent} (a re-parented frame is not supported)",
             )
 
-    def add_message(self, msg: Any, static: bool) -> None:
-        """A tf2_msgs/TFMessage (or the legacy tf/tfMessage)."""
+    def add_message(self, msg: Any, static: bool, log_ns: int = 0) -> None:
+        """A tf2_msgs/TFMessage (or the legacy tf/tfMessage). A static transform counts
+        from ``log_ns``, when it was recorded (its stamp is often the publisher's start or
+        0, and tf2 ignores it), or from its stamp when no log time is given."""
         for ts in msg.transforms:
             stamp = ts.header.stamp.sec * 1_000_000_000 + ts.header.stamp.nanosec
             self.add_transform(
                 ts.header.frame_id,
                 ts.child_frame_id,
-                stamp,
+                log_ns if static and log_ns else stamp,
                 ts.transform.translation,
                 ts.transform.rotation,
                 static,
             )
 
-    def _note_static_change(
-        self, child: str, parent: str, T: NDArray[np.float64], t_ns: int
-    ) -> None:
-        """Say how a static transform published again differs from the earlier one (more
-        than 0.1 mm or 0.01 degrees, or another parent)."""
-        old_parent, old = self.static[child]
-        moved_mm = float(np.linalg.norm(T[:3, 3] - old[:3, 3])) * 1e3
-        cos = (np.trace(old[:3, :3].T @ T[:3, :3]) - 1) / 2
+    def _add_static(self, parent: str, child: str, t_ns: int, T: NDArray[np.float64]) -> None:
+        """A static transform. Published again with another value (more than 0.1 mm or
+        0.01 degrees), the new value holds from its time on and the earlier one before it
+        (tf2 keeps only the last, for every time: a calibration updated mid-recording
+        would move the captures before it too); the first change is noted. From another
+        parent it replaces the edge for every time, as in tf2, and is noted so."""
+        old = self.static.get(child)
+        if old is None or old[0] != parent:
+            if old is not None and child not in self.static_changed:
+                self.static_changed[child] = (
+                    f"/tf_static {old[0]} -> {child} published again at t={t_ns / 1e9:.3f} s "
+                    f"from {parent}: every capture takes the last"
+                )
+            self.static[child] = (parent, [(t_ns, T)])
+            return
+        values = old[1]
+        last = values[-1][1]
+        moved_mm = float(np.linalg.norm(T[:3, 3] - last[:3, 3])) * 1e3
+        cos = (np.trace(last[:3, :3].T @ T[:3, :3]) - 1) / 2
         turned_deg = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-        if old_parent != parent or moved_mm > 0.1 or turned_deg > 0.01:
-            self.static_changed[child] = (
-                f"/tf_static {old_parent} -> {child} published again at t={t_ns / 1e9:.3f} s "
-                f"{'from ' + parent + ' ' if old_parent != parent else ''}moved by "
-                f"{moved_mm:.3g} mm and {turned_deg:.3g} deg: every capture takes the last"
-            )
+        if moved_mm <= 0.1 and turned_deg <= 0.01:
+            return
+        values.append((t_ns, T))
+        self.static_changed.setdefault(
+            child,
+            f"/tf_static {parent} -> {child} published again at t={t_ns / 1e9:.3f} s moved by "
+            f"{moved_mm:.3g} mm and {turned_deg:.3g} deg: the captures from then on take the "
+            "new value, those before the earlier one",
+        )
+
+    def static_at(self, child: str, t_ns: int) -> NDArray[np.float64]:
+        """The static transform of ``child`` at t_ns: the last value published at or
+        before it (the first value before any was)."""
+        values = self.static[child][1]
+        held = [T for t, T in values if t <= t_ns]
+        return held[-1] if held else values[0][1]
 
     def chain(self, parent: str, child: str) -> list[str] | None:
         """Frames from child up to parent, or None if they are not connected (MtsError
@@ -188,5 +208,5 @@ class TfBuffer:
                 gap = max(gap, lk.gap_ns)
                 method = max(method, lk.method, key=METHOD_RANK.index)  # the loosest
             else:
-                T = self.static[f][1] @ T
+                T = self.static_at(f, t_ns) @ T
         return Lookup(T, method, gap)
