@@ -215,8 +215,8 @@ def _gather(flat, hull, table, out):  # type: ignore[no-untyped-def]
     A wide hull (a sweep's lowest threshold) may hold most of an image's background: the
     hull is first tested on the middle eighth of the pixels, and where more than
     MOSTLY_INSIDE of them are inside, every pixel is looked up without the hull pass
-    (on the simulator's view for 16 thresholds: 67 against 84 us). Either way the levels
-    are the table's."""
+    (on the simulator's view for 16 thresholds: 64 against 84 us; the session-10 kernel
+    took 67). Either way the levels are the table's."""
     n = out.size
     lo, hi = (7 * n) // 16, (9 * n) // 16
     _inside(flat[3 * lo : 3 * hi], hull, out[lo:hi])
@@ -304,8 +304,8 @@ def shares_above(
     table: LevelTable, rgb: NDArray[np.uint8], k: int, who: str
 ) -> NDArray[np.float64]:
     """For each j < k, the share of the image's pixels with a level above j."""
-    inside = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
+    levels = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
     shares: NDArray[np.float64] = _shares_above(
-        _bytes(rgb, who), table.hull, table.levels, k, inside
+        _bytes(rgb, who), table.hull, table.levels, k, levels
     )
     return shares
