@@ -62,7 +62,7 @@ def test_roundtrip_every_format(tmp_path, fmt):
             assert b.image(i).t_ns == a.t_ns
             assert np.array_equal(a.image(i).rgb, b.image(i).rgb)
             assert np.array_equal(a.ground_truth.labels[i], b.ground_truth.labels[i])
-        assert np.array_equal(a.image(4).depth, b.image(4).depth)
+        assert a.image(4).depth is not None and b.image(4).depth is None  # not read
         assert np.allclose(a.ee_pose, b.ee_pose, atol=1e-12)
         assert b.joint_names == a.joint_names
         assert np.array_equal(a.joint_positions, b.joint_positions)
@@ -70,7 +70,7 @@ def test_roundtrip_every_format(tmp_path, fmt):
             assert np.array_equal(getattr(a.logged, field), getattr(b.logged, field))
         assert b.logged.p_ref == a.logged.p_ref
     # the simulator stamps tf at each capture: the pose is the sample itself, not a blend
-    assert src.report.sync.dropped == [0] * 19 and src.report.pose_method == {"exact"}
+    assert src.report.sync.dropped == [0] * 18 and src.report.pose_method == {"exact"}
 
 
 def test_compressed_images_decode_close_and_keep_bytes(tmp_path):
@@ -786,6 +786,29 @@ def _rewrite(path, out, edit):
             for t_out, m in edit(c.topic, t, msg, r.start_time):
                 w.write(conns[c.id], t_out, store.serialize_ros1(m, c.msgtype))
     return out
+
+
+def test_the_depth_cameras_own_clock_size_and_gaps_leave_the_captures_alone(tmp_path):
+    """The naive baseline's depth topic comes from the RGB-D camera: its own rate, size
+    and clock. Before, it was one more stream of every capture: a depth frame it missed
+    dropped that capture's nine images, and a depth image of another size than the
+    reference camera's refused every step. It is not read now."""
+    path = write(tmp_path, "ros1", make_trial(n_steps=6, depth=True))
+
+    def missed(topic, t, msg, t0):
+        return [] if topic == RIG.depth_topic and (t - t0) // 50_000_000 == 2 else [(t, msg)]
+
+    def realsense(topic, t, msg, t0):
+        if topic != RIG.depth_topic:
+            return [(t, msg)]
+        msg.height, msg.width, msg.step = 48, 64, 64 * 4
+        msg.data = np.zeros(48 * 64 * 4, np.uint8)
+        return [(t + 13_000_000, msg)]
+
+    for name, edit in (("missed", missed), ("realsense", realsense)):
+        src = open_trial(_rewrite(path, tmp_path / f"{name}.bag", edit), RIG)
+        assert len(src.load()) == 6, name
+        assert src.report.dropped_captures == [], name
 
 
 def test_a_dead_camera_is_said(tmp_path):

@@ -4,6 +4,12 @@ Only a few captures are held at a time: images are decoded as they arrive, group
 synchroniser, and a capture becomes a Step once the pose and joint streams have passed its
 time (so both can be interpolated) and the next capture has formed (so the controller's
 logged values for it have arrived).
+
+The naive baseline's depth image (the rig's ``depth_topic``) is not read: it comes from
+a camera of its own (the RGB-D camera, with its own rate, size and clock), and nothing
+that replays or reports a trial uses it. Read as one more stream of each capture, a
+depth frame it missed dropped the nine images of that capture, and a depth image of
+another size than the reference camera's refused every step.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import Message, Recording, TrialSource
-from mts_eval.importers.decode import compressed_rgb, depth_m, label_image, raw_rgb, rotate
+from mts_eval.importers.decode import compressed_rgb, label_image, raw_rgb, rotate
 from mts_eval.importers.history import JointStates
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
@@ -200,7 +206,7 @@ class ImportReport:
 
 @dataclass
 class _Stream:
-    kind: str  # "camera", "label" or "depth"
+    kind: str  # "camera" or "label"
     camera: int
 
 
@@ -268,17 +274,12 @@ class RecordingTrial(TrialSource):
         labels = [self.rig.topic("label_topic", i) for i in range(self.rig.n_cameras)]
         if labels[0] and all(t in topics for t in labels):
             streams.update({t: _Stream("label", i) for i, t in enumerate(labels) if t})
-        depth = self.rig.depth_topic
-        if depth and depth in topics:
-            streams[depth] = _Stream("depth", self.geometry.ref_index)
         return streams
 
     def _decode(self, s: _Stream, m: Message) -> Any:
         where = _Where(self.path, m.topic, m.log_ns)
         if s.kind == "label":
             return rotate(label_image(m.msg, where), self.rig.rotate)
-        if s.kind == "depth":
-            return rotate(depth_m(m.msg, where), self.rig.rotate)
         if m.msgtype.endswith("CompressedImage"):
             rgb, data, fmt = compressed_rgb(m.msg, where)
             keep = self.rig.rotate == 0  # encoded bytes only when they show what we show
@@ -529,19 +530,17 @@ class RecordingTrial(TrialSource):
         q: NDArray[np.float64],
         mine: list[tuple[int, str, Any]],
     ) -> Step:
-        depth, labels, images = None, {}, {}
+        labels, images = {}, {}
         for topic, (ti, payload) in zip(order, cap.items, strict=True):
             s = streams[topic]
-            if s.kind == "depth":
-                depth = payload
-            elif s.kind == "label":
+            if s.kind == "label":
                 labels[s.camera] = payload
             else:
                 images[s.camera] = (ti, payload)
-        cams = []
-        for i, (ti, (rgb, data, fmt)) in sorted(images.items()):
-            d = depth if i == self.geometry.ref_index else None
-            cams.append(CameraImage(i, rgb, ti, d, data, fmt))
+        cams = [
+            CameraImage(i, rgb, ti, None, data, fmt)
+            for i, (ti, (rgb, data, fmt)) in sorted(images.items())
+        ]
         truth = self._truth(mine)
         gt = GroundTruth(labels, self.meta.get("scene"), truth) if labels or truth else None
         return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(cap.t_ns, mine), gt)

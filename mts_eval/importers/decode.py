@@ -1,14 +1,14 @@
-"""sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, float32 metres).
+"""sensor_msgs Image / CompressedImage to the model's arrays (RGB uint8, label images).
 
 Raw colour images are numpy views of the message buffer (channels reversed for BGR, axes
-reversed for a rotation); compressed and depth images are converted, and a mono camera
+reversed for a rotation); compressed images are decoded, and a mono or depth camera
 image is refused. Each failure names the topic and the time (``where``: anything that
 formats as that location).
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,20 +24,20 @@ COLOUR = {
     "8UC3": (3, False),
 }
 MONO = ("mono8", "8UC1")
-DEPTH = {"16UC1": (np.uint16, 1e-3), "mono16": (np.uint16, 1e-3), "32FC1": (np.float32, 1.0)}
+DEPTH = ("16UC1", "mono16", "32FC1")
 
 
-def _rows(msg: Any, channels: int, itemsize: int, where: object) -> NDArray[np.uint8]:
+def _rows(msg: Any, channels: int, where: object) -> NDArray[np.uint8]:
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8)
     if h <= 0 or w <= 0:
         raise MtsError(f"{where}: image has size {w}x{h}")
-    if step < w * channels * itemsize or data.size != h * step:
+    if step < w * channels or data.size != h * step:
         raise MtsError(
             f"{where}: image data length {data.size} does not match height x step "
             f"= {h} x {step} (width {w}, {msg.encoding})"
         )
-    return data.reshape(h, step)[:, : w * channels * itemsize]
+    return data.reshape(h, step)[:, : w * channels]
 
 
 def rotate(img: NDArray[Any], degrees: int) -> NDArray[Any]:
@@ -67,7 +67,7 @@ def raw_rgb(
     if enc not in COLOUR:
         raise MtsError(f"{where}: unknown image encoding {enc!r}")
     channels, bgr = COLOUR[enc]
-    img = _rows(msg, channels, 1, where).reshape(h, w, channels)
+    img = _rows(msg, channels, where).reshape(h, w, channels)
     rgb = img[..., 2::-1] if bgr or enc in bgr_encodings else img[..., :3]
     return rotate(rgb, degrees)
 
@@ -100,20 +100,8 @@ def _grey(bgr: NDArray[Any]) -> bool:
     return bool(bgr.min() != bgr.max())
 
 
-def depth_m(msg: Any, where: object) -> NDArray[np.float32]:
-    """A depth image (16UC1 millimetres or 32FC1 metres) in float32 metres."""
-    enc = str(msg.encoding)
-    if enc not in DEPTH:
-        raise MtsError(f"{where}: depth encoding must be 16UC1 or 32FC1, got {enc!r}")
-    dtype, scale = DEPTH[enc]
-    rows = _rows(msg, 1, np.dtype(dtype).itemsize, where)
-    order: Literal[">", "<"] = ">" if int(msg.is_bigendian) else "<"
-    d = np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(order))
-    return d.reshape(int(msg.height), int(msg.width)).astype(np.float32) * np.float32(scale)
-
-
 def label_image(msg: Any, where: object) -> NDArray[np.uint8]:
     """A ground-truth label image (mono8 / 8UC1) as uint8 HxW."""
     if str(msg.encoding) not in MONO:
         raise MtsError(f"{where}: label image must be mono8, got {msg.encoding!r}")
-    return _rows(msg, 1, 1, where).reshape(int(msg.height), int(msg.width))
+    return _rows(msg, 1, where).reshape(int(msg.height), int(msg.width))
