@@ -811,6 +811,51 @@ def test_the_depth_cameras_own_clock_size_and_gaps_leave_the_captures_alone(tmp_
         assert src.report.dropped_captures == [], name
 
 
+def _merge(out, *parts):
+    """A ROS 1 bag of the messages of each (bag, keep(topic)) part."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    with Writer(out) as w:
+        conns = {}
+        for path, keep in parts:
+            with Reader(path) as r:
+                for c, t, raw in r.messages():
+                    if keep(c.topic):
+                        if c.topic not in conns:
+                            conns[c.topic] = w.add_connection(
+                                c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest
+                            )
+                        w.write(conns[c.topic], t, raw)
+    return out
+
+
+def test_cameras_are_read_alike_and_a_mix_is_said(tmp_path):
+    """Camera 3 lacks its raw topic. Where every camera has a JPEG topic, every camera is
+    read from it (before: camera 3 from JPEG, the others raw); where only camera 3 has one,
+    the mix is counted, noted, said and WARNed (before: silent). JPEG shifts p, and a
+    shift in one camera only biases the gradient's differences."""
+    trial = make_trial(n_steps=3)
+    raw, jpeg = write(tmp_path, "ros1", trial), write(tmp_path, "ros1", trial, True, "jpeg")
+    no_raw3 = (raw, lambda t: t != "/pi_camera_3/rgb_image")
+    all_jpeg = _merge(tmp_path / "all.bag", no_raw3, (jpeg, lambda t: "compressed" in t))
+    src = open_trial(all_jpeg, RIG)
+    src.load()
+    assert all("compressed" in t for t in src.report.camera_topics)
+    assert src.report.check_notes()["cameras"] == []
+    one = _merge(tmp_path / "one.bag", no_raw3, (jpeg, lambda t: t.startswith("/pi_camera_3/")))
+    res, row = _replay_logged(one, tmp_path / "logged")
+    assert row["mixed_source_cameras"] == 0  # p as logged: the images' topics do not matter
+    res = CliRunner().invoke(main, ["replay", str(one), "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "1 camera(s) read from another kind of topic" in res.output
+    row = pd.read_csv(tmp_path / "a" / "trials.csv").iloc[0]
+    assert row["mixed_source_cameras"] == 1
+    assert "[3] from /pi_camera_{i}/image_raw/compressed" in row["notes"]
+    checks = {c.name: c for c in doctor(one, RIG)}
+    assert checks["cameras"].status == "WARN" and "2 kinds of topic" in checks["cameras"].detail
+    assert {c.name: c for c in doctor(raw, RIG)}["cameras"].status == "PASS"
+
+
 def test_a_dead_camera_is_said(tmp_path):
     """Camera 3 gives black images: its p = 0 pulls the gradient toward the others, and
     before, nothing said so. Now replay counts the one-colour images and names the camera."""

@@ -101,6 +101,8 @@ class ImportReport:
     """What the import did, for ``doctor`` and for every output that cites a trial."""
 
     camera_topics: list[str] = field(default_factory=list)
+    # the cameras read from each camera_topics pattern: more than one is a mix, said
+    camera_sources: dict[str, list[int]] = field(default_factory=dict)
     sync: SyncStats | None = None
     pose_method: set[str] = field(default_factory=set)
     pose_gap_ns: int = 0
@@ -129,8 +131,8 @@ class ImportReport:
     extra_logged: int = 0
     logged_lag_ns: list[int] = field(default_factory=list)
     frame_period_ns: int = 0  # each camera's median time between images (0: unknown)
-    # static transforms of the pose chain published again with another value (the last is
-    # used for every capture), said
+    # static transforms of the pose chain published again with another value (each capture
+    # takes the value recorded last before it), said
     static_changes: list[str] = field(default_factory=list)
     sync_tolerance_s: float = 0.0  # the rig's
 
@@ -162,10 +164,13 @@ class ImportReport:
 
     def check_notes(self) -> dict[str, list[str]]:
         """What a trial's notes must say of its import, by the ``doctor`` check that shows
-        it: cameras on another clock and messages without a stamp (clocks), logged values
-        extra or late (logged-timing), a sync tolerance wide for the frame period (sync), a
-        static transform of the pose chain published again with another value (pose-sync)."""
+        it: cameras read from more than one kind of topic (cameras), cameras on another
+        clock and messages without a stamp (clocks), logged values extra or late
+        (logged-timing), a sync tolerance wide for the frame period (sync), a static
+        transform of the pose chain published again with another value (pose-sync)."""
+        mixed = RigProfile.mixed_sources(self.camera_sources)
         notes: dict[str, list[str]] = {
+            "cameras": [mixed] if mixed else [],
             "clocks": [],
             "logged-timing": [],
             "sync": [],
@@ -290,8 +295,10 @@ class RecordingTrial(TrialSource):
         """Stream the trial's Steps in time order."""
         streams = self._streams()
         order = list(streams)
+        cameras = [t for t in order if streams[t].kind == "camera"]
         self.report = ImportReport(
-            camera_topics=[t for t in order if streams[t].kind == "camera"],
+            camera_topics=cameras,
+            camera_sources=self.rig.camera_sources(dict(enumerate(cameras))),
             sync_tolerance_s=self.rig.sync_tolerance,
         )
         sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))

@@ -165,12 +165,14 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
         checks.append(Check("cameras", "FAIL", shared))
     else:
         counts = sorted({topics[t].count for t in chosen.values()})
+        mixed = rig.mixed_sources(rig.camera_sources(chosen))
         checks.append(
             Check(
                 "cameras",
-                "PASS",
+                "WARN" if mixed else "PASS",
                 f"{rig.n_cameras} of {rig.n_cameras} camera "
-                f"topics present ({counts[0]}-{counts[-1]} images each)",
+                f"topics present ({counts[0]}-{counts[-1]} images each)"
+                + (f"; {mixed}" if mixed else ""),
             )
         )
     sizes, problems = set(), []

@@ -104,8 +104,14 @@ class RigProfile:
         return [t.format(i=i) for t in self.camera_topics]
 
     def find_cameras(self, topics: Container[str]) -> tuple[dict[int, str], list[int]]:
-        """Of a recording's ``topics``: the one carrying each camera (its first candidate
-        present), and the cameras with none."""
+        """Of a recording's ``topics``: the one carrying each camera, and the cameras with
+        none. The first ``camera_topics`` pattern present for every camera is read for all
+        of them, so that all are read alike (raw or compressed); where none is, each
+        camera's first candidate present (``camera_sources`` then names the mix)."""
+        for pattern in self.camera_topics:
+            every = {i: pattern.format(i=i) for i in range(self.n_cameras)}
+            if all(t in topics for t in every.values()):
+                return every, []
         chosen, missing = {}, []
         for i in range(self.n_cameras):
             found = [t for t in self.camera_candidates(i) if t in topics]
@@ -114,6 +120,27 @@ class RigProfile:
             else:
                 missing.append(i)
         return chosen, missing
+
+    def camera_sources(self, chosen: dict[int, str]) -> dict[str, list[int]]:
+        """The cameras read from each ``camera_topics`` pattern (``find_cameras``)."""
+        by_pattern: dict[str, list[int]] = {}
+        for i, t in sorted(chosen.items()):
+            pattern = self.camera_topics[self.camera_candidates(i).index(t)]
+            by_pattern.setdefault(pattern, []).append(i)
+        return by_pattern
+
+    @staticmethod
+    def mixed_sources(sources: dict[str, list[int]]) -> str | None:
+        """What is wrong when the cameras of a trial are read from more than one kind of
+        topic (``camera_sources``), raw beside compressed say; None when all are alike."""
+        if len(sources) < 2:
+            return None
+        said = ", ".join(f"{cams} from {pattern}" for pattern, cams in sources.items())
+        return (
+            f"cameras read from {len(sources)} kinds of topic ({said}; no one kind carries "
+            "every camera): compression shifts p, and a shift in some cameras only biases "
+            "the differences the gradient is made of"
+        )
 
     @staticmethod
     def shared_topics(chosen: dict[int, str]) -> str | None:

@@ -311,6 +311,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "unstamped_messages": data.unstamped,
         "extra_logged": data.extra_logged,
         "static_changes": data.static_changes,
+        "mixed_source_cameras": data.mixed_sources,
         "logged_late_steps": data.logged_late,
         "sync_tolerance_share": data.tolerance_share,
         "clock_offset_s": data.clock_offset_s,

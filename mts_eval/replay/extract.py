@@ -71,6 +71,7 @@ class TrialData:
     unstamped: int = 0  # messages without a header stamp, placed at their receive time
     extra_logged: int = 0  # logged messages beside another for one capture, not used
     static_changes: int = 0  # static transforms of the pose chain that changed value
+    mixed_sources: int = 0  # cameras read from another kind of topic than most (segmented)
     logged_late: int = 0  # steps whose logged values came later than the sync tolerance
     tolerance_share: float = math.nan  # the sync tolerance over the cameras' frame period
 
@@ -229,7 +230,10 @@ def extract(
     if uniform:
         per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
         notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
-    notes += [note for said in rep.check_notes().values() for note in said]
+    import_notes = rep.check_notes()
+    if seg is None:  # p as logged: which topics the images came from does not matter
+        import_notes.pop("cameras")
+    notes += [note for kind in import_notes.values() for note in kind]
     unlogged = rep.unlogged_steps
     if unlogged:
         notes.append(
@@ -280,9 +284,15 @@ def extract(
         unstamped=sum(rep.unstamped.values()),
         extra_logged=rep.extra_logged,
         static_changes=len(rep.static_changes),
+        mixed_sources=_odd_cameras(rep.camera_sources) if seg is not None else 0,
         logged_late=rep.logged_late,
         tolerance_share=rep.tolerance_share,
     )
+
+
+def _odd_cameras(sources: dict[str, list[int]]) -> int:
+    """The cameras read from another kind of topic than most of the trial's."""
+    return sum(len(c) for c in sources.values()) - max(map(len, sources.values()), default=0)
 
 
 def _segmenter_assumed(seg: Any, taus: tuple[float, ...]) -> dict[str, str]:

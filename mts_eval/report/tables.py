@@ -40,7 +40,10 @@ COUNT_WARNINGS = {
     "logged_late_steps": "step(s) whose logged values came later than the rig's sync tolerance "
     "after the capture: stamped after the move? They may be of the view before",
     "static_changes": "static transform(s) of the pose chain published again with another "
-    "value: every capture took the last",
+    "value: each capture took the value recorded last before it (from another parent frame, "
+    "the last)",
+    "mixed_source_cameras": "camera(s) read from another kind of topic than the others of "
+    "their trial (raw beside compressed): compression shifts p, which biases the gradient",
 }
 
 # trials.csv measurements a replay must name per trial where their size exceeds a limit:
