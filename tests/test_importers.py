@@ -856,6 +856,33 @@ def test_cameras_are_read_alike_and_a_mix_is_said(tmp_path):
     assert {c.name: c for c in doctor(raw, RIG)}["cameras"].status == "PASS"
 
 
+def test_cameras_of_another_image_size_are_refused(tmp_path):
+    """Camera 3 gives its images at half the size: the same view at another resolution
+    segments to another p. doctor said FAIL, but replay went on silently; now it refuses
+    the trial with one line naming the step and the sizes."""
+    import cv2
+
+    trial = make_trial(n_steps=3, size=(64, 48))
+    half = [
+        replace(
+            s,
+            images=tuple(
+                replace(im, rgb=cv2.resize(im.rgb, (32, 24))) if im.index == 3 else im
+                for im in s.images
+            ),
+        )
+        for s in trial.steps
+    ]
+    path = write(tmp_path, "ros1", replace(trial, steps=tuple(half)))
+    res = CliRunner().invoke(main, ["replay", str(path), "--out", str(tmp_path / "a")])
+    assert res.exit_code != 0 and not (tmp_path / "a").exists()
+    assert (
+        f"{path}: step 0: the cameras' images differ in size (64x48: camera(s) "
+        "[0, 1, 2, 4, 5, 6, 7, 8]; 32x24: camera(s) [3])" in res.output
+    )
+    assert "Traceback" not in res.output
+
+
 def test_a_dead_camera_is_said(tmp_path):
     """Camera 3 gives black images: its p = 0 pulls the gradient toward the others, and
     before, nothing said so. Now replay counts the one-colour images and names the camera."""

@@ -118,6 +118,15 @@ def _camera_p(
     missing = sorted(set(range(n)) - present)
     if missing and present and present != {ref}:
         raise MtsError(f"step {step.index}: no image from camera(s) {missing}")
+    sizes: dict[tuple[int, int], list[int]] = {}
+    for im in step.images:
+        sizes.setdefault(im.size, []).append(im.index)
+    if len(sizes) > 1:  # the same view at another resolution segments to another p
+        said = "; ".join(f"{w}x{h}: camera(s) {cams}" for (w, h), cams in sizes.items())
+        raise MtsError(
+            f"step {step.index}: the cameras' images differ in size ({said}): their p are "
+            "not comparable"
+        )
     if not present:
         lv = step.logged
         if lv is None or lv.p_ref is None:
