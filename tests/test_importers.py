@@ -853,6 +853,7 @@ def test_cameras_are_read_alike_and_a_mix_is_said(tmp_path):
     assert "[3] from /pi_camera_{i}/image_raw/compressed" in row["notes"]
     checks = {c.name: c for c in doctor(one, RIG)}
     assert checks["cameras"].status == "WARN" and "2 kinds of topic" in checks["cameras"].detail
+    assert checks["images"].status == "PASS" and checks["images"].detail.endswith("8UC3, jpeg")
     assert {c.name: c for c in doctor(raw, RIG)}["cameras"].status == "PASS"
 
 
@@ -881,6 +882,8 @@ def test_cameras_of_another_image_size_are_refused(tmp_path):
         "[0, 1, 2, 4, 5, 6, 7, 8]; 32x24: camera(s) [3])" in res.output
     )
     assert "Traceback" not in res.output
+    images = {c.name: c for c in doctor(path, RIG)}["images"]
+    assert images.status == "FAIL" and "cameras differ in size" in images.detail
 
 
 def test_a_dead_camera_is_said(tmp_path):

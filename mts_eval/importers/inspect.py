@@ -193,13 +193,12 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
     if chosen:
         if problems:
             checks.append(Check("images", "FAIL", "; ".join(problems)))
-        elif len(sizes) > 1:
-            checks.append(
-                Check("images", "FAIL", f"cameras differ in size or encoding: {sorted(sizes)}")
-            )
-        else:
-            w, h, enc = next(iter(sizes))
-            checks.append(Check("images", "PASS", f"all {w}x{h}, {enc}"))
+        elif len({(w, h) for w, h, _ in sizes}) > 1:  # replay refuses such a step
+            checks.append(Check("images", "FAIL", f"cameras differ in size: {sorted(sizes)}"))
+        else:  # encodings may differ: each decodes to RGB (a raw/JPEG mix: cameras WARNs)
+            w, h, _ = next(iter(sizes))
+            encodings = ", ".join(sorted({enc for _, _, enc in sizes}))
+            checks.append(Check("images", "PASS", f"all {w}x{h}, {encodings}"))
     return checks, not missing and not rig.shared_topics(chosen)
 
 
