@@ -188,7 +188,10 @@ def harvey_2019() -> ArrayGeometry:
 
 def pyrep_grid(a: float = 0.03, z: float = 0.03) -> ArrayGeometry:
     """PyRep's numbering: 0 = (-a,+a,z), 2 = (+a,+a,z), 6 = (-a,-a,z), 8 = (+a,-a,z);
-    edge cameras at z/2."""
+    edge cameras at z/2. A negative ``a`` would mirror the array (every gradient with it),
+    a negative ``z`` put the cameras behind the reference: both are refused."""
+    if not (a > 0 and z >= 0):
+        raise MtsError(f"pyrep-grid: a must be > 0 and z >= 0 (metres), got a={a:g}, z={z:g}")
     offsets = [(c * a, -r * a, z * (abs(r) + abs(c)) / 2) for r, c in _grid_signs()]
     return ArrayGeometry(
         "pyrep-grid", np.array(offsets), 4, (224, 224), (60.0, 60.0), {"a": a, "z": z}
@@ -199,7 +202,14 @@ def sphere(r: float = 0.09, polar: float = 30.0, image: float = 224) -> ArrayGeo
     """The paper's simulated arrays (V-REP): 8 cameras on a sphere of radius r about the
     reference camera, at polar angle ``polar`` degrees from the optical axis (+z) and
     azimuths 45 degrees apart in harvey-2019's index order (r in {0.06, 0.09, 0.12});
-    square images of ``image`` pixels (the authors' V-REP run: 256)."""
+    square images of ``image`` pixels (the authors' V-REP run: 256). A radius of 0 or
+    less, or a polar angle outside 0..90 degrees (the cameras mirrored, or behind the
+    reference), is refused; 0 and 90 fail as arrays that do not span 3-D."""
+    if not (r > 0 and 0 <= polar <= 90):
+        raise MtsError(
+            f"sphere: r must be > 0 (metres) and polar in 0..90 degrees, got r={r:g}, "
+            f"polar={polar:g}"
+        )
     if image != int(image) or not 8 <= image <= 4096:
         raise MtsError(f"sphere: image must be a whole number of pixels in 8..4096, got {image:g}")
     th = math.radians(polar)

@@ -69,6 +69,13 @@ def test_flat_sphere_refused_and_bad_specs():
         get_geometry("sphere:radius=1")
     with pytest.raises(MtsError, match="not a number"):
         get_geometry("sphere:r=big")
+    # a sign slip would mirror the array, and every gradient with it: refused
+    for spec in ("sphere:r=-0.06", "sphere:r=0", "sphere:polar=-30", "sphere:polar=120"):
+        with pytest.raises(MtsError, match=r"r must be > 0 \(metres\) and polar in 0\.\.90"):
+            get_geometry(spec)
+    for spec in ("pyrep-grid:a=-0.03", "pyrep-grid:z=-0.03"):
+        with pytest.raises(MtsError, match="a must be > 0 and z >= 0"):
+            get_geometry(spec)
 
 
 def test_toml_geometry(tmp_path):
