@@ -602,8 +602,12 @@ def _replay_options(fn: Any) -> Any:
             default=None,
             help="Gradient form [recorded, else relative].",
         ),
-        click.option("--w1", type=float, default=None, help="Weight of p [recorded, else 1]."),
-        click.option("--w2", type=float, default=None, help="Weight of m [recorded, else 0]."),
+        click.option(
+            "--w1", type=float, default=None, help="Weight of p [1 - w2, else recorded, else 1]."
+        ),
+        click.option(
+            "--w2", type=float, default=None, help="Weight of m [1 - w1, else recorded, else 0]."
+        ),
         click.option(
             "--eps",
             type=float,
@@ -679,13 +683,15 @@ def _rig(kw: dict[str, Any]) -> RigProfile | None:
 
 def _config(kw: dict[str, Any]) -> ReplayConfig:
     from mts_eval.replay import ReplayConfig
+    from mts_eval.replay.config import complete_weights
 
+    w1, w2 = complete_weights(kw["w1"], kw["w2"])
     return ReplayConfig(
         segmenter=kw["seg_spec"],
         geometry=kw["geom_spec"],
         gradient=kw["gradient"],
-        w1=kw["w1"],
-        w2=kw["w2"],
+        w1=w1,
+        w2=w2,
         eps=kw["eps"],
         p_max=kw["p_max"],
         k_max=kw["k_max"],

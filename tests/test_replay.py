@@ -966,3 +966,33 @@ def test_the_authors_filter_feeds_the_rule_and_the_images_score(small_dataset, t
     plain = pd.read_csv(tmp_path / "b" / "trials.csv")
     filtered = pd.read_csv(tmp_path / "a" / "trials.csv")
     assert filtered["p_0"].tolist() == plain["p_0"].tolist()
+
+
+def test_one_weight_given_sets_the_other_as_a_sweep_does(small_dataset, tmp_path):
+    """``replay --w1 0.8`` kept each trial's recorded w2 (0 on these trials, 0.2 on a
+    trial recorded with w = (0.8, 0.2)), where ``sweep --grid w1=0.8`` takes w2 = 0.2:
+    two answers for one setting. Now one weight given sets the other to 1 less it. And
+    where m is not weighted (w2 = 0) it is not computed: steps.parquet said m = 0."""
+    res = run(
+        "replay", small_dataset, "--segmenter", "logged", "--w1", "0.8", "--out", tmp_path / "r"
+    )
+    assert res.exit_code == 0, res.output
+    steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
+    assert steps["m_ref"].abs().max() > 0.01  # m counts: w2 = 0 and 0.2 give other f
+    assert steps["f_ref"].to_numpy() == pytest.approx(
+        (0.8 * steps["p_ref"] + 0.2 * steps["m_ref"]).to_numpy(), abs=1e-12
+    )
+    params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
+    assert (params["w1"], params["w2"]) == (0.8, 0.2)
+    res = run(
+        "sweep", small_dataset, "--segmenter", "logged", "--grid", "w1=0.8", "--out", tmp_path / "s"
+    )
+    assert res.exit_code == 0, res.output
+    best = pd.read_csv(tmp_path / "s" / "sweep.csv").iloc[0]
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    scored = trials[(trials["method"] == "3dmts") & ~trials["censored"]]
+    assert scored["f_N"].mean() == pytest.approx(best["3dmts_f_N"], abs=1e-12)
+    # with w2 = 0, m is not computed: steps.parquet says so (NaN), not m = 0
+    res = run("replay", small_dataset, "--segmenter", "logged", "--out", tmp_path / "r0")
+    assert res.exit_code == 0, res.output
+    assert pd.read_parquet(tmp_path / "r0" / "steps.parquet")["m_ref"].isna().all()

@@ -102,6 +102,18 @@ class ReplayConfig:
         )
 
 
+def complete_weights(w1: float | None, w2: float | None) -> tuple[float | None, float | None]:
+    """The paper's f = w1 p + w2 m has w1 + w2 = 1: with one weight given (at most 1), the
+    other is 1 less it, as a sweep or a tune over w1 takes it, not the trial's recorded
+    weight (which gave w1 0.8 with w2 0 on one trial and 0.2 on another); with both or
+    neither, they are as given."""
+    if w2 is None and w1 is not None and 0 <= w1 <= 1:
+        return w1, round(1.0 - w1, 12)
+    if w1 is None and w2 is not None and 0 <= w2 <= 1:
+        return round(1.0 - w2, 12), w2
+    return w1, w2
+
+
 LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
 
 

@@ -262,7 +262,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "t_ns": data.t_ns,
         "p_ref": p_ref,
         "f_ref": f_ref,
-        "m_ref": m[:, g.ref_index],
+        # m is computed only where it weighs (w2 > 0); else it is not known, not 0
+        "m_ref": m[:, g.ref_index] if config.w2 else np.full(len(p_ref), np.nan),
         "grad_x": grad[:, 0],
         "grad_y": grad[:, 1],
         "grad_z": grad[:, 2],
