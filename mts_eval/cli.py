@@ -1197,9 +1197,10 @@ def _rank_and_write(
     )
     if best is not None:
         lines.append(_held_out_line(rows, held, best, grid, best_by, extra))
-    if fixed:
+    if fixed:  # a NaN in every setting is no setting (log_tau of a segmenter without one)
         first = summary.iloc[0]
-        lines.append("in every setting: " + ", ".join(f"{k}={first[k]!s}" for k in fixed))
+        same = ", ".join(f"{k}={first[k]!s}" for k in fixed if first[k] == first[k])
+        lines += [f"in every setting: {same}"] if same else []
     derived = "w2" not in grid.values  # w2 = 1 - w1: shown with w1
     swept = [k for k in keys if summary[k].nunique(dropna=False) > 1]
     swept = [k for k in swept if k != "w2" or not derived]

@@ -265,6 +265,8 @@ def test_sweep_ranks_flags_ties_and_names_what_changes_nothing(dataset, tmp_path
     top = summary[summary["p_max"] == summary.loc[0, "p_max"]]
     assert list(top["tie_with_best"]) == [False, True, True]
     assert "w1 changes nothing over this grid" in res.output
+    # the logged p have no threshold: log_tau is no setting, not "log_tau=nan"
+    assert "in every setting: segmenter=logged, geometry=recorded\n" in res.output
     doc = json.loads((tmp_path / "s" / "run.json").read_text())
     assert doc["inert"] == ["w1"] and doc["replay_command"] in res.output
     command = doc["replay_command"].split()[1:]  # mts-eval replay ...
