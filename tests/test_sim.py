@@ -138,3 +138,26 @@ def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
         assert trial.steps[0].ground_truth.scene["target"]
     again = runner.invoke(main, ["simulate", str(tmp_path / "a"), *args])
     assert again.exit_code == 2 and "exists" in again.output
+
+
+def test_an_array_given_to_simulate_is_the_condition_r_and_has_nine_cameras(tmp_path):
+    """simulate --geometry kept the grid's condition r for an array without a radius: a
+    pyrep grid was recorded as r = 0.048 (harvey-2019's). Now r is the array's radius,
+    the grid's for its own array (a subset), else the largest camera offset; an array of
+    another camera count than the layout's nine is refused before anything is written
+    (it wrote recordings no replay could read)."""
+    from mts_eval.sim.run import _condition_r, grid_specs, load_grid
+
+    spec = grid_specs(load_grid("real"), 1, 0)[0]
+    assert _condition_r("harvey-2019:cameras=plus", spec) == spec.r == 0.048
+    assert _condition_r("sphere:r=0.06", spec) == 0.06
+    assert _condition_r("pyrep-grid:a=0.03,z=0.03", spec) == 0.052  # sqrt(3) 0.03
+    five = tmp_path / "five.toml"
+    five.write_text(
+        "reference_index = 0\noffsets = [[0,0,0],[0.03,0,0.01],[0,0.03,0.01],"
+        "[-0.03,0,0.01],[0,-0.03,0.01]]\n"
+    )
+    out = tmp_path / "sim"
+    res = CliRunner().invoke(main, ["simulate", str(out), "--trials", "1", "--geometry", str(five)])
+    assert res.exit_code == 2 and not out.exists()
+    assert "has 5 cameras; the simulator records the harvey-2019 layout of 9" in res.output

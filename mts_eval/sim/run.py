@@ -339,6 +339,26 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
         _remove(stale)  # left by a run that was killed
 
 
+def _condition_r(spec: str, trial: TrialSpec) -> float:
+    """The condition r of a trial run with the array ``spec``: its radius where it has one
+    (sphere), the grid's where it is the grid's own array (a camera subset of it), else
+    its largest camera offset (before, the grid's r was kept: a custom array recorded as
+    r = 0.048, harvey-2019's). The recording layout holds harvey-2019's nine cameras, so an
+    array of another count is refused."""
+    g = get_geometry(spec)
+    n = get_rig("harvey-2019").n_cameras
+    if g.n_cameras != n:
+        raise MtsError(
+            f"geometry {spec!r} has {g.n_cameras} cameras; the simulator records the "
+            f"harvey-2019 layout of {n}"
+        )
+    if "r" in g.params:
+        return float(g.params["r"])
+    if np.array_equal(g.offsets, get_geometry(trial.geometry).offsets):
+        return trial.r
+    return round(float(np.linalg.norm(g.offsets, axis=1).max()), 4)
+
+
 def simulate_dataset(
     out: Path,
     grid_name: str,
@@ -362,8 +382,7 @@ def simulate_dataset(
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
-        r = get_geometry(geometry).params.get("r")  # the condition r names the array's radius
-        specs = [replace(s, geometry=geometry, r=s.r if r is None else r) for s in specs]
+        specs = [replace(s, geometry=geometry, r=_condition_r(geometry, s)) for s in specs]
     settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
     settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
