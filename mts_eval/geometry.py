@@ -242,18 +242,54 @@ GEOMETRIES: dict[str, tuple[Callable[..., ArrayGeometry], dict[str, float], str]
 
 def from_toml(path: Path) -> ArrayGeometry:
     """Read a geometry file: ``offsets`` (n x 3), ``reference_index``, optional
-    ``name``, ``image_size`` [w, h] and ``fov_deg`` [x, y]."""
+    ``name``, ``image_size`` [w, h] and ``fov_deg`` [x, y] (``from_definition``)."""
     try:
         doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise MtsError(f"geometry file {path}: {type(err).__name__}: {err}") from None
+    return from_definition({"name": path.stem, **doc}, f"geometry file {path}")
+
+
+def from_definition(doc: dict[str, Any], where: str) -> ArrayGeometry:
+    """The array a geometry file's fields define (``definition``)."""
+    try:
         return ArrayGeometry(
-            name=str(doc.get("name", path.stem)),
+            name=str(doc["name"]),
             offsets=np.array(doc["offsets"], dtype=np.float64),
             ref_index=int(doc["reference_index"]),
             image_size=tuple(int(x) for x in doc.get("image_size", (224, 224))),  # type: ignore[arg-type]
             fov_deg=tuple(float(x) for x in doc.get("fov_deg", (62.2, 48.8))),  # type: ignore[arg-type]
         )
-    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as err:
-        raise MtsError(f"geometry file {path}: {type(err).__name__}: {err}") from None
+    except (KeyError, TypeError, ValueError) as err:
+        raise MtsError(f"{where}: {type(err).__name__}: {err}") from None
+
+
+def definition(g: ArrayGeometry) -> dict[str, Any]:
+    """A geometry file's fields for the whole array ``g`` (``from_definition``): what a
+    simulated trial records of an array read from a file, so that it does not depend on
+    that file, or on the folder a later command runs in."""
+    return {
+        "name": g.name,
+        "reference_index": g.ref_index,
+        "offsets": g.offsets.tolist(),
+        "image_size": list(g.image_size),
+        "fov_deg": list(g.fov_deg),
+    }
+
+
+def geometry_file(spec: str) -> str | None:
+    """The .toml file a spec names (before its ``:`` options), else None."""
+    head = spec.split(":", 1)[0]
+    return head if head.endswith(".toml") else None
+
+
+def in_folder(spec: str, folder: Path) -> str:
+    """``spec`` with the .toml file it names taken relative to ``folder`` (where a rig
+    profile names it), unless absolute."""
+    file = geometry_file(spec)
+    if file is None or Path(file).is_absolute():
+        return spec
+    return str(folder / file) + spec[len(file) :]
 
 
 # named camera subsets of a 3 x 3 array numbered row by row with the reference at 4
@@ -294,11 +330,14 @@ def with_subset(g: ArrayGeometry, subset: str, planar: bool) -> ArrayGeometry:
     return replace(g, cameras=cams, subset=subset, planar=planar)
 
 
-def get_geometry(spec: str, base: ArrayGeometry | None = None) -> ArrayGeometry:
+def get_geometry(
+    spec: str, base: ArrayGeometry | None = None, recorded: dict[str, Any] | None = None
+) -> ArrayGeometry:
     """A preset by spec (``sphere:r=0.06``) or a ``.toml`` geometry file, with an optional
     camera subset (``harvey-2019:cameras=plus``, ``...:cameras=1,3,4,5,7``, and
     ``planar=true`` for a subset spanning only a plane). A spec of a subset alone
-    (``cameras=plus``) applies it to ``base`` (a trial's own array)."""
+    (``cameras=plus``) applies it to ``base`` (a trial's own array). ``recorded``, a
+    file's fields as a trial recorded them (``definition``), stands for the file."""
     subset, rest = _take(_SUBSET, spec)
     planar, rest = _take(_PLANAR, rest)
     if planar is not None and subset is None:
@@ -307,6 +346,8 @@ def get_geometry(spec: str, base: ArrayGeometry | None = None) -> ArrayGeometry:
         if base is None:
             raise MtsError(f"geometry {spec!r}: a camera subset of which array?")
         array = base.full()
+    elif recorded is not None and rest.endswith(".toml"):
+        array = from_definition(recorded, f"geometry {rest} as recorded")
     else:
         array = _get_geometry(rest)
     return array if subset is None else with_subset(array, subset, planar == "true")

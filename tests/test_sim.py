@@ -1,5 +1,7 @@
 """Simulator: deterministic recordings in the rig layout, and closed-loop behaviour."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -161,3 +163,37 @@ def test_an_array_given_to_simulate_is_the_condition_r_and_has_nine_cameras(tmp_
     res = CliRunner().invoke(main, ["simulate", str(out), "--trials", "1", "--geometry", str(five)])
     assert res.exit_code == 2 and not out.exists()
     assert "has 5 cameras; the simulator records the harvey-2019 layout of 9" in res.output
+
+
+def _grid9_toml(path, name, a):
+    rows = [[r * a, c * a, 0.01 * (abs(r) + abs(c))] for r in (-1, 0, 1) for c in (-1, 0, 1)]
+    path.write_text(f'name = "{name}"\nreference_index = 4\noffsets = {rows}\n')
+    return path
+
+
+def test_an_array_file_is_recorded_with_the_trial_and_read_beside_a_rig(tmp_path, monkeypatch):
+    """simulate --geometry arr.toml recorded the file's name as given, which a later
+    replay read from the folder it ran in: from elsewhere it failed, and beside another
+    arr.toml it took that array, unsaid. Now the trial records the file's fields. A rig
+    profile's geometry file is read beside the profile (as its other paths are), not
+    from the folder a command runs in."""
+    from mts_eval.replay import trial_geometry
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    _grid9_toml(tmp_path / "a" / "arr.toml", "mine", 0.03)
+    _grid9_toml(tmp_path / "b" / "arr.toml", "other", 0.05)
+    monkeypatch.chdir(tmp_path / "a")
+    args = ["simulate", "sim", "--trials", "1", "--method", "3dmts", "--geometry", "arr.toml"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    monkeypatch.chdir(tmp_path / "b")
+    src = open_trial(
+        next((tmp_path / "a" / "sim" / "recordings").iterdir()), get_rig("harvey-2019")
+    )
+    g = trial_geometry(src.meta, src.rig)
+    assert g.name == "mine" and g.offsets[0][0] == pytest.approx(-0.03)
+    rig = tmp_path / "a" / "rig.toml"
+    text = Path(get_rig("harvey-2019").source_file).read_text()
+    rig.write_text(text.replace('geometry = "harvey-2019"', 'geometry = "arr.toml"'))
+    assert get_rig(str(rig)).geometry == str(tmp_path / "a" / "arr.toml")

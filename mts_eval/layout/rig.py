@@ -17,7 +17,7 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.fileio import to_toml
-from mts_eval.geometry import get_geometry
+from mts_eval.geometry import get_geometry, in_folder
 from mts_eval.schema import check_fields
 
 RIG_DIR = "layout/rigs"
@@ -182,6 +182,8 @@ def load_rig(path: Path) -> RigProfile:
     for key in ("camera_topics", "bgr_encodings", "msg_packages", "msg_files"):
         if key in doc:
             doc[key] = tuple(doc[key])
+    if isinstance(doc.get("geometry"), str):  # a geometry file beside the profile
+        doc["geometry"] = in_folder(doc["geometry"], Path(path).parent)
     try:
         return RigProfile(**doc, source_file=str(path))
     except MtsError as err:

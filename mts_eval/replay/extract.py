@@ -404,7 +404,9 @@ def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | str:
 def trial_geometry(meta: dict[str, Any], rig: RigProfile, spec: str | None = None) -> ArrayGeometry:
     """The array a trial was taken with: ``spec`` if given, else the one it recorded
     (simulator metadata), else the rig's."""
-    recorded = get_geometry(meta.get("geometry") or rig.geometry)
+    recorded = get_geometry(
+        meta.get("geometry") or rig.geometry, recorded=meta.get("geometry_definition")
+    )
     return get_geometry(spec, recorded) if spec else recorded
 
 

@@ -23,7 +23,7 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.fileio import atomic_write_text, digest
-from mts_eval.geometry import get_geometry
+from mts_eval.geometry import definition, geometry_file, get_geometry, in_folder
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.layout.manifest import MANIFEST, write_manifest
 from mts_eval.layout.rig import get_rig
@@ -256,6 +256,7 @@ def simulate_trial(
         "scene": scene,
         "seed": spec.seed,
         "geometry": spec.geometry,
+        **_recorded_file(spec.geometry),
         "segmenter": segmenter,
         "params": asdict(params),
         "stop_reason": reason,
@@ -264,6 +265,14 @@ def simulate_trial(
     }
     trial = Trial(trial_id, method, tuple(steps), spec.condition(), "simulated", "harvey-2019")  # type: ignore[arg-type]
     return trial, meta
+
+
+def _recorded_file(spec: str) -> dict[str, Any]:
+    """A geometry file's fields, kept in the trial's metadata (``geometry_definition``):
+    the recording then names its array whatever becomes of the file."""
+    if geometry_file(spec) is None:
+        return {}
+    return {"geometry_definition": definition(get_geometry(spec).full())}
 
 
 def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[str, Any]:
@@ -382,6 +391,7 @@ def simulate_dataset(
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
+        geometry = in_folder(geometry, Path.cwd())  # a file: found wherever the workers run
         specs = [replace(s, geometry=geometry, r=_condition_r(geometry, s)) for s in specs]
     settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
     settings |= {"seed": seed}
