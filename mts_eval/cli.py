@@ -682,13 +682,15 @@ def _rig(kw: dict[str, Any]) -> RigProfile | None:
 
 
 def _config(kw: dict[str, Any]) -> ReplayConfig:
+    from mts_eval.geometry import in_folder
     from mts_eval.replay import ReplayConfig
     from mts_eval.replay.config import complete_weights
 
     w1, w2 = complete_weights(kw["w1"], kw["w2"])
+    geometry = kw["geom_spec"]  # a file as run.json keeps it: wherever a report runs later
     return ReplayConfig(
         segmenter=kw["seg_spec"],
-        geometry=kw["geom_spec"],
+        geometry=None if geometry is None else in_folder(geometry, Path.cwd()),
         gradient=kw["gradient"],
         w1=w1,
         w2=w2,

@@ -998,3 +998,18 @@ def test_one_weight_given_sets_the_other_as_a_sweep_does(small_dataset, tmp_path
     res = run("replay", small_dataset, "--segmenter", "logged", "--out", tmp_path / "r0")
     assert res.exit_code == 0, res.output
     assert pd.read_parquet(tmp_path / "r0" / "steps.parquet")["m_ref"].isna().all()
+
+
+def test_a_geometry_file_is_kept_by_its_full_path(small_dataset, tmp_path, monkeypatch):
+    """run.json kept --geometry arr.toml as given, and a report of the replay folder run
+    from another folder read the array (for its plots' reference camera and the .rrd's
+    cameras) from there. Now it keeps the file's full path."""
+    rows = [[r * 0.03, c * 0.03, 0.01 * (abs(r) + abs(c))] for r in (-1, 0, 1) for c in (-1, 0, 1)]
+    (tmp_path / "arr.toml").write_text(f"reference_index = 4\noffsets = {rows}\n")
+    monkeypatch.chdir(tmp_path)
+    res = run(
+        "replay", small_dataset, "--segmenter", "logged", "--geometry", "arr.toml", "--out", "r"
+    )
+    assert res.exit_code == 0, res.output
+    params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
+    assert params["geometry"] == str(tmp_path / "arr.toml")
