@@ -683,13 +683,15 @@ def _rig(kw: dict[str, Any]) -> RigProfile | None:
 
 def _config(kw: dict[str, Any]) -> ReplayConfig:
     from mts_eval.geometry import in_folder
+    from mts_eval.registry import with_full_paths
     from mts_eval.replay import ReplayConfig
     from mts_eval.replay.config import complete_weights
 
     w1, w2 = complete_weights(kw["w1"], kw["w2"])
-    geometry = kw["geom_spec"]  # a file as run.json keeps it: wherever a report runs later
+    # files by their full paths, as run.json keeps them: a later report reads the same
+    geometry, estimator = kw["geom_spec"], kw.get("estimator")
     return ReplayConfig(
-        segmenter=kw["seg_spec"],
+        segmenter=with_full_paths(kw["seg_spec"], Path.cwd()),
         geometry=None if geometry is None else in_folder(geometry, Path.cwd()),
         gradient=kw["gradient"],
         w1=w1,
@@ -699,7 +701,7 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
         k_max=kw["k_max"],
         queue_init=kw["queue_init"],
         moving_average=bool(kw.get("moving_average")),
-        estimator=kw.get("estimator"),
+        estimator=None if estimator is None else with_full_paths(estimator, Path.cwd()),
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,20 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
     if not name.strip():
         raise MtsError(f"spec {spec!r}: no name before ':'")
     return name.strip(), params
+
+
+def with_full_paths(spec: str, folder: Path, keys: tuple[str, ...] = ("model",)) -> str:
+    """``spec`` with each file its ``keys`` name (``model=pepper.toml``) taken in
+    ``folder`` unless absolute: how run.json keeps it, so that a later command reading the
+    run (a report of a replay folder, say) reads the same file wherever it runs."""
+    name, params = parse_spec(spec)
+    moved = {
+        k: str(folder / v) if k in keys and not Path(v).is_absolute() else v
+        for k, v in params.items()
+    }
+    if moved == params:
+        return spec
+    return f"{name}:" + ",".join(f"{k}={v}" for k, v in moved.items())
 
 
 def plugin_names(builtins: Mapping[str, Any], group: str) -> list[str]:

@@ -1000,16 +1000,20 @@ def test_one_weight_given_sets_the_other_as_a_sweep_does(small_dataset, tmp_path
     assert pd.read_parquet(tmp_path / "r0" / "steps.parquet")["m_ref"].isna().all()
 
 
-def test_a_geometry_file_is_kept_by_its_full_path(small_dataset, tmp_path, monkeypatch):
-    """run.json kept --geometry arr.toml as given, and a report of the replay folder run
-    from another folder read the array (for its plots' reference camera and the .rrd's
-    cameras) from there. Now it keeps the file's full path."""
+def test_files_of_the_settings_are_kept_by_their_full_paths(small_dataset, tmp_path, monkeypatch):
+    """run.json kept --geometry arr.toml and a segmenter's model=m.toml as given, and a
+    report of the replay folder run from another folder read them from there (the array
+    for its plots and .rrd cameras, the model for the masks it draws). Now it keeps the
+    files' full paths."""
+    from mts_eval.segment.gaussian import GaussianModel
+
     rows = [[r * 0.03, c * 0.03, 0.01 * (abs(r) + abs(c))] for r in (-1, 0, 1) for c in (-1, 0, 1)]
     (tmp_path / "arr.toml").write_text(f"reference_index = 4\noffsets = {rows}\n")
+    GaussianModel((64.0, 190.0, 150.0), (64.0, 1600.0, 3600.0), 1).save(tmp_path / "m.toml")
     monkeypatch.chdir(tmp_path)
-    res = run(
-        "replay", small_dataset, "--segmenter", "logged", "--geometry", "arr.toml", "--out", "r"
-    )
+    seg = "rotated-hsv-gaussian:model=m.toml"
+    res = run("replay", small_dataset, "--segmenter", seg, "--geometry", "arr.toml", "--out", "r")
     assert res.exit_code == 0, res.output
     params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
     assert params["geometry"] == str(tmp_path / "arr.toml")
+    assert params["segmenter"] == f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'}"
