@@ -250,15 +250,34 @@ def from_toml(path: Path) -> ArrayGeometry:
     return from_definition({"name": path.stem, **doc}, f"geometry file {path}")
 
 
+FILE_FIELDS = ("offsets", "reference_index", "image_size", "fov_deg")
+
+
 def from_definition(doc: dict[str, Any], where: str) -> ArrayGeometry:
-    """The array a geometry file's fields define (``definition``)."""
+    """The array a geometry file's fields define (``definition``). Each of FILE_FIELDS is
+    required: the cameras' image size and field of view decide what the simulator renders
+    and how replay centres, and a default for them (harvey-2019's, before) went unsaid."""
+    missing = [k for k in FILE_FIELDS if k not in doc]
+    if missing:
+        raise MtsError(
+            f"{where}: no {', '.join(missing)} (a geometry file gives offsets = [[x, y, z], "
+            "...] in metres, reference_index, image_size = [w, h] in pixels and fov_deg = "
+            "[x, y])"
+        )
     try:
+        w, h = (int(x) for x in doc["image_size"])
+        fov_x, fov_y = (float(x) for x in doc["fov_deg"])
+        if not (0 < fov_x < 180 and 0 < fov_y < 180 and w > 0 and h > 0):
+            raise MtsError(
+                f"{where}: fov_deg must lie in (0, 180) and image_size be > 0, got "
+                f"{[fov_x, fov_y]} and {[w, h]}"
+            )
         return ArrayGeometry(
             name=str(doc["name"]),
             offsets=np.array(doc["offsets"], dtype=np.float64),
             ref_index=int(doc["reference_index"]),
-            image_size=tuple(int(x) for x in doc.get("image_size", (224, 224))),  # type: ignore[arg-type]
-            fov_deg=tuple(float(x) for x in doc.get("fov_deg", (62.2, 48.8))),  # type: ignore[arg-type]
+            image_size=(w, h),
+            fov_deg=(fov_x, fov_y),
         )
     except (KeyError, TypeError, ValueError) as err:
         raise MtsError(f"{where}: {type(err).__name__}: {err}") from None

@@ -81,14 +81,24 @@ def test_flat_sphere_refused_and_bad_specs():
 def test_toml_geometry(tmp_path):
     path = tmp_path / "mine.toml"
     path.write_text(
-        'name = "mine"\nreference_index = 0\nimage_size = [640, 480]\n'
+        'name = "mine"\nreference_index = 0\nimage_size = [640, 480]\nfov_deg = [60, 45]\n'
         "offsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n"
     )
     g = get_geometry(str(path))
     assert g.name == "mine" and g.image_size == (640, 480)
     assert g.condition_number == pytest.approx(1.0)
     path.write_text("reference_index = 0\n")
-    with pytest.raises(MtsError, match=r"mine\.toml: KeyError"):
+    with pytest.raises(MtsError, match=r"mine\.toml: no offsets, image_size, fov_deg \("):
+        get_geometry(str(path))
+    # the field of view and image size are the file's to give: no default goes unsaid
+    path.write_text(
+        "reference_index = 0\nimage_size = [640, 480]\n"
+        "offsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n"
+    )
+    with pytest.raises(MtsError, match=r"mine\.toml: no fov_deg \("):
+        get_geometry(str(path))
+    path.write_text(path.read_text() + "fov_deg = [0, 45]\n")
+    with pytest.raises(MtsError, match=r"fov_deg must lie in \(0, 180\)"):
         get_geometry(str(path))
 
 

@@ -489,7 +489,10 @@ def test_sweep_over_geometries_and_a_mismatched_one(dataset, tmp_path):
         grads.append(pd.read_parquet(out / "steps.parquet")["grad_norm"].to_numpy())
     assert not np.allclose(grads[0], grads[1])  # same p, other offsets: other gradients
     four = tmp_path / "four.toml"
-    four.write_text("reference_index = 0\noffsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n")
+    four.write_text(
+        "reference_index = 0\nimage_size = [224, 224]\nfov_deg = [60, 60]\n"
+        "offsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n"
+    )
     res = run(
         "replay",
         dataset,
@@ -1008,7 +1011,9 @@ def test_files_of_the_settings_are_kept_by_their_full_paths(small_dataset, tmp_p
     from mts_eval.segment.gaussian import GaussianModel
 
     rows = [[r * 0.03, c * 0.03, 0.01 * (abs(r) + abs(c))] for r in (-1, 0, 1) for c in (-1, 0, 1)]
-    (tmp_path / "arr.toml").write_text(f"reference_index = 4\noffsets = {rows}\n")
+    (tmp_path / "arr.toml").write_text(
+        f"reference_index = 4\nimage_size = [224, 224]\nfov_deg = [60, 60]\noffsets = {rows}\n"
+    )
     GaussianModel((64.0, 190.0, 150.0), (64.0, 1600.0, 3600.0), 1).save(tmp_path / "m.toml")
     monkeypatch.chdir(tmp_path)
     seg = "rotated-hsv-gaussian:model=m.toml"

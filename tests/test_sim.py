@@ -156,7 +156,8 @@ def test_an_array_given_to_simulate_is_the_condition_r_and_has_nine_cameras(tmp_
     assert _condition_r("pyrep-grid:a=0.03,z=0.03", spec) == 0.052  # sqrt(3) 0.03
     five = tmp_path / "five.toml"
     five.write_text(
-        "reference_index = 0\noffsets = [[0,0,0],[0.03,0,0.01],[0,0.03,0.01],"
+        "reference_index = 0\nimage_size = [224, 224]\nfov_deg = [60, 60]\n"
+        "offsets = [[0,0,0],[0.03,0,0.01],[0,0.03,0.01],"
         "[-0.03,0,0.01],[0,-0.03,0.01]]\n"
     )
     out = tmp_path / "sim"
@@ -167,7 +168,10 @@ def test_an_array_given_to_simulate_is_the_condition_r_and_has_nine_cameras(tmp_
 
 def _grid9_toml(path, name, a):
     rows = [[r * a, c * a, 0.01 * (abs(r) + abs(c))] for r in (-1, 0, 1) for c in (-1, 0, 1)]
-    path.write_text(f'name = "{name}"\nreference_index = 4\noffsets = {rows}\n')
+    path.write_text(
+        f'name = "{name}"\nreference_index = 4\nimage_size = [224, 224]\nfov_deg = [60, 60]\n'
+        f"offsets = {rows}\n"
+    )
     return path
 
 
