@@ -61,8 +61,11 @@ class Robot:
 
     def _check_q(self, q: ArrayLike) -> NDArray[np.float64]:
         qa = np.asarray(q, dtype=np.float64)
-        if qa.shape != (self.nq,) or not np.all(np.isfinite(qa)):
-            raise MtsError(f"joint vector must hold {self.nq} finite values, got {qa.shape}")
+        if qa.shape != (self.nq,):
+            raise MtsError(f"joint vector must hold {self.nq} values, got {qa.shape}")
+        if not np.all(np.isfinite(qa)):
+            bad = np.flatnonzero(~np.isfinite(qa)).tolist()
+            raise MtsError(f"joint vector must be finite: NaN or inf at index(es) {bad} of q")
         return qa
 
     def joint_vector(self, names: tuple[str, ...], positions: ArrayLike) -> NDArray[np.float64]:
