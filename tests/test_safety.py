@@ -154,6 +154,24 @@ def test_simulate_refuses_a_used_folder(tmp_path):
     assert sorted(p.name for p in (tmp_path / "x").iterdir()) == ["mine.txt"]
 
 
+def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkeypatch):
+    """--resume kept the recordings made so far whatever code made them (the version
+    number does not change with the code): a dataset could mix two simulators, unsaid.
+    Now simulation.json holds a digest of mts-eval's files, and resuming with another is
+    refused."""
+    import json
+
+    from mts_eval.sim import run as sim_run
+
+    out = tmp_path / "s"
+    settings = {"grid": "real", "code": sim_run.code_digest()}
+    sim_run._start(out, settings, resume=False)
+    assert json.loads((out / "simulation.json").read_text())["code"] == settings["code"]
+    sim_run._start(out, settings, resume=True)  # the same code: it goes on
+    with pytest.raises(MtsError, match=r"code has changed since .* simulate into a new folder"):
+        sim_run._start(out, {**settings, "code": "0" * 64}, resume=True)
+
+
 RIG = """name = "mine"
 geometry = "harvey-2019"
 n_cameras = 9

@@ -6,6 +6,7 @@ scenes, runs and bytes. Both methods run on the same scene (a paired comparison)
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import os
@@ -323,6 +324,20 @@ def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
     return None
 
 
+CODE_SUFFIXES = (".py", ".toml", ".urdf", ".msg")
+
+
+def code_digest() -> str:
+    """SHA-256 of mts-eval's own files (sources and package data, by name and bytes): a
+    resumed simulation must be made by the code that began it. (The version number stays
+    0.1.0 while the code changes, so it cannot tell.)"""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.suffix in CODE_SUFFIXES and p.is_file()):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
 def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     """A new OUT (absent or empty), or with ``resume`` one begun with the same settings."""
     saved = out / SETTINGS
@@ -338,6 +353,12 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     if not saved.exists():
         raise MtsError(f"{out}: no {SETTINGS}, so nothing to resume")
     before = json.loads(saved.read_text())
+    if before.get("code") != settings["code"]:
+        raise MtsError(
+            f"resuming: mts-eval's code has changed since {out} was begun (its {SETTINGS} "
+            "holds another code digest): the recordings would mix two simulators; simulate "
+            "into a new folder"
+        )
     for key in settings:
         if before.get(key) != settings[key]:
             raise MtsError(
@@ -401,6 +422,7 @@ def simulate_dataset(
     if estimator is not None:
         get_estimator(estimator)  # a bad spec is one line before anything starts
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
+    settings |= {"code": code_digest()}
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
