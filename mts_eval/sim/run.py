@@ -31,6 +31,7 @@ from mts_eval.layout.rig import get_rig
 from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
 from mts_eval.parallel import parallel_map
+from mts_eval.registry import with_full_paths
 from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
 from mts_eval.sim.controllers import (
@@ -411,6 +412,8 @@ def simulate_dataset(
         raise MtsError(f"unknown format {fmt!r}; known: {', '.join(EXT)}")
     grid = load_grid(grid_name)
     specs = grid_specs(grid, n_trials, seed)
+    if estimator is not None:  # its model file by its full path, as for the geometry
+        estimator = with_full_paths(estimator, Path.cwd())
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
         geometry = in_folder(geometry, Path.cwd())  # a file: found wherever the workers run
         specs = [replace(s, geometry=geometry, r=_condition_r(geometry, s)) for s in specs]
