@@ -241,8 +241,8 @@ GEOMETRIES: dict[str, tuple[Callable[..., ArrayGeometry], dict[str, float], str]
 
 
 def from_toml(path: Path) -> ArrayGeometry:
-    """Read a geometry file: ``offsets`` (n x 3), ``reference_index``, optional
-    ``name``, ``image_size`` [w, h] and ``fov_deg`` [x, y] (``from_definition``)."""
+    """Read a geometry file: ``offsets`` (n x 3), ``reference_index``, ``image_size``
+    [w, h], ``fov_deg`` [x, y] and an optional ``name`` (``from_definition``)."""
     try:
         doc = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
