@@ -989,6 +989,11 @@ def test_one_weight_given_sets_the_other_as_a_sweep_does(small_dataset, tmp_path
     )
     params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
     assert (params["w1"], params["w2"]) == (0.8, 0.2)
+    # trials.csv says which weights f_N has, and that they are not the recorded condition's
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    assert set(trials["f_w1"]) == {0.8} and set(trials["f_w2"]) == {0.2}
+    assert set(trials["w1"]) == {1.0}  # the condition: the weights the run used
+    assert "4 trial(s) scored f with w1, w2 = 0.8, 0.2, not their recorded" in res.output
     res = run(
         "sweep", small_dataset, "--segmenter", "logged", "--grid", "w1=0.8", "--out", tmp_path / "s"
     )
@@ -1000,6 +1005,7 @@ def test_one_weight_given_sets_the_other_as_a_sweep_does(small_dataset, tmp_path
     # with w2 = 0, m is not computed: steps.parquet says so (NaN), not m = 0
     res = run("replay", small_dataset, "--segmenter", "logged", "--out", tmp_path / "r0")
     assert res.exit_code == 0, res.output
+    assert "scored f with" not in res.output  # the recorded weights: nothing to say
     assert pd.read_parquet(tmp_path / "r0" / "steps.parquet")["m_ref"].isna().all()
 
 

@@ -295,6 +295,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "delta_area_pct": delta_area_pct(p0, pn),
         "area_ratio": pn / p0 if p0 > 0 else math.nan,
         "f_N": float(f_score[stop_at]),
+        "f_w1": w1,  # the weights of this f (a trial's condition w1, w2 are its run's)
+        "f_w2": w2,
         "path_length": float(moved),
         "stop_reason": reason,
         # the eps rule stopped a trial whose |grad f| never exceeded eps: the stop is the

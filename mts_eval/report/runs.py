@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError, OutputExistsError
@@ -97,15 +98,36 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
     lines += offset_lines(trials)
+    replay = "trial" in trials.columns and trials["trial"].is_unique  # not a sweep's grid
+    lines += reweighted_lines(trials) if replay else []
     if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
         lines.append(
             "a planar camera subset: its gradient is the least-squares one in the plane its "
             "cameras span (no component across it)"
         )
     fired = [eps_never_fired(trials, steps)]
-    if "trial" in trials.columns and trials["trial"].is_unique:  # a replay, not a sweep's grid
+    if replay:
         fired.append(eps_above_gradient(trials, steps))
     return [*lines, *filter(None, fired)]
+
+
+def reweighted_lines(trials: pd.DataFrame) -> list[str]:
+    """One line when some trials' f used other weights (``f_w1``, ``f_w2``) than the w1,
+    w2 of their recorded condition: a table by that condition groups f_N of other weights
+    under it."""
+    if not {"f_w1", "f_w2", "w1", "w2"} <= set(trials.columns):
+        return []
+    recorded = trials[["w1", "w2"]].apply(pd.to_numeric, errors="coerce")
+    used = trials[["f_w1", "f_w2"]].to_numpy(float)
+    other = recorded.notna().all(axis=1).to_numpy() & ~np.isclose(recorded.to_numpy(), used).all(1)
+    if not other.any():
+        return []
+    w = ", ".join(sorted({f"{a:g}, {b:g}" for a, b in used[other]}))
+    return [
+        f"{int(other.sum())} trial(s) scored f with w1, w2 = {w}, not their recorded "
+        "condition's (f_w1, f_w2 in trials.csv): a table by w, w1 or w2 groups them by the "
+        "recorded weights"
+    ]
 
 
 def offset_lines(trials: pd.DataFrame) -> list[str]:
