@@ -1,6 +1,7 @@
 """Replay, report and sweep end to end through the CLI on simulated recordings."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -724,6 +725,32 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
 
     rows = read_rrd(elsewhere / "t.rrd")[1]
     assert rows["/plots/p_ref"] and rows["/world/gradient"]  # the replay's values, matched
+
+
+def test_a_recording_changed_since_its_replay_is_not_re_read(small_dataset, tmp_path):
+    """report, view and export of a replay folder re-read its recordings for plots, .rrd
+    files and training data. One changed in place since (re-simulated, re-exported) gave
+    its new images beside the replay's numbers, unsaid; now run.json keeps each
+    recording's SHA-256 and a changed one fails in one line while the others go on."""
+    import shutil
+
+    bags = sorted(i.path for i in expand_inputs([str(small_dataset)]))[:2]
+    copies = [shutil.copy(b, tmp_path / b.name) for b in bags]
+    res = run("replay", *copies, "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    data = bytearray(Path(copies[0]).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    Path(copies[0]).write_bytes(bytes(data))
+    res = run("report", tmp_path / "r", "--by", "theta", "--rerun", "--out", tmp_path / "rep")
+    assert res.exit_code == 1, res.output  # some trials failed: listed, the rest written
+    assert f"{copies[0]}: changed since it was replayed" in res.output
+    assert len(list((tmp_path / "rep" / "rrd").glob("*.rrd"))) == 1  # the other one
+    assert len(pd.read_csv(tmp_path / "rep" / "failures.csv")) == 1
+    res = run("export", tmp_path / "r", "--out", tmp_path / "x")
+    assert res.exit_code == 1, res.output
+    listed = pd.read_csv(tmp_path / "x" / "failures.csv")
+    assert list(listed["recording"]) == [str(copies[0])]
+    assert "changed since it was replayed" in listed["error"].iloc[0]
 
 
 @pytest.mark.slow

@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from mts_eval.errors import MtsError
+from mts_eval.fileio import digest
 from mts_eval.importers.authors import AuthorsTrial
 from mts_eval.importers.build import RecordingTrial
 from mts_eval.importers.inputs import expand_inputs
@@ -40,7 +42,14 @@ def input_rig(inp: TrialInput, rig: RigProfile | None) -> RigProfile:
 
 
 def open_input(inp: TrialInput, rig: RigProfile | None) -> RecordingTrial | AuthorsTrial:
-    """``open_trial`` for one input: its rig (see ``input_rig``), overrides and trust."""
+    """``open_trial`` for one input: its rig (see ``input_rig``), overrides and trust; an
+    input re-read from a replay folder must be the recording that was replayed."""
+    if inp.replayed is not None and digest(inp.path)[1] != inp.replayed:
+        raise MtsError(
+            f"{inp.path}: changed since it was replayed (its SHA-256 is not the replay "
+            "folder's run.json's): its images are not those the results were computed "
+            "from; replay it again"
+        )
     return open_trial(inp.path, input_rig(inp, rig), inp.overrides, inp.trust_pickle)
 
 

@@ -49,6 +49,9 @@ class TrialInput:
     rig: str | None = None
     trust_pickle: bool = False  # the user allowed .pickle files (they run code when loaded)
     dataset: str | None = None  # the folder name of the manifest that lists it
+    # the SHA-256 the recording had when it was replayed: re-read from a replay folder, it
+    # must still have it (``importers.open_input``)
+    replayed: str | None = None
 
 
 def read_manifest(path: Path) -> tuple[dict[str, Any], list[TrialInput]]:

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import open_input
-from mts_eval.replay import trial_geometry
+from mts_eval.replay import failure, trial_geometry
 from mts_eval.report.stats import pair_keys
 
 SPLITS = ("train", "val", "test")
@@ -77,7 +77,11 @@ def examples(run: Any, rig: Any, fractions: tuple[float, ...], seed: int) -> pd.
     for inp in run.inputs:
         if str(inp.path) in failed:
             continue
-        src = open_input(inp, rig)
+        try:
+            src = open_input(inp, rig)
+        except MtsError as err:  # e.g. changed since it was replayed: listed, not exported
+            run.failed.append(failure(inp.path, "export", err))
+            continue
         try:
             ref = trial_geometry(src.meta, src.rig, run.config.geometry).ref_index
             for step in src.steps():

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from mts_eval.errors import MtsError
 from mts_eval.importers import TrialInput, open_input
 from mts_eval.replay import trial_geometry
 from mts_eval.report.plots import condition_plot, overlay_plot, trial_plot
@@ -51,12 +52,16 @@ def _jpeg(rgb: NDArray[np.uint8], path: Path) -> None:
 
 def thumbnails(
     out: Path, inputs: list[TrialInput], rig: Any, config: Any, trials: pd.DataFrame
-) -> str:
+) -> tuple[str, list[dict[str, str]]]:
     """thumbs/<trial>_start.jpg and _end.jpg for the first MAX_THUMBNAILS trials (in input
     order: both methods of a scene side by side), and their grid as HTML, each captioned
-    with the trial's method, dA and stop reason; "" when no trial has both images."""
+    with the trial's method, dA and stop reason ("" when no trial has both images); and
+    the trials that could not be read again (listed: the others go on)."""
+    from mts_eval.replay import failure
+
     by_id = {str(t["trial"]): t for t in trials.to_dict("records")}
     cards: list[str] = []
+    failed: list[dict[str, str]] = []
     for inp in inputs:
         if len(cards) == MAX_THUMBNAILS:
             break
@@ -64,7 +69,11 @@ def thumbnails(
         if stem not in by_id:
             continue
         t = by_id[stem]
-        trial, start, end = _start_end(inp, rig, config, int(t["steps"]))
+        try:
+            trial, start, end = _start_end(inp, rig, config, int(t["steps"]))
+        except MtsError as err:
+            failed.append(failure(inp.path, "thumbnails", err))
+            continue
         if start is None or end is None:
             continue
         (out / "thumbs").mkdir(exist_ok=True)
@@ -79,12 +88,12 @@ def thumbnails(
             "</figure>"
         )
     if not cards:
-        return ""
+        return "", failed
     shown = f"{len(cards)} of {len(trials)} trials" if len(cards) < len(trials) else "all trials"
     return (
         f"<h2>Start and end views</h2><p>The reference camera at step 0 and at the final "
         f"step N ({shown}, in input order).</p><div class='thumbs'>{''.join(cards)}</div>"
-    )
+    ), failed
 
 
 def write_figures(

@@ -216,7 +216,14 @@ def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
         raise MtsError(f"replay folder {path}: trials.csv holds no trials")
     if "trial_inputs" in doc:  # as replayed: the manifest's ids, conditions and rig kept
         inputs = [
-            TrialInput(Path(d["path"]), d["overrides"], d["rig"], trust_pickle, d["dataset"])
+            TrialInput(
+                Path(d["path"]),
+                d["overrides"],
+                d["rig"],
+                trust_pickle,
+                d["dataset"],
+                d.get("sha256"),
+            )
             for d in doc["trial_inputs"]
         ]
     else:  # written before run.json kept them
@@ -235,14 +242,18 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
         write_failures(tmp, run.failed)
         meta = provenance(config_dict(run.config), run.sources)
         doc = {**meta, "failed": run.failed, "warnings": run.warnings}
-        write_json(tmp / "run.json", {**doc, "trial_inputs": [_input_doc(i) for i in run.inputs]})
+        hashed = {str(f["path"]): f["sha256"] for f in meta["inputs"]}  # each recording's
+        trial_inputs = [_input_doc(i, hashed.get(str(i.path))) for i in run.inputs]
+        write_json(tmp / "run.json", {**doc, "trial_inputs": trial_inputs})
 
     write_dir(out, force, fill)
 
 
-def _input_doc(inp: TrialInput) -> dict[str, Any]:
+def _input_doc(inp: TrialInput, sha256: str | None) -> dict[str, Any]:
     """A trial input as run.json keeps it: absolute paths, so that the folder is read
-    back from anywhere with the manifest's ids, conditions and rig."""
+    back from anywhere with the manifest's ids, conditions and rig, and the SHA-256 it had
+    when replayed, so that it is re-read (for plots, .rrd files, training data) only while
+    it is still that recording."""
     rig = inp.rig
     if rig is not None and rig.endswith(".toml"):
         rig = str(Path(rig).resolve())
@@ -251,6 +262,7 @@ def _input_doc(inp: TrialInput) -> dict[str, Any]:
         "overrides": inp.overrides,
         "rig": rig,
         "dataset": inp.dataset,
+        "sha256": sha256,
     }
 
 
@@ -322,7 +334,8 @@ def write_report(
         per_trial = sum(f.startswith("trial_") for f, _ in figures)
         imgs = "<h2>Figures</h2>" + "".join(shown[: len(shown) - per_trial])
         trial_imgs = "<h2>Per trial</h2>" + "".join(shown[len(shown) - per_trial :])
-        thumbs = thumbnails(tmp, run.inputs, rig, run.config, run.trials)
+        thumbs, unread = thumbnails(tmp, run.inputs, rig, run.config, run.trials)
+        run.failed += unread
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         extra = f"<p>{DEFINITIONS}</p>" + "".join(
             f"<h2>{t}</h2>" + plain_html(d, n) for t, d, n in sections
