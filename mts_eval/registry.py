@@ -28,12 +28,15 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
 
 
 def with_full_paths(spec: str, folder: Path, keys: tuple[str, ...] = ("model",)) -> str:
-    """``spec`` with each file its ``keys`` name (``model=pepper.toml``) taken in
-    ``folder`` unless absolute: how run.json keeps it, so that a later command reading the
-    run (a report of a replay folder, say) reads the same file wherever it runs."""
+    """``spec`` with each file its ``keys`` name (``model=pepper.toml``) that exists in
+    ``folder`` given by its full path: how run.json keeps it, so that a later command
+    reading the run (a report of a replay folder, say) reads the same file wherever it
+    runs. A value that names no file there (a plugin's model name) is left as it is."""
     name, params = parse_spec(spec)
     moved = {
-        k: str(folder / v) if k in keys and not Path(v).is_absolute() else v
+        k: str(folder / v)
+        if k in keys and not Path(v).is_absolute() and (folder / v).is_file()
+        else v
         for k, v in params.items()
     }
     if moved == params:
