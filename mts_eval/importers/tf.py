@@ -163,8 +163,7 @@ class TfBuffer:
         """The static transform of ``child`` at t_ns: the last value published at or
         before it (the first value before any was)."""
         values = self.static[child][1]
-        held = [T for t, T in values if t <= t_ns]
-        return held[-1] if held else values[0][1]
+        return next((T for t, T in reversed(values) if t <= t_ns), values[0][1])
 
     def chain(self, parent: str, child: str) -> list[str] | None:
         """Frames from child up to parent, or None if they are not connected (MtsError

@@ -224,7 +224,8 @@ def _gather(flat, hull, table, out):  # type: ignore[no-untyped-def]
         for i in range(n):
             out[i] = table[_colour(flat, i)]
         return
-    _inside(flat, hull, out)
+    _inside(flat[: 3 * lo], hull, out[:lo])  # the middle eighth is tested already
+    _inside(flat[3 * hi :], hull, out[hi:])
     blocks = out[: n - n % 8].view(np.uint64)
     for k in range(blocks.size):
         if blocks[k]:
