@@ -329,3 +329,25 @@ def test_cli_fit_and_eval(tmp_path):
     assert csv[0].startswith("tau,log_tau,iou,precision,recall") and len(csv) == 6
     res = runner.invoke(main, ["segment", "eval", *args, "--out", str(tmp_path / "ev")])
     assert res.exit_code == 2 and "exists; use --force" in res.output
+
+
+@pytest.mark.parametrize("kind", ["8-bit 0/255", "16-bit 0/1", "colour", "colour with alpha"])
+def test_a_mask_file_of_any_depth_or_colour_gives_the_same_labels(tmp_path, kind):
+    """A mask PNG is target where non-zero. Read as 8-bit grey, a 16-bit label mask of 0
+    and 1 was all background (OpenCV scales 16 bits down), and segment fit / eval scored
+    against no target, unsaid."""
+    from mts_eval.segment.pngs import read_labels
+
+    target = np.zeros((6, 7), bool)
+    target[1:4, 2:6] = True
+    mask = {
+        "8-bit 0/255": target.astype(np.uint8) * 255,
+        "16-bit 0/1": target.astype(np.uint16),
+        "colour": np.dstack([np.zeros_like(target), np.zeros_like(target), target]).astype(np.uint8)
+        * 200,
+        "colour with alpha": np.dstack(
+            [target * 9, target * 0, target * 0, target * 0 + 255]
+        ).astype(np.uint8),
+    }[kind]
+    cv2.imwrite(str(tmp_path / "m.png"), mask)
+    assert np.array_equal(read_labels(tmp_path / "m.png") == LABEL_TARGET, target)

@@ -25,11 +25,14 @@ def read_rgb(path: Path) -> NDArray[np.uint8]:
 
 
 def read_labels(path: Path) -> NDArray[np.uint8]:
-    """A mask file as a label image: non-zero pixels become LABEL_TARGET."""
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    """A mask file as a label image: pixels non-zero in any colour channel become
+    LABEL_TARGET, in the file's own bit depth (read as 8-bit grey, a 16-bit label mask of
+    0 and 1 was all background)."""
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if mask is None:
         raise MtsError(f"{path}: not a readable mask image")
-    return np.where(mask > 0, np.uint8(LABEL_TARGET), np.uint8(0))
+    lit = mask[..., :3].any(axis=2) if mask.ndim == 3 else mask > 0
+    return np.where(lit, np.uint8(LABEL_TARGET), np.uint8(0))
 
 
 def image_mask_pairs(
