@@ -250,6 +250,12 @@ def test_model_roundtrip_and_spec(tmp_path):
         MODELS[1].save(path)
     seg = get_segmenter(f"rotated-hsv-gaussian:model={path},morph=3,largest=true")
     assert seg.model == MODELS[1] and seg.morph == 3 and seg.largest
+    # a NaN mean made every likelihood NaN (no pixel a target, p = 0 everywhere): refused,
+    # with the file named
+    bad = tmp_path / "nan.toml"
+    bad.write_text(path.read_text().replace("mu = [60.0", "mu = [nan"))
+    with pytest.raises(MtsError, match=r"nan\.toml: Gaussian model needs 3 finite means"):
+        get_segmenter(f"rotated-hsv-gaussian:model={bad}")
 
 
 def test_ground_truth_segmenter_and_batch():

@@ -42,8 +42,13 @@ class GaussianModel:
     n_pixels: int = 0
 
     def __post_init__(self) -> None:
-        if len(self.mu) != 3 or len(self.var) != 3 or min(self.var) <= 0:
-            raise MtsError(f"Gaussian model needs 3 means and 3 positive variances: {self}")
+        values = (*self.mu, *self.var)
+        finite = all(isinstance(v, int | float) and math.isfinite(v) for v in values)
+        if len(self.mu) != 3 or len(self.var) != 3 or not finite or min(self.var) <= 0:
+            # a NaN mean made every likelihood NaN: no pixel a target, p = 0 everywhere
+            raise MtsError(
+                f"Gaussian model needs 3 finite means and 3 finite positive variances: {self}"
+            )
 
     def channel_terms(self, c: int, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Channel c's additive term of the log-likelihood at feature values ``x``."""
@@ -70,6 +75,8 @@ class GaussianModel:
         try:
             doc = tomllib.loads(Path(path).read_text())["rotated_hsv_gaussian"]
             return cls(tuple(doc["mu"]), tuple(doc["var"]), int(doc.get("n_pixels", 0)))
+        except MtsError as err:
+            raise MtsError(f"{path}: {err}") from None
         except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as err:
             raise MtsError(f"Gaussian model {path}: {type(err).__name__}: {err}") from None
 
