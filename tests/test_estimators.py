@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from mts_eval.cli import main
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator, unit
-from mts_eval.estimators.moments import FEATURES, TARGETS, features, fit
+from mts_eval.estimators.moments import FEATURES, TARGETS, MomentsModel, features, fit
 from mts_eval.segment import get_segmenter
 from tests.synthetic import pepper_image
 
@@ -81,6 +81,11 @@ def test_fit_refuses_what_it_cannot_fit(tmp_path):
     (tmp_path / "bad.toml").write_text("segmenter = 1\n")
     with pytest.raises(MtsError, match="not a mask-moments model"):
         get_estimator(f"mask-moments:model={tmp_path / 'bad.toml'}")
+    # a NaN coefficient would make every estimate NaN: refused
+    model = MomentsModel("ground-truth", np.ones((len(FEATURES), len(TARGETS))), {})
+    (tmp_path / "nan.toml").write_text(model.to_toml().replace("1.0", "nan", 1))
+    with pytest.raises(MtsError, match=r"a coefficient is NaN or infinite"):
+        get_estimator(f"mask-moments:model={tmp_path / 'nan.toml'}")
     with pytest.raises(MtsError, match="unknown estimator 'nope'"):
         get_estimator("nope")
 

@@ -72,6 +72,8 @@ class MomentsModel:
             coef = np.array([doc["coef"][t] for t in TARGETS], dtype=np.float64).T
             if tuple(doc["features"]) != FEATURES or coef.shape != (len(FEATURES), len(TARGETS)):
                 raise ValueError("features or coefficients of another shape")
+            if not np.all(np.isfinite(coef)):  # every estimate would be NaN, unsaid
+                raise ValueError("a coefficient is NaN or infinite")
             return cls(str(doc["segmenter"]), coef, dict(doc.get("fit", {})))
         except FileNotFoundError:
             raise MtsError(f"{path}: no such mask-moments model") from None
