@@ -277,6 +277,11 @@ occluder_z = [0.02]
         (GRID.replace("occluder_z = [0.02]", "occluder_z = []"), "'occluder_z' is empty"),
         (GRID + "trails = 3\n", "unknown key 'trails'; did you mean 'trials'?"),
         (GRID.replace("theta = [0.0]", 'theta = "0"'), "'theta' must be an array"),
+        # TOML reads nan and inf: a theta of nan ran trials that never moved, unsaid
+        (GRID.replace("theta = [0.0]", "theta = [nan]"), "'theta' must hold finite numbers"),
+        (GRID.replace("theta = [0.0]", 'theta = ["a"]'), "'theta' must hold finite numbers"),
+        (GRID + "eps = inf\n", "'eps' must hold finite numbers"),
+        (GRID.replace("w = [[1.0, 0.0]]", "w = [[1.0]]"), "'w' must be a list of pairs"),
     ],
 )
 def test_a_bad_grid_file_is_one_line_and_nothing_is_made(tmp_path, text, message):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import os
 import shutil
 import tomllib
@@ -123,18 +124,35 @@ GRID_KEYS |= {"truth_h": float, "truth_h_fine": float, "gradient": str}
 GRID_REQUIRED = ("geometry", "theta", "w", "r", "sigma", "occluder_y", "occluder_z")
 
 
+# grid lists of numbers, and of pairs of numbers
+NUMBER_LISTS = ("theta", "r", "sigma", "target_y", "target_z", "occluder_y", "occluder_z")
+PAIR_LISTS = ("w", "target_yz")
+
+
 def check_grid(where: str, grid: dict[str, Any]) -> None:
-    """Known keys of the right types, the required ones present, no empty list."""
+    """Known keys of the right types, the required ones present, no empty list, and every
+    number finite (TOML reads nan and inf: a theta of nan ran trials that never moved)."""
     check_keys(where, grid, GRID_KEYS)
     for key, value in grid.items():
         if not matches(value, GRID_KEYS[key]):
             raise MtsError(f"{where}: {key!r} must be {type_name(GRID_KEYS[key])}, got {value!r}")
         if isinstance(value, list) and not value:
             raise MtsError(f"{where}: {key!r} is empty")
+        items = value if key in NUMBER_LISTS else [value] if GRID_KEYS[key] is float else []
+        if key in PAIR_LISTS:
+            if not all(isinstance(v, list) and len(v) == 2 for v in value):
+                raise MtsError(f"{where}: {key!r} must be a list of pairs, got {value!r}")
+            items = [x for pair in value for x in pair]
+        if not all(_finite(v) for v in items):
+            raise MtsError(f"{where}: {key!r} must hold finite numbers, got {value!r}")
     targets = ("target_yz",) if "target_yz" in grid else ("target_y", "target_z")
     for key in (*GRID_REQUIRED, *targets):
         if key not in grid:
             raise MtsError(f"{where}: {key!r} is missing")
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 LOOP_KEYS: tuple[str, ...] = ("k_max", "queue_init", "centring", "naive_move", "noise")
