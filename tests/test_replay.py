@@ -746,6 +746,10 @@ def test_a_recording_changed_since_its_replay_is_not_re_read(small_dataset, tmp_
     assert f"{copies[0]}: changed since it was replayed" in res.output
     assert len(list((tmp_path / "rep" / "rrd").glob("*.rrd"))) == 1  # the other one
     assert len(pd.read_csv(tmp_path / "rep" / "failures.csv")) == 1
+    # view of the other trial neither hashes nor lists the changed recording
+    other = Path(copies[1]).stem
+    res = run("view", tmp_path / "r", "--trial", other, "--save", tmp_path / "o.rrd")
+    assert res.exit_code == 0 and "changed since" not in res.output, res.output
     res = run("export", tmp_path / "r", "--out", tmp_path / "x")
     assert res.exit_code == 1, res.output
     listed = pd.read_csv(tmp_path / "x" / "failures.csv")

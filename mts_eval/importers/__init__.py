@@ -41,15 +41,25 @@ def input_rig(inp: TrialInput, rig: RigProfile | None) -> RigProfile:
     return rig if rig is not None else get_rig(inp.rig or DEFAULT_RIG)
 
 
-def open_input(inp: TrialInput, rig: RigProfile | None) -> RecordingTrial | AuthorsTrial:
-    """``open_trial`` for one input: its rig (see ``input_rig``), overrides and trust; an
-    input re-read from a replay folder must be the recording that was replayed."""
+def verify_replayed(inp: TrialInput) -> None:
+    """MtsError when an input re-read from a replay folder is no longer the recording that
+    was replayed (its SHA-256 is not the one run.json kept)."""
     if inp.replayed is not None and digest(inp.path)[1] != inp.replayed:
         raise MtsError(
             f"{inp.path}: changed since it was replayed (its SHA-256 is not the replay "
             "folder's run.json's): its images are not those the results were computed "
             "from; replay it again"
         )
+
+
+def open_input(
+    inp: TrialInput, rig: RigProfile | None, verify: bool = True
+) -> RecordingTrial | AuthorsTrial:
+    """``open_trial`` for one input: its rig (see ``input_rig``), overrides and trust;
+    with ``verify``, an input re-read from a replay folder must be the recording that was
+    replayed (``verify_replayed``: a pass over its bytes)."""
+    if verify:
+        verify_replayed(inp)
     return open_trial(inp.path, input_rig(inp, rig), inp.overrides, inp.trust_pickle)
 
 

@@ -306,10 +306,9 @@ def trial_rrds(
     for inp in inputs:
         if str(inp.path) in skip:
             continue
-        try:
-            path = _trial_rrd(
-                open_input(inp, rig), steps, config, seg, out_dir, only, by_id, raw_images
-            )
+        try:  # with one trial named, only its recording is verified (in _trial_rrd)
+            src = open_input(inp, rig, verify=only is None)
+            path = _trial_rrd(src, inp, steps, config, seg, out_dir, only, by_id, raw_images)
         except MtsError as err:
             failed.append(failure(inp.path, "rerun", err))
             continue
@@ -320,6 +319,7 @@ def trial_rrds(
 
 def _trial_rrd(
     src: Any,
+    inp: Any,
     steps: Any,
     config: Any,
     seg: Any,
@@ -331,11 +331,14 @@ def _trial_rrd(
     """The .rrd of one opened trial (None when ``only`` names another trial)."""
     from dataclasses import asdict
 
+    from mts_eval.importers import verify_replayed
     from mts_eval.replay import trial_geometry
 
     try:
-        if only is not None and src.trial_id != only:
-            return None
+        if only is not None:
+            if src.trial_id != only:
+                return None
+            verify_replayed(inp)
         geometry = trial_geometry(src.meta, src.rig, config.geometry)
         mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
