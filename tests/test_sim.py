@@ -148,7 +148,10 @@ def test_an_array_given_to_simulate_is_the_condition_r_and_has_nine_cameras(tmp_
     the grid's for its own array (a subset), else the largest camera offset; an array of
     another camera count than the layout's nine is refused before anything is written
     (it wrote recordings no replay could read)."""
-    from mts_eval.sim.run import _condition_r, grid_specs, load_grid
+    from mts_eval.sim.run import _with_array, grid_specs, load_grid
+
+    def _condition_r(array, spec):
+        return _with_array([spec], array)[0].r
 
     spec = grid_specs(load_grid("real"), 1, 0)[0]
     assert _condition_r("harvey-2019:cameras=plus", spec) == spec.r == 0.048

@@ -25,7 +25,7 @@ from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.fileio import atomic_write_text, digest
-from mts_eval.geometry import definition, geometry_file, get_geometry, in_folder
+from mts_eval.geometry import ArrayGeometry, definition, geometry_file, get_geometry, in_folder
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.layout.manifest import MANIFEST, write_manifest
 from mts_eval.layout.rig import get_rig
@@ -276,7 +276,7 @@ def simulate_trial(
         "scene": scene,
         "seed": spec.seed,
         "geometry": spec.geometry,
-        **_recorded_file(spec.geometry),
+        **_recorded_file(spec.geometry, geometry),
         "segmenter": segmenter,
         "params": asdict(params),
         "stop_reason": reason,
@@ -287,12 +287,13 @@ def simulate_trial(
     return trial, meta
 
 
-def _recorded_file(spec: str) -> dict[str, Any]:
-    """A geometry file's fields, kept in the trial's metadata (``geometry_definition``):
-    the recording then names its array whatever becomes of the file."""
+def _recorded_file(spec: str, geometry: ArrayGeometry) -> dict[str, Any]:
+    """A geometry file's fields (of ``geometry``, the array ``spec`` names), kept in the
+    trial's metadata (``geometry_definition``): the recording then names its array
+    whatever becomes of the file."""
     if geometry_file(spec) is None:
         return {}
-    return {"geometry_definition": definition(get_geometry(spec).full())}
+    return {"geometry_definition": definition(geometry.full())}
 
 
 def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[str, Any]:
@@ -388,12 +389,12 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
         _remove(stale)  # left by a run that was killed
 
 
-def _condition_r(spec: str, trial: TrialSpec) -> float:
-    """The condition r of a trial run with the array ``spec``: its radius where it has one
-    (sphere), the grid's where it is the grid's own array (a camera subset of it), else
-    its largest camera offset (before, the grid's r was kept: a custom array recorded as
-    r = 0.048, harvey-2019's). The recording layout holds harvey-2019's nine cameras, so an
-    array of another count is refused."""
+def _with_array(specs: list[TrialSpec], spec: str) -> list[TrialSpec]:
+    """``specs`` run with the array ``spec`` instead of the grid's, each with the condition
+    r of that array: its radius where it has one (sphere), the grid's where it is the
+    grid's own array (a camera subset of it), else its largest camera offset (before, the
+    grid's r was kept: a custom array recorded as r = 0.048, harvey-2019's). The recording
+    layout holds harvey-2019's nine cameras, so an array of another count is refused."""
     g = get_geometry(spec)
     n = get_rig("harvey-2019").n_cameras
     if g.n_cameras != n:
@@ -401,11 +402,16 @@ def _condition_r(spec: str, trial: TrialSpec) -> float:
             f"geometry {spec!r} has {g.n_cameras} cameras; the simulator records the "
             f"harvey-2019 layout of {n}"
         )
-    if "r" in g.params:
-        return float(g.params["r"])
-    if np.array_equal(g.offsets, get_geometry(trial.geometry).offsets):
-        return trial.r
-    return round(float(np.linalg.norm(g.offsets, axis=1).max()), 4)
+    own = {s.geometry: np.array_equal(g.offsets, get_geometry(s.geometry).offsets) for s in specs}
+    radius = round(float(np.linalg.norm(g.offsets, axis=1).max()), 4)
+    return [
+        replace(
+            s,
+            geometry=spec,
+            r=float(g.params["r"]) if "r" in g.params else s.r if own[s.geometry] else radius,
+        )
+        for s in specs
+    ]
 
 
 def simulate_dataset(
@@ -434,7 +440,7 @@ def simulate_dataset(
         estimator = with_full_paths(estimator, Path.cwd())
     if geometry is not None:  # the controllers' array instead of the grid's (e.g. a subset)
         geometry = in_folder(geometry, Path.cwd())  # a file: found wherever the workers run
-        specs = [replace(s, geometry=geometry, r=_condition_r(geometry, s)) for s in specs]
+        specs = _with_array(specs, geometry)
     settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
     settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
