@@ -402,7 +402,8 @@ def _with_array(specs: list[TrialSpec], spec: str) -> list[TrialSpec]:
             f"geometry {spec!r} has {g.n_cameras} cameras; the simulator records the "
             f"harvey-2019 layout of {n}"
         )
-    own = {s.geometry: np.array_equal(g.offsets, get_geometry(s.geometry).offsets) for s in specs}
+    grids = {s.geometry for s in specs}  # the grid's arrays, each compared once
+    own = {k: np.array_equal(g.offsets, get_geometry(k).offsets) for k in grids}
     radius = round(float(np.linalg.norm(g.offsets, axis=1).max()), 4)
     return [
         replace(
