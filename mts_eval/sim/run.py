@@ -138,17 +138,24 @@ def check_grid(where: str, grid: dict[str, Any]) -> None:
             raise MtsError(f"{where}: {key!r} must be {type_name(GRID_KEYS[key])}, got {value!r}")
         if isinstance(value, list) and not value:
             raise MtsError(f"{where}: {key!r} is empty")
-        items = value if key in NUMBER_LISTS else [value] if GRID_KEYS[key] is float else []
-        if key in PAIR_LISTS:
-            if not all(isinstance(v, list) and len(v) == 2 for v in value):
-                raise MtsError(f"{where}: {key!r} must be a list of pairs, got {value!r}")
-            items = [x for pair in value for x in pair]
-        if not all(_finite(v) for v in items):
+        if not all(_finite(v) for v in _numbers(where, key, value)):
             raise MtsError(f"{where}: {key!r} must hold finite numbers, got {value!r}")
     targets = ("target_yz",) if "target_yz" in grid else ("target_y", "target_z")
     for key in (*GRID_REQUIRED, *targets):
         if key not in grid:
             raise MtsError(f"{where}: {key!r} is missing")
+
+
+def _numbers(where: str, key: str, value: Any) -> list[Any]:
+    """The numbers a grid value holds: a number list's items, both of each pair of a pair
+    list, a float key's value; none of any other key."""
+    if key in PAIR_LISTS:
+        if not all(isinstance(v, list) and len(v) == 2 for v in value):
+            raise MtsError(f"{where}: {key!r} must be a list of pairs, got {value!r}")
+        return [x for pair in value for x in pair]
+    if key in NUMBER_LISTS:
+        return list(value)
+    return [value] if GRID_KEYS[key] is float else []
 
 
 def _finite(v: Any) -> bool:
