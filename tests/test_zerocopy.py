@@ -228,3 +228,80 @@ def test_info_reads_the_messages_rosbags_misses():
     info = recording_info(FIXTURES / "ros2" / "talker_mcap")
     rates = {t["topic"]: t["rate_hz"] for t in info["topics"]}
     assert rates["/topic"] == pytest.approx(2.0, abs=0.05)
+
+
+def _chunked_mcap(path: Path, compression: str) -> list:
+    """An MCAP file of 60 String messages in chunks of about 4 messages (the mcap
+    package's writer, ``compression`` 'none' or 'zstd'); its chunk indexes."""
+    from mcap.writer import CompressionType, Writer
+
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=200, compression=CompressionType[compression.upper()])
+        w.start("ros2", "test")
+        schema = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        chan = w.register_channel("/s", "cdr", schema)
+        for k in range(60):
+            text = f"message {k:02d}".encode() + b"\x00"
+            data = b"\x00\x01\x00\x00" + len(text).to_bytes(4, "little") + text
+            w.add_message(chan, log_time=1000 + k, data=data, publish_time=1000 + k)
+        w.finish()
+    with path.open("rb") as fh:
+        return list(make_reader(fh).get_summary().chunk_indexes)
+
+
+@pytest.mark.parametrize(
+    ("compression", "ahead"), [("none", True), ("none", False), ("zstd", False)]
+)
+def test_every_chunk_is_checked_before_its_messages(tmp_path, monkeypatch, compression, ahead):
+    """Chunks are checked on a worker thread ahead of the reader (stored uncompressed,
+    numba loaded) or as each is opened: whichever chunk k has a bad CRC, the read yields
+    the messages before chunk k, none of chunk k's, and then fails; an intact file reads
+    the same with and without checks."""
+    import struct
+
+    import numba  # noqa: F401  (loaded: the worker's loop may be used)
+
+    from mts_eval.importers import crc
+
+    made = []
+    checker = crc.checker if ahead else lambda *a: None
+    monkeypatch.setattr(crc, "checker", lambda *a: made.append(checker(*a)) or made[-1])
+    path = tmp_path / "c.mcap"
+    chunks = _chunked_mcap(path, compression)
+    assert len(chunks) >= 10
+    with AnyReader([path]) as reader:
+        intact = [(t, bytes(raw)) for _, t, raw in zerocopy.messages(reader, reader.connections)]
+        again = zerocopy.messages(reader, reader.connections, verify=True)
+        assert [(t, bytes(raw)) for _, t, raw in again] == intact and len(intact) == 60
+    clean = path.read_bytes()
+    for k in (0, 1, len(chunks) // 2, len(chunks) - 1):
+        data = bytearray(clean)
+        crc_at = chunks[k].chunk_start_offset + 9 + 24
+        struct.pack_into("<I", data, crc_at, struct.unpack_from("<I", data, crc_at)[0] ^ 1)
+        path.write_bytes(bytes(data))
+        seen = []
+        with AnyReader([path]) as reader, pytest.raises(ValueError, match="checksum mismatch"):
+            for _, t, raw in zerocopy.messages(reader, reader.connections, verify=True):
+                seen.append((t, bytes(raw)))
+        before = [m for m in intact if m[0] < chunks[k].message_start_time]
+        assert seen == before, k
+    assert all(made) and len(made) == 5 if ahead else not any(made)
+
+
+def test_a_chunk_beyond_the_file_is_not_given_to_the_worker(tmp_path):
+    """The worker reads memory the index points at: a chunk whose records would lie past
+    the file's end is left to the reader, which refuses it in one line."""
+    from types import SimpleNamespace
+
+    path = tmp_path / "c.mcap"
+    chunks = _chunked_mcap(path, "none")
+    buf = memoryview(path.read_bytes())
+    last = chunks[-1]
+    assert zerocopy._stored(buf, last)[1] == last.compressed_size > 0
+    for size in (len(buf), last.compressed_size + len(buf)):
+        info = SimpleNamespace(**{**vars(last), "compressed_size": size, "uncompressed_size": size})
+        assert zerocopy._stored(buf, info) == (0, 0, 0)
+        with pytest.raises(ValueError, match="lies beyond the data"):
+            zerocopy._unpacked(buf, info, True)
+    far = SimpleNamespace(**{**vars(last), "chunk_start_offset": len(buf) - 20})
+    assert zerocopy._stored(buf, far) == (0, 0, 0)

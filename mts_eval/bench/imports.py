@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from mts_eval.bench.common import Figures, figure, interleaved_best
 from mts_eval.geometry import get_geometry
-from mts_eval.importers import get_rig, open_trial, zerocopy
+from mts_eval.importers import crc, get_rig, open_trial, zerocopy
 from mts_eval.importers.rosbags_reader import typestore_of
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import CameraImage, Step, Trial
@@ -87,11 +87,27 @@ def _import_unverified(path: Path) -> None:
         zerocopy.VERIFY_CRC = True
 
 
-def _crc_cost(path: Path) -> float:
+def _import_inline(path: Path) -> None:
+    """The import checking each chunk as it is opened (where numba is not loaded)."""
+    checker, crc.checker = crc.checker, lambda *a: None
+    try:
+        _import(path)
+    finally:
+        crc.checker = checker
+
+
+def _crc_cost(path: Path) -> tuple[float, float]:
+    """Import time with chunk CRCs checked over that without: checked ahead on the worker
+    thread (numba is loaded here), and checked in line."""
     t = interleaved_best(
-        {"crc": (lambda: _import(path), 1), "none": (lambda: _import_unverified(path), 1)}, 3
+        {
+            "crc": (lambda: _import(path), 1),
+            "inline": (lambda: _import_inline(path), 1),
+            "none": (lambda: _import_unverified(path), 1),
+        },
+        3,
     )
-    return t["crc"] / t["none"]
+    return t["crc"] / t["none"], t["inline"] / t["none"]
 
 
 def run() -> Figures:
@@ -118,7 +134,9 @@ def run() -> Figures:
             vs = key.replace("_vs_raw", "_vs_rosbags")
             out[vs] = figure(t["plain"] / imp, "ratio", ">= 2")
             if fmt == "ros2-mcap":  # the chunk CRC pass: import with it / without it
-                out["import_mcap_crc_cost"] = figure(_crc_cost(path), "x", "<= 1.1")
+                ahead, inline = _crc_cost(path)
+                out["import_mcap_crc_cost"] = figure(ahead, "x", "<= 1.1")
+                out["import_mcap_crc_cost_inline"] = figure(inline, "x", "none set")
             out[key.replace("_vs_raw", "_captures_per_s")] = figure(
                 N_STEPS / imp, "captures/s", "none set"
             )

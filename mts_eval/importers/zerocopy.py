@@ -21,6 +21,8 @@ from isal.isal_zlib import crc32  # zlib's CRC-32, about 6 times as fast (ISA-L)
 from rosbags.rosbag1 import Reader as Ros1Reader
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader
 
+from mts_eval.importers import crc
+
 Raw = tuple[Any, int, memoryview]  # (connection, log time ns, message bytes)
 
 # Every read verifies MCAP chunk CRCs; only the benchmark's reference run turns this off.
@@ -112,12 +114,9 @@ def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
         yield connection, entry.time, _slice(chunk, pos + 8 + hlen, dlen, "message data")
 
 
-def _mcap_chunk(
-    buf: memoryview, info: Any, chans: dict[int, Any], verify: bool
-) -> Iterator[Raw | None]:
-    """One MCAP chunk's messages in log-time order, after a None that stands for its start
-    time (so a heap merge opens the chunk only when its turn comes)."""
-    yield None
+def _unpacked(buf: memoryview, info: Any, verify: bool) -> memoryview:
+    """One MCAP chunk's records, decompressed (the mapped slice itself when stored
+    uncompressed) and, with ``verify``, checked against the chunk's CRC."""
     head = info.chunk_start_offset + 9  # opcode and record length
     n_comp = _U32.unpack_from(buf, head + 28)[0]
     data = _slice(buf, head + 40 + n_comp, info.compressed_size, "chunk data")
@@ -128,6 +127,53 @@ def _mcap_chunk(
     crc = _U32.unpack_from(buf, head + 24)[0]
     if verify and crc and crc32(records) != crc:
         raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
+    return records
+
+
+def _stored(buf: memoryview, info: Any) -> tuple[int, int, int]:
+    """An uncompressed chunk's records (start, size) in the file and its stored CRC; a
+    chunk that does not fit the file gives (0, 0, 0), for ``_unpacked`` to refuse."""
+    head = info.chunk_start_offset + 9
+    if head + 40 > len(buf):
+        return 0, 0, 0
+    start = head + 40 + _U32.unpack_from(buf, head + 28)[0]
+    size = info.compressed_size
+    if size != info.uncompressed_size or start + size > len(buf):
+        return 0, 0, 0
+    return start, size, _U32.unpack_from(buf, head + 24)[0]
+
+
+class _Chunks:
+    """Chunks' records, each checked against its CRC before it is handed out (with
+    ``verify``): where they are stored uncompressed, by a worker thread ahead of the
+    reader (``crc.checker``, in the order a log-time merge opens them: by start time),
+    else as each is opened."""
+
+    def __init__(self, buf: memoryview, chunks: list[Any], verify: bool) -> None:
+        self.buf, self.verify = buf, verify
+        order = sorted(chunks, key=lambda c: c.message_start_time)  # stable, as merge is
+        self.slot = {c.chunk_start_offset: j for j, c in enumerate(order)}
+        stored = verify and all(c.compression == "" for c in order)
+        self.ahead = crc.checker(buf, [_stored(buf, c) for c in order]) if stored else None
+
+    def records(self, info: Any) -> memoryview:
+        if self.ahead is None:
+            return _unpacked(self.buf, info, self.verify)
+        records = _unpacked(self.buf, info, False)
+        if not self.ahead.good(self.slot[info.chunk_start_offset]):
+            raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
+        return records
+
+    def close(self) -> None:
+        if self.ahead is not None:
+            self.ahead.close()
+
+
+def _mcap_chunk(info: Any, chans: dict[int, Any], chunks: _Chunks) -> Iterator[Raw | None]:
+    """One MCAP chunk's messages in log-time order, after a None that stands for its start
+    time (so a heap merge opens the chunk only when its turn comes)."""
+    yield None
+    records = chunks.records(info)
     found, pos = [], 0
     while pos < len(records):
         op, n = _MCAP_RECORD.unpack_from(records, pos)
@@ -148,13 +194,17 @@ def _mcap(storage: McapReader, chans: dict[int, Any], verify: bool) -> Iterator[
     """MCAP storage: every chunk holding one of the channels, merged by log time."""
     if not storage.chunks or any(c.compression not in DECOMPRESSORS for c in storage.chunks):
         return None
-    buf = _map(Path(str(storage.path)))
-    sources = [
-        _keyed(c.message_start_time, _mcap_chunk(buf, c, chans, verify))
-        for c in storage.chunks
-        if any(c.channel_count.get(i, 0) for i in chans)
-    ]
-    return (m[1] for m in heapq.merge(*sources, key=lambda m: m[0]) if m[1] is not None)
+    used = [c for c in storage.chunks if any(c.channel_count.get(i, 0) for i in chans)]
+    chunks = _Chunks(_map(Path(str(storage.path))), used, verify)
+    sources = [_keyed(c.message_start_time, _mcap_chunk(c, chans, chunks)) for c in used]
+    return _merged(heapq.merge(*sources, key=lambda m: m[0]), chunks)
+
+
+def _merged(merge: Iterator[tuple[int, Raw | None]], chunks: _Chunks) -> Iterator[Raw]:
+    try:
+        yield from (m[1] for m in merge if m[1] is not None)
+    finally:
+        chunks.close()
 
 
 def _keyed(start_ns: int, chunk: Iterator[Raw | None]) -> Iterator[tuple[int, Raw | None]]:
