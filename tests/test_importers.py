@@ -1143,10 +1143,8 @@ def test_a_rig_with_its_own_robot(tmp_path):
     _gantry_urdf(tmp_path / "gantry.urdf")
     text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
     text = text.replace('name = "harvey-2019"', 'name = "gantry"')
-    text = text.replace(
-        'joint_states = "/joint_states"',
-        'joint_states = "/joint_states"\nurdf = "gantry.urdf"\nrobot_frame = "cam"',
-    )
+    text = text.replace('urdf = "ur5-lift"', 'urdf = "gantry.urdf"')
+    text = text.replace('robot_frame = "camera_link"', 'robot_frame = "cam"')
     (tmp_path / "gantry.toml").write_text(text)
     rig = get_rig(str(tmp_path / "gantry.toml"))
     names = ("px", "py", "pz", "rz", "ry", "rx")
@@ -1174,6 +1172,30 @@ def test_a_rig_with_its_own_robot(tmp_path):
     res = CliRunner().invoke(main, [*replay, "0.5", "--out", str(tmp_path / "ur5")])
     assert res.exit_code == 0, res.output
     assert "m 0 (the joint states lack the rig's robot's joints)" in res.output
+
+
+def test_a_rig_that_names_no_robot_has_the_shipped_one_said(tmp_path):
+    """A profile without ``urdf`` gets m(q) of the shipped UR5-on-lift: where m is used
+    (w2 > 0) that is a warning line and a record per trial; harvey-2019 names its robot
+    (``ur5-lift``) and with w2 = 0 no robot is used, so neither says it."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
+    assert 'urdf = "ur5-lift"' in text
+    text = text.replace('name = "harvey-2019"', 'name = "mine"').replace('urdf = "ur5-lift"', "")
+    (tmp_path / "mine.toml").write_text(text)
+    write_trial(tmp_path / "t.bag", "ros1", make_trial(n_steps=3), RIG, GEOM, META)
+    said = "robot the shipped UR5-on-lift for m(q) (the rig profile names no urdf)"
+    base = ["replay", str(tmp_path / "t.bag"), "--segmenter", "logged"]
+    for rig, w2, warned in (("mine.toml", "0.5", True), ("harvey-2019", "0.5", False)):
+        for weights, expect in ((["--w2", w2], warned), (["--w2", "0"], False)):
+            out = tmp_path / f"r-{rig}-{weights[1]}"
+            rig_arg = str(tmp_path / rig) if rig.endswith(".toml") else rig
+            res = CliRunner().invoke(main, [*base, *weights, "--rig", rig_arg, "--out", str(out)])
+            assert res.exit_code == 0, res.output
+            assert (said in res.output) == expect, (rig, weights, res.output)
+            row = pd.read_csv(out / "trials.csv").iloc[0]
+            assert ("UR5-on-lift" in str(row["assumed"])) == expect
 
 
 def test_doctor_suggests_the_recordings_own_topics(tmp_path):

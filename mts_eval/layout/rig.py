@@ -23,6 +23,7 @@ from mts_eval.schema import check_fields
 RIG_DIR = "layout/rigs"
 TOPIC_FIELDS: tuple[str, ...] = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
 TOPIC_FIELDS += ("truth_topic", "label_topic", "depth_topic")
+SHIPPED_URDFS = {"ur5-lift": "robots/ur5_lift.urdf"}  # robots a profile may name, in mts_eval
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,11 @@ class RigProfile:
         if not (math.isfinite(self.sync_tolerance) and self.sync_tolerance >= 0):
             raise MtsError(f"{where}: sync_tolerance must be >= 0 s, got {self.sync_tolerance}")
         self._check_topics(where)
-        for key in ("urdf", "msg_dir"):
-            value = getattr(self, key)
-            if value is not None and not self.resolve(value).exists():
-                raise MtsError(f"{where}: {key} {self.resolve(value)} does not exist")
+        msg_dir = None if self.msg_dir is None else self.resolve(self.msg_dir)
+        paths = {"urdf": self.urdf_path(), "msg_dir": msg_dir}
+        for key, path in paths.items():
+            if path is not None and not path.exists():
+                raise MtsError(f"{where}: {key} {path} does not exist")
         n = get_geometry(self.geometry).n_cameras
         if n != self.n_cameras:
             raise MtsError(
@@ -98,6 +100,15 @@ class RigProfile:
         """A path the profile names: relative to the profile's own folder."""
         p = Path(name)
         return p if p.is_absolute() or not self.source_file else Path(self.source_file).parent / p
+
+    def urdf_path(self) -> Path | None:
+        """The rig's robot: a shipped one by name (SHIPPED_URDFS), else a URDF file
+        relative to the profile; None where the profile names none."""
+        if self.urdf is None:
+            return None
+        if self.urdf in SHIPPED_URDFS:
+            return Path(str(resources.files("mts_eval") / SHIPPED_URDFS[self.urdf]))
+        return self.resolve(self.urdf)
 
     def camera_candidates(self, i: int) -> list[str]:
         """Topics that may carry camera i, in order of preference."""
@@ -240,7 +251,8 @@ camera_topics = ["/pi_camera_{{i}}/rgb_image", "/pi_camera_{{i}}/image_raw/compr
 # sync_tolerance = 0.025       # seconds: one image per camera per capture, spread at most this
 # steps = "captures"           # or "logged": only captures the controller logged are steps
 # joint_states = "/joint_states"          # sensor_msgs/JointState, for m(q)
-# urdf = "robot.urdf"          # the rig's robot (default: the shipped UR5-on-lift)
+# urdf = "robot.urdf"          # the rig's robot for m(q): a URDF file, or "ur5-lift" (the
+#                              #   shipped UR5 on its lift, harvey-2019's: the default, said)
 # robot_frame = "camera_link"  # the URDF frame of the reference camera
 # logged_topic = "/move_to_see_data"      # move_to_see_msgs/moveToSee: logged p, gradient
 # controller_topic = "/mts/controller"    # std_msgs/String JSON: gradient, pose_delta

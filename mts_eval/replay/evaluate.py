@@ -227,6 +227,8 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     m = manipulability(data, g) if config.w2 else np.zeros_like(p)
     if config.w2 and data.q is None:  # f = w1 p + w2 * 0: said, not silent
         assumed["m"] = "0 (the joint states lack the rig's robot's joints)"
+    elif config.w2 and data.robot_assumed:  # m(q) of a robot the rig did not name
+        assumed["robot"] = "the shipped UR5-on-lift for m(q) (the rig profile names no urdf)"
     # steps where a camera pose is out of the arm's reach, scored m = 0 there (w2 > 0)
     unreachable = int(np.any(m == 0, axis=1).sum()) if config.w2 and data.q is not None else 0
     w1, w2 = float(config.w1), float(config.w2)  # type: ignore[arg-type]

@@ -59,6 +59,7 @@ class TrialData:
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
     robot: Robot | None = None  # the rig's robot, whose joints ``q`` are
+    robot_assumed: bool = False  # the rig names no URDF: ``robot`` is the shipped one
     # a single-view estimator's output per step: direction (steps, 3), pitch and roll
     # (steps, 2); NaN at steps without a reference image or without pitch and roll
     est_dir: NDArray[np.float64] | None = None
@@ -79,9 +80,8 @@ class TrialData:
 def rig_robot(rig: RigProfile) -> Robot:
     """The rig's robot: its profile's URDF and reference-camera frame, else the shipped
     UR5-on-lift."""
-    if rig.urdf is None:
-        return default_robot()
-    return load_robot(str(rig.resolve(rig.urdf)), rig.robot_frame)
+    path = rig.urdf_path()
+    return default_robot() if path is None else load_robot(str(path), rig.robot_frame)
 
 
 def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
@@ -285,6 +285,7 @@ def extract(
         recorded,
         {**dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
         robot=robot,
+        robot_assumed=rig.urdf is None,
         est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
         est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
         p_measured=p_measured,
