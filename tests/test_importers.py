@@ -1198,6 +1198,38 @@ def test_a_rig_that_names_no_robot_has_the_shipped_one_said(tmp_path):
             assert ("UR5-on-lift" in str(row["assumed"])) == expect
 
 
+def test_a_rig_that_does_not_say_8uc3s_channel_order_has_it_said(tmp_path):
+    """8UC3 names no channel order: a profile without ``bgr_encodings`` reads it as BGR
+    (OpenCV's) and says so, once per trial (warning line, trials' assumed and notes);
+    ``bgr_encodings = []`` reads it as RGB, which swaps the target's red for blue."""
+    from importlib import resources
+
+    text = (resources.files("mts_eval") / "layout/rigs/harvey-2019.toml").read_text()
+    lines = [x for x in text.splitlines() if not x.startswith("bgr_encodings")]
+    unsaid = "\n".join(lines).replace('name = "harvey-2019"', 'name = "unsaid"')
+    (tmp_path / "unsaid.toml").write_text(unsaid)
+    (tmp_path / "rgb.toml").write_text(
+        unsaid.replace('name = "unsaid"', 'name = "rgb"\nbgr_encodings = []')
+    )
+    from mts_eval.bench.imports import bench_trial  # the simulator's views of a pepper
+
+    write_trial(tmp_path / "t.bag", "ros1", bench_trial(2, size=64), RIG, GEOM, META)
+    said = "8UC3 channel order BGR (the rig profile does not say: bgr_encodings)"
+    p0 = {}
+    for rig in ("unsaid", "rgb", "harvey-2019"):
+        out = tmp_path / f"r-{rig}"
+        rig_arg = rig if rig == "harvey-2019" else str(tmp_path / f"{rig}.toml")
+        res = CliRunner().invoke(
+            main, ["replay", str(tmp_path / "t.bag"), "--rig", rig_arg, "--out", str(out)]
+        )
+        assert res.exit_code == 0, res.output
+        assert (said in res.output) == (rig == "unsaid"), (rig, res.output)
+        row = pd.read_csv(out / "trials.csv").iloc[0]
+        assert (said in str(row["assumed"])) == (rig == "unsaid")
+        p0[rig] = row["p_0"]
+    assert p0["unsaid"] == p0["harvey-2019"] > 0.01 > p0["rgb"]
+
+
 def test_doctor_suggests_the_recordings_own_topics(tmp_path):
     """A recording with renamed topics: doctor names the camera pattern and the joint
     states it does have, in the spelling a rig profile takes."""

@@ -32,7 +32,7 @@ from mts_eval.importers.history import JointStates
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.sync import ApproximateSync, Capture, SyncStats
 from mts_eval.importers.tf import TfBuffer
-from mts_eval.layout.rig import RigProfile, msg_texts
+from mts_eval.layout.rig import DEFAULT_BGR, RigProfile, msg_texts
 from mts_eval.model import METHODS, CameraImage, GroundTruth, LoggedValues, Step, TrueGradient
 
 NEVER = 2**63 - 1
@@ -289,7 +289,17 @@ class RecordingTrial(TrialSource):
             rgb, data, fmt = compressed_rgb(m.msg, where)
             keep = self.rig.rotate == 0  # encoded bytes only when they show what we show
             return rotate(rgb, self.rig.rotate), data if keep else None, fmt if keep else None
-        return raw_rgb(m.msg, self.rig.bgr_encodings, where, self.rig.rotate), None, None
+        if self.rig.bgr_encodings is None and m.msg.encoding in DEFAULT_BGR:
+            self._assume_bgr(str(m.msg.encoding))
+        return raw_rgb(m.msg, self.rig.bgr, where, self.rig.rotate), None, None
+
+    def _assume_bgr(self, encoding: str) -> None:
+        """Say once that images of an encoding without a channel order were read as BGR."""
+        assumed = self.meta.setdefault("assumed", {})
+        key = f"{encoding} channel order"
+        if key not in assumed:
+            assumed[key] = "BGR (the rig profile does not say: bgr_encodings)"
+            self.meta["notes"] = [*self.meta.get("notes", []), f"{encoding} images read as BGR"]
 
     def steps(self) -> Iterator[Step]:
         """Stream the trial's Steps in time order."""

@@ -186,7 +186,7 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
                 rgb = compressed_rgb(m.msg, where)[0]
                 sizes.add((rgb.shape[1], rgb.shape[0], "jpeg"))
             else:
-                rgb = raw_rgb(m.msg, rig.bgr_encodings, where)
+                rgb = raw_rgb(m.msg, rig.bgr, where)
                 sizes.add((rgb.shape[1], rgb.shape[0], str(m.msg.encoding)))
         except MtsError as err:
             problems.append(str(err))

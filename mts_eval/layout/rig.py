@@ -23,6 +23,7 @@ from mts_eval.schema import check_fields
 RIG_DIR = "layout/rigs"
 TOPIC_FIELDS: tuple[str, ...] = ("joint_states", "logged_topic", "controller_topic", "trial_topic")
 TOPIC_FIELDS += ("truth_topic", "label_topic", "depth_topic")
+DEFAULT_BGR = ("8UC3",)  # OpenCV's order for an encoding that names none: read so, and said
 SHIPPED_URDFS = {"ur5-lift": "robots/ur5_lift.urdf"}  # robots a profile may name, in mts_eval
 
 
@@ -35,7 +36,7 @@ class RigProfile:
     n_cameras: int
     camera_topics: tuple[str, ...]
     about: str = ""
-    bgr_encodings: tuple[str, ...] = ("8UC3",)
+    bgr_encodings: tuple[str, ...] | None = None  # unset: DEFAULT_BGR, said where it is used
     rotate: int = 0
     sync_tolerance: float = 0.025
     steps: str = "captures"
@@ -100,6 +101,11 @@ class RigProfile:
         """A path the profile names: relative to the profile's own folder."""
         p = Path(name)
         return p if p.is_absolute() or not self.source_file else Path(self.source_file).parent / p
+
+    @property
+    def bgr(self) -> tuple[str, ...]:
+        """The encodings whose bytes are read as BGR: the profile's, else DEFAULT_BGR."""
+        return DEFAULT_BGR if self.bgr_encodings is None else self.bgr_encodings
 
     def urdf_path(self) -> Path | None:
         """The rig's robot: a shipped one by name (SHIPPED_URDFS), else a URDF file
@@ -246,7 +252,8 @@ camera_topics = ["/pi_camera_{{i}}/rgb_image", "/pi_camera_{{i}}/image_raw/compr
 
 # --- optional (the defaults; uncomment to change) ---
 # about = ""                   # one line shown by `mts-eval rig list`
-# bgr_encodings = ["8UC3"]     # image encodings whose bytes are BGR, not RGB
+# bgr_encodings = ["8UC3"]     # image encodings whose bytes are BGR, not RGB (unset: 8UC3
+#                              #   is read as BGR, and said; [] reads it as RGB)
 # rotate = 0                   # degrees (0, 90, 180, 270) applied to images before segmenting
 # sync_tolerance = 0.025       # seconds: one image per camera per capture, spread at most this
 # steps = "captures"           # or "logged": only captures the controller logged are steps
