@@ -801,7 +801,13 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     from mts_eval.fileio import refuse_overlap
     from mts_eval.report.runs import is_replay_dir, load_replay_dir
 
-    if len(inputs) == 1 and is_replay_dir(Path(inputs[0])):
+    folders = [i for i in inputs if is_replay_dir(Path(i))]
+    if folders and len(inputs) > 1:
+        raise click.UsageError(
+            f"{folders[0]} is a replay folder, which is read alone: give it as the only input "
+            "(or give the recordings, to replay them together now)"
+        )
+    if folders:
         if kw.get("out"):
             refuse_overlap(Path(kw["out"]), [Path(inputs[0])])
         ctx = click.get_current_context()

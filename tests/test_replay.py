@@ -367,6 +367,10 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     assert again.exit_code == 0, again.output
     assert "--segmenter, --eps ignored" in again.output
     assert (tmp_path / "c" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
+    # a replay folder beside other inputs is refused in one line, naming it
+    both = run("report", tmp_path / "r", dataset, "--by", "theta", "--out", tmp_path / "d")
+    assert both.exit_code == 2 and not (tmp_path / "d").exists()
+    assert f"{tmp_path / 'r'} is a replay folder, which is read alone" in both.output
 
 
 @pytest.mark.slow
