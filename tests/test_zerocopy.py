@@ -249,20 +249,24 @@ def _chunked_mcap(path: Path, compression: str) -> list:
         return list(make_reader(fh).get_summary().chunk_indexes)
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 @pytest.mark.parametrize(
-    ("compression", "ahead"), [("none", True), ("none", False), ("zstd", False)]
+    ("compression", "ahead"),
+    [("none", "worker"), ("none", "broken worker"), ("none", ""), ("zstd", "")],
 )
 def test_every_chunk_is_checked_before_its_messages(tmp_path, monkeypatch, compression, ahead):
     """Chunks are checked on a worker thread ahead of the reader (stored uncompressed,
-    numba loaded) or as each is opened: whichever chunk k has a bad CRC, the read yields
-    the messages before chunk k, none of chunk k's, and then fails; an intact file reads
-    the same with and without checks."""
+    numba loaded) or as each is opened (also where the worker fails): whichever chunk k
+    has a bad CRC, the read yields the messages before chunk k, none of chunk k's, and
+    then fails; an intact file reads the same with and without checks."""
     import struct
 
     import numba  # noqa: F401  (loaded: the worker's loop may be used)
 
     from mts_eval.importers import crc
 
+    if ahead == "broken worker":
+        monkeypatch.setattr(crc, "_kernel", lambda: None)  # calling None fails in the thread
     made = []
     checker = crc.checker if ahead else lambda *a: None
     monkeypatch.setattr(crc, "checker", lambda *a: made.append(checker(*a)) or made[-1])

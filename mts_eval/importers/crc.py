@@ -68,15 +68,23 @@ class Checker:
         starts, sizes, expected = (np.array(v, np.int64) for v in zip(*spans, strict=True))
         self.state = np.where(expected == 0, GOOD, PENDING).astype(np.uint8)  # 0: not stored
         self.stop = np.zeros(1, np.uint8)
+        self.ended = False  # the worker returned (or failed: chunks left PENDING)
         args = (np.frombuffer(buf, np.uint8), starts, sizes, expected.astype(np.uint32))
-        self.thread = threading.Thread(
-            target=_kernel(), args=(_isal_crc32(), *args, self.state, self.stop), daemon=True
-        )
+        self.thread = threading.Thread(target=self._work, args=args, daemon=True)
         self.thread.start()
 
-    def good(self, j: int) -> bool:
-        """Whether chunk j's records match its CRC (waiting for the worker to get there)."""
+    def _work(self, *args: Any) -> None:
+        try:
+            _kernel()(_isal_crc32(), *args, self.state, self.stop)
+        finally:
+            self.ended = True  # an exception (numba's, say) is printed by threading
+
+    def good(self, j: int) -> bool | None:
+        """Whether chunk j's records match its CRC, waiting for the worker to get there;
+        None if the worker ended without checking it (the reader then checks it)."""
         while self.state[j] == PENDING:
+            if self.ended:
+                return None if self.state[j] == PENDING else bool(self.state[j] == GOOD)
             time.sleep(20e-6)
         return bool(self.state[j] == GOOD)
 

@@ -159,8 +159,11 @@ class _Chunks:
     def records(self, info: Any) -> memoryview:
         if self.ahead is None:
             return _unpacked(self.buf, info, self.verify)
+        verdict = self.ahead.good(self.slot[info.chunk_start_offset])
+        if verdict is None:  # the worker could not check it
+            return _unpacked(self.buf, info, True)
         records = _unpacked(self.buf, info, False)
-        if not self.ahead.good(self.slot[info.chunk_start_offset]):
+        if not verdict:
             raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
         return records
 
