@@ -57,6 +57,10 @@ def _kernel() -> Any:
                 got = crc(np.uint32(0), np.uint64(base + starts[j]), np.uint64(sizes[j]))
                 state[j] = 1 if got == expected[j] else 2
 
+    # compiled (or loaded from numba's cache) here, in the caller's thread: a process
+    # forked while the worker held numba's compiler lock would inherit it held
+    none, no = np.frombuffer(b"\0", np.uint8), np.zeros(0, np.int64)
+    check(_isal_crc32(), none, no, no, no.astype(np.uint32), none[:0].copy(), np.zeros(1, np.uint8))
     return check
 
 
