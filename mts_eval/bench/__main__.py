@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from mts_eval.bench import cli, imports, kinematics, pipeline, segment
-from mts_eval.bench.common import Figures
+from mts_eval.bench.common import Figures, figure, fix_allocator
 from mts_eval.fileio import atomic_write_text
 
 BENCHMARKS = [cli.run, kinematics.run, segment.run, imports.run, pipeline.run]
@@ -17,7 +17,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("reports/bench.json"))
     args = parser.parse_args()
-    figures: Figures = {}
+    threshold = fix_allocator()
+    figures: Figures = {
+        "malloc_mmap_threshold_mib": figure(
+            threshold, "MiB", "fixed (0: not glibc, left dynamic): references independent of order"
+        )
+    }
     for bench in BENCHMARKS:
         figures.update(bench())
     for key, fig in sorted(figures.items()):

@@ -1,7 +1,9 @@
-"""Shared shape of a benchmark figure."""
+"""Shared shape of a benchmark figure, and the allocator every run is made with."""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Callable
 from typing import Any
@@ -36,3 +38,24 @@ def interleaved_best(
         for name, (fn, number) in fns.items():
             best[name] = min(best[name], best_of(fn, 1, number))
     return best
+
+
+MMAP_THRESHOLD_MIB = 32  # glibc's largest dynamic value
+
+
+def fix_allocator() -> float:
+    """Fix glibc's mmap and trim thresholds (``mallopt``; MiB set, 0 where the C library
+    is not glibc). By default glibc raises them after freeing a large block, and a process
+    that has (building a colour table, say) allocates message-sized buffers from its heap
+    instead of mapping each one: rosbags' reading, the references of the import and
+    replay figures, then took 56 instead of 78 ms (ROS 1) and 110 instead of 210 ms
+    (MCAP). Fixed, the references do not depend on what the process ran before."""
+    name = ctypes.util.find_library("c")
+    libc = ctypes.CDLL(name) if name else None
+    mallopt = getattr(libc, "mallopt", None)
+    if mallopt is None:
+        return 0.0
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    ok = mallopt(m_mmap_threshold, MMAP_THRESHOLD_MIB << 20)
+    ok &= mallopt(m_trim_threshold, 2 * MMAP_THRESHOLD_MIB << 20)
+    return float(MMAP_THRESHOLD_MIB) if ok else 0.0
