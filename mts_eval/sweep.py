@@ -67,6 +67,8 @@ def with_w2(setting: dict[str, Any], swept: Collection[str]) -> dict[str, Any]:
 
 
 def parse_sweep_grid(items: list[str]) -> SweepGrid:
+    """The grid of NAME=VALUES items; a name given twice sweeps the values of both, and a
+    value given twice is one setting."""
     log_taus: list[float] = []
     values: dict[str, list[Any]] = {}
     for item in items:
@@ -82,18 +84,15 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
         elif key == "log_tau":
             log_taus += parse_grid(text).tolist()
         elif key in NUMERIC:
-            values[key] = parse_grid(text).tolist()
-        elif key in TEXT:
-            sep = "," if key == "gradient" else ";"
-            values[key] = [v.strip() for v in text.split(sep) if v.strip()]
-        elif key == "cameras":
-            sep = ";" if ";" in text else ","  # index lists: 'cameras=1,3,4,5,7;plus'
-            values[key] = [v.strip() for v in text.split(sep) if v.strip()]
+            values[key] = [*values.get(key, []), *parse_grid(text).tolist()]
+        elif key in TEXT or key == "cameras":
+            values[key] = [*values.get(key, []), *_words(key, text)]
         else:
             raise MtsError(
                 f"sweep grid {item!r}: unknown parameter {key!r}; known: tau, log_tau, "
                 f"{', '.join(NUMERIC + TEXT)}, cameras"
             )
+    values = {k: list(dict.fromkeys(v)) for k, v in values.items()}  # each value once
     if "cameras" in values:  # camera subsets are geometries: of each one swept, else recorded
         subsets = values.pop("cameras")
         arrays = values.get("geometry", [""])
@@ -103,6 +102,14 @@ def parse_sweep_grid(items: list[str]) -> SweepGrid:
             for c in subsets
         ]
     return SweepGrid(tuple(sorted(set(log_taus))), values)
+
+
+def _words(key: str, text: str) -> list[str]:
+    """A text parameter's values: gradient forms split at commas, geometries at
+    semicolons, camera subsets at semicolons where there are any (index lists hold commas:
+    'cameras=1,3,4,5,7;plus'), else at commas."""
+    sep = "," if key == "gradient" or (key == "cameras" and ";" not in text) else ";"
+    return [v.strip() for v in text.split(sep) if v.strip()]
 
 
 def setting_row(

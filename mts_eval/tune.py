@@ -84,6 +84,9 @@ def parse_space(items: list[str], tau_levels: int = 201) -> Space:
     dims: list[Dimension] = []
     log_taus: tuple[float, ...] = ()
     choices: list[str] = []
+    given = [item.partition("=")[0].strip().replace("log_tau", "tau") for item in items]
+    if len(set(given)) < len(given):  # one dimension each: a second would be merged or lost
+        raise MtsError(f"search space: a parameter is given twice in {items}")
     for item in items:
         name, eq, text = (part.strip() for part in item.partition("="))
         ranged = text.count(":") == 1 and name in ("tau", "log_tau", *NUMERIC)

@@ -1063,3 +1063,25 @@ def test_files_of_the_settings_are_kept_by_their_full_paths(small_dataset, tmp_p
     params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
     assert params["geometry"] == str(tmp_path / "arr.toml")
     assert params["segmenter"] == f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'}"
+
+
+def test_a_sweep_grid_name_given_twice_sweeps_both_and_a_value_twice_once(dataset, tmp_path):
+    """``--grid eps=1 --grid eps=2,1`` sweeps eps 1 and 2 (the second list replaced the
+    first), ``eps=1,1`` is one setting (it ended in a traceback), and tune, whose
+    parameters are one dimension each, refuses a name given twice."""
+    from mts_eval.errors import MtsError
+    from mts_eval.sweep import parse_sweep_grid
+    from mts_eval.tune import parse_space
+
+    grid = parse_sweep_grid(["eps=1", "eps=2,1", "gradient=paper", "gradient=relative,paper"])
+    assert grid.values == {"eps": [1.0, 2.0], "gradient": ["paper", "relative"]}
+    assert parse_sweep_grid(["cameras=all", "cameras=plus;all"]).values == {
+        "geometry": ["cameras=all", "cameras=plus"]
+    }
+    for twice in (["eps=1,2", "eps=3"], ["w1=0.5:1", "w1=0.6,0.7"], ["tau=1:2", "log_tau=0,1"]):
+        with pytest.raises(MtsError, match="given twice"):
+            parse_space(twice)
+    args = ["sweep", dataset, "--segmenter", "logged", "--grid", "eps=1,1"]
+    res = run(*args, "--out", tmp_path / "s")
+    assert res.exit_code == 0, res.output
+    assert pd.read_csv(tmp_path / "s" / "sweep.csv")["eps"].tolist() == [1.0]
