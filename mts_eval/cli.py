@@ -448,7 +448,7 @@ def doctor(recordings: tuple[str, ...], rig_name: str | None, as_json: bool) -> 
     type=click.Choice(["ros1", "ros2-mcap", "ros2-sqlite3", "mcap"]),
 )
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=int, default=1, show_default=True)
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option(
     "--segmenter",
     "seg_spec",
@@ -555,7 +555,7 @@ def simulate(
 )
 @click.option("--option", "options", multiple=True, help="Only these options (repeatable).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=int, default=1, show_default=True)
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--force", is_flag=True, help="Replace an existing OUT.")
 def calibrate(
     out: str, scenes: int, options: tuple[str, ...], seed: int, jobs: int, force: bool
@@ -895,7 +895,7 @@ def replay(inputs: tuple[str, ...], out: str, **kw: Any) -> None:
 )
 @click.option(
     "--max-trial-plots",
-    type=int,
+    type=click.IntRange(min=0),
     default=40,
     show_default=True,
     help="Per-trial trajectory plots to draw (the first N trials).",
