@@ -53,9 +53,9 @@ def _kernel() -> Any:
         for j in range(starts.size):
             if stop[0]:
                 return
-            if state[j] == 0:
+            if state[j] == PENDING:
                 got = crc(np.uint32(0), np.uint64(base + starts[j]), np.uint64(sizes[j]))
-                state[j] = 1 if got == expected[j] else 2
+                state[j] = GOOD if got == expected[j] else BAD
 
     # compiled (or loaded from numba's cache) here, in the caller's thread: a process
     # forked while the worker held numba's compiler lock would inherit it held
