@@ -1228,6 +1228,16 @@ def test_a_rig_that_does_not_say_8uc3s_channel_order_has_it_said(tmp_path):
         assert (said in str(row["assumed"])) == (rig == "unsaid")
         p0[rig] = row["p_0"]
     assert p0["unsaid"] == p0["harvey-2019"] > 0.01 > p0["rgb"]
+    images = {  # doctor says it too
+        rig: next(
+            c
+            for c in doctor(tmp_path / "t.bag", get_rig(str(tmp_path / f"{rig}.toml")))
+            if c.name == "images"
+        )
+        for rig in ("unsaid", "rgb")
+    }
+    assert images["unsaid"].status == "WARN" and "8UC3 read as BGR" in images["unsaid"].detail
+    assert images["rgb"].status == "PASS"
 
 
 def test_doctor_suggests_the_recordings_own_topics(tmp_path):

@@ -17,7 +17,7 @@ from mts_eval.importers.decode import compressed_rgb, raw_rgb
 from mts_eval.importers.mcap_reader import chunks_without_crc
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.tf import TfBuffer
-from mts_eval.layout.rig import RigProfile, msg_texts
+from mts_eval.layout.rig import DEFAULT_BGR, RigProfile, msg_texts
 
 
 @dataclass(frozen=True)
@@ -197,8 +197,13 @@ def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
             checks.append(Check("images", "FAIL", f"cameras differ in size: {sorted(sizes)}"))
         else:  # encodings may differ: each decodes to RGB (a raw/JPEG mix: cameras WARNs)
             w, h, _ = next(iter(sizes))
-            encodings = ", ".join(sorted({enc for _, _, enc in sizes}))
-            checks.append(Check("images", "PASS", f"all {w}x{h}, {encodings}"))
+            found = {enc for _, _, enc in sizes}
+            unsaid = sorted(found & set(DEFAULT_BGR)) if rig.bgr_encodings is None else []
+            detail = f"all {w}x{h}, {', '.join(sorted(found))}" + "".join(
+                f"; {enc} read as BGR: the rig profile does not say (bgr_encodings)"
+                for enc in unsaid
+            )
+            checks.append(Check("images", "WARN" if unsaid else "PASS", detail))
     return checks, not missing and not rig.shared_topics(chosen)
 
 
