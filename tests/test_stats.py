@@ -286,3 +286,17 @@ def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
     assert in_sample > 31.2 and abs(out["3dmts_delta_area_pct"] - 30) < 2.5
     with pytest.raises(MtsError, match="40 scene"):
         held_out(rows, 0.001)
+
+
+def test_the_latex_table_escapes_a_conditions_name_and_values():
+    """A condition such as leaf_density = "5% & up" made a table.tex that LaTeX cannot
+    read (only % was escaped, and not in the condition's name)."""
+    from mts_eval.report.tables import plain_latex, to_latex
+
+    t = _trials([30.0, 20.0], [10.0, 5.0]).drop(columns="theta")
+    t["leaf_density"] = ["5% & up", "5% & up", "low_#2", "low_#2"]
+    text = to_latex(paper_table(t, "leaf_density"), "leaf_density")
+    assert text.splitlines()[2].startswith(r"leaf\_density & ")
+    assert r"5\% \& up & " in text and r"low\_\#2 & " in text
+    plain = plain_latex(t[["trial", "leaf_density"]], {"trial": "trial_id"})
+    assert r"trial\_id & leaf\_density \\" in plain and r"t0000-3dmts & 5\% \& up \\" in plain

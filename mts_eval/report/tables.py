@@ -215,18 +215,31 @@ def to_markdown(table: pd.DataFrame, by: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+TEX_SPECIAL = {c: "\\" + c for c in "&%$#_{}"}
+TEX_SPECIAL |= {"~": r"\~{}", "^": r"\^{}", "\\": r"\textbackslash{}"}
+
+
+def tex(text: str) -> str:
+    r"""``text`` with LaTeX's special characters escaped (a condition's name or value).
+
+    >>> print(tex("leaf_density 5%"))
+    leaf\_density 5\%
+    """
+    return "".join(TEX_SPECIAL.get(c, c) for c in text)
+
+
 def to_latex(table: pd.DataFrame, by: str) -> str:
     lines = [
         r"\begin{tabular}{c|cc|cc|c|c|c}",
         r"\hline",
-        f"{by} & "
+        f"{tex(by)} & "
         + r"\multicolumn{2}{c|}{Naive} & \multicolumn{2}{c|}{3DMTS} & paired & trials & pairs \\",
         r" & $\bar{f}_N$ & $\Delta A$ [\%] & $\bar{f}_N$ & $\Delta A$ [\%] & "
         r"$\Delta A_{3DMTS} - \Delta A_{naive}$ [95\% CI] & & \\",
         r"\hline",
     ]
-    for c in _cells(table, by, (r"\textbf{", "}")):
-        lines.append(" & ".join(x.replace("%", r"\%") for x in c) + r" \\")
+    for key, *c in _cells(table, by, (r"\textbf{", "}")):
+        lines.append(" & ".join([tex(key), *(x.replace("%", r"\%") for x in c)]) + r" \\")
     lines += [r"\hline", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
 
@@ -344,11 +357,8 @@ def plain_markdown(table: pd.DataFrame, names: dict[str, str]) -> str:
 
 
 def plain_latex(table: pd.DataFrame, names: dict[str, str]) -> str:
-    head = " & ".join(names.get(c, c).replace("_", r"\_") for c in table.columns)
-    body = [
-        " & ".join(_fmt(v).replace("_", r"\_").replace("%", r"\%") for v in row) + r" \\"
-        for row in table.itertuples(False)
-    ]
+    head = " & ".join(tex(names.get(c, c)) for c in table.columns)
+    body = [" & ".join(tex(_fmt(v)) for v in row) + r" \\" for row in table.itertuples(False)]
     cols = "c" * len(table.columns)
     return (
         "\n".join(
