@@ -288,10 +288,11 @@ def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
         held_out(rows, 0.001)
 
 
-def test_the_latex_table_escapes_a_conditions_name_and_values():
+def test_the_tables_escape_a_conditions_name_and_values():
     """A condition such as leaf_density = "5% & up" made a table.tex that LaTeX cannot
-    read (only % was escaped, and not in the condition's name)."""
-    from mts_eval.report.tables import plain_latex, to_latex
+    read (only % was escaped, and not in the condition's name); "<5 | x" broke the HTML
+    and Markdown tables."""
+    from mts_eval.report.tables import plain_latex, to_html, to_latex
 
     t = _trials([30.0, 20.0], [10.0, 5.0]).drop(columns="theta")
     t["leaf_density"] = ["5% & up", "5% & up", "low_#2", "low_#2"]
@@ -300,3 +301,7 @@ def test_the_latex_table_escapes_a_conditions_name_and_values():
     assert r"5\% \& up & " in text and r"low\_\#2 & " in text
     plain = plain_latex(t[["trial", "leaf_density"]], {"trial": "trial_id"})
     assert r"trial\_id & leaf\_density \\" in plain and r"t0000-3dmts & 5\% \& up \\" in plain
+    t["leaf_density"] = ["<5 | x"] * 2 + ["b"] * 2
+    table = paper_table(t, "leaf_density")
+    assert r"| <5 \| x | " in to_markdown(table, "leaf_density")
+    assert "<td>&lt;5 | x</td>" in to_html(table, "leaf_density", "t")

@@ -211,7 +211,8 @@ HEADER = [
 def to_markdown(table: pd.DataFrame, by: str) -> str:
     head = [by, *HEADER]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(c) + " |" for c in _cells(table, by, ("**", "**"))]
+    cells = _cells(table, by, ("**", "**"))
+    lines += ["| " + " | ".join([key.replace("|", r"\|"), *c]) + " |" for key, *c in cells]
     return "\n".join(lines) + "\n"
 
 
@@ -258,8 +259,8 @@ def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "", header: s
     """The report page: ``header`` (how it was made), the paper table, then ``extra``."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in [by, *HEADER])
     body = "".join(
-        "<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>"
-        for row in _cells(table, by, ("<b>", "</b>"))
+        "<tr>" + "".join(f"<td>{c}</td>" for c in [html.escape(key), *row]) + "</tr>"
+        for key, *row in _cells(table, by, ("<b>", "</b>"))
     )
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
