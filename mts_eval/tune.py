@@ -110,9 +110,6 @@ def parse_space(items: list[str], tau_levels: int = 201) -> Space:
         log_taus = grid.log_taus
         dims.append(Dimension("log_tau", choices=grid.log_taus))
     dims += [Dimension(k, choices=tuple(v)) for k, v in grid.values.items()]
-    names = [d.name for d in dims]
-    if len(set(names)) < len(names):
-        raise MtsError(f"search space: a parameter is given twice in {items}")
     if not dims:
         raise MtsError("search space: give at least one parameter to search")
     return Space(tuple(dims), log_taus)

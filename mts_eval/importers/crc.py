@@ -74,8 +74,7 @@ class Checker:
         self.stop = np.zeros(1, np.uint8)
         self.ended = False  # the worker returned (or failed: chunks left PENDING)
         args = (np.frombuffer(buf, np.uint8), starts, sizes, expected.astype(np.uint32))
-        self.thread = threading.Thread(target=self._work, args=args, daemon=True)
-        self.thread.start()
+        threading.Thread(target=self._work, args=args, daemon=True).start()
 
     def _work(self, *args: Any) -> None:
         try:
