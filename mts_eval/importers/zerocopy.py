@@ -114,17 +114,22 @@ def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
         yield connection, entry.time, _slice(chunk, pos + 8 + hlen, dlen, "message data")
 
 
+def _chunk_head(buf: memoryview, info: Any) -> tuple[int, int]:
+    """Where an MCAP chunk's (compressed) records start in the file, and its stored CRC."""
+    head = info.chunk_start_offset + 9  # opcode and record length
+    n_comp = _U32.unpack_from(buf, head + 28)[0]
+    return head + 40 + n_comp, _U32.unpack_from(buf, head + 24)[0]
+
+
 def _unpacked(buf: memoryview, info: Any, verify: bool) -> memoryview:
     """One MCAP chunk's records, decompressed (the mapped slice itself when stored
     uncompressed) and, with ``verify``, checked against the chunk's CRC."""
-    head = info.chunk_start_offset + 9  # opcode and record length
-    n_comp = _U32.unpack_from(buf, head + 28)[0]
-    data = _slice(buf, head + 40 + n_comp, info.compressed_size, "chunk data")
+    start, crc = _chunk_head(buf, info)
+    data = _slice(buf, start, info.compressed_size, "chunk data")
     unpack = DECOMPRESSORS[info.compression]  # reads any buffer: the slice is not copied
     records = memoryview(unpack(data, info.uncompressed_size))  # type: ignore[arg-type]
     if len(records) != info.uncompressed_size:
         raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
-    crc = _U32.unpack_from(buf, head + 24)[0]
     if verify and crc and crc32(records) != crc:
         raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
     return records
@@ -133,14 +138,13 @@ def _unpacked(buf: memoryview, info: Any, verify: bool) -> memoryview:
 def _stored(buf: memoryview, info: Any) -> tuple[int, int, int]:
     """An uncompressed chunk's records (start, size) in the file and its stored CRC; a
     chunk that does not fit the file gives (0, 0, 0), for ``_unpacked`` to refuse."""
-    head = info.chunk_start_offset + 9
-    if head + 40 > len(buf):
+    if info.chunk_start_offset + 49 > len(buf):  # its header lies past the end
         return 0, 0, 0
-    start = head + 40 + _U32.unpack_from(buf, head + 28)[0]
+    start, crc = _chunk_head(buf, info)
     size = info.compressed_size
     if size != info.uncompressed_size or start + size > len(buf):
         return 0, 0, 0
-    return start, size, _U32.unpack_from(buf, head + 24)[0]
+    return start, size, crc
 
 
 class _Chunks:
