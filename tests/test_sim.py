@@ -5,13 +5,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rosbags.highlevel import AnyReader
 
 from mts_eval.cli import main
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.importers.inspect import doctor
 from mts_eval.model import LABEL_OCCLUDER, LABEL_TARGET
-from mts_eval.sim.render import render
+from mts_eval.sim import render as render_module
+from mts_eval.sim.render import render, target_share
 from mts_eval.sim.run import TrialSpec, simulate_trial
 from mts_eval.sim.scene import make_scene
 
@@ -90,6 +93,96 @@ def test_renderer_centre_pixel_is_the_analytic_hit_and_shade():
     assert labels[50, 50] == LABEL_OCCLUDER and depth[50, 50] == np.float32(0.7)
     hidden = render(scene, _looking_along_x(0.8), 101, 101, (60.0, 60.0))
     assert hidden[1][50, 50] == LABEL_TARGET  # a camera past the leaf sees the target
+
+
+def _full_boxes(R, o, f, leaves, fx, fy, width, height):
+    """Every primitive tested at every pixel (the renderer without its pixel boxes)."""
+    return np.tile([0, width - 1, 0, height - 1], (2 + leaves.shape[0], 1)).astype(np.int64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    distance=st.floats(0.01, 1.5),
+    look=st.floats(0.0, 1.5),
+    size=st.tuples(st.integers(8, 128), st.integers(8, 128)),
+    fov=st.tuples(st.floats(20.0, 120.0), st.floats(20.0, 120.0)),
+    extra_leaves=st.integers(0, 3),
+)
+def test_pixel_boxes_change_no_pixel(seed, distance, look, size, fov, extra_leaves):
+    """A primitive is tested only at the pixels of its box (its bounding sphere's tangent
+    cone): the images, labels, depths and target shares are those of testing every
+    primitive at every pixel, for cameras near, far, inside a leaf's sphere and looking
+    away, with leaves at any tilt."""
+    rng = np.random.default_rng(seed)
+    scene = make_scene(tuple(rng.uniform(-0.05, 0.05, 2)), (0.0, 0.02), 30.0, seed=seed)
+    centre = np.asarray(scene["target"]["centre"])
+    for _ in range(extra_leaves):
+        scene["occluders"].append(
+            {"centre": (centre + rng.normal(0, 0.06, 3)).tolist(),
+             "normal": rng.normal(0, 1, 3).tolist(), "axes": [0.05, 0.02],
+             "theta_deg": float(rng.uniform(0, 90)), "colour": [0.1, 0.5, 0.1]}
+        )  # fmt: skip
+    cam = centre + rng.normal(0, 1, 3) * distance
+    z = centre - cam + rng.normal(0, look, 3)
+    z /= np.linalg.norm(z)
+    x = np.cross(rng.normal(0, 1, 3), z)
+    x /= np.linalg.norm(x)
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = np.stack([x, np.cross(z, x), z], axis=1), cam
+    culled = render(scene, pose, *size, fov, np.random.default_rng(seed))
+    share = target_share(scene, pose, *size, fov)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(render_module, "_boxes", _full_boxes)
+        full = render(scene, pose, *size, fov, np.random.default_rng(seed))
+        assert target_share(scene, pose, *size, fov) == share
+    for a, b in zip(culled, full, strict=True):
+        np.testing.assert_array_equal(a, b)
+    _assert_boxes_hold_their_surfaces(scene, pose, size, fov, rng)
+
+
+def _assert_boxes_hold_their_surfaces(scene, pose, size, fov, rng):
+    """Every point of a primitive's surface in front of the camera projects into that
+    primitive's box less its pixel of margin (where the box does not end at the image's
+    edge), so a box cut short by less than a pixel fails too."""
+    from mts_eval.geometry import focal_lengths
+    from mts_eval.sim.render import _camera
+
+    R, o, _, _, box, f, leaves = _camera(scene, pose, *size, fov)
+    phi = rng.uniform(0, 2 * np.pi, 400)
+    ring = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    unit = rng.normal(size=(400, 3))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    surfaces = [f[0:3] + unit * f[3:6]]  # the target ellipsoid
+    height = rng.uniform(0, 1, (400, 1)) * f[13]
+    surfaces.append(f[9:12] + np.hstack([ring * f[12], height]))  # the stem
+    for L in leaves:  # each leaf's rim
+        surfaces.append(L[0:3] + ring[:, :1] * L[12] * L[6:9] + ring[:, 1:] * L[13] * L[9:12])
+    focal = focal_lengths(size, fov)
+    for j, points in enumerate(surfaces):
+        cam = (points - np.asarray(o)) @ R  # each point in the camera frame
+        cam = cam[cam[:, 2] > 1e-9]
+        for axis in (0, 1):
+            x = cam[:, axis] / cam[:, 2] * focal[axis] + size[axis] / 2 - 0.5
+            first, last = box[j, 2 * axis], box[j, 2 * axis + 1]
+            assert first == 0 or (x >= first + 1).all(), (j, axis)
+            assert last == size[axis] - 1 or (x <= last - 1).all(), (j, axis)
+
+
+def test_pixel_boxes_leave_out_what_a_primitive_cannot_cover():
+    """The boxes do cull: from the home pose the target's box is a small part of the
+    image, and a primitive behind the camera's image side keeps the whole image."""
+    from mts_eval.kinematics import HOME_Q, default_robot
+    from mts_eval.sim.render import _camera
+
+    pose = default_robot().frame_pose(HOME_Q)
+    scene = make_scene((0.0, 0.0), (0.0, 0.03), 45.0, seed=1)
+    box = _camera(scene, pose, 224, 224, (60.0, 60.0))[4]
+    width, height = box[0, 1] - box[0, 0] + 1, box[0, 3] - box[0, 2] + 1
+    assert 0 < width * height < 0.1 * 224 * 224
+    behind = np.array(pose)
+    behind[:3, 3] = scene["target"]["centre"]  # the camera inside the target's sphere
+    assert (_camera(scene, behind, 224, 224, (60.0, 60.0))[4][0] == [0, 223, 0, 223]).all()
 
 
 def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():

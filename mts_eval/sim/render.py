@@ -4,8 +4,10 @@ Per camera it returns RGB (uint8), a ground-truth label image (LABEL_* values) a
 (float32 metres along the optical axis). Cameras are pinholes with +z forward, x right,
 y down; shading is Lambertian with ambient light and a specular highlight on the pepper,
 plus optional Gaussian pixel noise seeded by the caller. Each pixel's ray is cast once
-against every primitive (the target ellipsoid, the stem cylinder, the leaf discs and the
-background plane) in one compiled pass; the nearest hit is shaded in the same pass.
+against the background plane and every primitive (the target ellipsoid, the stem
+cylinder, the leaf discs) whose pixel box holds the pixel: the pixels inside the tangent
+cone of a sphere around the primitive, so a primitive outside its box could only be
+missed. The nearest hit is shaded, noised and rounded in the same compiled pass.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ def pixel_rays(width: int, height: int, fov_x: float, fov_y: float) -> NDArray[n
 
 
 NOISE_BANK = 8
+_NO_NOISE = np.zeros((1, 1, 3), np.float32)
 
 
 @lru_cache(maxsize=4)
@@ -132,21 +135,32 @@ def _hit_leaf(o, d, L, j):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _nearest(o, d, f, leaves):
-    """Depth and index of the nearest surface along o + t d: 0 the target, 1 the stem,
-    2 + j leaf j, 2 + len(leaves) the background plane (depth inf: nothing is hit)."""
+def _inside(box, j, u, v):
+    """Whether pixel (u, v) lies in primitive j's pixel box (row j of ``box``)."""
+    return box[j, 0] <= u <= box[j, 1] and box[j, 2] <= v <= box[j, 3]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nearest(o, d, f, leaves, box, u, v):
+    """Depth and index of the nearest surface along o + t d, the ray of pixel (u, v): 0 the
+    target, 1 the stem, 2 + j leaf j, 2 + len(leaves) the background plane (depth inf:
+    nothing is hit). A primitive whose pixel box (``_boxes``) leaves out the pixel is not
+    tested: its test could only miss."""
     depth = (f[BG_X] - o[0]) / d[0] if d[0] > 0.0 else INF
     k = 2 + leaves.shape[0]
-    t = _hit_target(o, d, f)
-    if t < depth:
-        depth, k = t, 0
-    t = _hit_stem(o, d, f)
-    if t < depth:
-        depth, k = t, 1
-    for j in range(leaves.shape[0]):
-        t = _hit_leaf(o, d, leaves, j)
+    if _inside(box, 0, u, v):
+        t = _hit_target(o, d, f)
         if t < depth:
-            depth, k = t, 2 + j
+            depth, k = t, 0
+    if _inside(box, 1, u, v):
+        t = _hit_stem(o, d, f)
+        if t < depth:
+            depth, k = t, 1
+    for j in range(leaves.shape[0]):
+        if _inside(box, 2 + j, u, v):
+            t = _hit_leaf(o, d, leaves, j)
+            if t < depth:
+                depth, k = t, 2 + j
     return depth, k
 
 
@@ -214,29 +228,121 @@ def _ray(R, rays, px):
 
 
 @numba.njit(cache=True, nogil=True)
-def _cast(R, o, rays, f, leaves, rgb, labels, depth):
-    """Every pixel's nearest surface, its label, depth and colour (rgb in 0..255)."""
-    label_of = np.array([LABEL_TARGET, LABEL_STEM, LABEL_OCCLUDER, LABEL_BACKGROUND], np.uint8)
-    bg = 2 + leaves.shape[0]
-    for px in range(rays.shape[1]):
-        d = _ray(R, rays, px)
-        t, k = _nearest(o, d, f, leaves)
-        col = _shade(o, d, t, k, f, leaves)
-        labels[px] = label_of[0 if k == 0 else 1 if k == 1 else 3 if k == bg else 2]
-        depth[px] = 0.0 if t == INF else t
-        for i in range(3):
-            rgb[px, i] = np.float32(col[i]) * np.float32(255.0)
+def _slopes(a, z, rho):
+    """The least and greatest a / z over a sphere of radius ``rho`` at (a, z) in a plane
+    through the camera (z > rho): the slopes of the two tangents from the origin."""
+    root = rho * math.sqrt(a * a + z * z - rho * rho)
+    den = z * z - rho * rho
+    return (a * z - root) / den, (a * z + root) / den
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_target(R, o, rays, f, leaves):
+def _boxes(R, o, f, leaves, fx, fy, width, height):
+    """Per primitive (0 the target, 1 the stem, 2 + j leaf j) the pixels whose rays can
+    reach it, as columns u0..u1 and rows v0..v1 (an empty range where none can): those
+    inside the tangent cone of a sphere that holds the primitive, widened by a pixel. A
+    sphere reaching behind the image plane's side of the camera keeps every pixel."""
+    n = 2 + leaves.shape[0]
+    box = np.empty((n, 4), np.int64)
+    for j in range(n):
+        if j == 0:
+            cx, cy, cz = f[0], f[1], f[2]
+            rho = max(abs(f[3]), abs(f[4]), abs(f[5]))
+        elif j == 1:
+            cx, cy, cz = f[9], f[10], f[11] + 0.5 * f[13]
+            rho = math.sqrt(f[12] * f[12] + 0.25 * f[13] * f[13])
+        else:
+            cx, cy, cz = leaves[j - 2, 0], leaves[j - 2, 1], leaves[j - 2, 2]
+            rho = max(abs(leaves[j - 2, 12]), abs(leaves[j - 2, 13]))
+        rho = rho * (1.0 + 1e-6) + 1e-9
+        wx, wy, wz = cx - o[0], cy - o[1], cz - o[2]  # the centre in the camera frame
+        x = R[0, 0] * wx + R[1, 0] * wy + R[2, 0] * wz
+        y = R[0, 1] * wx + R[1, 1] * wy + R[2, 1] * wz
+        z = R[0, 2] * wx + R[1, 2] * wy + R[2, 2] * wz
+        box[j, 0], box[j, 1], box[j, 2], box[j, 3] = 0, width - 1, 0, height - 1
+        if not z > rho:  # (also where the pose is not finite)
+            continue
+        for axis, (a, focal, size) in enumerate(((x, fx, width), (y, fy, height))):
+            lo, hi = _slopes(a, z, rho)
+            first = min(max(lo * focal + 0.5 * size - 0.5, -2.0), size + 1.0)
+            last = min(max(hi * focal + 0.5 * size - 0.5, -2.0), size + 1.0)
+            box[j, 2 * axis] = max(math.floor(first) - 1, 0)
+            box[j, 2 * axis + 1] = min(math.ceil(last) + 1, size - 1)
+    return box
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_row(R, o, rays, v, box, f, leaves, dirs, depth, k):
+    """``_nearest`` for every pixel of row v: each pixel's world ray into ``dirs``, its
+    nearest depth and surface index into ``depth`` and ``k``. The primitives are tested
+    in ``_nearest``'s order, each over the pixels of its box in this row only."""
+    width = dirs.shape[0]
+    for u in range(width):
+        d = _ray(R, rays, v * width + u)
+        dirs[u, 0], dirs[u, 1], dirs[u, 2] = d
+        depth[u] = (f[BG_X] - o[0]) / d[0] if d[0] > 0.0 else INF
+        k[u] = 2 + leaves.shape[0]
+    for j in range(2 + leaves.shape[0]):
+        if not box[j, 2] <= v <= box[j, 3]:
+            continue
+        for u in range(box[j, 0], box[j, 1] + 1):
+            d = (dirs[u, 0], dirs[u, 1], dirs[u, 2])
+            if j == 0:
+                t = _hit_target(o, d, f)
+            elif j == 1:
+                t = _hit_stem(o, d, f)
+            else:
+                t = _hit_leaf(o, d, leaves, j - 2)
+            if t < depth[u]:
+                depth[u], k[u] = t, j
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast(R, o, rays, box, f, leaves, noise, sigma, rgb, labels, depth):
+    """Every pixel's nearest surface, its label, depth and colour: rgb (H x W x 3) in
+    0..255, rounded after adding ``noise`` (H x W x 3) times ``sigma`` where ``sigma`` > 0."""
+    label_of = np.array([LABEL_TARGET, LABEL_STEM, LABEL_OCCLUDER, LABEL_BACKGROUND], np.uint8)
+    bg = 2 + leaves.shape[0]
+    height, width = labels.shape
+    dirs = np.empty((width, 3))
+    t_row, k_row = np.empty(width), np.empty(width, np.int64)
+    for v in range(height):
+        _nearest_row(R, o, rays, v, box, f, leaves, dirs, t_row, k_row)
+        for u in range(width):
+            t, k = t_row[u], k_row[u]
+            col = _shade(o, (dirs[u, 0], dirs[u, 1], dirs[u, 2]), t, k, f, leaves)
+            labels[v, u] = label_of[0 if k == 0 else 1 if k == 1 else 3 if k == bg else 2]
+            depth[v, u] = 0.0 if t == INF else t
+            for i in range(3):
+                c = np.float32(col[i]) * np.float32(255.0)
+                if sigma > 0:
+                    c = c + noise[v, u, i] * sigma
+                rgb[v, u, i] = np.uint8(min(max(np.rint(c), np.float32(0.0)), np.float32(255.0)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_target(R, o, rays, width, box, f, leaves):
     """How many pixels' nearest surface is the target."""
     n = 0
-    for px in range(rays.shape[1]):
-        d = _ray(R, rays, px)
-        if _hit_target(o, d, f) < INF:  # most rays miss the target: no other test
-            n += _nearest(o, d, f, leaves)[1] == 0
+    for v in range(box[0, 2], box[0, 3] + 1):
+        for u in range(box[0, 0], box[0, 1] + 1):
+            px = v * width + u
+            d = _ray(R, rays, px)
+            if _hit_target(o, d, f) < INF:  # most rays miss the target: no other test
+                n += _nearest(o, d, f, leaves, box, u, v)[1] == 0
     return n
+
+
+def _camera(
+    scene: dict[str, Any], pose: NDArray[np.float64], width: int, height: int, fov: tuple
+) -> tuple[Any, ...]:
+    """What the compiled passes take: rotation, origin, rays, each primitive's pixel box
+    and the packed scene."""
+    f, leaves = _pack(scene)
+    rays = pixel_rays(width, height, *fov)
+    R, o = np.ascontiguousarray(pose[:3, :3]), tuple(pose[:3, 3].tolist())
+    fx, fy = focal_lengths((width, height), fov)
+    return R, o, rays, width, _boxes(R, o, f, leaves, fx, fy, width, height), f, leaves
 
 
 def target_share(
@@ -248,10 +354,7 @@ def target_share(
 ) -> float:
     """Ground-truth p of a camera at ``pose``: the share of its pixels whose nearest
     surface is the target (no shading, no noise; equal to the label image's share)."""
-    f, leaves = _pack(scene)
-    rays = pixel_rays(width, height, *fov_deg)
-    o = tuple(pose[:3, 3].tolist())
-    n = _count_target(np.ascontiguousarray(pose[:3, :3]), o, rays, f, leaves)
+    n = _count_target(*_camera(scene, pose, width, height, fov_deg))
     return float(n) / (width * height)
 
 
@@ -264,13 +367,11 @@ def render(
     rng: np.random.Generator | None = None,
 ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
     """RGB, labels and depth of ``scene`` seen by a camera at ``pose`` (4x4, world)."""
-    f, leaves = _pack(scene)
-    rays = pixel_rays(width, height, *fov_deg)
-    img = np.empty((height, width, 3), np.float32)
+    img = np.empty((height, width, 3), np.uint8)
     labels = np.empty((height, width), np.uint8)
     depth = np.empty((height, width), np.float32)
-    R, o = np.ascontiguousarray(pose[:3, :3]), tuple(pose[:3, 3].tolist())
-    _cast(R, o, rays, f, leaves, img.reshape(-1, 3), labels.reshape(-1), depth.reshape(-1))
-    if rng is not None and scene.get("image_noise", 0) > 0:
-        img += noise_frame(rng, img.shape) * np.float32(scene["image_noise"])
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8), labels, depth
+    sigma = np.float32(scene.get("image_noise", 0) if rng is not None else 0)
+    noise = noise_frame(rng, img.shape) if rng is not None and sigma > 0 else _NO_NOISE
+    R, o, rays, _, box, f, leaves = _camera(scene, pose, width, height, fov_deg)
+    _cast(R, o, rays, box, f, leaves, noise, sigma, img, labels, depth)
+    return img, labels, depth
