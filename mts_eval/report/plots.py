@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from mts_eval.fileio import atomic_write_bytes
 
@@ -20,10 +22,32 @@ def _fmt(v: Any) -> str:
     return f"{v:g}" if isinstance(v, int | float) else str(v)
 
 
+DPI, PAD_INCHES = 120, 0.1
+
+
 def save_figure(fig: plt.Figure, path: Path, force: bool = False) -> None:
-    """Render ``fig`` as PNG and write it atomically."""
+    """Render ``fig`` as PNG cut to what it draws plus ``PAD_INCHES`` (the padding beyond
+    the figure's edge in its face colour), and write it atomically. The figure is drawn
+    once and its pixels cut: savefig's ``bbox_inches="tight"``, used only where something
+    is drawn beyond the figure's edge, draws it twice (a third of a report's plotting)."""
+    fig.set_dpi(DPI)
+    agg = FigureCanvasAgg(fig)
+    agg.draw()
+    drawn = fig.get_tightbbox(agg.get_renderer())
+    width, height = agg.get_width_height()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    if drawn.x0 < 0 or drawn.y0 < 0 or drawn.x1 * DPI > width or drawn.y1 * DPI > height:
+        fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", pad_inches=PAD_INCHES)
+    else:
+        box = drawn.padded(PAD_INCHES)
+        x0, y0 = math.floor(box.x0 * DPI), math.floor(box.y0 * DPI)
+        x1, y1 = math.ceil(box.x1 * DPI), math.ceil(box.y1 * DPI)
+        face = np.array(fig.get_facecolor()) * 255
+        canvas = np.pad(np.asarray(agg.buffer_rgba()), ((1, 1), (1, 1), (0, 0)))
+        canvas[[0, -1], :], canvas[:, [0, -1]] = face, face  # a face-coloured border
+        rows = np.clip(np.arange(height - y1, height - y0) + 1, 0, height + 1)
+        cols = np.clip(np.arange(x0, x1) + 1, 0, width + 1)
+        plt.imsave(buf, canvas[np.ix_(rows, cols)], format="png")
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue(), force)
 
