@@ -110,6 +110,8 @@ def test_counterfactual_stopping(dataset, tmp_path):
         "0",
         "--p-max",
         "0.99",
+        "--max-trial-plots",
+        "0",
         "--out",
         tmp_path / "rep-loose",
     )
@@ -122,7 +124,7 @@ def test_counterfactual_stopping(dataset, tmp_path):
 def test_report_tables(small_dataset, tmp_path):
     res = run(
         "report", small_dataset, "--by", "theta", "--segmenter", "ground-truth",
-        "--out", tmp_path / "rep",
+        "--max-trial-plots", "0", "--out", tmp_path / "rep",
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     for name in ("table.md", "table.csv", "table.tex", "table.html", "trials.csv", "run.json"):

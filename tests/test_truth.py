@@ -168,7 +168,9 @@ def test_simulated_trials_carry_the_truth_through_replay_and_report(sim_dataset,
     # ground-truth p on a 5 mm-scale field: the array is close to the truth on approach
     assert mts["angle_to_true_deg"].median() < 15
     assert math.isfinite(mts["true_noise_floor_deg"].median())
-    res = runner.invoke(main, ["report", str(rep), "--by", "theta", "--out", str(out)])
+    res = runner.invoke(
+        main, ["report", str(rep), "--by", "theta", "--max-trial-plots", "0", "--out", str(out)]
+    )
     assert res.exit_code == 0, res.output
     errors = pd.read_csv(out / "gradient_error.csv")
     assert {"angle_median_deg", "angle_p90_deg", "length_ratio_median"} <= set(errors.columns)
