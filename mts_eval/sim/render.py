@@ -42,7 +42,7 @@ def pixel_rays(width: int, height: int, fov_x: float, fov_y: float) -> NDArray[n
 
 
 NOISE_BANK = 8
-_NO_NOISE = np.zeros((1, 1, 3), np.float32)
+_NO_NOISE = np.zeros((0, 0, 0, 3), np.float32)  # a bank of no frames
 
 
 @lru_cache(maxsize=4)
@@ -51,11 +51,10 @@ def _noise_bank(shape: tuple[int, ...]) -> NDArray[np.float32]:
     return np.random.default_rng(0).standard_normal((NOISE_BANK, *shape), dtype=np.float32)
 
 
-def noise_frame(rng: np.random.Generator, shape: tuple[int, ...]) -> NDArray[np.float32]:
-    """Unit Gaussian pixel noise: a bank frame chosen and flipped by ``rng``."""
-    k, fy, fx = rng.integers(NOISE_BANK), rng.integers(2), rng.integers(2)
-    frame = _noise_bank(tuple(shape))[k]
-    return frame[:: 1 - 2 * fy, :: 1 - 2 * fx]
+def noise_choice(rng: np.random.Generator) -> tuple[int, int, int]:
+    """Which bank frame a view's unit Gaussian pixel noise is, and whether it is flipped
+    upside down and left to right: drawn from ``rng``."""
+    return int(rng.integers(NOISE_BANK)), int(rng.integers(2)), int(rng.integers(2))
 
 
 def _pack(scene: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -298,25 +297,29 @@ def _nearest_row(R, o, rays, v, box, f, leaves, dirs, depth, k):
 
 
 @numba.njit(cache=True, nogil=True)
-def _cast(R, o, rays, box, f, leaves, noise, sigma, rgb, labels, depth):
+def _cast(R, o, rays, box, f, leaves, bank, choice, sigma, rgb, labels, depth):
     """Every pixel's nearest surface, its label, depth and colour: rgb (H x W x 3) in
-    0..255, rounded after adding ``noise`` (H x W x 3) times ``sigma`` where ``sigma`` > 0."""
+    0..255, rounded after adding ``sigma`` times the noise frame ``choice`` (frame,
+    upside down, left to right) of ``bank`` where ``sigma`` > 0."""
     label_of = np.array([LABEL_TARGET, LABEL_STEM, LABEL_OCCLUDER, LABEL_BACKGROUND], np.uint8)
     bg = 2 + leaves.shape[0]
     height, width = labels.shape
+    frame, flip_v, flip_u = choice
     dirs = np.empty((width, 3))
     t_row, k_row = np.empty(width), np.empty(width, np.int64)
     for v in range(height):
         _nearest_row(R, o, rays, v, box, f, leaves, dirs, t_row, k_row)
+        nv = height - 1 - v if flip_v else v
         for u in range(width):
             t, k = t_row[u], k_row[u]
             col = _shade(o, (dirs[u, 0], dirs[u, 1], dirs[u, 2]), t, k, f, leaves)
             labels[v, u] = label_of[0 if k == 0 else 1 if k == 1 else 3 if k == bg else 2]
             depth[v, u] = 0.0 if t == INF else t
+            nu = width - 1 - u if flip_u else u
             for i in range(3):
                 c = np.float32(col[i]) * np.float32(255.0)
                 if sigma > 0:
-                    c = c + noise[v, u, i] * sigma
+                    c = c + bank[frame, nv, nu, i] * sigma
                 rgb[v, u, i] = np.uint8(min(max(np.rint(c), np.float32(0.0)), np.float32(255.0)))
 
 
@@ -370,8 +373,11 @@ def render(
     img = np.empty((height, width, 3), np.uint8)
     labels = np.empty((height, width), np.uint8)
     depth = np.empty((height, width), np.float32)
-    sigma = np.float32(scene.get("image_noise", 0) if rng is not None else 0)
-    noise = noise_frame(rng, img.shape) if rng is not None and sigma > 0 else _NO_NOISE
+    sigma = np.float32(scene.get("image_noise", 0))
+    if rng is not None and sigma > 0:
+        bank, choice = _noise_bank((height, width, 3)), noise_choice(rng)
+    else:
+        bank, choice, sigma = _NO_NOISE, (0, 0, 0), np.float32(0)
     R, o, rays, _, box, f, leaves = _camera(scene, pose, width, height, fov_deg)
-    _cast(R, o, rays, box, f, leaves, noise, sigma, img, labels, depth)
+    _cast(R, o, rays, box, f, leaves, bank, choice, sigma, img, labels, depth)
     return img, labels, depth
