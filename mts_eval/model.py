@@ -222,6 +222,14 @@ class Trial:
         return len(self.steps)
 
 
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a x b of two 3-vectors: np.cross's products and differences, without its cost
+    (50 us a call, a quarter of packing a scene for each rendered view)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def leaf_frame(
     occ: Mapping[str, Any],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -230,8 +238,8 @@ def leaf_frame(
     n = np.asarray(occ["normal"], float)
     n /= np.linalg.norm(n)
     up = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(up, n)
+    e1 = _cross(up, n)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e2 = _cross(n, e1)
     th = math.radians(occ["theta_deg"])
     return n, math.cos(th) * e1 + math.sin(th) * e2, -math.sin(th) * e1 + math.cos(th) * e2
