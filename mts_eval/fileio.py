@@ -6,6 +6,7 @@ import fcntl
 import hashlib
 import os
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -88,13 +89,30 @@ def to_toml(doc: dict[str, Any], where: str) -> str:
         raise MtsError(f"{where}: cannot write it as TOML ({err})") from None
 
 
+_DIGESTS: dict[tuple[Any, ...], tuple[int, str]] = {}
+SETTLED_NS = 2_000_000_000  # a file changed less than this long ago is hashed again
+
+
 def digest(path: Path) -> tuple[int, str]:
     """Size in bytes and SHA-256 of a file (as ``sha256sum`` gives it), or of a folder's
     files (each one's relative name, then its bytes, in sorted order): what run.json
-    records of each input, and what proves that a recording is still the one written."""
+    records of each input, and what proves that a recording is still the one written.
+
+    A digest is kept for this process while every file's device, inode, size and change
+    times stay those it was computed from; files changed within ``SETTLED_NS`` of the
+    computation are not kept (a change within the clock's tick keeps the times, as git's
+    "racily clean" files), so a file changed since is always hashed again."""
     path = Path(path)
-    h, size = hashlib.sha256(), 0
     files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    stats = [f.stat() for f in files]
+    key = (str(path.resolve()), path.is_dir(), tuple(
+        (str(f), s.st_dev, s.st_ino, s.st_size, s.st_mtime_ns, s.st_ctime_ns)
+        for f, s in zip(files, stats, strict=True)
+    ))  # fmt: skip
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    started = time.time_ns()
+    h, size = hashlib.sha256(), 0
     for f in files:
         if path.is_dir():
             h.update(str(f.relative_to(path)).encode())
@@ -102,4 +120,6 @@ def digest(path: Path) -> tuple[int, str]:
             while chunk := fh.read(1 << 20):
                 h.update(chunk)
                 size += len(chunk)
+    if all(max(s.st_mtime_ns, s.st_ctime_ns) < started - SETTLED_NS for s in stats):
+        _DIGESTS[key] = size, h.hexdigest()
     return size, h.hexdigest()

@@ -2,6 +2,7 @@
 mix, interruptions leave nothing half-written, and bad settings fail in one line first."""
 
 import hashlib
+import os
 import signal
 import subprocess
 import sys
@@ -319,6 +320,35 @@ def test_help_imports_no_heavy_library():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip() == "[]", (res.stdout, res.stderr)
+
+
+def test_a_digest_is_kept_only_while_its_files_are_unchanged(tmp_path, monkeypatch):
+    """A settled file is hashed once per process; rewritten in place with its size and
+    modification time kept, it is hashed again (its change time moved) and its new digest
+    given. A file changed within the last seconds is never kept (a change in the same
+    clock tick would keep every time)."""
+    from mts_eval import fileio
+
+    hashed = []
+    real_sha256, rewritten = hashlib.sha256, (100, hashlib.sha256(b"b" * 100).hexdigest())
+    monkeypatch.setattr(fileio.hashlib, "sha256", lambda: hashed.append(1) or real_sha256())
+    fresh = tmp_path / "fresh.bin"
+    fresh.write_bytes(b"a" * 100)
+    assert digest(fresh) == digest(fresh) and len(hashed) == 2  # just written: not kept
+    f = tmp_path / "x.bin"
+    f.write_bytes(b"a" * 100)
+    real_now = time.time_ns
+    monkeypatch.setattr(fileio.time, "time_ns", lambda: real_now() + 10**10)  # settled
+    hashed.clear()
+    first = digest(f)
+    assert digest(f) == first and digest(tmp_path)[1] == digest(tmp_path)[1]
+    assert len(hashed) == 2  # the file once, the folder once
+    st = f.stat()
+    time.sleep(0.05)  # past the clock's tick
+    f.write_bytes(b"b" * 100)
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert f.stat().st_mtime_ns == st.st_mtime_ns and f.stat().st_size == st.st_size
+    assert digest(f) == rewritten != first
 
 
 def test_digest_of_a_file_and_of_a_folder(tmp_path):
