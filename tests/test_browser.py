@@ -29,23 +29,30 @@ def _browser():
     pytest.skip("headless Chromium (Debian package chromium) not installed")
 
 
-def render(page_path: Path, screenshot: Path | None = None) -> tuple[list, list[str]]:
-    """(images as [src, loaded], console errors) of ``page_path`` opened in Chromium."""
+@pytest.fixture(scope="module")
+def browser():
+    """One headless Chromium for the module's pages (starting one takes a second)."""
     sync_playwright = _browser()
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-        page = browser.new_page(viewport={"width": 1300, "height": 900})
-        errors: list[str] = []
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(page_path.resolve().as_uri(), wait_until="load")
-        images = page.evaluate(
-            "Array.from(document.images).map(i => [i.getAttribute('src'),"
-            " i.complete && i.naturalWidth > 0])"
-        )
-        if screenshot is not None:
-            page.screenshot(path=str(screenshot), full_page=True)
-        browser.close()
+        chromium = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield chromium
+        chromium.close()
+
+
+def render(browser, page_path: Path, screenshot: Path | None = None) -> tuple[list, list[str]]:
+    """(images as [src, loaded], console errors) of ``page_path`` opened in Chromium."""
+    page = browser.new_page(viewport={"width": 1300, "height": 900})
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(page_path.resolve().as_uri(), wait_until="load")
+    images = page.evaluate(
+        "Array.from(document.images).map(i => [i.getAttribute('src'),"
+        " i.complete && i.naturalWidth > 0])"
+    )
+    if screenshot is not None:
+        page.screenshot(path=str(screenshot), full_page=True)
+    page.close()
     return images, errors
 
 
@@ -80,8 +87,8 @@ def pages(tmp_path_factory, small_dataset):
 
 
 @pytest.mark.parametrize("name", ["table", "sweep", "tune"])
-def test_every_image_loads_and_nothing_errs(pages, name, tmp_path):
-    images, errors = render(pages[name], tmp_path / f"{name}.png")
+def test_every_image_loads_and_nothing_errs(browser, pages, name, tmp_path):
+    images, errors = render(browser, pages[name], tmp_path / f"{name}.png")
     assert images and all(ok for _, ok in images), [src for src, ok in images if not ok]
     assert errors == []
     assert (tmp_path / f"{name}.png").stat().st_size > 10_000  # a page was drawn
@@ -96,10 +103,10 @@ def test_every_image_loads_and_nothing_errs(pages, name, tmp_path):
             assert (pages[name].parent / href.split("'")[0]).is_file()
 
 
-def test_a_missing_image_is_seen(pages, tmp_path):
+def test_a_missing_image_is_seen(browser, pages, tmp_path):
     """The check itself can fail: the same page with one figure deleted."""
     copy = tmp_path / "r"
     shutil.copytree(pages["table"].parent, copy)
     (copy / "overlay_by_theta.png").unlink()
-    images, _ = render(copy / "table.html")
+    images, _ = render(browser, copy / "table.html")
     assert [src for src, ok in images if not ok] == ["overlay_by_theta.png"]
