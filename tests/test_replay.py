@@ -401,11 +401,11 @@ def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
 
 
 @pytest.mark.slow
-def test_sweep_on_a_local_dask_cluster_matches_processes(dataset, tmp_path):
+def test_sweep_on_a_local_dask_cluster_matches_processes(small_dataset, tmp_path):
     pytest.importorskip("distributed")
     args = [
         "sweep",
-        dataset,
+        small_dataset,
         "--segmenter",
         "rotated-hsv-gaussian",
         "--grid",
