@@ -685,17 +685,15 @@ def _config(kw: dict[str, Any]) -> ReplayConfig:
     from mts_eval.geometry import in_folder
     from mts_eval.registry import with_full_paths
     from mts_eval.replay import ReplayConfig
-    from mts_eval.replay.config import complete_weights
 
-    w1, w2 = complete_weights(kw["w1"], kw["w2"])
     # files by their full paths, as run.json keeps them: a later report reads the same
     geometry, estimator = kw["geom_spec"], kw.get("estimator")
     return ReplayConfig(
         segmenter=with_full_paths(kw["seg_spec"], Path.cwd()),
         geometry=None if geometry is None else in_folder(geometry, Path.cwd()),
         gradient=kw["gradient"],
-        w1=w1,
-        w2=w2,
+        w1=kw["w1"],
+        w2=kw["w2"],
         eps=kw["eps"],
         p_max=kw["p_max"],
         k_max=kw["k_max"],
@@ -1170,6 +1168,7 @@ def _rank_and_write(
     """Rank the settings of a sweep (or a tune's ``study``), print the best with the
     command that reproduces it, and write the output folder."""
     from mts_eval.replay import config_dict
+    from mts_eval.replay.config import derived_weight
     from mts_eval.report.runs import replay_warnings, write_sweep
     from mts_eval.sweep import (
         best_setting,
@@ -1211,9 +1210,8 @@ def _rank_and_write(
         first = summary.iloc[0]
         same = ", ".join(f"{k}={first[k]!s}" for k in fixed if first[k] == first[k])
         lines += [f"in every setting: {same}"] if same else []
-    derived = "w2" not in grid.values  # w2 = 1 - w1: shown with w1
-    swept = [k for k in keys if summary[k].nunique(dropna=False) > 1]
-    swept = [k for k in swept if k != "w2" or not derived]
+    derived = derived_weight(grid.values)  # 1 less the swept weight: shown with it
+    swept = [k for k in keys if summary[k].nunique(dropna=False) > 1 and k != derived]
     page = (best_by, swept, lines, shown)
     write_sweep(
         Path(out),

@@ -3,7 +3,8 @@
 gradient forms and stopping rules are recombined from the same per-camera p and m.
 
 Grid syntax (one ``--grid`` per parameter): ``tau=1e-9,1e-8`` or ``log_tau=-30:-10:16``
-(rotated-hsv-gaussian thresholds), ``w1=0.8,1.0`` (w2 = 1 - w1 unless a w2 grid is given),
+(rotated-hsv-gaussian thresholds), ``w1=0.8,1.0`` (w2 = 1 - w1 unless a w2 grid or a w2 is given,
+and the other way round),
 ``w2=...``, ``eps=...``, ``p_max=...``, ``k_max=...``, ``gradient=paper,relative``,
 ``geometry=harvey-2019;sphere:r=0.06``, ``segmenter=a;b`` (semicolons, since specs hold
 commas) and ``cameras=all,plus,corners`` (camera subsets of each array; index lists with
@@ -15,8 +16,8 @@ from __future__ import annotations
 import itertools
 import math
 import shlex
-from collections.abc import Collection
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,7 @@ from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds
+from mts_eval.replay.config import derived_weight, with_weights
 from mts_eval.report.stats import interval, method_means, pair_keys, pairs
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
@@ -49,21 +51,13 @@ class SweepGrid:
         combos = itertools.product(*(self.values[k] for k in keys))
         out = []
         for combo in combos:
-            s = with_w2(dict(zip(keys, combo, strict=True)), self.values)
+            s = dict(zip(keys, combo, strict=True))
             if "k_max" in s:
                 if s["k_max"] != int(s["k_max"]):
                     raise MtsError(f"sweep grid k_max: {s['k_max']:g} is not a whole number")
                 s["k_max"] = int(s["k_max"])
             out.append(s)
         return out or [{}]
-
-
-def with_w2(setting: dict[str, Any], swept: Collection[str]) -> dict[str, Any]:
-    """``setting`` with w2 = 1 - w1 (the paper's w1 + w2 = 1) when w1 is set and w2 is
-    not among the ``swept`` parameters."""
-    if "w1" in setting and "w2" not in swept:
-        return {**setting, "w2": round(1.0 - setting["w1"], 12)}
-    return setting
 
 
 def parse_sweep_grid(items: list[str]) -> SweepGrid:
@@ -137,7 +131,7 @@ def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfi
             data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
             for geom in grid.values.get("geometry", [base.geometry]):
                 for t_index in range(max(len(grid.log_taus), 1)):
-                    for s in settings:
+                    for s in map(partial(with_weights, base=base), settings):
                         config = ReplayConfig(
                             **{**base.__dict__, "segmenter": seg_spec, "geometry": geom, **s}
                         )
@@ -160,7 +154,7 @@ def run_sweep(
     """One tidy row per (trial, setting), in input order; and the failed trials. Every
     setting is checked before any trial is read."""
     for s in grid.settings():
-        ReplayConfig(**{**base.__dict__, **s})
+        ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]
@@ -176,11 +170,11 @@ def run_sweep(
 
 
 def setting_keys(rows: pd.DataFrame, grid: SweepGrid) -> list[str]:
-    """The columns that name a setting of the sweep: the swept parameters (w2 with w1,
-    which sets it). An unswept weight is the trials' own condition, not a setting: a
-    dataset recorded at several weights is not split into settings by them."""
-    weights = {"w2"} if "w1" in grid.values else set()
-    swept = [k for k in (*NUMERIC, "gradient") if k in {*grid.values, *weights}]
+    """The columns that name a setting of the sweep: the swept parameters (with a swept
+    weight the other, which it sets). An unswept weight is the trials' own condition, not
+    a setting: a dataset recorded at several weights is not split into settings by them."""
+    derived = derived_weight(grid.values)
+    swept = [k for k in (*NUMERIC, "gradient") if k in grid.values or k == derived]
     keys = ["segmenter", "geometry", "log_tau", *swept]
     return list(dict.fromkeys(k for k in keys if k in rows.columns))
 
@@ -275,11 +269,11 @@ def inert_parameters(rows: pd.DataFrame, grid: SweepGrid, by: str) -> list[str]:
     keys = setting_keys(rows, grid)
     mine = rows[rows["method"] == "3dmts"]
     out = []
-    coupled = {"w1": "w2", "w2": "w1"} if "w2" not in grid.values else {}
+    derived = derived_weight(grid.values)
     for k in keys:
-        if mine[k].nunique(dropna=False) < 2 or (k == "w2" and "w2" not in grid.values):
-            continue  # a w2 derived from w1 is judged with w1
-        others = [o for o in keys if o not in (k, coupled.get(k))] + ["trial"]
+        if mine[k].nunique(dropna=False) < 2 or k == derived:
+            continue  # a weight derived from the other is judged with it
+        others = [o for o in keys if o not in (k, derived)] + ["trial"]
         g = mine.groupby(others, dropna=False)
         if (g[by].nunique(dropna=False) <= 1).all() and (g["censored"].nunique() <= 1).all():
             out.append(k)

@@ -31,6 +31,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds
+from mts_eval.replay.config import with_weights
 from mts_eval.segment import get_segmenter
 from mts_eval.segment.base import SupportsSweep
 from mts_eval.sweep import (
@@ -42,7 +43,6 @@ from mts_eval.sweep import (
     held_out,
     parse_sweep_grid,
     setting_row,
-    with_w2,
 )
 
 
@@ -149,6 +149,7 @@ class Tuning:
 
     def rows(self, swept: dict[str, Any], t_index: int) -> list[dict[str, Any]]:
         """One row per trial at this setting, as ``sweep`` writes them."""
+        swept = with_weights(swept, self.base)
         config = ReplayConfig(**{**self.base.__dict__, **swept})
         log_tau = self.space.log_taus[t_index] if self.space.log_taus else math.nan
         return [setting_row(d, config, t_index, log_tau, swept) for d in self.data]
@@ -347,11 +348,9 @@ def _all_rows(study: Any, tuning: Tuning, cache: dict[str, list[dict[str, Any]]]
 
 
 def _setting(params: dict[str, Any], space: Space) -> tuple[dict[str, Any], int]:
-    """The replay setting of an Optuna trial's params (w2 = 1 - w1 unless searched) and
-    its index in the threshold ladder."""
-    s = with_w2(
-        {k: v for k, v in params.items() if k not in ("log_tau", "log_tau_index")}, space.names()
-    )
+    """The replay setting of an Optuna trial's params (a weight searched alone sets the
+    other when its rows are made: ``Tuning.rows``) and its index in the threshold ladder."""
+    s = {k: v for k, v in params.items() if k not in ("log_tau", "log_tau_index")}
     if "log_tau_index" in params:
         return s, int(params["log_tau_index"])
     return s, space.log_taus.index(params["log_tau"]) if "log_tau" in params else 0

@@ -995,6 +995,38 @@ def test_the_sweeps_replay_command_reproduces_its_best(small_dataset, tmp_path):
     assert len(scored) == best["3dmts_n"]
 
 
+def test_a_weight_swept_alone_sets_the_other_and_a_given_weight_is_kept(small_dataset, tmp_path):
+    """``sweep --grid w2=0.1,0.3`` kept each trial's recorded w1 (f = 1.0 p + 0.1 m)
+    while the replay command it printed (``--w2 0.1``) takes w1 = 0.9: its best was not
+    the replay's. And ``--grid w1=... --w2 0.3`` replaced the given w2 by 1 - w1,
+    unsaid. A weight given alone above 1 left the other to the recording (replay) or
+    failed on a w2 nobody gave (sweep): now refused, naming it."""
+    import shlex
+
+    common = ["--segmenter", "logged", "--p-max", "0.3"]
+    res = run("sweep", small_dataset, *common, "--grid", "w2=0.1,0.3", "--out", tmp_path / "s")
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(tmp_path / "s" / "sweep_trials.csv")
+    assert set(rows["f_w2"]) == {0.1, 0.3} and set(rows["f_w1"]) == {0.9, 0.7}
+    assert (rows["w1"] == rows["f_w1"]).all()  # the table shows the weight the setting set
+    command = json.loads((tmp_path / "s" / "run.json").read_text())["replay_command"]
+    res = run(*shlex.split(command.replace("REPLAY_DIR", str(tmp_path / "r")))[1:])
+    assert res.exit_code == 0, res.output
+    best = pd.read_csv(tmp_path / "s" / "sweep.csv").iloc[0]
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    scored = trials[(trials["method"] == "3dmts") & ~trials["censored"]]
+    assert scored["f_N"].mean() == pytest.approx(best["3dmts_f_N"], abs=1e-12)
+    args = ["--grid", "w1=0.5,0.8", "--w2", "0.3", "--out", tmp_path / "s2"]
+    res = run("sweep", small_dataset, *common, *args)
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(tmp_path / "s2" / "sweep_trials.csv")
+    assert set(rows["f_w2"]) == {0.3} and set(rows["f_w1"]) == {0.5, 0.8}
+    for command, more in (("replay", ["--w1", "1.5"]), ("sweep", ["--grid", "w1=0.5,1.5"])):
+        res = run(command, small_dataset, *common, *more, "--out", tmp_path / "bad")
+        assert res.exit_code == 2 and "w1 1.5 given alone" in res.output, res.output
+        assert not (tmp_path / "bad").exists()
+
+
 def test_the_authors_filter_feeds_the_rule_and_the_images_score(small_dataset, tmp_path):
     """--moving-average gives the gradient and the stop the authors' ROS filter (each
     camera's p from a buffer of zeros: p / 5 at the first step); p_0, p_N and dA stay the

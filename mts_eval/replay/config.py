@@ -4,6 +4,7 @@ falls back on."""
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -79,17 +80,26 @@ class ReplayConfig:
                 raise MtsError(f"{name} must be {what}, got {v!r}")
         if self.w1 == 0 and self.w2 == 0:
             raise MtsError("w1 and w2 are both 0: the objective f = w1 p + w2 m is zero")
+        complete_weights(self.w1, self.w2)  # a lone weight above 1 is refused here
         if self.centring not in (None, "full", "half"):
             raise MtsError(f"centring must be 'full' or 'half', got {self.centring!r}")
 
+    def weighed(self) -> ReplayConfig:
+        """This setting with a lone weight's partner set (``complete_weights``)."""
+        w1, w2 = complete_weights(self.w1, self.w2)
+        return replace(self, w1=w1, w2=w2)
+
     def resolve(self, recorded: dict[str, Any]) -> ReplayConfig:
-        """Fill unset fields from what the trial recorded, then from DEFAULTS."""
-        unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(self, k) is None}
-        return replace(self, **unset)
+        """Fill unset fields from what the trial recorded, then from DEFAULTS (a weight
+        given alone first sets the other: ``complete_weights``)."""
+        c = self.weighed()
+        unset = {k: recorded.get(k, v) for k, v in DEFAULTS.items() if getattr(c, k) is None}
+        return replace(c, **unset)
 
     def assumed(self, recorded: dict[str, Any]) -> dict[str, Any]:
         """The DEFAULTS ``resolve`` falls back on: set neither here nor in the trial."""
-        return {k: v for k, v in DEFAULTS.items() if getattr(self, k) is None and k not in recorded}
+        c = self.weighed()
+        return {k: v for k, v in DEFAULTS.items() if getattr(c, k) is None and k not in recorded}
 
     def rule(self) -> StoppingRule:
         return StoppingRule(
@@ -103,19 +113,47 @@ class ReplayConfig:
 
 
 def complete_weights(w1: float | None, w2: float | None) -> tuple[float | None, float | None]:
-    """The paper's f = w1 p + w2 m has w1 + w2 = 1: with one weight given (at most 1), the
-    other is 1 less it, as a sweep or a tune over w1 takes it, not the trial's recorded
-    weight (which gave w1 0.8 with w2 0 on one trial and 0.2 on another); with both or
-    neither, they are as given."""
-    if w2 is None and w1 is not None and 0 <= w1 <= 1:
+    """The paper's f = w1 p + w2 m has w1 + w2 = 1: with one weight given, the other is 1
+    less it (in a replay, a sweep and a tune alike), not the trial's recorded weight (which
+    gave w1 0.8 with w2 0 on one trial and 0.2 on another); with both or neither, they are
+    as given. A weight given alone above 1 would leave the other negative: refused.
+
+    >>> complete_weights(0.8, None)
+    (0.8, 0.2)
+    """
+    for name, given, other in (("w1", w1, w2), ("w2", w2, w1)):
+        if given is not None and other is None and given > 1:
+            partner = "w2" if name == "w1" else "w1"
+            raise MtsError(
+                f"{name} {given:g} given alone: {partner} = 1 - {name} (the paper's "
+                f"w1 + w2 = 1) would be negative; give {partner} too for weights of "
+                "another sum"
+            )
+    if w2 is None and w1 is not None:
         return w1, round(1.0 - w1, 12)
-    if w1 is None and w2 is not None and 0 <= w2 <= 1:
+    if w1 is None and w2 is not None:
         return round(1.0 - w2, 12), w2
     return w1, w2
+
+
+def with_weights(setting: dict[str, Any], base: ReplayConfig) -> dict[str, Any]:
+    """A sweep's or a tune's ``setting`` over ``base`` (the weights as the user gave them)
+    with both weights where they are known: a weight the setting leaves out is the
+    base's, and one neither gives is 1 less the other (``complete_weights``)."""
+    w1, w2 = complete_weights(setting.get("w1", base.w1), setting.get("w2", base.w2))
+    return {**setting, **{k: v for k, v in (("w1", w1), ("w2", w2)) if v is not None}}
+
+
+def derived_weight(swept: Collection[str]) -> str | None:
+    """The weight that follows the other when only one of w1, w2 is swept."""
+    if ("w1" in swept) != ("w2" in swept):
+        return "w2" if "w1" in swept else "w1"
+    return None
 
 
 LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
 
 
 def config_dict(config: ReplayConfig) -> dict[str, Any]:
-    return asdict(config)
+    """The setting as run.json keeps it: a weight given alone with its partner set."""
+    return asdict(config.weighed())
