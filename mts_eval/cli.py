@@ -6,7 +6,7 @@ import json
 import signal
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -827,8 +827,23 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 
 # the parameters of _replay_options that change what a replay computes
 REPLAY_SETTINGS: tuple[str, ...] = ("seg_spec", "geom_spec", "gradient", "w1", "w2", "eps")
-REPLAY_SETTINGS += ("p_max", "k_max")
-REPLAY_SETTINGS += ("queue_init", "strict", "moving_average")
+REPLAY_SETTINGS += ("p_max", "k_max", "queue_init", "strict", "moving_average")
+SWEPT_AS = {"seg_spec": "segmenter", "geom_spec": "geometry"}  # option -> grid name
+
+
+def _given_once(swept: Collection[str], what: str) -> None:
+    """Refuse a setting given both as an option and in the grid (``what``): the grid's
+    values replaced the option's, unsaid."""
+    ctx = click.get_current_context()
+    given = (click.core.ParameterSource.COMMANDLINE, click.core.ParameterSource.ENVIRONMENT)
+    for p in ctx.command.params:
+        name = SWEPT_AS.get(str(p.name), str(p.name))
+        if (
+            p.name in REPLAY_SETTINGS
+            and name in swept
+            and ctx.get_parameter_source(str(p.name)) in given
+        ):
+            raise click.UsageError(f"{name} is set by {p.opts[0]} and by {what}: give it once")
 
 
 # What the command line adds to a library error of these kinds: the flag that answers it.
@@ -992,6 +1007,7 @@ def sweep(
     from mts_eval.sweep import parse_sweep_grid, run_sweep
 
     grid = parse_sweep_grid(list(grid_items))
+    _given_once(grid.values, "--grid")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
     with _progress("sweeping") as progress:
         rows, failed = run_sweep(
@@ -1098,6 +1114,7 @@ def tune(
 
     require_optuna()  # the extra is installed, before any trial is read
     space = parse_space(list(space_items), tau_levels)
+    _given_once(space.names(), "--space")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
     with _progress("reading") as progress:
         tuning, failed = prepare(

@@ -459,6 +459,23 @@ def test_bad_sweep_grids_fail_before_reading(dataset, tmp_path, grid, message):
     assert res.exit_code == 2 and message in res.output and not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize(
+    "command, args, message",
+    [
+        ("sweep", ["--eps", "2", "--grid", "eps=1,1.5"], "eps is set by --eps and by --grid"),
+        ("sweep", ["--segmenter", "logged", "--grid", "segmenter=logged;ground-truth"],
+         "segmenter is set by --segmenter and by --grid"),
+        ("tune", ["--w1", "0.8", "--space", "w1=0.5:1"], "w1 is set by --w1 and by --space"),
+    ],
+)  # fmt: skip
+def test_a_setting_given_and_swept_is_refused(dataset, tmp_path, command, args, message):
+    """``sweep --eps 2 --grid eps=1,1.5`` swept the grid's values and dropped the --eps
+    given, unsaid: now refused before anything is read."""
+    res = run(command, dataset, *args, "--out", tmp_path / "x")
+    assert res.exit_code == 2 and message in res.output, res.output
+    assert not (tmp_path / "x").exists()
+
+
 def test_tiny_and_zero_inputs(tmp_path):
     tiny = tmp_path / "tiny.mcap"
     tiny.write_bytes(b"abc")
