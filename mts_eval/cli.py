@@ -233,13 +233,14 @@ def segment_eval(
     from mts_eval.fileio import atomic_write_text
     from mts_eval.registry import parse_grid
     from mts_eval.report.plots import precision_recall_plot
-    from mts_eval.segment import get_segmenter
+    from mts_eval.segment import get_segmenter, threshold_once
     from mts_eval.segment.evaluate import evaluate_tau_grid
     from mts_eval.segment.gaussian import RotatedHsvGaussian
 
     seg = get_segmenter(spec)
     if not isinstance(seg, RotatedHsvGaussian):
         raise MtsError(f"segment eval sweeps tau of rotated-hsv-gaussian, not {seg.name!r}")
+    threshold_once([spec], True)
     table = evaluate_tau_grid(seg, parse_grid(tau_grid), _pairs(dataset, images, masks, rig_name))
     out_dir = Path(out)
     atomic_write_text(out_dir / "segment_eval.csv", table.to_csv(index=False), force)

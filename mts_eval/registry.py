@@ -21,6 +21,8 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
         key, eq, value = item.partition("=")
         if not eq or not key.strip():
             raise MtsError(f"spec {spec!r}: parameter {item!r} is not key=value")
+        if key.strip() in params:  # the last would replace the first, unsaid
+            raise MtsError(f"spec {spec!r}: parameter {key.strip()!r} is given twice")
         params[key.strip()] = value.strip()
     if not name.strip():
         raise MtsError(f"spec {spec!r}: no name before ':'")

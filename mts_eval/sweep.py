@@ -31,7 +31,7 @@ from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, 
 from mts_eval.replay.batch import DistinctIds
 from mts_eval.replay.config import derived_weight, with_weights
 from mts_eval.report.stats import interval, method_means, pair_keys, pairs
-from mts_eval.segment import get_segmenter
+from mts_eval.segment import get_segmenter, threshold_once
 from mts_eval.segment.base import SupportsSweep
 
 NUMERIC = ("w1", "w2", "eps", "p_max", "k_max")
@@ -155,6 +155,7 @@ def run_sweep(
     setting is checked before any trial is read."""
     for s in grid.settings():
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
+    threshold_once(grid.values.get("segmenter", [base.segmenter]), bool(grid.log_taus))
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]

@@ -32,7 +32,7 @@ from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds
 from mts_eval.replay.config import with_weights
-from mts_eval.segment import get_segmenter
+from mts_eval.segment import get_segmenter, threshold_once
 from mts_eval.segment.base import SupportsSweep
 from mts_eval.sweep import (
     LOWER_IS_BETTER,
@@ -180,6 +180,7 @@ def prepare(
         base.segmenter == LOGGED or not isinstance(get_segmenter(base.segmenter), SupportsSweep)
     ):
         raise MtsError(f"a tau space needs a segmenter with a sweep, not {base.segmenter!r}")
+    threshold_once([base.segmenter], bool(space.log_taus))
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
     data, failed, ids = [], [], DistinctIds()
     for inp, res in zip(

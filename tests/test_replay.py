@@ -466,12 +466,22 @@ def test_bad_sweep_grids_fail_before_reading(dataset, tmp_path, grid, message):
         ("sweep", ["--segmenter", "logged", "--grid", "segmenter=logged;ground-truth"],
          "segmenter is set by --segmenter and by --grid"),
         ("tune", ["--w1", "0.8", "--space", "w1=0.5:1"], "w1 is set by --w1 and by --space"),
+        ("sweep", ["--segmenter", "rotated-hsv-gaussian:log_tau=-25", "--grid", "log_tau=-20,-15"],
+         "sets a threshold and the thresholds are swept too"),
+        ("tune", ["--segmenter", "rotated-hsv-gaussian:tau=1e-9", "--space", "log_tau=-20:-15"],
+         "sets a threshold and the thresholds are swept too"),
+        ("segment eval", ["--segmenter", "rotated-hsv-gaussian:tau=1e-9", "--tau-grid=-30:-10:5"],
+         "sets a threshold and the thresholds are swept too"),
+        ("replay", ["--segmenter", "rotated-hsv-gaussian:log_tau=-25,log_tau=-15"],
+         "parameter 'log_tau' is given twice"),
     ],
 )  # fmt: skip
 def test_a_setting_given_and_swept_is_refused(dataset, tmp_path, command, args, message):
     """``sweep --eps 2 --grid eps=1,1.5`` swept the grid's values and dropped the --eps
-    given, unsaid: now refused before anything is read."""
-    res = run(command, dataset, *args, "--out", tmp_path / "x")
+    given, unsaid; so did a tau grid beside a segmenter spec with its own threshold (and
+    the reproduce command it printed named log_tau twice, the last one winning). Now each
+    is refused before anything is read."""
+    res = run(*command.split(), dataset, *args, "--out", tmp_path / "x")
     assert res.exit_code == 2 and message in res.output, res.output
     assert not (tmp_path / "x").exists()
 

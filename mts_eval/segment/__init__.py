@@ -36,6 +36,7 @@ __all__ = [
     "get_segmenter",
     "segment_batch",
     "segmenter_names",
+    "threshold_once",
 ]
 
 
@@ -56,6 +57,18 @@ def _value(text: str) -> Any:
 def segmenter_names() -> list[str]:
     """Built-in names, then installed plugins."""
     return plugin_names(SEGMENTERS, ENTRY_POINT_GROUP)
+
+
+def threshold_once(seg_specs: list[str], swept: bool) -> None:
+    """Refuse a segmenter spec that sets its threshold (tau or log_tau) where thresholds
+    are swept (a sweep, a tune, segment eval): the swept ones replaced the spec's, unsaid.
+    ``logged`` (no segmenter) sets none."""
+    for spec in seg_specs if swept else []:
+        if spec != "logged" and {"tau", "log_tau"} & set(parse_spec(spec)[1]):
+            raise MtsError(
+                f"segmenter {spec!r} sets a threshold and the thresholds are swept too: "
+                "give it once (drop tau, log_tau from the spec)"
+            )
 
 
 def get_segmenter(spec: str) -> Segmenter:
