@@ -983,8 +983,9 @@ def test_a_file_inside_a_ros2_bag_folder_reads_the_folder(tmp_path, fmt):
 
 
 def test_values_a_replay_assumes_are_said(tmp_path):
-    """A bag that records no method and no stopping settings: one warning line names the
-    values assumed, and trials.csv keeps them per trial."""
+    """A bag that records no method and no stopping settings, replayed without a rig
+    chosen or named by a manifest: one warning line names the values assumed (the default
+    rig first: it was not said), and trials.csv keeps them per trial."""
     import pandas as pd
 
     path = write_trial(tmp_path / "bare.bag", "ros1", make_trial(n_steps=3), RIG, GEOM, {})
@@ -994,10 +995,17 @@ def test_values_a_replay_assumes_are_said(tmp_path):
     )
     assert res.exit_code == 0, res.output
     line = next(x for x in res.output.splitlines() if "assumed" in x)
-    assert line.startswith("warning: 1 trial(s): assumed method 3dmts, gradient relative")
+    assert line.startswith(
+        "warning: 1 trial(s): assumed rig harvey-2019 (none chosen or named), method 3dmts, "
+        "gradient relative"
+    )
     assert "eps" not in line  # given by option, not assumed
     row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
     assert "p_max 0.4" in row["assumed"] and "method 3dmts assumed" in row["notes"]
+    assert "rig harvey-2019" in row["assumed"]
+    res = CliRunner().invoke(main, ["replay", str(path), "--segmenter", "logged", "--rig",
+                                    "harvey-2019", "--out", str(tmp_path / "r2")])  # fmt: skip
+    assert res.exit_code == 0 and "assumed rig" not in res.output, res.output
 
 
 def test_an_authors_file_with_one_weight_records_w1_only(tmp_path):
