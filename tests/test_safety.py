@@ -97,14 +97,14 @@ def test_concurrent_writers_one_wins_nothing_mixed(tmp_path):
 
 
 @pytest.mark.slow
-def test_two_replays_of_one_out(dataset, tmp_path):
+def test_two_replays_of_one_out(small_dataset, tmp_path):
     """Two real replay processes started together: one writes, the other exits 2."""
-    cmd = [sys.executable, "-m", "mts_eval", "replay", str(dataset), "--segmenter"]
+    cmd = [sys.executable, "-m", "mts_eval", "replay", str(small_dataset), "--segmenter"]
     cmd += ["logged", "--out", str(tmp_path / "r")]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in "ab"]
     codes = sorted(p.wait(timeout=120) for p in procs)
     assert codes == [0, 2]
-    n_trials = len(read_manifest(dataset / "manifest.toml")[1])
+    n_trials = len(read_manifest(small_dataset / "manifest.toml")[1])
     assert len(pd.read_csv(tmp_path / "r" / "trials.csv")) == n_trials
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
 
