@@ -1048,6 +1048,11 @@ def test_a_weight_swept_alone_sets_the_other_and_a_given_weight_is_kept(small_da
     assert res.exit_code == 0, res.output
     rows = pd.read_csv(tmp_path / "s2" / "sweep_trials.csv")
     assert set(rows["f_w2"]) == {0.3} and set(rows["f_w1"]) == {0.5, 0.8}
+    args = ["--grid", "eps=1,2", "--w1", "0.8", "--out", tmp_path / "s3"]  # no weight swept
+    assert run("sweep", small_dataset, *common, *args).exit_code == 0
+    rows = pd.read_csv(tmp_path / "s3" / "sweep_trials.csv")
+    assert set(rows["f_w1"]) == {0.8} and set(rows["f_w2"]) == {0.2}
+    assert set(rows["w1"]) == {1.0}  # the recorded condition, as replay's trials.csv has it
     for command, more in (("replay", ["--w1", "1.5"]), ("sweep", ["--grid", "w1=0.5,1.5"])):
         res = run(command, small_dataset, *common, *more, "--out", tmp_path / "bad")
         assert res.exit_code == 2 and "w1 1.5 given alone" in res.output, res.output

@@ -139,7 +139,11 @@ def complete_weights(w1: float | None, w2: float | None) -> tuple[float | None, 
 def with_weights(setting: dict[str, Any], base: ReplayConfig) -> dict[str, Any]:
     """A sweep's or a tune's ``setting`` over ``base`` (the weights as the user gave them)
     with both weights where they are known: a weight the setting leaves out is the
-    base's, and one neither gives is 1 less the other (``complete_weights``)."""
+    base's, and one neither gives is 1 less the other (``complete_weights``). A setting
+    of no weight is left as it is (its rows keep the trials' recorded weights beside
+    the ``f_w1``, ``f_w2`` their f used)."""
+    if "w1" not in setting and "w2" not in setting:
+        return setting
     w1, w2 = complete_weights(setting.get("w1", base.w1), setting.get("w2", base.w2))
     return {**setting, **{k: v for k, v in (("w1", w1), ("w2", w2)) if v is not None}}
 
