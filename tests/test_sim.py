@@ -185,6 +185,44 @@ def test_pixel_boxes_leave_out_what_a_primitive_cannot_cover():
     assert (_camera(scene, behind, 224, 224, (60.0, 60.0))[4][0] == [0, 223, 0, 223]).all()
 
 
+def _single_view(direction, p_max=0.4, k_max=30):
+    """The single-view loop in this process, with an estimator that always gives
+    ``direction`` (array frame) and no pitch or roll (the mask's centroid centres)."""
+    from mts_eval.estimators import Estimate
+    from mts_eval.geometry import get_geometry
+    from mts_eval.kinematics import HOME_Q, default_robot
+    from mts_eval.segment import get_segmenter
+    from mts_eval.sim.controllers import ControllerParams, SimRig, run_single_view
+
+    class Fixed:
+        def estimate(self, rgb):
+            return Estimate(np.asarray(direction, float))
+
+    robot = default_robot()
+    scene = make_scene((0.0, 0.0), None, 0.0, seed=2)
+    rig = SimRig(scene, get_geometry("harvey-2019"), robot, get_segmenter("ground-truth"), 2)
+    params = ControllerParams(p_max=p_max, k_max=k_max, truth_h=0.0)
+    return run_single_view(rig, robot.frame_pose(HOME_Q), HOME_Q.copy(), 0, params, Fixed())
+
+
+def test_the_single_view_loop_stops_by_its_own_rules():
+    """Toward the target (+z, the optical axis) p_ref rises until p_max; away from it p_ref
+    falls and the loop stops when it has not passed its best for 5 steps; no direction
+    stops it at once; a step limit stops it at k_max. Each step logs the direction it
+    moved along, and the final step moves no more."""
+    steps, reason = _single_view([0.0, 0.0, 1.0], p_max=0.2)
+    p = [s.logged.p_ref for s in steps]
+    assert reason == "p_max" and p[-1] >= 0.2 > p[-2] and np.all(np.diff(p) > 0)
+    assert all(np.array_equal(s.logged.gradient, [0, 0, 1]) for s in steps)
+    assert not np.any(steps[-1].logged.pose_delta) and np.any(steps[0].logged.pose_delta)
+    steps, reason = _single_view([0.0, 0.0, -1.0])
+    assert reason == "no_gain" and len(steps) == 6  # step 0 is the best, 5 more did not pass it
+    steps, reason = _single_view([0.0, 0.0, 0.0])
+    assert reason == "no_direction" and len(steps) == 1
+    steps, reason = _single_view([0.0, 0.0, 1.0], p_max=1.0, k_max=3)
+    assert reason == "k_max" and len(steps) == 4
+
+
 def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():
     trial, meta = simulate_trial(spec(occluder=None, geometry="harvey-2019"), "3dmts")
     p = [s.logged.p_ref for s in trial.steps]
