@@ -134,36 +134,6 @@ def _hit_leaf(o, d, L, j):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _inside(box, j, u, v):
-    """Whether pixel (u, v) lies in primitive j's pixel box (row j of ``box``)."""
-    return box[j, 0] <= u <= box[j, 1] and box[j, 2] <= v <= box[j, 3]
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _nearest(o, d, f, leaves, box, u, v):
-    """Depth and index of the nearest surface along o + t d, the ray of pixel (u, v): 0 the
-    target, 1 the stem, 2 + j leaf j, 2 + len(leaves) the background plane (depth inf:
-    nothing is hit). A primitive whose pixel box (``_boxes``) leaves out the pixel is not
-    tested: its test could only miss."""
-    depth = (f[BG_X] - o[0]) / d[0] if d[0] > 0.0 else INF
-    k = 2 + leaves.shape[0]
-    if _inside(box, 0, u, v):
-        t = _hit_target(o, d, f)
-        if t < depth:
-            depth, k = t, 0
-    if _inside(box, 1, u, v):
-        t = _hit_stem(o, d, f)
-        if t < depth:
-            depth, k = t, 1
-    for j in range(leaves.shape[0]):
-        if _inside(box, 2 + j, u, v):
-            t = _hit_leaf(o, d, leaves, j)
-            if t < depth:
-                depth, k = t, 2 + j
-    return depth, k
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
 def _mix(f, w, i):
     """Channel i of the background's two colours mixed by w (float32, as numpy did)."""
     a, b = np.float32(f[BG_COLOUR + i]), np.float32(f[BG_COLOUR2 + i])
@@ -271,12 +241,13 @@ def _boxes(R, o, f, leaves, fx, fy, width, height):
 
 
 @numba.njit(cache=True, nogil=True)
-def _nearest_row(R, o, rays, v, box, f, leaves, dirs, depth, k):
-    """``_nearest`` for every pixel of row v: each pixel's world ray into ``dirs``, its
-    nearest depth and surface index into ``depth`` and ``k``. The primitives are tested
-    in ``_nearest``'s order, each over the pixels of its box in this row only."""
-    width = dirs.shape[0]
-    for u in range(width):
+def _nearest_row(R, o, rays, width, v, u0, u1, box, f, leaves, dirs, depth, k):
+    """Depth and index of the nearest surface for pixels u0..u1 of row v (0 the target,
+    1 the stem, 2 + j leaf j, 2 + len(leaves) the background plane; depth inf: nothing
+    is hit), into ``depth`` and ``k`` with each pixel's world ray into ``dirs`` (indexed
+    by u). The background first, then each primitive in that order over the pixels of
+    its box only: outside it, its test could only miss."""
+    for u in range(u0, u1 + 1):
         d = _ray(R, rays, v * width + u)
         dirs[u, 0], dirs[u, 1], dirs[u, 2] = d
         depth[u] = (f[BG_X] - o[0]) / d[0] if d[0] > 0.0 else INF
@@ -284,7 +255,7 @@ def _nearest_row(R, o, rays, v, box, f, leaves, dirs, depth, k):
     for j in range(2 + leaves.shape[0]):
         if not box[j, 2] <= v <= box[j, 3]:
             continue
-        for u in range(box[j, 0], box[j, 1] + 1):
+        for u in range(max(box[j, 0], u0), min(box[j, 1], u1) + 1):
             d = (dirs[u, 0], dirs[u, 1], dirs[u, 2])
             if j == 0:
                 t = _hit_target(o, d, f)
@@ -308,7 +279,7 @@ def _cast(R, o, rays, box, f, leaves, bank, choice, sigma, rgb, labels, depth):
     dirs = np.empty((width, 3))
     t_row, k_row = np.empty(width), np.empty(width, np.int64)
     for v in range(height):
-        _nearest_row(R, o, rays, v, box, f, leaves, dirs, t_row, k_row)
+        _nearest_row(R, o, rays, width, v, 0, width - 1, box, f, leaves, dirs, t_row, k_row)
         nv = height - 1 - v if flip_v else v
         for u in range(width):
             t, k = t_row[u], k_row[u]
@@ -325,14 +296,15 @@ def _cast(R, o, rays, box, f, leaves, bank, choice, sigma, rgb, labels, depth):
 
 @numba.njit(cache=True, nogil=True)
 def _count_target(R, o, rays, width, box, f, leaves):
-    """How many pixels' nearest surface is the target."""
+    """How many pixels' nearest surface is the target (only its box's can be)."""
+    u0, u1 = box[0, 0], box[0, 1]
+    dirs = np.empty((width, 3))
+    t_row, k_row = np.empty(width), np.empty(width, np.int64)
     n = 0
     for v in range(box[0, 2], box[0, 3] + 1):
-        for u in range(box[0, 0], box[0, 1] + 1):
-            px = v * width + u
-            d = _ray(R, rays, px)
-            if _hit_target(o, d, f) < INF:  # most rays miss the target: no other test
-                n += _nearest(o, d, f, leaves, box, u, v)[1] == 0
+        _nearest_row(R, o, rays, width, v, u0, u1, box, f, leaves, dirs, t_row, k_row)
+        for u in range(u0, u1 + 1):
+            n += k_row[u] == 0
     return n
 
 
