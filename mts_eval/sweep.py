@@ -17,7 +17,6 @@ import itertools
 import math
 import shlex
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -122,7 +121,7 @@ def setting_row(
 def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfig]) -> Any:
     inp, rig, grid, base = args
     rows = []
-    settings = grid.settings()
+    settings = [with_weights(s, base) for s in grid.settings()]
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
             seg = None if seg_spec == LOGGED else get_segmenter(seg_spec)
@@ -131,7 +130,7 @@ def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfi
             data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
             for geom in grid.values.get("geometry", [base.geometry]):
                 for t_index in range(max(len(grid.log_taus), 1)):
-                    for s in map(partial(with_weights, base=base), settings):
+                    for s in settings:
                         config = ReplayConfig(
                             **{**base.__dict__, "segmenter": seg_spec, "geometry": geom, **s}
                         )

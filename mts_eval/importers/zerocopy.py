@@ -124,13 +124,13 @@ def _chunk_head(buf: memoryview, info: Any) -> tuple[int, int]:
 def _unpacked(buf: memoryview, info: Any, verify: bool) -> memoryview:
     """One MCAP chunk's records, decompressed (the mapped slice itself when stored
     uncompressed) and, with ``verify``, checked against the chunk's CRC."""
-    start, crc = _chunk_head(buf, info)
+    start, stored_crc = _chunk_head(buf, info)
     data = _slice(buf, start, info.compressed_size, "chunk data")
     unpack = DECOMPRESSORS[info.compression]  # reads any buffer: the slice is not copied
     records = memoryview(unpack(data, info.uncompressed_size))  # type: ignore[arg-type]
     if len(records) != info.uncompressed_size:
         raise ValueError(f"chunk at byte {info.chunk_start_offset} has the wrong size")
-    if verify and crc and crc32(records) != crc:
+    if verify and stored_crc and crc32(records) != stored_crc:
         raise ValueError(f"chunk at byte {info.chunk_start_offset}: checksum mismatch")
     return records
 
@@ -140,11 +140,11 @@ def _stored(buf: memoryview, info: Any) -> tuple[int, int, int]:
     chunk that does not fit the file gives (0, 0, 0), for ``_unpacked`` to refuse."""
     if info.chunk_start_offset + 49 > len(buf):  # its header lies past the end
         return 0, 0, 0
-    start, crc = _chunk_head(buf, info)
+    start, stored_crc = _chunk_head(buf, info)
     size = info.compressed_size
     if size != info.uncompressed_size or start + size > len(buf):
         return 0, 0, 0
-    return start, size, crc
+    return start, size, stored_crc
 
 
 class _Chunks:
