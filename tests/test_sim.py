@@ -263,6 +263,14 @@ def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
             assert f.read_bytes() == g.read_bytes(), f
         with AnyReader([inp.path]) as reader:  # plain rosbags reads it
             topics = {c.topic for c in reader.connections}
+            depth_topic = get_rig("harvey-2019").depth_topic
+            depth = [c for c in reader.connections if c.topic == depth_topic]
+            # the naive run's depth was rendered from the reference camera: its frame
+            frames = {
+                reader.deserialize(r, c.msgtype).header.frame_id
+                for c, _, r in (reader.messages(depth) if depth else ())
+            }
+        assert frames == ({"/pi_camera_4"} if inp.overrides["method"] == "naive" else set())
         assert {f"/pi_camera_{i}/rgb_image" for i in range(9)} <= topics
         assert {"/tf", "/tf_static", "/joint_states", "/move_to_see_data"} <= topics
         checks = doctor(inp.path, get_rig("harvey-2019"))

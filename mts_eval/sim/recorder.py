@@ -2,8 +2,10 @@
 
 Topics: ``/pi_camera_<i>/rgb_image`` (8UC3 holding BGR, rotated as the rig's cameras were)
 or ``/pi_camera_<i>/image_raw/compressed`` (JPEG); ``/pi_camera_<i>/labels`` (ground-truth
-label images, mono8); the naive camera's depth (32FC1); ``/tf`` (base -> pi_camera_link at
-every capture) and ``/tf_static`` (pi_camera_link -> pi_camera_<i>); ``/joint_states``;
+label images, mono8); the naive baseline's depth (32FC1, metres; the simulated RGB-D
+camera is the reference camera, so the image has that camera's frame and rotation);
+``/tf`` (base -> pi_camera_link at every capture) and ``/tf_static`` (pi_camera_link ->
+pi_camera_<i>); ``/joint_states``;
 ``/move_to_see_data`` (moveToSee); ``/mts/controller`` (std_msgs/String JSON: gradient,
 pose delta, m); ``/mts/ground_truth`` (std_msgs/String JSON: the true gradient of p, see
 ``truth_json``). Trial metadata goes where each format keeps it: ``/mts/trial`` (ROS 1 bag),
@@ -179,9 +181,7 @@ def trial_messages(
                     rig.depth_topic,
                     "sensor_msgs/msg/Image",
                     t,
-                    msgs.image(
-                        t, "camera_link", np.rot90(im.depth, unrot).astype(np.float32), "32FC1"
-                    ),
+                    msgs.image(t, frame, np.rot90(im.depth, unrot).astype(np.float32), "32FC1"),
                 )
         if step.ground_truth and rig.label_topic:
             for i, lab in sorted(step.ground_truth.labels.items()):
