@@ -152,6 +152,11 @@ def test_views_of_a_buffer_segment_as_their_contiguous_copy(seed, view):
     assert np.array_equal(got.mask8, want.mask8) and got.centroid == want.centroid
     assert np.array_equal(got.mask, reference_mask(copy, m.mu, m.var, seg.log_tau))
     assert seg.sweep(img, [seg.log_tau]).tolist() == [want.p]
+    taus = [seg.log_tau - 4, seg.log_tau, seg.log_tau + 4]
+    assert np.array_equal(seg.sweep(img, taus), seg.sweep(copy, taus))
+    opened = RotatedHsvGaussian(m, log_tau=seg.log_tau, morph=3)  # levels as an image
+    assert np.array_equal(opened.sweep(img, taus), opened.sweep(copy, taus))
+    assert np.array_equal(opened.segment(img).mask8, opened.segment(copy).mask8)
     assert np.array_equal(contiguous_rgb(img), copy) and contiguous_rgb(img).flags.c_contiguous
 
 

@@ -1,7 +1,8 @@
 """Exact per-colour decisions over an image, in compiled passes.
 
-A colour is indexed ``r | g << 8 | b << 16``. The passes read the RGB buffer itself
-(pixel i at bytes 3i..3i+2), so no widened copy is made.
+A colour is indexed ``r | g << 8 | b << 16``. The passes read the image's buffer itself
+(pixel i at bytes 3i..3i+2, R, G, B or B, G, R), so no widened copy is made; a rotated or
+BGR camera's view of its message buffer is read as the buffer lies (``_pixels``).
 
 A decision (or a sweep's level) depends on the colour only, but most pixels of an image
 are background that no table needs to be asked about. Each table carries the **colour
@@ -36,7 +37,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from mts_eval.images import contiguous_rgb
+from mts_eval.images import contiguous_rgb, layout
 from mts_eval.segment.base import require_rgb
 
 NOTHING = np.array([1, 0] * 6 + [0, 0], np.int16)  # the hull of no colour: r >= 1 and r <= 0
@@ -138,11 +139,13 @@ def _share(x, m1, m2, m3, m4, m5):  # type: ignore[no-untyped-def]
     )
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _inside(flat, hull, out):  # type: ignore[no-untyped-def]
-    """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``) lies in ``hull``, else 0
-    (``colour_hull``; a red share as ``r - min(r, y) >= _share(r, k)``, which is at most
-    the share's floor, so no accepted colour is left out)."""
+@numba.njit(inline="always")
+def _inside(flat, hull, out, ro, bo):  # type: ignore[no-untyped-def]
+    """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``, r at byte ``ro`` and b at
+    ``bo`` of them: constants once inlined, so each channel order compiles to its own
+    vectorised loop) lies in ``hull``, else 0 (``colour_hull``; a red share as
+    ``r - min(r, y) >= _share(r, k)``, which is at most the share's floor, so no accepted
+    colour is left out)."""
     r0, r1, g0, g1 = np.uint8(hull[0]), np.uint8(hull[1]), np.uint8(hull[2]), np.uint8(hull[3])
     b0, b1 = np.uint8(hull[4]), np.uint8(hull[5])
     rg0, rg1, gb0, gb1 = int(hull[6]), int(hull[7]), int(hull[8]), int(hull[9])
@@ -150,7 +153,7 @@ def _inside(flat, hull, out):  # type: ignore[no-untyped-def]
     g1_, g2_, g3_, g4_, g5_ = _share_masks(int(hull[12]))
     b1_, b2_, b3_, b4_, b5_ = _share_masks(int(hull[13]))
     for j in range(out.size):
-        r, g, b = flat[3 * j], flat[3 * j + 1], flat[3 * j + 2]
+        r, g, b = flat[3 * j + ro], flat[3 * j + 1], flat[3 * j + bo]
         box = (r >= r0) & (r <= r1) & (g >= g0) & (g <= g1) & (b >= b0) & (b <= b1)
         rg = _diff_at_least(r, g, rg0) & _diff_at_least(g, r, -rg1)
         gb = _diff_at_least(g, b, gb0) & _diff_at_least(b, g, -gb1)
@@ -161,19 +164,21 @@ def _inside(flat, hull, out):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(inline="always")
-def _colour(flat, i):  # type: ignore[no-untyped-def]
-    """Pixel i's colour index: r | g << 8 | b << 16."""
+def _colour(flat, i, ro, bo):  # type: ignore[no-untyped-def]
+    """Pixel i's colour index: r | g << 8 | b << 16 (r at byte ``ro``, b at ``bo``)."""
     return (
-        np.uint32(flat[3 * i]) | np.uint32(flat[3 * i + 1]) << 8 | np.uint32(flat[3 * i + 2]) << 16
+        np.uint32(flat[3 * i + ro])
+        | np.uint32(flat[3 * i + 1]) << 8
+        | np.uint32(flat[3 * i + bo]) << 16
     )
 
 
 @numba.njit(inline="always")
-def _accepted(flat, i, index, rows):  # type: ignore[no-untyped-def]
+def _accepted(flat, i, index, rows, ro, bo):  # type: ignore[no-untyped-def]
     """1 if pixel i's colour is accepted, else 0: bit ``r & 31`` of word ``r >> 5`` of
     the row numbered at g | b << 8."""
-    r = np.uint32(flat[3 * i])
-    row = np.uint32(index[np.uint32(flat[3 * i + 1]) | np.uint32(flat[3 * i + 2]) << 8])
+    r = np.uint32(flat[3 * i + ro])
+    row = np.uint32(index[np.uint32(flat[3 * i + 1]) | np.uint32(flat[3 * i + bo]) << 8])
     return (rows[(row << np.uint32(3)) | (r >> np.uint32(5))] >> (r & np.uint32(31))) & 1
 
 
@@ -181,12 +186,20 @@ BYTE_ONES = np.uint64(0x0101010101010101)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _mask(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
-    """``out[i]`` = 255 where pixel i's colour is accepted, else 0, and how many are: the
-    hull pass, then for each block of 8 pixels with any inside their 8 decisions, packed
-    as the bytes of one word (which, times 255, is the block's mask, and times
-    ``BYTE_ONES``, has their sum in its top byte)."""
-    _inside(flat, hull, out)
+def _mask(flat, hull, index, rows, out, bgr):  # type: ignore[no-untyped-def]
+    """``out[i]`` = 255 where pixel i's colour is accepted, else 0, and how many are; the
+    pixels' bytes are B, G, R with ``bgr``, else R, G, B."""
+    if bgr:
+        return _mask_pass(flat, hull, index, rows, out, 2, 0)
+    return _mask_pass(flat, hull, index, rows, out, 0, 2)
+
+
+@numba.njit(inline="always")
+def _mask_pass(flat, hull, index, rows, out, ro, bo):  # type: ignore[no-untyped-def]
+    """``_mask``: the hull pass, then for each block of 8 pixels with any inside their 8
+    decisions, packed as the bytes of one word (which, times 255, is the block's mask,
+    and times ``BYTE_ONES``, has their sum in its top byte)."""
+    _inside(flat, hull, out, ro, bo)
     n = out.size
     blocks = out[: n - n % 8].view(np.uint64)
     count = np.uint64(0)
@@ -194,11 +207,11 @@ def _mask(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
         if blocks[k]:
             b = np.uint64(0)
             for q in range(8):
-                b |= np.uint64(_accepted(flat, 8 * k + q, index, rows)) << np.uint64(8 * q)
+                b |= np.uint64(_accepted(flat, 8 * k + q, index, rows, ro, bo)) << np.uint64(8 * q)
             blocks[k] = b * np.uint64(255)
             count += (b * BYTE_ONES) >> np.uint64(56)
     for i in range(n - n % 8, n):
-        bit = _accepted(flat, i, index, rows)
+        bit = _accepted(flat, i, index, rows, ro, bo)
         count += np.uint64(bit)
         out[i] = np.uint8(0) - np.uint8(bit)
     return count
@@ -208,9 +221,19 @@ MOSTLY_INSIDE = 0.5  # a sample's share inside the hull above which every pixel 
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather(flat, hull, table, out):  # type: ignore[no-untyped-def]
-    """``out[i]`` = ``table[colour of pixel i]``, 0 outside the hull (of the colours
-    whose entry is not 0): looked up for the pixels inside, found block by block of 8.
+def _gather(flat, hull, table, out, bgr):  # type: ignore[no-untyped-def]
+    """``out[i]`` = ``table[colour of pixel i]``; the pixels' bytes are B, G, R with
+    ``bgr``, else R, G, B."""
+    if bgr:
+        _gather_pass(flat, hull, table, out, 2, 0)
+    else:
+        _gather_pass(flat, hull, table, out, 0, 2)
+
+
+@numba.njit(inline="always")
+def _gather_pass(flat, hull, table, out, ro, bo):  # type: ignore[no-untyped-def]
+    """``_gather``: 0 outside the hull (of the colours whose entry is not 0), the table's
+    entry for the pixels inside, found block by block of 8.
 
     A wide hull (a sweep's lowest threshold) may hold most of an image's background: the
     hull is first tested on the middle eighth of the pixels, and where more than
@@ -219,25 +242,25 @@ def _gather(flat, hull, table, out):  # type: ignore[no-untyped-def]
     took 67). Either way the levels are the table's."""
     n = out.size
     lo, hi = (7 * n) // 16, (9 * n) // 16
-    _inside(flat[3 * lo : 3 * hi], hull, out[lo:hi])
+    _inside(flat[3 * lo : 3 * hi], hull, out[lo:hi], ro, bo)
     if hi > lo and out[lo:hi].sum() > MOSTLY_INSIDE * (hi - lo):
         for i in range(n):
-            out[i] = table[_colour(flat, i)]
+            out[i] = table[_colour(flat, i, ro, bo)]
         return
-    _inside(flat[: 3 * lo], hull, out[:lo])  # the middle eighth is tested already
-    _inside(flat[3 * hi :], hull, out[hi:])
+    _inside(flat[: 3 * lo], hull, out[:lo], ro, bo)  # the middle eighth is tested
+    _inside(flat[3 * hi :], hull, out[hi:], ro, bo)
     blocks = out[: n - n % 8].view(np.uint64)
     for k in range(blocks.size):
         if blocks[k]:
             for i in range(8 * k, 8 * k + 8):
                 if out[i]:
-                    out[i] = table[_colour(flat, i)]
+                    out[i] = table[_colour(flat, i, ro, bo)]
     for i in range(n - n % 8, n):
-        out[i] = table[_colour(flat, i)]
+        out[i] = table[_colour(flat, i, ro, bo)]
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _shares_above(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
+def _shares_above(flat, hull, table, k, levels, bgr):  # type: ignore[no-untyped-def]
     """For each level j < k, the share of pixels whose level exceeds j, from their
     histogram.
 
@@ -246,7 +269,7 @@ def _shares_above(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
     so runs of one level do not wait on each other's memory updates: 40 against 80 us per
     224 x 224 scene counting as each level is looked up. The shares are the counts over
     the pixel count, each one float division, as numpy's ``counts / n`` gives them."""
-    _gather(flat, hull, table, levels)
+    _gather(flat, hull, table, levels, bgr)
     hist = np.zeros((8, 256), np.int64)
     n = levels.size
     blocks = levels[: n - n % 8].view(np.uint64)
@@ -276,37 +299,51 @@ def _scratch(shape: tuple[int, ...]) -> NDArray[np.uint8]:
     return buf
 
 
-def _bytes(rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
-    """The image's bytes, pixel i at 3i..3i+2, as the compiled passes read them.
+def _pixels(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], bool, int | None]:
+    """The bytes the compiled passes read (pixel i at 3i..3i+2), whether they hold B, G, R,
+    and the cv2.flip code taking their pixel grid to the image's (None: the same grid).
 
-    A view that is not contiguous (a rotated or BGR camera's message buffer, cold in
-    memory) is first copied by one streaming OpenCV pass into a per-thread buffer, which
-    the passes then read from cache: measured faster than gathering from the view."""
+    A rotated or BGR camera's image is a view of its message buffer with axes reversed:
+    the passes read that buffer as it lies, and the per-pixel results are flipped back as
+    a view (``_on_grid``), so no pixel is copied. Any other layout (a 90-degree rotation,
+    padded rows) is first copied by one OpenCV pass into a per-thread buffer."""
     require_rgb(rgb, who)
-    buf = rgb if rgb.flags.c_contiguous else contiguous_rgb(rgb, _scratch(rgb.shape))
-    return buf.reshape(-1)
+    if rgb.flags.c_contiguous:
+        return rgb.reshape(-1), False, None
+    lay = layout(rgb)
+    if lay is None:
+        return contiguous_rgb(rgb, _scratch(rgb.shape)).reshape(-1), False, None
+    return lay.base.reshape(-1), lay.bgr, lay.flip
+
+
+def _on_grid(out: NDArray[np.uint8], flip: int | None) -> NDArray[np.uint8]:
+    """Per-pixel results computed on the buffer's grid, as a view on the image's."""
+    if flip is None:
+        return out
+    return out[::-1, ::-1] if flip == -1 else out[::-1] if flip == 0 else out[:, ::-1]
 
 
 def lookup(table: LevelTable, rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
     """Each pixel's level (HxW)."""
+    flat, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    _gather(_bytes(rgb, who), table.hull, table.levels, out.reshape(-1))
-    return out
+    _gather(flat, table.hull, table.levels, out.reshape(-1), bgr)
+    return _on_grid(out, flip)
 
 
 def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], int]:
     """The 0/255 mask of the pixels whose colour ``table`` accepts (HxW), and their count."""
+    flat, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    count = _mask(_bytes(rgb, who), table.hull, table.index, table.rows, out.reshape(-1))
-    return out, int(count)
+    count = _mask(flat, table.hull, table.index, table.rows, out.reshape(-1), bgr)
+    return _on_grid(out, flip), int(count)
 
 
 def shares_above(
     table: LevelTable, rgb: NDArray[np.uint8], k: int, who: str
 ) -> NDArray[np.float64]:
     """For each j < k, the share of the image's pixels with a level above j."""
+    flat, bgr, _ = _pixels(rgb, who)  # a share does not depend on the grid
     levels = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
-    shares: NDArray[np.float64] = _shares_above(
-        _bytes(rgb, who), table.hull, table.levels, k, levels
-    )
+    shares: NDArray[np.float64] = _shares_above(flat, table.hull, table.levels, k, levels, bgr)
     return shares
