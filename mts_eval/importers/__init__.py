@@ -28,6 +28,7 @@ __all__ = [
     "open_input",
     "open_trial",
     "read_manifest",
+    "rig_assumed",
     "rig_names",
 ]
 
@@ -39,6 +40,12 @@ def input_rig(inp: TrialInput, rig: RigProfile | None) -> RigProfile:
     """The rig a trial is read with: ``rig`` when one was chosen, else the one its
     manifest names, else the default (harvey-2019)."""
     return rig if rig is not None else get_rig(inp.rig or DEFAULT_RIG)
+
+
+def rig_assumed(inp: TrialInput, rig: RigProfile | None) -> dict[str, str]:
+    """What ``input_rig`` assumed, for a warning line: the default rig where none was
+    chosen or named (else nothing)."""
+    return {} if rig is not None or inp.rig else {"rig": f"{DEFAULT_RIG} (none chosen or named)"}
 
 
 def verify_replayed(inp: TrialInput) -> None:

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
-from mts_eval.importers import DEFAULT_RIG, RigProfile, TrialInput, open_input
+from mts_eval.importers import RigProfile, TrialInput, open_input, rig_assumed
 from mts_eval.importers.build import ImportReport
 from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
@@ -174,8 +174,7 @@ def extract(
     the synchroniser dropped (a camera without an image for it) is noted in the trial
     (``dropped``), or with ``strict`` is an error. ``estimator`` (a spec) runs a
     single-view estimator on every step's reference image."""
-    # a rig neither chosen nor named by a manifest: the default's, said
-    rig_assumed = {} if rig or inp.rig else {"rig": f"{DEFAULT_RIG} (none chosen or named)"}
+    assumed_rig = rig_assumed(inp, rig)  # the default's, said
     src = open_input(inp, rig)
     rig = src.rig
     recorded = recorded_params(src.meta)
@@ -285,7 +284,7 @@ def extract(
         unlogged,
         dict(rep.camera_offsets),
         recorded,
-        {**rig_assumed, **dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
+        {**assumed_rig, **dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
         robot=robot,
         robot_assumed=rig.urdf is None,
         est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
