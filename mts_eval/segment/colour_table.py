@@ -163,6 +163,18 @@ def _inside(flat, hull, out, ro, bo):  # type: ignore[no-untyped-def]
         out[j] = np.uint8(box & rg & gb & br & red_g & red_b)
 
 
+# The hull pass compiled once per channel order, and called from the passes below rather
+# than inlined into them (inlined, a sweep's gather took 41 against 35 us).
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _inside_rgb(flat, hull, out):  # type: ignore[no-untyped-def]
+    _inside(flat, hull, out, 0, 2)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _inside_bgr(flat, hull, out):  # type: ignore[no-untyped-def]
+    _inside(flat, hull, out, 2, 0)
+
+
 @numba.njit(inline="always")
 def _colour(flat, i, ro, bo):  # type: ignore[no-untyped-def]
     """Pixel i's colour index: r | g << 8 | b << 16 (r at byte ``ro``, b at ``bo``)."""
@@ -185,21 +197,14 @@ def _accepted(flat, i, index, rows, ro, bo):  # type: ignore[no-untyped-def]
 BYTE_ONES = np.uint64(0x0101010101010101)
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _mask(flat, hull, index, rows, out, bgr):  # type: ignore[no-untyped-def]
-    """``out[i]`` = 255 where pixel i's colour is accepted, else 0, and how many are; the
-    pixels' bytes are B, G, R with ``bgr``, else R, G, B."""
-    if bgr:
-        return _mask_pass(flat, hull, index, rows, out, 2, 0)
-    return _mask_pass(flat, hull, index, rows, out, 0, 2)
-
-
 @numba.njit(inline="always")
-def _mask_pass(flat, hull, index, rows, out, ro, bo):  # type: ignore[no-untyped-def]
-    """``_mask``: the hull pass, then for each block of 8 pixels with any inside their 8
-    decisions, packed as the bytes of one word (which, times 255, is the block's mask,
-    and times ``BYTE_ONES``, has their sum in its top byte)."""
-    _inside(flat, hull, out, ro, bo)
+def _mask(flat, hull, index, rows, out, ro, bo, inside):  # type: ignore[no-untyped-def]
+    """``out[i]`` = 255 where pixel i's colour is accepted, else 0, and how many are: the
+    hull pass, then for each block of 8 pixels with any inside their 8 decisions, packed
+    as the bytes of one word (which, times 255, is the block's mask, and times
+    ``BYTE_ONES``, has their sum in its top byte). ``inside``: the hull pass of the
+    channel order."""
+    inside(flat, hull, out)
     n = out.size
     blocks = out[: n - n % 8].view(np.uint64)
     count = np.uint64(0)
@@ -220,20 +225,10 @@ def _mask_pass(flat, hull, index, rows, out, ro, bo):  # type: ignore[no-untyped
 MOSTLY_INSIDE = 0.5  # a sample's share inside the hull above which every pixel is looked up
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather(flat, hull, table, out, bgr):  # type: ignore[no-untyped-def]
-    """``out[i]`` = ``table[colour of pixel i]``; the pixels' bytes are B, G, R with
-    ``bgr``, else R, G, B."""
-    if bgr:
-        _gather_pass(flat, hull, table, out, 2, 0)
-    else:
-        _gather_pass(flat, hull, table, out, 0, 2)
-
-
 @numba.njit(inline="always")
-def _gather_pass(flat, hull, table, out, ro, bo):  # type: ignore[no-untyped-def]
-    """``_gather``: 0 outside the hull (of the colours whose entry is not 0), the table's
-    entry for the pixels inside, found block by block of 8.
+def _gather(flat, hull, table, out, ro, bo, inside):  # type: ignore[no-untyped-def]
+    """``out[i]`` = ``table[colour of pixel i]``: 0 outside the hull (of the colours whose
+    entry is not 0), the table's entry for the pixels inside, found block by block of 8.
 
     A wide hull (a sweep's lowest threshold) may hold most of an image's background: the
     hull is first tested on the middle eighth of the pixels, and where more than
@@ -242,13 +237,13 @@ def _gather_pass(flat, hull, table, out, ro, bo):  # type: ignore[no-untyped-def
     took 67). Either way the levels are the table's."""
     n = out.size
     lo, hi = (7 * n) // 16, (9 * n) // 16
-    _inside(flat[3 * lo : 3 * hi], hull, out[lo:hi], ro, bo)
+    inside(flat[3 * lo : 3 * hi], hull, out[lo:hi])
     if hi > lo and out[lo:hi].sum() > MOSTLY_INSIDE * (hi - lo):
         for i in range(n):
             out[i] = table[_colour(flat, i, ro, bo)]
         return
-    _inside(flat[: 3 * lo], hull, out[:lo], ro, bo)  # the middle eighth is tested
-    _inside(flat[3 * hi :], hull, out[hi:], ro, bo)
+    inside(flat[: 3 * lo], hull, out[:lo])  # the middle eighth is tested already
+    inside(flat[3 * hi :], hull, out[hi:])
     blocks = out[: n - n % 8].view(np.uint64)
     for k in range(blocks.size):
         if blocks[k]:
@@ -259,8 +254,8 @@ def _gather_pass(flat, hull, table, out, ro, bo):  # type: ignore[no-untyped-def
         out[i] = table[_colour(flat, i, ro, bo)]
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _shares_above(flat, hull, table, k, levels, bgr):  # type: ignore[no-untyped-def]
+@numba.njit(inline="always")
+def _shares_above(levels, k):  # type: ignore[no-untyped-def]
     """For each level j < k, the share of pixels whose level exceeds j, from their
     histogram.
 
@@ -269,7 +264,6 @@ def _shares_above(flat, hull, table, k, levels, bgr):  # type: ignore[no-untyped
     so runs of one level do not wait on each other's memory updates: 40 against 80 us per
     224 x 224 scene counting as each level is looked up. The shares are the counts over
     the pixel count, each one float division, as numpy's ``counts / n`` gives them."""
-    _gather(flat, hull, table, levels, bgr)
     hist = np.zeros((8, 256), np.int64)
     n = levels.size
     blocks = levels[: n - n % 8].view(np.uint64)
@@ -286,6 +280,40 @@ def _shares_above(flat, hull, table, k, levels, bgr):  # type: ignore[no-untyped
         if level <= k:
             shares[level - 1] = above / n
     return shares
+
+
+# Each pass compiled once per channel order (r at byte 0 and b at 2, or the reverse): a
+# branch on the order inside one compiled function cost 5-18 % (its loops vectorise less).
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _mask_rgb(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
+    return _mask(flat, hull, index, rows, out, 0, 2, _inside_rgb)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _mask_bgr(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
+    return _mask(flat, hull, index, rows, out, 2, 0, _inside_bgr)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _gather_rgb(flat, hull, table, out):  # type: ignore[no-untyped-def]
+    _gather(flat, hull, table, out, 0, 2, _inside_rgb)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _gather_bgr(flat, hull, table, out):  # type: ignore[no-untyped-def]
+    _gather(flat, hull, table, out, 2, 0, _inside_bgr)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _shares_above_rgb(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
+    _gather_rgb(flat, hull, table, levels)
+    return _shares_above(levels, k)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _shares_above_bgr(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
+    _gather_bgr(flat, hull, table, levels)
+    return _shares_above(levels, k)
 
 
 _local = threading.local()
@@ -327,7 +355,7 @@ def lookup(table: LevelTable, rgb: NDArray[np.uint8], who: str) -> NDArray[np.ui
     """Each pixel's level (HxW)."""
     flat, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    _gather(flat, table.hull, table.levels, out.reshape(-1), bgr)
+    (_gather_bgr if bgr else _gather_rgb)(flat, table.hull, table.levels, out.reshape(-1))
     return _on_grid(out, flip)
 
 
@@ -335,7 +363,8 @@ def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDAr
     """The 0/255 mask of the pixels whose colour ``table`` accepts (HxW), and their count."""
     flat, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    count = _mask(flat, table.hull, table.index, table.rows, out.reshape(-1), bgr)
+    mask = _mask_bgr if bgr else _mask_rgb
+    count = mask(flat, table.hull, table.index, table.rows, out.reshape(-1))
     return _on_grid(out, flip), int(count)
 
 
@@ -345,5 +374,6 @@ def shares_above(
     """For each j < k, the share of the image's pixels with a level above j."""
     flat, bgr, _ = _pixels(rgb, who)  # a share does not depend on the grid
     levels = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
-    shares: NDArray[np.float64] = _shares_above(flat, table.hull, table.levels, k, levels, bgr)
+    kernel = _shares_above_bgr if bgr else _shares_above_rgb
+    shares: NDArray[np.float64] = kernel(flat, table.hull, table.levels, k, levels)
     return shares
