@@ -18,6 +18,7 @@ from mts_eval.errors import MtsError, OutputExistsError, UntrustedPickleError
 
 if TYPE_CHECKING:  # the library is imported where a command uses it: --help stays fast
     from mts_eval.importers import RigProfile, TrialInput
+    from mts_eval.importers.labelled import LabelledCount
     from mts_eval.replay import ReplayConfig
     from mts_eval.report.runs import ReplayRun
 
@@ -143,19 +144,41 @@ def _stack(fn: Any, opts: list[Any]) -> Any:
     return fn
 
 
-def _pairs(dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str | None):
+def _pairs(
+    dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str | None
+) -> tuple[Iterator[tuple[Any, Any]], LabelledCount | None]:
     """Labelled images from trials (DATASET..., each read with ``rig_name`` or else its
-    manifest's rig) or from PNG image/mask folders."""
+    manifest's rig, with what was read counted as they are) or from PNG image/mask
+    folders (no count: every image has its mask)."""
     from mts_eval.importers import expand_inputs, get_rig
-    from mts_eval.importers.labelled import labelled_images
+    from mts_eval.importers.labelled import LabelledCount, labelled_images
     from mts_eval.segment.pngs import image_mask_pairs
 
     if dataset:
         rig = get_rig(rig_name) if rig_name else None
-        return labelled_images(expand_inputs(list(dataset)), rig)
+        count = LabelledCount()
+        return labelled_images(expand_inputs(list(dataset)), rig, count), count
     if not (images and masks):
         raise MtsError("give a DATASET (trials with ground truth) or --images and --masks")
-    return image_mask_pairs(Path(images), Path(masks))
+    return image_mask_pairs(Path(images), Path(masks)), None
+
+
+def _said_labelled(count: LabelledCount | None) -> list[dict[str, str]]:
+    """Say what the labelled images were (how many, of how many trials, and the camera
+    images left out for want of a label), list the trials that failed, and return them."""
+    from mts_eval.replay.batch import failure
+
+    if count is None:
+        return []
+    click.echo(f"{count.images} labelled image(s) of {count.trials} trial(s)")
+    if count.unlabelled:
+        click.echo(
+            f"warning: {count.unlabelled} camera image(s) without a label image left out",
+            err=True,
+        )
+    failed = [failure(path, "read", err) for path, err in count.failed]
+    _print_failures(failed)
+    return failed
 
 
 def _labelled_options(fn: Any) -> Any:
@@ -199,14 +222,17 @@ def segment_fit(
     from mts_eval.model import LABEL_TARGET
     from mts_eval.segment import fit
 
-    pairs = list(_pairs(dataset, images, masks, rig_name))
+    labelled, count = _pairs(dataset, images, masks, rig_name)
+    pairs = list(labelled)
     model = fit([rgb for rgb, _ in pairs], [lab == LABEL_TARGET for _, lab in pairs])
+    failed = _said_labelled(count)
     model.save(Path(out), force)
     click.echo(
         f"fitted on {model.n_pixels} pixels of {len(pairs)} images: "
         f"mu = {np.round(model.mu, 2).tolist()}, var = {np.round(model.var, 2).tolist()}"
     )
     click.echo(f"wrote {out}")
+    _exit_if_failed(failed, "listed above")
 
 
 @segment.command("eval")
@@ -230,9 +256,12 @@ def segment_eval(
     out: str,
 ) -> None:
     """IoU, precision, recall and p error per tau against ground truth; table and PR PNG."""
+    import pandas as pd
+
     from mts_eval.fileio import atomic_write_text
     from mts_eval.registry import parse_grid
     from mts_eval.report.plots import precision_recall_plot
+    from mts_eval.report.runs import FAILURE_COLUMNS
     from mts_eval.segment import get_segmenter, threshold_once
     from mts_eval.segment.evaluate import evaluate_tau_grid
     from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -241,12 +270,18 @@ def segment_eval(
     if not isinstance(seg, RotatedHsvGaussian):
         raise MtsError(f"segment eval sweeps tau of rotated-hsv-gaussian, not {seg.name!r}")
     threshold_once([spec], True)
-    table = evaluate_tau_grid(seg, parse_grid(tau_grid), _pairs(dataset, images, masks, rig_name))
+    labelled, count = _pairs(dataset, images, masks, rig_name)
+    table = evaluate_tau_grid(seg, parse_grid(tau_grid), labelled)
+    failed = _said_labelled(count)
     out_dir = Path(out)
     atomic_write_text(out_dir / "segment_eval.csv", table.to_csv(index=False), force)
     precision_recall_plot(table, out_dir / "precision_recall.png", spec, force)
+    if failed:
+        text = pd.DataFrame(failed, columns=FAILURE_COLUMNS).to_csv(index=False)
+        atomic_write_text(out_dir / "failures.csv", text, force)
     click.echo(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     click.echo(f"wrote {out_dir / 'segment_eval.csv'} and {out_dir / 'precision_recall.png'}")
+    _exit_if_failed(failed)
 
 
 @main.group(cls=_Group)
@@ -857,10 +892,10 @@ def _print_failures(failed: list[dict[str, str]]) -> None:
         click.echo(f"failed: {f['error']}" + (f": {hint}" if hint else ""), err=True)
 
 
-def _exit_if_failed(failed: list[dict[str, str]]) -> None:
+def _exit_if_failed(failed: list[dict[str, str]], listed: str = "listed in failures.csv") -> None:
     """Exit 1 when some trials failed (the others were written, with failures.csv)."""
     if failed:
-        click.echo(f"{len(failed)} trial(s) failed (listed in failures.csv)", err=True)
+        click.echo(f"{len(failed)} trial(s) failed ({listed})", err=True)
         sys.exit(1)
 
 

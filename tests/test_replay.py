@@ -10,6 +10,14 @@ from click.testing import CliRunner
 
 from mts_eval.cli import main
 from mts_eval.importers import expand_inputs, get_rig, open_trial
+from tests.test_importers import write
+from tests.trials import make_trial
+
+RIG = get_rig("harvey-2019")
+
+
+def _inputs(data):
+    return expand_inputs([str(data)])
 
 
 @pytest.fixture
@@ -328,13 +336,51 @@ def _trial_rows_seg(dataset, tmp_path, seg):
     return pd.read_csv(tmp_path / "seg" / "trials.csv").set_index("trial"), None
 
 
-def test_segment_eval_and_fit_on_a_dataset(dataset, tmp_path):
-    res = run("segment", "eval", dataset, "--tau-grid=-30:-10:5", "--out", tmp_path / "ev")
+def test_segment_eval_and_fit_on_a_dataset(small_dataset, tmp_path):
+    res = run("segment", "eval", small_dataset, "--tau-grid=-30:-10:5", "--out", tmp_path / "ev")
     assert res.exit_code == 0, res.output
     table = pd.read_csv(tmp_path / "ev" / "segment_eval.csv")
     assert table["iou"].max() > 0.9  # the default model segments the simulated pepper
-    res = run("segment", "fit", dataset, "--out", tmp_path / "m.toml")
+    images = sum(
+        9 * len(open_trial(i.path, RIG, i.overrides).load()) for i in _inputs(small_dataset)
+    )
+    assert f"{images} labelled image(s) of 4 trial(s)" in res.output
+    assert "warning" not in res.output
+    res = run("segment", "fit", small_dataset, "--out", tmp_path / "m.toml")
     assert res.exit_code == 0 and "fitted on" in res.output
+
+
+def test_segment_eval_and_fit_say_what_they_left_out(small_dataset, tmp_path):
+    """A trial that cannot be read is listed and left out whole (exit 1, failures.csv),
+    the others scored as alone; camera images without a label image are counted in a
+    warning; with no labelled image at all, one error line and nothing written. (A
+    corrupt trial failed the whole command; the images used were never counted.)"""
+    good = [str(i.path) for i in _inputs(small_dataset)][:2]
+    bad = tmp_path / "broken.bag"
+    bad.write_bytes(Path(good[0]).read_bytes()[:5000])
+    grid = "--tau-grid=-30:-10:5"
+    alone = run("segment", "eval", *good, grid, "--out", tmp_path / "a")
+    assert alone.exit_code == 0, alone.output
+    res = run("segment", "eval", *good, bad, grid, "--out", tmp_path / "b")
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    failed = [ln for ln in res.output.splitlines() if ln.startswith("failed:")]
+    assert len(failed) == 1 and "broken.bag" in failed[0]
+    assert pd.read_csv(tmp_path / "b" / "failures.csv")["recording"].tolist() == [str(bad)]
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "a" / "segment_eval.csv"),
+        pd.read_csv(tmp_path / "b" / "segment_eval.csv"),
+    )
+    fit = run("segment", "fit", *good, bad, "--out", tmp_path / "m.toml")
+    assert fit.exit_code == 1 and "1 trial(s) failed (listed above)" in fit.output
+    assert (tmp_path / "m.toml").exists()
+    unlabelled = write(tmp_path, "ros1", make_trial(n_steps=2, labels=False), name="plain")
+    res = run("segment", "eval", good[0], unlabelled, grid, "--out", tmp_path / "c")
+    assert res.exit_code == 0, res.output
+    assert "warning: 18 camera image(s) without a label image left out" in res.output
+    none = run("segment", "eval", unlabelled, bad, grid, "--out", tmp_path / "d")
+    assert none.exit_code == 2 and "no ground-truth label images" in none.output
+    assert f"1 could not be read; the first: {bad}" in none.output
+    assert not (tmp_path / "d").exists()
 
 
 def test_report_from_a_replay_folder(dataset, tmp_path):
