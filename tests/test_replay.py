@@ -1,6 +1,7 @@
 """Replay, report and sweep end to end through the CLI on simulated recordings."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ from click.testing import CliRunner
 
 from mts_eval.cli import main
 from mts_eval.importers import expand_inputs, get_rig, open_trial
+from mts_eval.model import GroundTruth
 from tests.test_importers import write
 from tests.trials import make_trial
 
@@ -377,6 +379,13 @@ def test_segment_eval_and_fit_say_what_they_left_out(small_dataset, tmp_path):
     res = run("segment", "eval", good[0], unlabelled, grid, "--out", tmp_path / "c")
     assert res.exit_code == 0, res.output
     assert "warning: 18 camera image(s) without a label image left out" in res.output
+    trial = make_trial(n_steps=2)
+    small = {i: lab[:-2] for i, lab in trial.steps[1].ground_truth.labels.items()}
+    steps = (trial.steps[0], replace(trial.steps[1], ground_truth=GroundTruth(small)))
+    odd = write(tmp_path, "ros1", replace(trial, steps=steps), name="odd")
+    res = run("segment", "eval", good[0], odd, grid, "--out", tmp_path / "e")
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    assert "step 1 camera 0: label image 32x22 is not the size of its image 32x24" in res.output
     none = run("segment", "eval", unlabelled, bad, grid, "--out", tmp_path / "d")
     assert none.exit_code == 2 and "no ground-truth label images" in none.output
     assert f"1 could not be read; the first: {bad}" in none.output
