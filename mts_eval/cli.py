@@ -171,6 +171,8 @@ def _said_labelled(count: LabelledCount | None) -> list[dict[str, str]]:
     if count is None:
         return []
     click.echo(f"{count.images} labelled image(s) of {count.trials} trial(s)")
+    for what, n in count.assumed.items():
+        click.echo(f"warning: {n} trial(s): assumed {what}", err=True)
     if count.unlabelled:
         click.echo(
             f"warning: {count.unlabelled} camera image(s) without a label image left out",

@@ -347,7 +347,7 @@ def test_segment_eval_and_fit_on_a_dataset(small_dataset, tmp_path):
         9 * len(open_trial(i.path, RIG, i.overrides).load()) for i in _inputs(small_dataset)
     )
     assert f"{images} labelled image(s) of 4 trial(s)" in res.output
-    assert "warning" not in res.output
+    assert "warning" not in res.output  # the manifest names the rig
     res = run("segment", "fit", small_dataset, "--out", tmp_path / "m.toml")
     assert res.exit_code == 0 and "fitted on" in res.output
 
@@ -379,6 +379,9 @@ def test_segment_eval_and_fit_say_what_they_left_out(small_dataset, tmp_path):
     res = run("segment", "eval", good[0], unlabelled, grid, "--out", tmp_path / "c")
     assert res.exit_code == 0, res.output
     assert "warning: 18 camera image(s) without a label image left out" in res.output
+    assert "warning: 2 trial(s): assumed rig harvey-2019 (none chosen or named)" in res.output
+    again = run("segment", "eval", good[0], grid, "--rig", "harvey-2019", "--out", tmp_path / "f")
+    assert again.exit_code == 0 and "warning" not in again.output, again.output
     trial = make_trial(n_steps=2)
     small = {i: lab[:-2] for i, lab in trial.steps[1].ground_truth.labels.items()}
     steps = (trial.steps[0], replace(trial.steps[1], ground_truth=GroundTruth(small)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,7 +12,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.images import contiguous_rgb
-from mts_eval.importers import TrialInput, open_input
+from mts_eval.importers import TrialInput, open_input, rig_assumed
 from mts_eval.layout.rig import RigProfile
 
 Pair = tuple[NDArray[np.uint8], NDArray[np.uint8]]
@@ -21,13 +22,14 @@ Pair = tuple[NDArray[np.uint8], NDArray[np.uint8]]
 class LabelledCount:
     """What ``labelled_images`` read: the (rgb, labels) ``images`` it gave, from how many
     ``trials``; the camera images it left out for want of a label image (``unlabelled``);
-    and the trials that could not be read (``failed``: path and error), whose images are
-    not used."""
+    the trials that could not be read (``failed``: path and error), whose images are not
+    used; and what was assumed in reading them (``assumed``: what -> how many trials)."""
 
     images: int = 0
     trials: int = 0
     unlabelled: int = 0
     failed: list[tuple[Path, MtsError]] = field(default_factory=list)
+    assumed: Counter[str] = field(default_factory=Counter)
 
 
 def labelled_images(
@@ -45,6 +47,7 @@ def labelled_images(
             count.failed.append((inp.path, err))
             continue
         count.trials += bool(pairs)
+        count.assumed.update(f"{k} {v}" for k, v in rig_assumed(inp, rig).items())
         count.images += len(pairs)
         count.unlabelled += unlabelled
         yield from pairs

@@ -259,8 +259,8 @@ def _shares_above(levels, k):  # type: ignore[no-untyped-def]
     """For each level j < k, the share of pixels whose level exceeds j, from their
     histogram.
 
-    The levels are gathered first (``_gather``, into ``levels``), then the blocks of 8
-    with any above 0 are counted in 8 lanes (``hist[q, level]`` for pixel q of a block),
+    Of the levels gathered (``_gather``, into ``levels``), the blocks of 8 with any
+    above 0 are counted in 8 lanes (``hist[q, level]`` for pixel q of a block),
     so runs of one level do not wait on each other's memory updates: 40 against 80 us per
     224 x 224 scene counting as each level is looked up. The shares are the counts over
     the pixel count, each one float division, as numpy's ``counts / n`` gives them."""
@@ -283,7 +283,7 @@ def _shares_above(levels, k):  # type: ignore[no-untyped-def]
 
 
 # Each pass compiled once per channel order (r at byte 0 and b at 2, or the reverse): a
-# branch on the order inside one compiled function cost 5-18 % (its loops vectorise less).
+# branch on the order inside one compiled function cost 3-18 % (its loops vectorise less).
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _mask_rgb(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
     return _mask(flat, hull, index, rows, out, 0, 2, _inside_rgb)
