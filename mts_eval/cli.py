@@ -331,6 +331,12 @@ def estimator_fit(export_dir: str, seg_spec: str, out: str, force: bool) -> None
                 f"{split}: {stats[f'n_{split}']} examples, median angle to the array's "
                 f"direction {stats[f'median_angle_{split}_deg']:.2f} deg"
             )
+    unknown = stats["n_train"] - stats["n_train_pitch_roll"]
+    if unknown:
+        click.echo(
+            f"pitch and roll fitted on {stats['n_train_pitch_roll']} of them ({unknown} "
+            "without: no target in the reference image)"
+        )
     click.echo(f"wrote {out}")
 
 

@@ -72,6 +72,26 @@ def test_fit_recovers_linear_targets_exactly(tmp_path):
     assert again.exit_code == 2 and "exists; use --force" in again.output
 
 
+def test_pitch_and_roll_are_fitted_where_the_export_knows_them(tmp_path):
+    """Examples without pitch and roll (NaN: no target in the reference image) are left
+    out of those two fits, not scored as 0 (which pulled the fit toward no rotation), and
+    the fit says how many it used; the direction uses every example."""
+    coef = np.random.default_rng(4).normal(size=(len(FEATURES), len(TARGETS)))
+    table = _export(tmp_path / "x", coef=coef)
+    train = table[:22].copy()
+    train.loc[train.index[:5], ["d_pitch", "d_roll"]] = np.nan
+    train.to_parquet(tmp_path / "x" / "data" / "train.parquet")
+    model = fit(tmp_path / "x")
+    assert model.coef == pytest.approx(coef, abs=1e-8)
+    assert model.fit["n_train"] == 22 and model.fit["n_train_pitch_roll"] == 17
+    res = run("estimator", "fit", tmp_path / "x", "--out", tmp_path / "m.toml")
+    assert "pitch and roll fitted on 17 of them (5 without" in res.output, res.output
+    train.loc[train.index[:16], "d_roll"] = np.nan
+    train.to_parquet(tmp_path / "x" / "data" / "train.parquet")
+    with pytest.raises(MtsError, match=r"6 training example\(s\) with a known d_roll; at least 7"):
+        fit(tmp_path / "x")
+
+
 def test_fit_refuses_what_it_cannot_fit(tmp_path):
     res = run("estimator", "fit", tmp_path, "--out", tmp_path / "m.toml")
     assert res.exit_code == 2 and "no data/train.parquet" in res.output

@@ -119,7 +119,8 @@ def read_split(folder: Path, split: str) -> Any:
 
 def design(table: Any, segmenter: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """phi of every example (segmented with ``segmenter``) and its targets; examples
-    without a gradient direction (a zero gradient) are left out."""
+    without a gradient direction (a zero gradient) are left out. Pitch and roll stay NaN
+    where the export has none (no target in the reference image): not known, not 0."""
     seg = get_segmenter(segmenter)
     keep = table[list(TARGETS[:3])].notna().all(axis=1).to_numpy()
     rows = table[keep]
@@ -129,7 +130,24 @@ def design(table: Any, segmenter: str) -> tuple[NDArray[np.float64], NDArray[np.
         rgb = _decode(bytes(png))
         phis.append(features(seg.segment(rgb), rgb.shape))
     y = rows[list(TARGETS)].to_numpy(dtype=np.float64)
-    return np.array(phis).reshape(-1, len(FEATURES)), np.nan_to_num(y)
+    return np.array(phis).reshape(-1, len(FEATURES)), y
+
+
+def least_squares(
+    phi: NDArray[np.float64], y: NDArray[np.float64], where: str
+) -> NDArray[np.float64]:
+    """The coefficients of each target on phi, each by least squares over the examples
+    where that target is known (finite); MtsError where fewer than the coefficients are."""
+    coef = np.empty((phi.shape[1], y.shape[1]))
+    for j, name in enumerate(TARGETS):
+        known = np.isfinite(y[:, j])
+        if known.sum() < phi.shape[1]:
+            raise MtsError(
+                f"{where}: {int(known.sum())} training example(s) with a known {name}; at "
+                f"least {phi.shape[1]} are needed for {phi.shape[1]} coefficients"
+            )
+        coef[:, j] = np.linalg.lstsq(phi[known], y[known, j], rcond=None)[0]
+    return coef
 
 
 def median_angle_deg(
@@ -153,14 +171,10 @@ def fit(folder: Path, segmenter: str = "rotated-hsv-gaussian") -> MomentsModel:
     if missing:
         raise MtsError(f"{folder}/data/train.parquet: no column(s) {missing}")
     phi, y = design(train, segmenter)
-    if len(phi) < len(FEATURES):
-        raise MtsError(
-            f"{folder}: {len(phi)} training example(s) with a gradient; at least "
-            f"{len(FEATURES)} are needed for {len(FEATURES)} coefficients"
-        )
-    coef = np.asarray(np.linalg.lstsq(phi, y, rcond=None)[0], np.float64)
+    coef = least_squares(phi, y, str(folder))
     model = MomentsModel(segmenter, coef, {})
     stats: dict[str, Any] = {"export": str(Path(folder).resolve()), "n_train": len(phi)}
+    stats["n_train_pitch_roll"] = int(np.isfinite(y[:, 3:]).all(axis=1).sum())
     stats["median_angle_train_deg"] = median_angle_deg(model, phi, y)
     for split in ("val", "test"):
         part = read_split(folder, split)
