@@ -46,10 +46,15 @@ class Estimator(Protocol):
 
 
 def unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``v`` scaled to length 1 (zeros stay zeros; NaN becomes zeros)."""
-    v = np.nan_to_num(np.asarray(v, dtype=np.float64).reshape(3))
+    """``v`` scaled to length 1; zeros (no direction) for zeros and for a vector with any
+    component NaN or infinite (NaN as 0 made [NaN, a, b] the direction of [0, a, b]).
+
+    >>> unit(np.array([np.nan, 1.0, 0.0])).tolist()
+    [0.0, 0.0, 0.0]
+    """
+    v = np.asarray(v, dtype=np.float64).reshape(3)
     n = float(np.linalg.norm(v))
-    return v / n if n > 0 else np.zeros(3)
+    return v / n if np.isfinite(n) and n > 0 else np.zeros(3)
 
 
 def _builtins() -> dict[str, Any]:
