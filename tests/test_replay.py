@@ -774,6 +774,10 @@ def test_export_training_data(dataset, tmp_path):
     assert np.allclose(mat["Ytrain"][0], [*got, ex["d_pitch"], ex["d_roll"]])
     card = (out / "README.md").read_text()
     assert all(f"`{c}`" in card for c in loaded["train"].column_names)
+    frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+    no_dir, no_turn = frame["grad_dir_x"].isna().sum(), frame["d_pitch"].isna().sum()
+    said = f"direction in {no_dir} example(s) (a zero gradient), pitch and roll in {no_turn} ("
+    assert said in card
     assert "mts-eval export" in card
 
 

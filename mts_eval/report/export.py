@@ -32,11 +32,18 @@ CONDITION_KEYS += ("occluder_z", "array", "gradient_form")
 # column -> (meaning, unit) for the dataset card; p_<i> and the condition are added
 COLUMNS = {
     "image": ("the reference camera's image as replayed (rig rotation applied), PNG", "RGB"),
-    "grad_dir_x": ("unit direction of the replayed array's gradient of f, array frame", "1"),
+    "grad_dir_x": (
+        "unit direction of the replayed array's gradient of f, array frame (NaN where the "
+        "gradient is 0: no direction)",
+        "1",
+    ),
     "grad_dir_y": ("", "1"),
     "grad_dir_z": ("", "1"),
     "grad_norm": ("norm of that gradient (eq. 8)", "1/m"),
-    "d_pitch": ("pitch correction of the centring step", "rad"),
+    "d_pitch": (
+        "pitch correction of the centring step (NaN where the reference image shows no target)",
+        "rad",
+    ),
     "d_roll": ("roll correction of the centring step", "rad"),
     "grad_true_x": ("the true gradient of p at the reference camera (simulation)", "1/m"),
     "grad_true_y": ("", "1/m"),
@@ -189,6 +196,10 @@ def card(table: pd.DataFrame, files: list[str], command: list[str]) -> str:
         "|---|---|---|",
         *(f"| {s} | {int(counts.get(s, 0))} | {scenes.get(s, 0)} |" for s in SPLITS),
         "",
+        f"Targets not known (NaN): the gradient direction in "
+        f"{int(table['grad_dir_x'].isna().sum())} example(s) (a zero gradient), pitch and "
+        f"roll in {int(table['d_pitch'].isna().sum())} (no target in the reference image).",
+        "",
         "Files: " + ", ".join(f"`{f}`" for f in files),
         "",
         "| column | meaning | unit |",
@@ -205,6 +216,8 @@ def card(table: pd.DataFrame, files: list[str], command: list[str]) -> str:
         "",
         "The targets are those of the replay's settings (run.json). In MTSdataset.mat, "
         "`Y*` columns are grad_dir_x, grad_dir_y, grad_dir_z, d_pitch, d_roll and `X*` "
-        "images are BGR, as the authors' training script expects.",
+        "images are BGR, as the authors' training script expects. A NaN target is not "
+        "known (see the columns above): leave its example out of a loss on that target "
+        "(`mts-eval estimator fit` does).",
     ]
     return "\n".join(lines) + "\n"
