@@ -328,6 +328,20 @@ def test_report_by_any_condition_of_a_manifest(dataset, tmp_path):
     )
     assert res.exit_code == 2 and "no such condition" in res.output and "leaf" in res.output
     assert not (tmp_path / "x").exists()
+    # a number given as text in one entry and as a number in another is one value: one
+    # row, as a report read back from trials.csv has it (it showed two rows of "45")
+    for n, t in enumerate(trials):
+        t["condition"] = {"theta": "45" if n % 2 else 45}
+    write_manifest(tmp_path / "m" / "manifest.toml", {"name": "typed"}, trials, force=True)
+    args = ["--segmenter", "logged", "--max-trial-plots", "0"]
+    res = run("report", tmp_path / "m", "--by", "theta", *args, "--out", tmp_path / "t")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(tmp_path / "t" / "table.csv")
+    assert list(table["theta"]) == [45] and int(table["pairs"].iloc[0]) == 4
+    res = run("replay", tmp_path / "m", *args[:2], "--out", tmp_path / "rp")
+    back = run("report", tmp_path / "rp", "--by", "theta", *args[2:], "--out", tmp_path / "t2")
+    assert back.exit_code == 0, back.output
+    assert (tmp_path / "t2" / "table.md").read_text() == (tmp_path / "t" / "table.md").read_text()
 
 
 def _trial_rows_seg(dataset, tmp_path, seg):

@@ -30,6 +30,7 @@ from mts_eval.report.tables import (
     ERROR_COLUMNS,
     LIMIT_WARNINGS,
     SINGLE_VIEW_COLUMNS,
+    condition_values,
     gradient_error_table,
     header_html,
     method_details,
@@ -310,6 +311,8 @@ def write_report(
     also list the failed trials and the warnings below it)."""
     if run.trials.empty:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
+    if by in run.trials.columns:  # one type, so that equal values are one group
+        run.trials[by] = condition_values(run.trials[by])
     table = paper_table(run.trials, by)
     details = method_details(run.trials, by)
     setting = {"segmenter": run.config.segmenter}

@@ -69,6 +69,17 @@ NOT_CONDITIONS |= {"p_source", "eps_above_gradient", "f_w1", "f_w2"}
 NOT_CONDITIONS |= set(COUNT_WARNINGS) | set(LIMIT_WARNINGS)
 
 
+def condition_values(values: pd.Series) -> pd.Series:
+    """A condition's values as one type: numbers where every value is a number or the
+    text of one (a manifest's ``r = "0.06"`` beside a recording's 0.06), else text. Mixed,
+    0.06 and "0.06" were two rows of a table that both read 0.06 (45 and "45" failed to
+    sort), where a report read back from trials.csv, whose column pandas parses, had one."""
+    numbers = pd.to_numeric(values.dropna(), errors="coerce")
+    if numbers.notna().all():
+        return pd.to_numeric(values)
+    return values.where(values.isna(), values.astype(str))
+
+
 def paper_table(trials: pd.DataFrame, by: str) -> pd.DataFrame:
     """One row per value of ``by``: n, censored, mean f_N and mean delta-A per method."""
     if by not in trials.columns:
