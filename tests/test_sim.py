@@ -185,9 +185,9 @@ def test_pixel_boxes_leave_out_what_a_primitive_cannot_cover():
     assert (_camera(scene, behind, 224, 224, (60.0, 60.0))[4][0] == [0, 223, 0, 223]).all()
 
 
-def _single_view(direction, p_max=0.4, k_max=30):
+def _single_view(direction, p_max=0.4, k_max=30, pitch_roll=(None, None)):
     """The single-view loop in this process, with an estimator that always gives
-    ``direction`` (array frame) and no pitch or roll (the mask's centroid centres)."""
+    ``direction`` (array frame) and ``pitch_roll`` (None: the mask's centroid centres)."""
     from mts_eval.estimators import Estimate
     from mts_eval.geometry import get_geometry
     from mts_eval.kinematics import HOME_Q, default_robot
@@ -195,8 +195,10 @@ def _single_view(direction, p_max=0.4, k_max=30):
     from mts_eval.sim.controllers import ControllerParams, SimRig, run_single_view
 
     class Fixed:
+        spec = "fixed"
+
         def estimate(self, rgb):
-            return Estimate(np.asarray(direction, float))
+            return Estimate(np.asarray(direction, float), *pitch_roll)
 
     robot = default_robot()
     scene = make_scene((0.0, 0.0), None, 0.0, seed=2)
@@ -221,6 +223,15 @@ def test_the_single_view_loop_stops_by_its_own_rules():
     assert reason == "no_direction" and len(steps) == 1
     steps, reason = _single_view([0.0, 0.0, 1.0], p_max=1.0, k_max=3)
     assert reason == "k_max" and len(steps) == 4
+
+
+def test_a_pitch_or_roll_not_finite_stops_the_single_view_loop_with_one_line():
+    """An estimator's NaN pitch went into the centring move, and the trial ended
+    'unreachable' as if the arm could not go there."""
+    from mts_eval.errors import MtsError
+
+    with pytest.raises(MtsError, match=r"fixed: step 0: pitch nan, roll 0: not finite"):
+        _single_view([0.0, 0.0, 1.0], pitch_roll=(float("nan"), 0.0))
 
 
 def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():

@@ -329,6 +329,11 @@ def run_single_view(
         p_ref = float(p[g.ref_index])
         est = estimator.estimate(step.image(g.ref_index).rgb)
         if est.pitch is not None and est.roll is not None:
+            if not (math.isfinite(est.pitch) and math.isfinite(est.roll)):
+                raise MtsError(
+                    f"{estimator.spec}: step {k}: pitch {est.pitch:g}, roll {est.roll:g}: "
+                    "not finite, so the centring move is not known"
+                )
             d_roll, d_pitch = est.roll, est.pitch
         else:
             c = segs[g.ref_index].centroid
