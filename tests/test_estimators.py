@@ -94,8 +94,8 @@ def test_pitch_and_roll_are_fitted_where_the_export_knows_them(tmp_path):
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_a_direction_with_a_component_not_finite_is_no_direction(bad):
-    """[NaN, a, b] gave the direction of [0, a, b] (and inf an axis): a network's
-    unusable output moved the single-view loop; now it is no direction (it stops)."""
+    """[NaN, a, b] gave the direction of [0, a, b]: a network's unusable output moved the
+    single-view loop; now it is no direction (it stops), as an infinite component was."""
     assert unit(np.array([bad, 0.6, 0.8])).tolist() == [0.0, 0.0, 0.0]
     assert unit(np.array([0.0, 3.0, 4.0])).tolist() == [0.0, 0.6, 0.8]
 
