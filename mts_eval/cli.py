@@ -258,12 +258,10 @@ def segment_eval(
     out: str,
 ) -> None:
     """IoU, precision, recall and p error per tau against ground truth; table and PR PNG."""
-    import pandas as pd
-
     from mts_eval.fileio import atomic_write_text
     from mts_eval.registry import parse_grid
     from mts_eval.report.plots import precision_recall_plot
-    from mts_eval.report.runs import FAILURE_COLUMNS
+    from mts_eval.report.runs import write_failures
     from mts_eval.segment import get_segmenter, threshold_once
     from mts_eval.segment.evaluate import evaluate_tau_grid
     from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -278,9 +276,7 @@ def segment_eval(
     out_dir = Path(out)
     atomic_write_text(out_dir / "segment_eval.csv", table.to_csv(index=False), force)
     precision_recall_plot(table, out_dir / "precision_recall.png", spec, force)
-    if failed:
-        text = pd.DataFrame(failed, columns=FAILURE_COLUMNS).to_csv(index=False)
-        atomic_write_text(out_dir / "failures.csv", text, force)
+    write_failures(out_dir, failed, force)
     click.echo(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     click.echo(f"wrote {out_dir / 'segment_eval.csv'} and {out_dir / 'precision_recall.png'}")
     _exit_if_failed(failed)

@@ -103,9 +103,10 @@ def digest(path: Path) -> tuple[int, str]:
     computation are not kept (a change within the clock's tick keeps the times, as git's
     "racily clean" files), so a file changed since is always hashed again."""
     path = Path(path)
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    folder = path.is_dir()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if folder else [path]
     stats = [f.stat() for f in files]
-    key = (str(path.resolve()), path.is_dir(), tuple(
+    key = (str(path.resolve()), folder, tuple(
         (str(f), s.st_dev, s.st_ino, s.st_size, s.st_mtime_ns, s.st_ctime_ns)
         for f, s in zip(files, stats, strict=True)
     ))  # fmt: skip
@@ -114,7 +115,7 @@ def digest(path: Path) -> tuple[int, str]:
     started = time.time_ns()
     h, size = hashlib.sha256(), 0
     for f in files:
-        if path.is_dir():
+        if folder:
             h.update(str(f.relative_to(path)).encode())
         with f.open("rb") as fh:
             while chunk := fh.read(1 << 20):

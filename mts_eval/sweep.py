@@ -3,12 +3,11 @@
 gradient forms and stopping rules are recombined from the same per-camera p and m.
 
 Grid syntax (one ``--grid`` per parameter): ``tau=1e-9,1e-8`` or ``log_tau=-30:-10:16``
-(rotated-hsv-gaussian thresholds), ``w1=0.8,1.0`` (w2 = 1 - w1 unless a w2 grid or a w2 is given,
-and the other way round),
-``w2=...``, ``eps=...``, ``p_max=...``, ``k_max=...``, ``gradient=paper,relative``,
-``geometry=harvey-2019;sphere:r=0.06``, ``segmenter=a;b`` (semicolons, since specs hold
-commas) and ``cameras=all,plus,corners`` (camera subsets of each array; index lists with
-semicolons: ``cameras=1,3,4,5,7;plus``).
+(rotated-hsv-gaussian thresholds), ``w1=0.8,1.0`` (w2 = 1 - w1 unless a w2 grid or a w2
+is given, and the other way round), ``w2=...``, ``eps=...``, ``p_max=...``, ``k_max=...``,
+``gradient=paper,relative``, ``geometry=harvey-2019;sphere:r=0.06``, ``segmenter=a;b``
+(semicolons, since specs hold commas) and ``cameras=all,plus,corners`` (camera subsets of
+each array; index lists with semicolons: ``cameras=1,3,4,5,7;plus``).
 """
 
 from __future__ import annotations

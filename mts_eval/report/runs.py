@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError, OutputExistsError
+from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
@@ -270,11 +271,12 @@ def _input_doc(inp: TrialInput, sha256: str | None) -> dict[str, Any]:
 FAILURE_COLUMNS = ["recording", "stage", "error"]
 
 
-def write_failures(tmp: Path, failed: list[dict[str, str]]) -> None:
+def write_failures(folder: Path, failed: list[dict[str, str]], force: bool = False) -> None:
     """failures.csv: one row per trial that could not be used (recording, stage, error);
     absent when none failed."""
     if failed:
-        pd.DataFrame(failed, columns=FAILURE_COLUMNS).to_csv(tmp / "failures.csv", index=False)
+        text = pd.DataFrame(failed, columns=FAILURE_COLUMNS).to_csv(index=False)
+        atomic_write_text(folder / "failures.csv", text, force)
 
 
 def failed_paths(failed: list[dict[str, str]]) -> frozenset[str]:
