@@ -15,7 +15,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from mts_eval.errors import MtsError
-from mts_eval.method.objective import manipulability_index
+from mts_eval.method.objective import manipulability_index, manipulability_indices
 
 DEFAULT_FRAME = "camera_link"
 
@@ -84,8 +84,11 @@ class Robot:
 
     def jacobian(self, q: ArrayLike) -> NDArray[np.float64]:
         """6 x nq geometric Jacobian of the frame, linear rows first, world-aligned axes."""
+        return self._jacobian(self._check_q(q))
+
+    def _jacobian(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         return pin.computeFrameJacobian(
-            self.model, self.data, self._check_q(q), self.frame_id, pin.LOCAL_WORLD_ALIGNED
+            self.model, self.data, q, self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )
 
     def manipulability(self, q: ArrayLike) -> float:
@@ -106,24 +109,46 @@ class Robot:
         to the joint limits. ``converged`` is False when the tolerance (metres, radians)
         was not met within ``max_iter``: callers must not use such a q silently.
         """
-        q = self._check_q(q0).copy()
-        goal = pin.SE3(np.asarray(target, dtype=np.float64))
+        return self._ik(
+            [pin.SE3(np.asarray(target, dtype=np.float64))], q0, tol, max_iter, damping
+        )[0]
+
+    def _ik(
+        self, goals: list[pin.SE3], q0: ArrayLike, tol: float, max_iter: int, damping: float
+    ) -> list[IkResult]:
+        """``ik`` to each of ``goals`` from one seed, the goals' linear algebra stacked
+        (one solve a step for all of them; each goal stops on its own)."""
+        model, data, fid = self.model, self.data, self.frame_id
+        q = np.tile(self._check_q(q0), (len(goals), 1))
         damp = damping * np.eye(6)
+        out: dict[int, IkResult] = {}
+        active = list(range(len(goals)))
         for it in range(max_iter + 1):
-            pin.framesForwardKinematics(self.model, self.data, q)
-            err_se3 = self.data.oMf[self.frame_id].actInv(goal)
-            err = pin.log6(err_se3).vector
-            t, w = err_se3.translation, err[3:]
-            pos_err, rot_err = math.sqrt(float(t @ t)), math.sqrt(float(w @ w))
-            if pos_err < tol and rot_err < tol:
-                return IkResult(q, True, it, pos_err, rot_err)
-            if it == max_iter:
+            errs, jacobians, going = [], [], []
+            for i in active:
+                pin.framesForwardKinematics(model, data, q[i])
+                err_se3 = data.oMf[fid].actInv(goals[i])
+                err = pin.log6(err_se3).vector
+                pos_err = math.hypot(*err_se3.translation.tolist())
+                rot_err = math.hypot(*err[3:].tolist())
+                done = pos_err < tol and rot_err < tol
+                if done or it == max_iter:
+                    out[i] = IkResult(q[i].copy(), done, it, pos_err, rot_err)
+                    continue
+                J = pin.computeFrameJacobian(model, data, q[i], fid, pin.LOCAL)
+                jacobians.append(pin.Jlog6(err_se3.inverse()) @ J)
+                errs.append(err)
+                going.append(i)
+            if not going:
                 break
-            J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
-            J = pin.Jlog6(err_se3.inverse()) @ J
-            dq = J.T @ np.linalg.solve(J @ J.T + damp, err)
-            q = np.clip(pin.integrate(self.model, q, dq), self.lower, self.upper)
-        return IkResult(q, False, max_iter, pos_err, rot_err)
+            J = np.stack(jacobians)
+            Jt = J.transpose(0, 2, 1)
+            dq = (Jt @ np.linalg.solve(J @ Jt + damp, np.stack(errs)[..., None]))[..., 0]
+            for i, step in zip(going, dq, strict=True):
+                q[i] = pin.integrate(model, q[i], step)
+            q[going] = np.clip(q[going], self.lower, self.upper)
+            active = going
+        return [out[i] for i in range(len(goals))]
 
     def camera_configurations(
         self, q: ArrayLike, offsets: ArrayLike, **ik_options: float
@@ -131,12 +156,13 @@ class Robot:
         """IK of the frame translated by each camera offset (reference-camera frame,
         orientation kept), each seeded at ``q``: the q at which camera i's view is taken."""
         pose = self.frame_pose(q)
-        results = []
+        goals = []
         for v in np.asarray(offsets, dtype=np.float64):
             target = pose.copy()
             target[:3, 3] = pose[:3, 3] + pose[:3, :3] @ v
-            results.append(self.ik(target, q, **ik_options))  # type: ignore[arg-type]
-        return results
+            goals.append(pin.SE3(target))
+        options = {"tol": 1e-9, "max_iter": 200, "damping": 1e-10} | ik_options
+        return self._ik(goals, q, options["tol"], int(options["max_iter"]), options["damping"])
 
     def camera_manipulabilities(
         self, q: ArrayLike, offsets: ArrayLike, unreachable: str = "raise"
@@ -144,18 +170,19 @@ class Robot:
         """m(q_i) for every camera offset (Algorithm 1, lines 5-6). A camera pose the IK
         cannot reach raises MtsError, or with ``unreachable="zero"`` scores m = 0 (the arm
         cannot be there: no manipulability)."""
-        ms = []
-        for i, res in enumerate(self.camera_configurations(q, offsets)):
-            if res.converged:
-                ms.append(self.manipulability(res.q))
-            elif unreachable == "zero":
-                ms.append(0.0)
-            else:
+        results = self.camera_configurations(q, offsets)
+        for i, res in enumerate(results):
+            if not res.converged and unreachable != "zero":
                 raise MtsError(
                     f"IK for camera {i} did not converge (error {res.position_error:.2e} m, "
                     f"{res.rotation_error:.2e} rad)"
                 )
-        return np.array(ms)
+        reached = [i for i, res in enumerate(results) if res.converged]
+        m = np.zeros(len(results))
+        if reached:
+            J = np.stack([self._jacobian(results[i].q) for i in reached])
+            m[reached] = manipulability_indices(J)
+        return m
 
 
 def default_urdf() -> Path:

@@ -101,6 +101,29 @@ def test_ik_reaches_every_harvey_offset(robot):
     assert ms[g.ref_index] == pytest.approx(robot.manipulability(HOME_Q))
 
 
+def test_ik_of_several_goals_at_once_equals_each_alone(robot):
+    """The goals stop at different iterations (one at the seed, one never): each camera's
+    result is the one its goal alone gives."""
+    offsets = np.array([[0.0, 0, 0], [0.05, 0.02, 0], [3.0, 0, 0], [0.0, -0.12, 0.01]])
+    pose = robot.frame_pose(HOME_Q)
+    together = robot.camera_configurations(HOME_Q, offsets, max_iter=40)
+    assert [r.converged for r in together] == [True, True, False, True]
+    assert together[0].iterations == 0 and together[2].iterations == 40
+    for v, res in zip(offsets, together, strict=True):
+        target = pose.copy()
+        target[:3, 3] += pose[:3, :3] @ v
+        alone = robot.ik(target, HOME_Q, max_iter=40)
+        assert (alone.converged, alone.iterations) == (res.converged, res.iterations)
+        assert np.array_equal(alone.q, res.q)
+        assert (alone.position_error, alone.rotation_error) == (
+            res.position_error,
+            res.rotation_error,
+        )
+    ms = robot.camera_manipulabilities(HOME_Q, offsets, unreachable="zero")
+    assert ms[2] == 0.0
+    assert ms[1] == robot.manipulability(together[1].q)
+
+
 def test_ik_reports_unreachable(robot):
     target = robot.frame_pose(HOME_Q)
     target[:3, 3] += [3.0, 0, 0]

@@ -23,6 +23,13 @@ def manipulability_index(J: NDArray[np.float64]) -> float:
     return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
 
 
+def manipulability_indices(J: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``manipulability_index`` over leading batch axes: ``J`` of shape (..., 6, N) gives
+    m of shape (...) (one stacked det, for the cameras of a capture)."""
+    det = np.linalg.det(J @ J.swapaxes(-1, -2))
+    return np.asarray(np.sqrt(np.maximum(det, 0.0)), dtype=np.float64)
+
+
 def delta_area_pct(p_0: float, p_N: float) -> float:
     """dA of Table II: the change of the target's share of the reference image from the
     first view to the final one, in percentage points, ``100 (p_N - p_0)``.
