@@ -568,12 +568,15 @@ def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ro
 @settings(max_examples=40, deadline=None)
 @given(
     frames=st.lists(st.text(min_size=0, max_size=9), min_size=0, max_size=3),
+    text=st.text(max_size=40),
     values=st.lists(st.floats(allow_nan=False, width=64), min_size=7, max_size=7),
     n_joints=st.integers(0, 7),
     sec=st.integers(0, 2**31 - 1),
     ros1=st.booleans(),
 )
-def test_fast_tf_and_joint_state_parsers_equal_rosbags(frames, values, n_joints, sec, ros1):
+def test_fast_tf_joint_state_and_string_parsers_equal_rosbags(
+    frames, text, values, n_joints, sec, ros1
+):
     from mts_eval.importers.fastmsg import fast_parse
     from mts_eval.sim.recorder import _store
 
@@ -607,7 +610,12 @@ def test_fast_tf_and_joint_state_parsers_equal_rosbags(frames, values, n_joints,
         velocity=q[::-1].copy(),
         effort=np.zeros(0),
     )
-    for msg, typ in ((tf, "tf2_msgs/msg/TFMessage"), (js, "sensor_msgs/msg/JointState")):
+    string = T["std_msgs/msg/String"](data=text)
+    for msg, typ in (
+        (tf, "tf2_msgs/msg/TFMessage"),
+        (js, "sensor_msgs/msg/JointState"),
+        (string, "std_msgs/msg/String"),
+    ):
         raw = store.serialize_ros1(msg, typ) if ros1 else store.serialize_cdr(msg, typ)
         ref = store.deserialize_ros1(raw, typ) if ros1 else store.deserialize_cdr(raw, typ)
         got = fast_parse(typ, raw, cdr=not ros1)
@@ -623,6 +631,8 @@ def test_fast_tf_and_joint_state_parsers_equal_rosbags(frames, values, n_joints,
                 for part in ("translation", "rotation"):
                     a, b = getattr(g.transform, part), getattr(r.transform, part)
                     assert all(getattr(a, k) == getattr(b, k) for k in a._fields)
+        elif typ.endswith("String"):
+            assert got.data == ref.data
         else:
             assert got.name == list(ref.name) and got.header.stamp.sec == sec
             for k in ("position", "velocity", "effort"):

@@ -1,7 +1,7 @@
 """Direct parsers for the messages a trial is made of, in ROS 1 and little-endian CDR.
 
 sensor_msgs/Image, tf2_msgs/TFMessage and sensor_msgs/JointState are nearly all of a
-trial's messages. Reading their fields with ``struct`` (and the pixels as a numpy view of
+trial's messages, and std_msgs/String holds its metadata. Reading their fields with ``struct`` (and the pixels as a numpy view of
 the message buffer) avoids a general deserialiser's per-message and per-open cost. The
 results mirror rosbags' message objects field for field. Anything unexpected (another
 byte order, a short or over-long buffer) returns None and the caller falls back to rosbags.
@@ -82,6 +82,10 @@ class JointStateMsg(NamedTuple):
     effort: NDArray[np.float64]
 
 
+class StringMsg(NamedTuple):
+    data: str
+
+
 class _ShortError(Exception):
     """The buffer does not hold what the parser expects."""
 
@@ -157,7 +161,12 @@ def _joint_state(c: _Cursor) -> JointStateMsg:
     return JointStateMsg(header, names, c.array("<f8", 8), c.array("<f8", 8), c.array("<f8", 8))
 
 
+def _string(c: _Cursor) -> StringMsg:
+    return StringMsg(c.string())
+
+
 PARSERS: dict[str, Callable[[_Cursor], Any]] = {
+    "std_msgs/msg/String": _string,
     "tf2_msgs/msg/TFMessage": _tf,
     "tf/msg/tfMessage": _tf,
     "sensor_msgs/msg/JointState": _joint_state,
