@@ -1087,6 +1087,19 @@ def test_a_bag_folder_without_metadata_says_how_to_repair_it(tmp_path, fmt):
         assert len(res.output.splitlines()) == 1
 
 
+def test_a_folder_of_bags_or_of_nothing_is_not_a_recording(tmp_path):
+    """A folder of ROS 1 bags was refused as holding "no bag files"."""
+    folder = tmp_path / "bags"
+    folder.mkdir()
+    res = CliRunner().invoke(main, ["info", str(folder)])
+    assert res.exit_code == 2 and "no .bag, .mcap or .db3 files" in res.output, res.output
+    for k in range(2):
+        write(tmp_path, "ros1", make_trial(n_steps=1)).rename(folder / f"t{k}.bag")
+    res = CliRunner().invoke(main, ["replay", str(folder), "--out", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "a folder of 2 ROS 1 bag(s) (t0.bag, t1.bag)" in res.output
+    assert str(folder / "*.bag") in res.output and not (tmp_path / "r").exists()
+
+
 @pytest.mark.parametrize(
     "field, value, message",
     [

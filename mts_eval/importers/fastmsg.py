@@ -1,10 +1,11 @@
 """Direct parsers for the messages a trial is made of, in ROS 1 and little-endian CDR.
 
 sensor_msgs/Image, tf2_msgs/TFMessage and sensor_msgs/JointState are nearly all of a
-trial's messages, and std_msgs/String holds its metadata. Reading their fields with ``struct`` (and the pixels as a numpy view of
-the message buffer) avoids a general deserialiser's per-message and per-open cost. The
-results mirror rosbags' message objects field for field. Anything unexpected (another
-byte order, a short or over-long buffer) returns None and the caller falls back to rosbags.
+trial's messages, and std_msgs/String holds its metadata. Reading their fields with
+``struct`` (and the pixels as a numpy view of the message buffer) avoids a general
+deserialiser's per-message and per-open cost. The results mirror rosbags' message objects
+field for field. Anything unexpected (another byte order, a short or over-long buffer)
+returns None and the caller falls back to rosbags.
 """
 
 from __future__ import annotations

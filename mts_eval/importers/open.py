@@ -83,9 +83,16 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
         )
     if p.is_dir() and not (p / "metadata.yaml").exists():
         files = sorted(f.name for f in p.iterdir() if f.suffix in (".mcap", ".db3"))
+        bags = sorted(f.name for f in p.iterdir() if f.suffix == ".bag")
+        if bags and not files:
+            raise MtsError(
+                f"{p}: a folder of {len(bags)} ROS 1 bag(s) ({_some(bags)}), not one "
+                f"recording: give the bags themselves ({p / '*.bag'}) or a manifest.toml"
+            )
         if not files:
             raise MtsError(
-                f"{p}: a folder that is not a recording (no metadata.yaml, no bag files)"
+                f"{p}: a folder that is not a recording (no metadata.yaml, no .bag, .mcap "
+                f"or .db3 files)"
             )
         raise MtsError(
             f"{p}: a ROS 2 bag folder without metadata.yaml (it holds {', '.join(files)}): "
@@ -100,3 +107,7 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
             return McapRos1Recording(p, meta)
         return RosbagsRecording(p, texts, meta)
     return RosbagsRecording(p, texts, {})
+
+
+def _some(names: list[str]) -> str:
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
