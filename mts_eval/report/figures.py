@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.importers import TrialInput, open_input
 from mts_eval.replay import trial_geometry
+from mts_eval.report.outputs import rrd_name
 from mts_eval.report.plots import condition_plot, overlay_plot, trial_plot
-from mts_eval.report.rerun_view import rrd_name
 
 MAX_THUMBNAILS = 24  # trials whose start and end views the page shows
 THUMB_WIDTH = 112  # pixels

@@ -92,3 +92,8 @@ def _move_into_place(tmp: Path, out: Path, force: bool) -> None:
 
 def write_json(path: Path, doc: Any) -> None:
     path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+
+
+def rrd_name(trial_id: str) -> str:
+    """The .rrd file name of a trial (a ``<dataset>/<id>`` id without its slash)."""
+    return f"{trial_id.replace('/', '__')}.rrd"

@@ -21,6 +21,7 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, focal_lengths
 from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
+from mts_eval.report.outputs import rrd_name
 from mts_eval.segment import Segmenter
 from mts_eval.transforms import matrix_to_quat
 
@@ -240,11 +241,6 @@ def save_rrd(
     rec.flush()
     rec.disconnect()
     return n
-
-
-def rrd_name(trial_id: str) -> str:
-    """The .rrd file name of a trial (a ``<dataset>/<id>`` id without its slash)."""
-    return f"{trial_id.replace('/', '__')}.rrd"
 
 
 # Recording properties sent as numbers; every other property is text. Rerun fixes the type

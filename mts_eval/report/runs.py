@@ -21,10 +21,7 @@ from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
-from mts_eval.report.figures import thumbnails, write_figures
 from mts_eval.report.outputs import provenance, write_dir, write_json
-from mts_eval.report.plots import sweep_plot, tune_plot
-from mts_eval.report.rerun_view import trial_rrds
 from mts_eval.report.stats import method_means
 from mts_eval.report.tables import (
     COUNT_WARNINGS,
@@ -45,7 +42,6 @@ from mts_eval.report.tables import (
     to_markdown,
     trials_html,
 )
-from mts_eval.sim.calibrate import calibration_table, run_calibration
 
 DEFINITIONS = (
     "dA = 100 (p_N - p_0), percentage points of the image; f_N = w1 p_N + w2 m_N at the "
@@ -330,6 +326,9 @@ def write_report(
     main = to_markdown(table, by)
 
     def fill(tmp: Path) -> None:
+        from mts_eval.report.figures import thumbnails, write_figures
+        from mts_eval.report.rerun_view import trial_rrds
+
         figures = write_figures(tmp, run.trials, run.steps, by, max_trial_plots, table, errors)
         shown = [
             f"<figure><img src='{f}' style='max-width:100%'><figcaption>{html.escape(c)}"
@@ -421,6 +420,8 @@ def write_calibration(
     runs.csv (every run's summary) and run.json. Returns the table as Markdown."""
     if out.exists() and not force:
         raise OutputExistsError(out)
+    from mts_eval.sim.calibrate import calibration_table, run_calibration
+
     runs = run_calibration(scenes, seed, jobs, options or None, progress)
     table = calibration_table(runs)
     md = (
@@ -525,6 +526,7 @@ def _sweep_page(
     """sweep.html: what the sweep found (best setting, ties, the replay command, the
     warnings, the trials that failed), sweep.png and the ranked table; for a tune,
     tune.html with tune.png (the objective per Optuna trial and against each parameter)."""
+    from mts_eval.report.plots import sweep_plot, tune_plot
     from mts_eval.sweep import LOWER_IS_BETTER
 
     kind, image = ("sweep" if study is None else "tune"), ""
@@ -568,6 +570,8 @@ def save_rrds(
     failed = list(run.failed)
 
     def fill(tmp: Path) -> list[Path]:
+        from mts_eval.report.rerun_view import trial_rrds
+
         files, bad = trial_rrds(
             run.inputs,
             rig,

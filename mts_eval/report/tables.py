@@ -16,7 +16,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE
-from mts_eval.report.rerun_view import rrd_name
+from mts_eval.report.outputs import rrd_name
 from mts_eval.report.stats import counts_text, mean_ci, method_means, pairs
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
