@@ -234,6 +234,52 @@ def test_a_pitch_or_roll_not_finite_stops_the_single_view_loop_with_one_line():
         _single_view([0.0, 0.0, 1.0], pitch_roll=(float("nan"), 0.0))
 
 
+@given(
+    target=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)),
+    offset=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)),
+    theta=st.floats(-180, 180),
+)
+def test_an_orbiting_leaf_turns_with_its_offset(target, offset, theta):
+    """occluder_orbit turns the leaf's offset from the target as leaf_frame turns its
+    axes: the offset keeps its length and its angle to the leaf's major axis."""
+    from mts_eval.model import leaf_frame
+    from mts_eval.sim.run import orbit
+
+    occ = (target[0] + offset[0], target[1] + offset[1])
+    turned = np.subtract(orbit(target, occ, theta), target)
+    assert np.hypot(*turned) == pytest.approx(np.hypot(*offset), abs=1e-12)
+
+    def major(th):  # the leaf's major axis in (y, z)
+        return leaf_frame({"normal": [-1.0, 0.0, 0.0], "theta_deg": th})[1][1:]
+
+    def cross(a, b):
+        return a[0] * b[1] - a[1] * b[0]
+
+    assert cross(major(theta), turned) == pytest.approx(cross(major(0.0), offset), abs=1e-12)
+    assert np.dot(major(theta), turned) == pytest.approx(np.dot(major(0.0), offset), abs=1e-12)
+
+
+def test_the_real_grid_has_eight_occlusions_and_shows_the_target_in_each():
+    """The real grid's leaf turned only in its plane, where an ellipse at theta and at
+    theta + 180 is the same leaf: four occlusions, each twice, and at +-90 the target all
+    but hidden. Its leaf now turns about the target."""
+    from mts_eval.kinematics import HOME_Q, default_robot
+    from mts_eval.sim.run import grid_specs, load_grid
+
+    grid = {**load_grid("real"), "jitter": 0.0}
+    pose = default_robot().frame_pose(HOME_Q)
+    shown = {}
+    for s in grid_specs(grid, 8, 0):
+        scene = make_scene(s.target_yz, s.occluder_yz, s.theta, seed=0)
+        shown[s.theta] = render(scene, pose, 112, 112, (62.2, 48.8))[1] == LABEL_TARGET
+    assert sorted(shown) == [-135, -90, -45, 0, 45, 90, 135, 180]
+    assert min(m.mean() for m in shown.values()) > 0.005
+    for theta in (-135, -90, -45, 0):
+        assert not np.array_equal(shown[theta], shown[theta + 180])
+    upper = {t: m[:56].sum() / m.sum() for t, m in shown.items()}  # image row 0 is up
+    assert upper[0] < 0.2 and upper[180] > 0.8  # a leaf over the upper half, the lower
+
+
 def test_no_occluder_3dmts_raises_p_and_stops_on_p_max():
     trial, meta = simulate_trial(spec(occluder=None, geometry="harvey-2019"), "3dmts")
     p = [s.logged.p_ref for s in trial.steps]

@@ -254,6 +254,7 @@ def _chunked_mcap(path: Path, compression: str) -> list:
     ("compression", "ahead"),
     [("none", "worker"), ("none", "broken worker"), ("none", ""), ("zstd", "")],
 )
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_every_chunk_is_checked_before_its_messages(tmp_path, monkeypatch, compression, ahead):
     """Chunks are checked on a worker thread ahead of the reader (stored uncompressed,
     numba loaded) or as each is opened (also where the worker fails): whichever chunk k

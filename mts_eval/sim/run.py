@@ -117,6 +117,7 @@ def load_grid(name_or_path: str) -> dict[str, Any]:
 GRID_KEYS: dict[str, Any] = {"about": str, "geometry": str, "theta": list, "w": list}
 GRID_KEYS |= {"r": list, "sigma": list, "target_y": list, "target_z": list, "target_yz": list}
 GRID_KEYS |= {"occluder_y": list, "occluder_z": list, "occluder_relative": bool}
+GRID_KEYS |= {"occluder_orbit": bool}
 GRID_KEYS |= {"alpha": float, "eps": float, "p_max": float, "trials": int, "jitter": float}
 GRID_KEYS |= {"random": bool, "factorial": bool, "k_max": int, "queue_init": float}
 GRID_KEYS |= {"centring": str, "naive_move": str, "noise": str, "final_move": bool}
@@ -179,6 +180,21 @@ def _positions(grid: dict[str, Any]) -> list[tuple[float, float, float, float]]:
     ]
 
 
+def orbit(
+    target_yz: tuple[float, float], occluder_yz: tuple[float, float], theta_deg: float
+) -> tuple[float, float]:
+    """The occluder's (y, z) turned by ``theta_deg`` about the target's viewing axis, in
+    the sense in which theta turns the leaf in its plane (``model.leaf_frame``: from -y
+    toward +z), so that leaf and offset turn as one: a leaf over the target's upper half
+    at 0 covers its +y half at 90 and its lower half at 180."""
+    t = math.radians(theta_deg)
+    dy, dz = occluder_yz[0] - target_yz[0], occluder_yz[1] - target_yz[1]
+    return (
+        target_yz[0] + dy * math.cos(t) + dz * math.sin(t),
+        target_yz[1] - dy * math.sin(t) + dz * math.cos(t),
+    )
+
+
 def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[TrialSpec]:
     """The trial specs of a grid. Conditions are cycled and positions drawn without
     replacement; a ``factorial`` grid instead runs every (condition, position) once (a
@@ -209,6 +225,8 @@ def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[Tr
             theta = float(rng.uniform(*grid["theta"]))
         else:
             ty, tz, oy, oz = positions[order[j % len(positions)]]
+            if grid.get("occluder_orbit"):
+                oy, oz = orbit((ty, tz), (oy, oz), theta)
             jit = grid.get("jitter", 0.0)
             if jit:
                 ty, tz, oy, oz = (v + rng.uniform(-jit, jit) for v in (ty, tz, oy, oz))
