@@ -1064,6 +1064,22 @@ def test_an_eps_above_the_gradient_scale_is_said(small_dataset, tmp_path):
     assert not pd.read_csv(tmp_path / "b" / "trials.csv")["eps_above_gradient"].any()
 
 
+def test_trials_that_start_without_a_target_are_said(small_dataset, tmp_path):
+    """A scene whose first view shows no target has nothing to improve, yet both methods
+    are scored there (dA 0 for a 3DMTS trial that stops at once) and count in the means
+    and pairs: one warning line names them, and run.json keeps it."""
+    res = run("replay", small_dataset, "--segmenter", "ground-truth", "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    assert "no target in their first view" not in res.output
+    blind = "rotated-hsv-gaussian:log_tau=50"  # above every colour's log-likelihood
+    res = run("replay", small_dataset, "--segmenter", blind, "--out", tmp_path / "b")
+    assert res.exit_code == 0, res.output
+    line = "4 trial(s) show no target in their first view (p_0 = 0: t0000-3dmts, "
+    assert line in res.output
+    warnings = json.loads((tmp_path / "b" / "run.json").read_text())["warnings"]
+    assert any(w.startswith(line) for w in warnings)
+
+
 def test_the_sweeps_replay_command_reproduces_its_best(small_dataset, tmp_path):
     """The command printed to reproduce a sweep's best gave only the swept settings: a
     sweep run at --p-max 0.2 printed a replay without it, which stopped later and gave

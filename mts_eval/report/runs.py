@@ -97,7 +97,7 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
     lines += offset_lines(trials)
     replay = "trial" in trials.columns and trials["trial"].is_unique  # not a sweep's grid
-    lines += reweighted_lines(trials) if replay else []
+    lines += [*reweighted_lines(trials), *blind_start_lines(trials)] if replay else []
     if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
         lines.append(
             "a planar camera subset: its gradient is the least-squares one in the plane its "
@@ -125,6 +125,22 @@ def reweighted_lines(trials: pd.DataFrame) -> list[str]:
         f"{int(other.sum())} trial(s) scored f with w1, w2 = {w}, not their recorded "
         "condition's (f_w1, f_w2 in trials.csv): a table by w, w1 or w2 groups them by the "
         "recorded weights"
+    ]
+
+
+def blind_start_lines(trials: pd.DataFrame) -> list[str]:
+    """One line when some trials' first view shows no target (p_0 = 0): 3DMTS stops there
+    at once (``no_target``) and neither method has a view to improve, yet each is scored
+    (dA = 100 p_N) and counts in every mean and pair."""
+    if "p_0" not in trials.columns:
+        return []
+    blind = trials.loc[trials["p_0"].astype(float) == 0, "trial"].astype(str).tolist()
+    if not blind:
+        return []
+    some = ", ".join(blind[:3]) + (", ..." if len(blind) > 3 else "")
+    return [
+        f"{len(blind)} trial(s) show no target in their first view (p_0 = 0: {some}); "
+        "they are scored, dA = 100 p_N, and count in every mean and pair"
     ]
 
 
