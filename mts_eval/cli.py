@@ -137,6 +137,25 @@ def segment_list() -> None:
         click.echo(name)
 
 
+def _jobs_option(ranged: bool = True) -> Any:
+    """``--jobs``: worker processes, by default the usable cores (or $MTS_EVAL_JOBS); at
+    least 1 (``ranged``), or checked by the caller."""
+
+    def cores() -> int:
+        from mts_eval.parallel import usable_cores
+
+        return usable_cores()
+
+    return click.option(
+        "--jobs",
+        type=click.IntRange(min=1) if ranged else int,
+        default=cores,
+        envvar="MTS_EVAL_JOBS",
+        show_default="the usable cores, or $MTS_EVAL_JOBS",
+        help="Worker processes.",
+    )
+
+
 def _stack(fn: Any, opts: list[Any]) -> Any:
     """Apply click decorators so that they show in list order."""
     for opt in reversed(opts):
@@ -488,7 +507,7 @@ def doctor(recordings: tuple[str, ...], rig_name: str | None, as_json: bool) -> 
     type=click.Choice(["ros1", "ros2-mcap", "ros2-sqlite3", "mcap"]),
 )
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+@_jobs_option()
 @click.option(
     "--segmenter",
     "seg_spec",
@@ -595,7 +614,7 @@ def simulate(
 )
 @click.option("--option", "options", multiple=True, help="Only these options (repeatable).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+@_jobs_option()
 @click.option("--force", is_flag=True, help="Replace an existing OUT.")
 def calibrate(
     out: str, scenes: int, options: tuple[str, ...], seed: int, jobs: int, force: bool
@@ -680,7 +699,7 @@ def _replay_options(fn: Any) -> Any:
             help="Feed the gradient and the stop the authors' ROS filter of p (mean of each "
             "camera's last 5 readings, from zeros); p_0, p_N, dA and f_N stay the images'.",
         ),
-        click.option("--jobs", type=int, default=1, show_default=True),
+        _jobs_option(ranged=False),  # checked with the other settings
         click.option(
             "--dask",
             default=None,

@@ -4,12 +4,22 @@ progress callback after each finished task."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from typing import Any
 
 from mts_eval.errors import MtsError
 
 Progress = Callable[[int, int], None]  # (tasks done, tasks in all)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity): the commands' default number
+    of worker processes."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def parallel_map(
@@ -29,7 +39,7 @@ def parallel_map(
         return _collect(map(fn, tasks), len(tasks), progress)
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
         return _collect(pool.map(fn, tasks, chunksize=1), len(tasks), progress)
 
 

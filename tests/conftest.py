@@ -8,6 +8,11 @@ from click.testing import CliRunner
 from mts_eval.cli import main
 from mts_eval.fileio import exclusive
 
+# Commands run in the test's process unless a test asks for --jobs (by default they use
+# every usable core): the coverage of what they run is measured, and the two xdist
+# workers do not each start a pool.
+os.environ.setdefault("MTS_EVAL_JOBS", "1")
+
 
 @pytest.fixture(scope="session")
 def sim_dataset(tmp_path_factory):

@@ -1064,6 +1064,31 @@ def test_an_eps_above_the_gradient_scale_is_said(small_dataset, tmp_path):
     assert not pd.read_csv(tmp_path / "b" / "trials.csv")["eps_above_gradient"].any()
 
 
+def test_jobs_default_to_the_usable_cores_and_change_no_result(
+    small_dataset, tmp_path, monkeypatch
+):
+    import mts_eval.parallel as parallel
+    import mts_eval.replay.batch as batch
+
+    seen, real = [], batch.parallel_map
+
+    def spy(fn, tasks, jobs, *args, **kwargs):
+        seen.append(jobs)
+        return real(fn, tasks, jobs, *args, **kwargs)
+
+    monkeypatch.setattr(batch, "parallel_map", spy)
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 2)
+    monkeypatch.delenv("MTS_EVAL_JOBS")
+    args = ["replay", small_dataset, "--segmenter", "ground-truth", "--out"]
+    assert run(*args, tmp_path / "a").exit_code == 0
+    monkeypatch.setenv("MTS_EVAL_JOBS", "1")
+    assert run(*args, tmp_path / "b").exit_code == 0
+    assert seen == [2, 1]
+    for name in ("trials.csv", "steps.parquet"):
+        read = pd.read_csv if name.endswith("csv") else pd.read_parquet
+        pd.testing.assert_frame_equal(read(tmp_path / "a" / name), read(tmp_path / "b" / name))
+
+
 def test_trials_that_start_without_a_target_are_said(small_dataset, tmp_path):
     """A scene whose first view shows no target has nothing to improve, yet both methods
     are scored there (dA 0 for a 3DMTS trial that stops at once) and count in the means

@@ -16,6 +16,7 @@ from mts_eval.geometry import get_geometry
 from mts_eval.importers import TrialInput, get_rig
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import Step
+from mts_eval.parallel import usable_cores
 from mts_eval.replay import ReplayConfig, replay_batch
 from mts_eval.sim.controllers import ControllerParams
 from mts_eval.sim.recorder import write_trial
@@ -66,8 +67,11 @@ DATASET_TRIALS = 4  # recordings of 40 captures each
 
 def replay_figures() -> Figures:
     """Replay (and a sweep) of a 4-trial dataset against reading the same files' raw bytes
-    with rosbags alone. Each timed replay starts with no typestore parsed (``cold``); the
-    trials after the first share the one their rig's definitions give, as in any batch."""
+    with rosbags alone (in one process). The replay runs as the CLI's does, on the usable
+    cores (``replay_jobs_speedup``: against one process); the sweep's cost is against the
+    replay in one process, as both ran. Each timed replay starts with no typestore parsed
+    (``cold``); the trials after the first share the one their rig's definitions give, as
+    in any batch."""
     rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
     trial = bench_trial(40)
     with tempfile.TemporaryDirectory() as tmp:
@@ -83,20 +87,25 @@ def replay_figures() -> Figures:
                 _raw_read(p)
 
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
+        jobs = usable_cores()
         t = interleaved_best(
             {
                 "raw": (raw_all, 1),
-                "one": (lambda: _cold_then(replay_batch, inputs, rig, config), 1),
+                "one": (lambda: _cold_then(replay_batch, inputs, rig, config, jobs), 1),
+                "serial": (lambda: _cold_then(replay_batch, inputs, rig, config), 1),
                 "swept": (lambda: _cold_then(run_sweep, inputs, rig, grid, config), 1),
             },
             3,
         )
-        raw, one, swept = t["raw"], t["one"], t["swept"]
+        raw, one, serial, swept = t["raw"], t["one"], t["serial"], t["swept"]
     captures = len(trial) * DATASET_TRIALS
     return {
         "replay_vs_raw": figure(raw / one, "ratio", ">= 0.8"),
+        "replay_jobs": figure(jobs, "processes", "the usable cores (--jobs default)"),
+        "replay_jobs_speedup": figure(serial / one, "x", "none set"),
         "replay_captures_per_s": figure(captures / one, "captures/s", "none set"),
-        "sweep80_cost_ratio": figure(swept / one, "ratio", "<= 3"),
+        "replay_serial_vs_raw": figure(raw / serial, "ratio", "none set (one process)"),
+        "sweep80_cost_ratio": figure(swept / serial, "ratio", "<= 3"),
     }
 
 
