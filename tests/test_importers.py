@@ -639,6 +639,59 @@ def test_fast_tf_joint_state_and_string_parsers_equal_rosbags(
                 assert np.array_equal(getattr(got, k), getattr(ref, k))
 
 
+IMAGE_FIELDS = "string encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data"
+
+
+def _one_image_bag(path, definition, extra=b""):
+    """A ROS 1 bag of one 2 x 3 rgb8 image whose sensor_msgs/Image has ``definition``."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    header = "uint32 seq\ntime stamp\nstring frame_id"
+    types = dict(get_types_from_msg(header, "std_msgs/msg/Header"))
+    types.update(get_types_from_msg(definition, "sensor_msgs/msg/Image"))
+    store.register(types)
+    T = store.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
+    msg = T["sensor_msgs/msg/Image"](
+        header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="c"),
+        height=2,
+        width=3,
+        encoding="rgb8",
+        is_bigendian=0,
+        step=9,
+        data=np.arange(18, dtype=np.uint8),
+    )
+    with Writer(path) as w:
+        conn = w.add_connection("/cam", "sensor_msgs/msg/Image", typestore=store)
+        w.write(
+            conn, 1_000_000_000, bytes(store.serialize_ros1(msg, "sensor_msgs/msg/Image")) + extra
+        )
+    return path
+
+
+def test_a_type_defined_otherwise_than_the_standard_is_read_by_its_definition(tmp_path):
+    """The direct parsers read a type's standard layout whatever the recording defined: an
+    Image whose definition lists width before height was read 3 x 2 instead of 2 x 3. Now
+    only a standard definition (by its MD5 sum) is parsed directly; the standard one is
+    not even parsed at opening, and a message of it that the direct parser refuses is read
+    by rosbags, with its definition parsed then."""
+    from mts_eval.importers.fastmsg import ImageMsg
+    from mts_eval.importers.open import open_recording
+
+    fields = f"std_msgs/Header header\nuint32 {{}}\nuint32 {{}}\n{IMAGE_FIELDS}"
+    swapped = _one_image_bag(tmp_path / "swapped.bag", fields.format("width", "height"))
+    (m,) = open_recording(swapped).messages({"/cam"})
+    assert not isinstance(m.msg, ImageMsg) and (m.msg.height, m.msg.width) == (2, 3)
+    standard = _one_image_bag(tmp_path / "standard.bag", fields.format("height", "width"))
+    (m,) = open_recording(standard).messages({"/cam"})
+    assert isinstance(m.msg, ImageMsg) and (m.msg.height, m.msg.width) == (2, 3)
+    longer = _one_image_bag(tmp_path / "l.bag", fields.format("height", "width"), b"\0")
+    with pytest.raises(MtsError, match=r"l\.bag: /cam at log time 1\.000 s: .* size mismatch"):
+        list(open_recording(longer).messages({"/cam"}))
+
+
 def test_sqlite3_bag_without_definitions_falls_back_to_the_rigs_msg_files(tmp_path, monkeypatch):
     import sqlite3
 

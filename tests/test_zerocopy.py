@@ -117,10 +117,14 @@ def test_recordings_with_the_same_definitions_share_one_typestore(recordings, tm
     a = open_recording(recordings["ros1"], {})
     b = open_recording(recordings["ros1-LZ4"], {})
     try:
-        assert a.recording.reader.typestore is b.recording.reader.typestore
+        reader = a.recording.reader
+        assert reader.typestore is b.recording.reader.typestore
         assert typestore_of.cache_info().misses == 1
+        # the standard types are read directly: their definitions are parsed only if needed
+        assert {"sensor_msgs/msg/Image", "tf2_msgs/msg/TFMessage"} <= reader.fast
+        whole = typestore_of(reader._deferred, False)
         with AnyReader([recordings["ros1"]]) as plain:  # rosbags' own, for comparison
-            assert set(plain.typestore.fielddefs) <= set(a.recording.reader.typestore.fielddefs)
+            assert set(plain.typestore.fielddefs) <= set(whole.fielddefs)
     finally:
         a.close()
         b.close()

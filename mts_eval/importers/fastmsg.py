@@ -174,6 +174,9 @@ PARSERS: dict[str, Callable[[_Cursor], Any]] = {
 }
 
 
+FAST_TYPES = frozenset({IMAGE_TYPE, *PARSERS})  # what fast_parse reads
+
+
 def parse_image(raw: bytes | memoryview, cdr: bool) -> ImageMsg | None:
     """A serialised sensor_msgs/Image, or None if the bytes are not as expected.
 

@@ -15,8 +15,9 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.errors import MtsError
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
-from mts_eval.importers.fastmsg import fast_parse
+from mts_eval.importers.fastmsg import FAST_TYPES, fast_parse
 from mts_eval.layout import METADATA_NAME
+from mts_eval.layout.typestore import standard_digest
 
 
 def mcap_profile(path: Path) -> str:
@@ -90,6 +91,13 @@ class McapRos1Recording:
                     cid: (ch.topic, _ros2_name(summary.schemas[ch.schema_id].name))
                     for cid, ch in summary.channels.items()
                 }
+                # fast_parse reads a type only where its schema is the standard definition
+                self.fast = {
+                    m
+                    for _, m in self.channels.values()
+                    if m in FAST_TYPES
+                    and self.store.generate_msgdef(m)[1] == standard_digest(m, True)
+                }
         except (McapError, OSError, ValueError, EOFError, struct.error) as err:
             raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
         counts = stats.channel_message_counts if stats else {}
@@ -119,7 +127,7 @@ class McapRos1Recording:
         for _, channel, message in self._iter(topics):
             _, msgtype = self.channels[channel.id]
             try:
-                msg = fast_parse(msgtype, message.data, cdr=False)
+                msg = fast_parse(msgtype, message.data, cdr=False) if msgtype in self.fast else None
                 if msg is None:
                     msg = self.store.deserialize_ros1(message.data, msgtype)
             except Exception as err:  # noqa: BLE001 - malformed bytes are one clear line

@@ -16,10 +16,10 @@ from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_
 from mts_eval.errors import MtsError
 from mts_eval.importers import zerocopy
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
-from mts_eval.importers.fastmsg import fast_parse
+from mts_eval.importers.fastmsg import FAST_TYPES, fast_parse
 from mts_eval.importers.mcap_reader import mcap_trial_metadata
 from mts_eval.layout import METADATA_NAME
-from mts_eval.layout.typestore import typestore_with
+from mts_eval.layout.typestore import standard_digest, typestore_with
 
 Definitions = tuple[tuple[str, str, str, str], ...]  # (format, msgtype, text, digest)
 
@@ -55,28 +55,71 @@ def typestore_of(definitions: Definitions, is2: bool) -> Any:
 
 class _AnyReader(AnyReader):
     """rosbags' AnyReader, except that its typestore comes from ``typestore_of``: rosbags
-    0.11 parses every connection's definition, i.e. the Image definition once per camera."""
+    0.11 parses every connection's definition, i.e. the Image definition once per camera.
+
+    ``fast`` holds the types ``fast_parse`` may read: those of FAST_TYPES whose definition
+    in the recording is the standard one (a ROS 1 type by the MD5 sum every connection
+    declares, a ROS 2 type by the hash of the definition it embeds, or no definition: the
+    standard store's). Any other definition is read by rosbags from its own text, and a
+    fixed-layout parser never reads fields the recording defines otherwise. A ROS 1 type
+    whose MD5 sum is the standard one is not parsed at opening (its text is not needed);
+    should one of its messages need rosbags after all, the whole typestore is built then."""
+
+    fast: frozenset[str] = frozenset()
+    _deferred: Definitions = ()
 
     def _open(self) -> None:
         assert self.stack
         for reader in self.readers:
             self.stack.enter_context(reader)
         self.connections = [c for r in self.readers for c in r.connections]
-        defined = sorted(
-            {
-                (c.msgdef.format.name, c.msgtype, c.msgdef.data, c.digest or "")
-                for c in self.connections
-                if c.msgdef.format != MessageDefinitionFormat.NONE
-            }
+        defined = tuple(
+            sorted(
+                {
+                    (c.msgdef.format.name, c.msgtype, c.msgdef.data, c.digest or "")
+                    for c in self.connections
+                    if c.msgdef.format != MessageDefinitionFormat.NONE
+                }
+            )
         )
-        if defined:
-            self.typestore = typestore_of(tuple(defined), self.is2)
+        standard = set() if self.is2 else _standard_ros1(defined)
+        rest = tuple(d for d in defined if d[1] not in standard)
+        if rest:
+            self.typestore = typestore_of(rest, self.is2)
         elif self.connections and self.default_typestore is not None:
             self.typestore = self.default_typestore
-        elif self.connections:
+        elif self.connections and not defined:
             raise AnyReaderError("Bag contains no type definitions.")
         else:
             self.typestore = get_typestore(Stores.EMPTY)
+        if standard:
+            self._deferred = defined
+        self.fast = frozenset(standard) if not self.is2 else _standard_ros2(self, defined)
+
+    def deserialize(self, rawdata: bytes, typ: str) -> object:
+        if self._deferred and any(d[1] == typ for d in self._deferred):
+            self.typestore, self._deferred = typestore_of(self._deferred, self.is2), ()
+        return super().deserialize(rawdata, typ)
+
+
+def _standard_ros1(defined: Definitions) -> set[str]:
+    """The FAST_TYPES whose every ROS 1 definition declares the standard MD5 sum."""
+    fast = {m for _, m, _, _ in defined if m in FAST_TYPES}
+    return {
+        m for m in fast if all(d == standard_digest(m, True) for _, t, _, d in defined if t == m)
+    }
+
+
+def _standard_ros2(reader: AnyReader, defined: Definitions) -> frozenset[str]:
+    """The FAST_TYPES whose ROS 2 definition, as parsed, hashes as the standard one's (or
+    that the recording does not define: the default typestore's are standard)."""
+    own = {m for _, m, _, _ in defined}
+    used = {c.msgtype for c in reader.connections} & FAST_TYPES
+    return frozenset(
+        m
+        for m in used
+        if m not in own or reader.typestore.hash_rihs01(m) == standard_digest(m, False)
+    )
 
 
 def _rosbag2_layout(sub: Any) -> tuple[str, str, dict[str, Any]]:
@@ -142,13 +185,13 @@ class RosbagsRecording:
         conns = [c for c in self.reader.connections if c.topic in topics]
         if not conns:
             return
-        conn, t, is2 = None, 0, self.reader.is2
+        conn, t, is2, fast = None, 0, self.reader.is2, self.reader.fast
         try:
             source = zerocopy.messages(
                 self.reader, conns, verify=zerocopy.VERIFY_CRC
             ) or self.reader.messages(conns)
             for conn, t, raw in source:
-                msg = fast_parse(conn.msgtype, raw, is2)
+                msg = fast_parse(conn.msgtype, raw, is2) if conn.msgtype in fast else None
                 if msg is None:
                     msg = self.reader.deserialize(bytes(raw), conn.msgtype)
                 yield Message(conn.topic, conn.msgtype, t, msg)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
 
 def typestore_with(msg_texts: dict[str, str], ros1: bool = False) -> Any:
@@ -29,3 +29,18 @@ def _typestore(msg_texts: tuple[tuple[str, str], ...], ros1: bool) -> Any:
         types.update(get_types_from_msg(tf, "tf2_msgs/msg/TFMessage"))
     store.register(types)
     return store
+
+
+LEGACY_NAMES = {"tf/msg/tfMessage": "tf2_msgs/msg/TFMessage"}  # the same definition
+
+
+@lru_cache(maxsize=64)
+def standard_digest(msgtype: str, ros1: bool) -> str | None:
+    """The digest of a type's standard definition: its ROS 1 MD5 sum (ROS 1 Noetic's
+    definitions), or its ROS 2 RIHS01 hash (Humble's); None for a type the stores lack."""
+    store = typestore_with({}, ros1)
+    name = LEGACY_NAMES.get(msgtype, msgtype)
+    try:
+        return str(store.generate_msgdef(name)[1] if ros1 else store.hash_rihs01(name))
+    except (TypesysError, KeyError):
+        return None
