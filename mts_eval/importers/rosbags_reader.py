@@ -86,11 +86,11 @@ class _AnyReader(AnyReader):
         rest = tuple(d for d in defined if d[1] not in standard)
         if rest:
             self.typestore = typestore_of(rest, self.is2)
-        elif self.connections and self.default_typestore is not None:
+        elif self.connections and not defined and self.default_typestore is not None:
             self.typestore = self.default_typestore
         elif self.connections and not defined:
             raise AnyReaderError("Bag contains no type definitions.")
-        else:
+        else:  # no connections, or only standard types (parsed when a message needs it)
             self.typestore = get_typestore(Stores.EMPTY)
         if standard:
             self._deferred = defined
