@@ -259,6 +259,27 @@ def test_an_orbiting_leaf_turns_with_its_offset(target, offset, theta):
     assert np.dot(major(theta), turned) == pytest.approx(np.dot(major(0.0), offset), abs=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["cycled", "factorial", "random"])
+def test_every_kind_of_grid_orbits_and_jitters_its_leaf(kind):
+    """occluder_orbit and jitter were read only by cycled grids: a factorial or random
+    grid that set them ran without, unsaid."""
+    from mts_eval.sim.run import grid_specs, load_grid, orbit
+
+    base = {**load_grid("real"), "occluder_orbit": False, "jitter": 0.0}
+    if kind == "factorial":
+        base["factorial"] = True
+    if kind == "random":
+        base |= {"random": True, "theta": [-90.0, 90.0], "occluder_z": [0.02, 0.04]}
+        base |= {"target_y": [-0.01, 0.01], "target_z": [-0.01, 0.01], "occluder_y": [0.0, 0.01]}
+    plain = grid_specs(base, 8, 3)
+    turned = grid_specs({**base, "occluder_orbit": True}, 8, 3)
+    for a, b in zip(plain, turned, strict=True):
+        assert a.theta == b.theta and a.target_yz == b.target_yz
+        assert b.occluder_yz == pytest.approx(orbit(a.target_yz, a.occluder_yz, a.theta))
+    jittered = grid_specs({**base, "jitter": 0.01}, 8, 3)
+    assert any(a.target_yz != b.target_yz for a, b in zip(plain, jittered, strict=True))
+
+
 def test_the_real_grid_has_eight_occlusions_and_shows_the_target_in_each():
     """The real grid's leaf turned only in its plane, where an ellipse at theta and at
     theta + 180 is the same leaf: four occlusions, each twice, and at +-90 the target all

@@ -225,11 +225,10 @@ def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[Tr
             theta = float(rng.uniform(*grid["theta"]))
         else:
             ty, tz, oy, oz = positions[order[j % len(positions)]]
-            if grid.get("occluder_orbit"):
-                oy, oz = orbit((ty, tz), (oy, oz), theta)
-            jit = grid.get("jitter", 0.0)
-            if jit:
-                ty, tz, oy, oz = (v + rng.uniform(-jit, jit) for v in (ty, tz, oy, oz))
+        if grid.get("occluder_orbit"):
+            oy, oz = orbit((ty, tz), (oy, oz), theta)
+        if jit := grid.get("jitter", 0.0):
+            ty, tz, oy, oz = (v + rng.uniform(-jit, jit) for v in (ty, tz, oy, oz))
         specs.append(
             TrialSpec(
                 j,
