@@ -270,6 +270,12 @@ occluder_z = [0.02]
 """
 
 
+RANDOM = GRID.replace("theta = [0.0]", "theta = [-45.0, 45.0]") + "random = true\n"
+for _key in ("target_y", "target_z", "occluder_y"):
+    RANDOM = RANDOM.replace(f"{_key} = [0.0]", f"{_key} = [-0.01, 0.01]")
+RANDOM = RANDOM.replace("occluder_z = [0.02]", "occluder_z = [0.02, 0.03]")
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -283,6 +289,15 @@ occluder_z = [0.02]
         (GRID.replace("theta = [0.0]", 'theta = ["a"]'), "'theta' must hold finite numbers"),
         (GRID + "eps = inf\n", "'eps' must hold finite numbers"),
         (GRID.replace("w = [[1.0, 0.0]]", "w = [[1.0]]"), "'w' must be a list of pairs"),
+        # a random grid draws from [low, high]: three values or a target_yz list crashed
+        (RANDOM.replace("[-0.01, 0.01]", "[-0.1, 0.0, 0.1]", 1), "draws target_y from [low"),
+        (RANDOM.replace("theta = [-45.0, 45.0]", "theta = [45.0, -45.0]"), "draws theta from"),
+        (RANDOM + "factorial = true\n", "a grid is random or factorial, not both"),
+        (
+            RANDOM.replace("target_y = [-0.01, 0.01]\ntarget_z = [-0.01, 0.01]", "")
+            + "target_yz = [[0.0, 0.0]]\n",
+            "draws target_y from [low, high]",
+        ),
     ],
 )
 def test_a_bad_grid_file_is_one_line_and_nothing_is_made(tmp_path, text, message):

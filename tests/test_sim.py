@@ -278,6 +278,9 @@ def test_every_kind_of_grid_orbits_and_jitters_its_leaf(kind):
         assert b.occluder_yz == pytest.approx(orbit(a.target_yz, a.occluder_yz, a.theta))
     jittered = grid_specs({**base, "jitter": 0.01}, 8, 3)
     assert any(a.target_yz != b.target_yz for a, b in zip(plain, jittered, strict=True))
+    relative = grid_specs({**base, "occluder_relative": True}, 8, 3)  # random ignored it
+    for a, b in zip(plain, relative, strict=True):
+        assert b.occluder_yz == pytest.approx(np.add(a.occluder_yz, a.target_yz))
 
 
 def test_the_real_grid_has_eight_occlusions_and_shows_the_target_in_each():

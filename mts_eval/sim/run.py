@@ -145,6 +145,24 @@ def check_grid(where: str, grid: dict[str, Any]) -> None:
     for key in (*GRID_REQUIRED, *targets):
         if key not in grid:
             raise MtsError(f"{where}: {key!r} is missing")
+    if grid.get("random"):
+        _check_random(where, grid)
+
+
+RANDOM_RANGES = ("theta", "target_y", "target_z", "occluder_y", "occluder_z")
+
+
+def _check_random(where: str, grid: dict[str, Any]) -> None:
+    """A random grid draws each of RANDOM_RANGES uniformly from its [low, high]."""
+    if grid.get("factorial"):
+        raise MtsError(f"{where}: a grid is random or factorial, not both")
+    for key in RANDOM_RANGES:
+        v = grid.get(key)
+        if not (isinstance(v, list) and len(v) == 2 and v[0] <= v[1]):
+            raise MtsError(
+                f"{where}: a random grid draws {key} from [low, high]: give two numbers, "
+                f"low first, got {v!r}"
+            )
 
 
 def _numbers(where: str, key: str, value: Any) -> list[Any]:
@@ -219,10 +237,10 @@ def grid_specs(grid: dict[str, Any], n_trials: int | None, seed: int) -> list[Tr
         if combos:
             ty, tz, oy, oz = combos[j][1]
         elif grid.get("random"):
-            ty, tz, oy, oz = (
-                rng.uniform(*grid[k]) for k in ("target_y", "target_z", "occluder_y", "occluder_z")
-            )
+            ty, tz, oy, oz = (rng.uniform(*grid[k]) for k in RANDOM_RANGES[1:])
             theta = float(rng.uniform(*grid["theta"]))
+            if grid.get("occluder_relative"):
+                oy, oz = oy + ty, oz + tz
         else:
             ty, tz, oy, oz = positions[order[j % len(positions)]]
         if grid.get("occluder_orbit"):
