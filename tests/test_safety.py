@@ -173,6 +173,19 @@ def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkey
         sim_run._start(out, {**settings, "code": "0" * 64}, resume=True)
 
 
+def test_a_simulation_is_resumed_only_with_the_grid_that_began_it(tmp_path):
+    """simulation.json held a grid file's name only: a grid file edited between a run and
+    its --resume gave a dataset of two grids, unsaid."""
+    grid = tmp_path / "g.toml"
+    grid.write_text(GRID + "trials = 2\n")
+    out = tmp_path / "s"
+    assert run("simulate", out, "--grid", grid, "--trials", "1").exit_code == 0
+    (out / "manifest.toml").unlink()  # as if interrupted before the manifest
+    grid.write_text(GRID.replace("occluder_z = [0.02]", "occluder_z = [0.05]") + "trials = 2\n")
+    res = run("simulate", out, "--grid", grid, "--trials", "1", "--resume")
+    assert res.exit_code == 2 and "is not what it was when" in res.output, res.output
+
+
 RIG = """name = "mine"
 geometry = "harvey-2019"
 n_cameras = 9

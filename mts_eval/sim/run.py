@@ -421,6 +421,12 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
             "holds another code digest): the recordings would mix two simulators; simulate "
             "into a new folder"
         )
+    if before.get("grid_definition") != settings.get("grid_definition"):
+        raise MtsError(
+            f"resuming: grid {settings.get('grid')!r} is not what it was when {out} was "
+            f"begun (its {SETTINGS} holds another definition): the recordings would mix "
+            "two grids; resume with the grid the simulation began with"
+        )
     for key in settings:
         if before.get(key) != settings[key]:
             raise MtsError(
@@ -485,6 +491,7 @@ def simulate_dataset(
         geometry = in_folder(geometry, Path.cwd())  # a file: found wherever the workers run
         specs = _with_array(specs, geometry)
     settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
+    settings |= {"grid_definition": grid}  # a grid file may change between runs
     settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
     if ("single-view" in methods) != (estimator is not None):
