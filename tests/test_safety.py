@@ -174,8 +174,9 @@ def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkey
 
 
 def test_a_simulation_is_resumed_only_with_the_grid_that_began_it(tmp_path):
-    """simulation.json held a grid file's name only: a grid file edited between a run and
-    its --resume gave a dataset of two grids, unsaid."""
+    """simulation.json held the names of the files its settings name only (a grid or
+    array file, a model): one edited between a run and its --resume gave a dataset of two
+    set-ups, unsaid. Now it holds their SHA-256."""
     grid = tmp_path / "g.toml"
     grid.write_text(GRID + "trials = 2\n")
     out = tmp_path / "s"
@@ -183,7 +184,16 @@ def test_a_simulation_is_resumed_only_with_the_grid_that_began_it(tmp_path):
     (out / "manifest.toml").unlink()  # as if interrupted before the manifest
     grid.write_text(GRID.replace("occluder_z = [0.02]", "occluder_z = [0.05]") + "trials = 2\n")
     res = run("simulate", out, "--grid", grid, "--trials", "1", "--resume")
-    assert res.exit_code == 2 and "is not what it was when" in res.output, res.output
+    assert res.exit_code == 2 and f"{grid} has changed since {out} was begun" in res.output
+    from mts_eval.sim.run import _setting_files
+
+    named = [tmp_path / n for n in ("arr.toml", "pepper.toml", "model.toml")]
+    for f in named:
+        f.write_text(f.name)
+    settings = {"grid": "real", "geometry": f"{named[0]}:cameras=plus"}
+    settings |= {"segmenter": f"rotated-hsv-gaussian:model={named[1]}"}
+    settings |= {"estimator": f"mask-moments:model={named[2]}"}
+    assert sorted(_setting_files(settings)) == sorted(map(str, named))
 
 
 RIG = """name = "mine"

@@ -32,7 +32,7 @@ from mts_eval.layout.rig import get_rig
 from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
 from mts_eval.parallel import parallel_map
-from mts_eval.registry import with_full_paths
+from mts_eval.registry import parse_spec, with_full_paths
 from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
 from mts_eval.sim.controllers import (
@@ -400,6 +400,17 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
+def _setting_files(settings: dict[str, Any]) -> dict[str, str]:
+    """SHA-256 of each file the settings name (a grid file, an array file, a segmenter's
+    or estimator's model): the code digest covers the built-in ones, not these."""
+    named = [settings["grid"], geometry_file(settings.get("geometry") or "")]
+    for key in ("segmenter", "estimator"):
+        if settings.get(key):
+            named.append(parse_spec(settings[key])[1].get("model"))
+    files = [Path(str(f)) for f in named if f]
+    return {str(f): digest(f)[1] for f in files if f.is_file()}
+
+
 def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     """A new OUT (absent or empty), or with ``resume`` one begun with the same settings."""
     saved = out / SETTINGS
@@ -421,12 +432,13 @@ def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
             "holds another code digest): the recordings would mix two simulators; simulate "
             "into a new folder"
         )
-    if before.get("grid_definition") != settings.get("grid_definition"):
-        raise MtsError(
-            f"resuming: grid {settings.get('grid')!r} is not what it was when {out} was "
-            f"begun (its {SETTINGS} holds another definition): the recordings would mix "
-            "two grids; resume with the grid the simulation began with"
-        )
+    for name, sha in settings.get("files", {}).items():
+        if before.get("files", {}).get(name) != sha:
+            raise MtsError(
+                f"resuming: {name} has changed since {out} was begun (its {SETTINGS} holds "
+                "another SHA-256): the recordings would mix two set-ups; resume with the "
+                "files the simulation began with"
+            )
     for key in settings:
         if before.get(key) != settings[key]:
             raise MtsError(
@@ -491,7 +503,6 @@ def simulate_dataset(
         geometry = in_folder(geometry, Path.cwd())  # a file: found wherever the workers run
         specs = _with_array(specs, geometry)
     settings: dict[str, Any] = {"grid": grid_name, "trials": n_trials, "format": fmt}
-    settings |= {"grid_definition": grid}  # a grid file may change between runs
     settings |= {"seed": seed}
     settings |= {"geometry": geometry, "estimator": estimator}
     if ("single-view" in methods) != (estimator is not None):
@@ -499,7 +510,7 @@ def simulate_dataset(
     if estimator is not None:
         get_estimator(estimator)  # a bad spec is one line before anything starts
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
-    settings |= {"code": code_digest()}
+    settings |= {"code": code_digest(), "files": _setting_files(settings)}
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
