@@ -1193,7 +1193,7 @@ def tune(
     db = Path(study_path or f"{Path(out)}.study.db")
     split_by = None if holdout is None else (holdout, holdout_seed)
     tuning, held = (tuning, None) if split_by is None else split(tuning, *split_by)
-    setup = setup_doc(trial_inputs, list(space_items), tau_levels, tuning, split_by)
+    setup = setup_doc(trial_inputs, list(space_items), tau_levels, tuning, split_by, _rig(kw))
     with _progress("tuning") as progress:
         study, rows = optimise(tuning, db, setup, n_trials, seed, progress)
     if rows.empty:

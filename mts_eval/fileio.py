@@ -7,7 +7,7 @@ import hashlib
 import os
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -91,6 +91,20 @@ def to_toml(doc: dict[str, Any], where: str) -> str:
 
 _DIGESTS: dict[tuple[Any, ...], tuple[int, str]] = {}
 SETTLED_NS = 2_000_000_000  # a file changed less than this long ago is hashed again
+
+
+def spec_files(specs: Iterable[str | None]) -> dict[str, str]:
+    """SHA-256 of each file the settings' specs name: a spec that is, or begins with, a
+    file (a grid or rig file, ``arr.toml:cameras=plus``), and each ``model=FILE``
+    parameter (``mask-moments:model=m.toml``). What a run continued later must find as
+    it was: the code digest covers the built-in files, not these."""
+    named = []
+    for spec in filter(None, specs):
+        head, _, rest = spec.partition(":")
+        named.append(head)
+        params = (item.partition("=") for item in rest.split(","))
+        named += [value.strip() for key, _, value in params if key.strip() == "model"]
+    return {n: digest(Path(n))[1] for n in named if n and Path(n).is_file()}
 
 
 def digest(path: Path) -> tuple[int, str]:

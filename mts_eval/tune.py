@@ -26,8 +26,9 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
-from mts_eval.fileio import digest
-from mts_eval.importers import RigProfile, TrialInput
+from mts_eval.fileio import digest, spec_files
+from mts_eval.importers import RigProfile, TrialInput, input_rig
+from mts_eval.layout.rig import rig_toml
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds
@@ -227,25 +228,37 @@ def setup_doc(
     tau_levels: int,
     t: Tuning,
     holdout: tuple[float, int] | None = None,
+    rig: RigProfile | None = None,
 ) -> str:
-    """What a study was run on (each input by path, manifest values and SHA-256, and the
-    held-out share and seed): a study is continued only with the same, so never over
-    recordings changed in place or another split of them."""
+    """What a study was run on (each input by path, manifest values and SHA-256, the rig
+    profiles they were read with, the files the settings name, and the held-out share and
+    seed): a study is continued only with the same, so never over recordings, a profile
+    or a model changed in place, or another split of them."""
     read: list[dict[str, Any]] = [
         {"path": str(Path(i.path).resolve()), "manifest": i.overrides}
         | {"sha256": digest(i.path)[1] if Path(i.path).exists() else None}
         for i in inputs
     ]
+    rigs = [rig] if rig is not None else [input_rig(i, None) for i in _one_per_rig(inputs)]
+    named = [t.base.segmenter, t.base.geometry]
+    named += [s for r in rigs for s in (r.source_file, str(r.urdf_path() or ""), r.geometry)]
     doc = {
         "inputs": sorted(read, key=lambda r: str(r["path"])),
         "space": list(items),
         "tau_levels": tau_levels,
         "metric": t.by,
         "config": config_dict(t.base),
+        "rigs": sorted(rig_toml(r) for r in rigs),
+        "files": spec_files(named),
     }
     if holdout is not None:
         doc["holdout"] = list(holdout)
     return json.dumps(doc, sort_keys=True, default=str)
+
+
+def _one_per_rig(inputs: list[TrialInput]) -> list[TrialInput]:
+    """An input of each rig the inputs' manifests name (or none)."""
+    return list({i.rig: i for i in inputs}.values())
 
 
 def require_optuna() -> Any:

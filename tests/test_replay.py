@@ -948,6 +948,24 @@ def test_tune_continues_its_study_and_refuses_another(dataset, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_study_is_not_continued_with_a_rig_profile_changed_in_place(small_dataset, tmp_path):
+    """The study's setup named the inputs and settings but not the rig profile they were
+    read with: a profile file edited between two tune runs continued one study over two
+    readings of the recordings."""
+    from mts_eval.importers import get_rig
+    from mts_eval.layout.rig import rig_toml
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(rig_toml(get_rig("harvey-2019")))
+    args = ["tune", small_dataset, "--segmenter", "logged", "--space", "eps=0.5:3", "--rig", rig]
+    out = tmp_path / "t"
+    assert run(*args, "--n-trials", "2", "--out", out).exit_code == 0
+    assert run(*args, "--n-trials", "3", "--out", out, "--force").exit_code == 0  # continued
+    rig.write_text(rig.read_text().replace("sync_tolerance = 0.025", "sync_tolerance = 0.03"))
+    res = run(*args, "--n-trials", "4", "--out", out, "--force")
+    assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
+
+
 def test_tune_holds_out_scenes_the_study_never_sees(dataset, tmp_path):
     """--holdout 0.5: the study scores its settings on two of the four scenes only, and
     the best is measured on the other two; another split is another study."""

@@ -185,15 +185,14 @@ def test_a_simulation_is_resumed_only_with_the_grid_that_began_it(tmp_path):
     grid.write_text(GRID.replace("occluder_z = [0.02]", "occluder_z = [0.05]") + "trials = 2\n")
     res = run("simulate", out, "--grid", grid, "--trials", "1", "--resume")
     assert res.exit_code == 2 and f"{grid} has changed since {out} was begun" in res.output
-    from mts_eval.sim.run import _setting_files
+    from mts_eval.fileio import spec_files
 
     named = [tmp_path / n for n in ("arr.toml", "pepper.toml", "model.toml")]
     for f in named:
         f.write_text(f.name)
-    settings = {"grid": "real", "geometry": f"{named[0]}:cameras=plus"}
-    settings |= {"segmenter": f"rotated-hsv-gaussian:model={named[1]}"}
-    settings |= {"estimator": f"mask-moments:model={named[2]}"}
-    assert sorted(_setting_files(settings)) == sorted(map(str, named))
+    specs = ["real", f"{named[0]}:cameras=plus", f"rotated-hsv-gaussian:model={named[1]}"]
+    specs += [f"mask-moments:model={named[2]}", None]
+    assert sorted(spec_files(specs)) == sorted(map(str, named))
 
 
 RIG = """name = "mine"

@@ -24,7 +24,7 @@ import numpy as np
 from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
-from mts_eval.fileio import atomic_write_text, digest
+from mts_eval.fileio import atomic_write_text, digest, spec_files
 from mts_eval.geometry import ArrayGeometry, definition, geometry_file, get_geometry, in_folder
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.layout.manifest import MANIFEST, write_manifest
@@ -32,7 +32,7 @@ from mts_eval.layout.rig import get_rig
 from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
 from mts_eval.parallel import parallel_map
-from mts_eval.registry import parse_spec, with_full_paths
+from mts_eval.registry import with_full_paths
 from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
 from mts_eval.sim.controllers import (
@@ -400,17 +400,6 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
-def _setting_files(settings: dict[str, Any]) -> dict[str, str]:
-    """SHA-256 of each file the settings name (a grid file, an array file, a segmenter's
-    or estimator's model): the code digest covers the built-in ones, not these."""
-    named = [settings["grid"], geometry_file(settings.get("geometry") or "")]
-    for key in ("segmenter", "estimator"):
-        if settings.get(key):
-            named.append(parse_spec(settings[key])[1].get("model"))
-    files = [Path(str(f)) for f in named if f]
-    return {str(f): digest(f)[1] for f in files if f.is_file()}
-
-
 def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
     """A new OUT (absent or empty), or with ``resume`` one begun with the same settings."""
     saved = out / SETTINGS
@@ -510,7 +499,8 @@ def simulate_dataset(
     if estimator is not None:
         get_estimator(estimator)  # a bad spec is one line before anything starts
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
-    settings |= {"code": code_digest(), "files": _setting_files(settings)}
+    named = (settings[k] for k in ("grid", "geometry", "segmenter", "estimator"))
+    settings |= {"code": code_digest(), "files": spec_files(named)}
     _start(out, settings, resume)
     (out / "recordings").mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
