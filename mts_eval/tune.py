@@ -231,9 +231,9 @@ def setup_doc(
     rig: RigProfile | None = None,
 ) -> str:
     """What a study was run on (each input by path, manifest values and SHA-256, the rig
-    profiles they were read with, the files the settings name, and the held-out share and
-    seed): a study is continued only with the same, so never over recordings, a profile
-    or a model changed in place, or another split of them."""
+    profiles they were read with, the files the settings and profiles name, and the
+    held-out share and seed): a study is continued only with the same, so never over
+    recordings, a profile or a model changed in place, or another split of them."""
     read: list[dict[str, Any]] = [
         {"path": str(Path(i.path).resolve()), "manifest": i.overrides}
         | {"sha256": digest(i.path)[1] if Path(i.path).exists() else None}
@@ -241,7 +241,7 @@ def setup_doc(
     ]
     rigs = [rig] if rig is not None else [input_rig(i, None) for i in _one_per_rig(inputs)]
     named = [t.base.segmenter, t.base.geometry]
-    named += [s for r in rigs for s in (r.source_file, str(r.urdf_path() or ""), r.geometry)]
+    named += [s for r in rigs for s in (str(r.urdf_path() or ""), r.geometry)]
     doc = {
         "inputs": sorted(read, key=lambda r: str(r["path"])),
         "space": list(items),
