@@ -1,4 +1,4 @@
-"""The one exception type for errors a user can cause."""
+"""The one exception type for errors a user can cause, and how its lines name things."""
 
 
 class MtsError(Exception):
@@ -31,3 +31,8 @@ class UntrustedPickleError(MtsError):
 
     def __init__(self, path: object) -> None:
         super().__init__(f"{path}: .pickle files run code when loaded; it is read only if trusted")
+
+
+def first_few(names: list[str], k: int = 3) -> str:
+    """The first ``k`` of ``names`` for a one-line message, "..." for the rest."""
+    return ", ".join(names[:k]) + (", ..." if len(names) > k else "")

@@ -6,7 +6,7 @@ from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mts_eval.errors import MtsError
+from mts_eval.errors import MtsError, first_few
 from mts_eval.importers.base import Message, Recording, RecordingInfo
 from mts_eval.importers.mcap_reader import McapRos1Recording, mcap_profile, mcap_trial_metadata
 from mts_eval.importers.rosbags_reader import RosbagsRecording
@@ -86,7 +86,7 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
         bags = sorted(f.name for f in p.iterdir() if f.suffix == ".bag")
         if bags and not files:
             raise MtsError(
-                f"{p}: a folder of {len(bags)} ROS 1 bag(s) ({_some(bags)}), not one "
+                f"{p}: a folder of {len(bags)} ROS 1 bag(s) ({first_few(bags)}), not one "
                 f"recording: give the bags themselves ({p / '*.bag'}) or a manifest.toml"
             )
         if not files:
@@ -107,7 +107,3 @@ def _open(p: Path, msg_texts: dict[str, str] | None) -> Recording:
             return McapRos1Recording(p, meta)
         return RosbagsRecording(p, texts, meta)
     return RosbagsRecording(p, texts, {})
-
-
-def _some(names: list[str]) -> str:
-    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mts_eval.errors import MtsError, OutputExistsError
+from mts_eval.errors import MtsError, OutputExistsError, first_few
 from mts_eval.fileio import atomic_write_text
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
@@ -137,9 +137,9 @@ def blind_start_lines(trials: pd.DataFrame) -> list[str]:
     blind = trials.loc[trials["p_0"].astype(float) == 0, "trial"].astype(str).tolist()
     if not blind:
         return []
-    some = ", ".join(blind[:3]) + (", ..." if len(blind) > 3 else "")
     return [
-        f"{len(blind)} trial(s) show no target in their first view (p_0 = 0: {some}); "
+        f"{len(blind)} trial(s) show no target in their first view (p_0 = 0: "
+        f"{first_few(blind)}); "
         "they are scored, dA = 100 p_N, and count in every mean and pair"
     ]
 
