@@ -24,6 +24,9 @@ DEFAULT_FRAME = "camera_link"
 HOME_Q = np.array([0.3975, 0.0963, -1.3421, 1.8948, -0.5527, 1.6671, 3.1416])
 
 
+IK_TOL, IK_MAX_ITER, IK_DAMPING = 1e-9, 200, 1e-10  # metres and radians; iterations
+
+
 @dataclass(frozen=True)
 class IkResult:
     """Outcome of one IK solve: joints, whether it met the tolerance, and the final error."""
@@ -99,9 +102,9 @@ class Robot:
         self,
         target: NDArray[np.float64],
         q0: ArrayLike,
-        tol: float = 1e-9,
-        max_iter: int = 200,
-        damping: float = 1e-10,
+        tol: float = IK_TOL,
+        max_iter: int = IK_MAX_ITER,
+        damping: float = IK_DAMPING,
     ) -> IkResult:
         """Damped least-squares IK for the frame's full 6-D pose, seeded at ``q0``.
 
@@ -151,7 +154,12 @@ class Robot:
         return [out[i] for i in range(len(goals))]
 
     def camera_configurations(
-        self, q: ArrayLike, offsets: ArrayLike, **ik_options: float
+        self,
+        q: ArrayLike,
+        offsets: ArrayLike,
+        tol: float = IK_TOL,
+        max_iter: int = IK_MAX_ITER,
+        damping: float = IK_DAMPING,
     ) -> list[IkResult]:
         """IK of the frame translated by each camera offset (reference-camera frame,
         orientation kept), each seeded at ``q``: the q at which camera i's view is taken."""
@@ -161,8 +169,7 @@ class Robot:
             target = pose.copy()
             target[:3, 3] = pose[:3, 3] + pose[:3, :3] @ v
             goals.append(pin.SE3(target))
-        options = {"tol": 1e-9, "max_iter": 200, "damping": 1e-10} | ik_options
-        return self._ik(goals, q, options["tol"], int(options["max_iter"]), options["damping"])
+        return self._ik(goals, q, tol, max_iter, damping)
 
     def camera_manipulabilities(
         self, q: ArrayLike, offsets: ArrayLike, unreachable: str = "raise"
