@@ -1878,3 +1878,64 @@ def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):
     assert check.status == "WARN" and "published again" in check.detail
     plain = write(tmp_path, "ros1", trial, name="p")
     assert {c.name: c for c in doctor(plain, get_rig(str(rig_file)))}["pose-sync"].status == "PASS"
+
+
+def _logged_p_as(trial, scale=1.0, nan_at=None):
+    """``trial`` with its logged pixel sizes times ``scale``, NaN at step ``nan_at``."""
+    steps = []
+    for k, s in enumerate(trial.steps):
+        p = s.logged.pixel_sizes * scale
+        if k == nan_at:
+            p = p.copy()
+            p[2] = math.nan
+        lv = replace(s.logged, pixel_sizes=p, pixel_sizes_unfiltered=p, p_ref=float(p[4]))
+        steps.append(replace(s, logged=lv))
+    return replace(trial, steps=tuple(steps))
+
+
+@pytest.mark.parametrize(
+    ("scale", "nan_at", "said"),
+    [
+        (100.0, None, "step 0: logged pixel size "),
+        (1.0, 1, "step 1: logged pixel size nan of camera 2"),
+    ],
+)
+def test_logged_pixel_sizes_that_are_not_shares_are_refused(tmp_path, scale, nan_at, said):
+    """A controller that logged percentages (or a NaN) was scored as if they were p: a
+    delta-A of thousands of percent, or a NaN f at that step, unsaid."""
+    trial = _logged_p_as(make_trial(n_steps=3), scale, nan_at)
+    path = write_trial(tmp_path / "t.bag", "ros1", trial, RIG, GEOM, META)
+    args = ["replay", str(path), "--segmenter", "logged", "--out", str(tmp_path / "r")]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    line = next(x for x in res.output.splitlines() if x.startswith("failed:"))
+    assert str(path) in line and said in line and "not a share of the image in [0, 1]" in line
+    assert not (tmp_path / "r").exists()
+    # an image segmenter scores the images; the log is only compared with
+    args = ["replay", str(path), "--segmenter", "ground-truth", "--out", str(tmp_path / "g")]
+    assert CliRunner().invoke(main, args).exit_code == 0
+
+
+def test_an_authors_file_with_a_nan_p_or_a_zero_quaternion_is_refused(tmp_path):
+    """A NaN ref_pixel_size scored p_0 (or p at that step) as NaN; a zero quaternion
+    became a NaN rotation, reported as a NaN pose after a numpy warning."""
+    from scipy.io import savemat
+
+    fields = authors_fields(make_trial(n_steps=3, labels=False))
+    del fields["end_image"]  # every step then has a logged p_ref
+    nan_p = {**fields, "ref_pixel_size": np.array([0.1, math.nan, 0.2])}
+    zero_q = {**fields, "ee_pose": fields["ee_pose"].copy()}
+    zero_q["ee_pose"][2, 3:] = 0
+    for name, doc, said in (
+        ("nan_p", nan_p, "step 1: logged p_ref nan of camera 4 is not a share"),
+        ("zero_q", zero_q, "step 2: ee_pose quaternion [0.0, 0.0, 0.0, 0.0] has no length"),
+    ):
+        savemat(tmp_path / f"{name}.mat", doc)
+        args = ["replay", str(tmp_path / f"{name}.mat"), "--segmenter", "logged"]
+        res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / name)])
+        assert res.exit_code == 2 and said in res.output and "Warning" not in res.output
+    ok = tmp_path / "ok.mat"
+    savemat(ok, fields)
+    res = CliRunner().invoke(main, ["replay", str(ok), "--segmenter", "logged", "--out",
+                                    str(tmp_path / "ok")])  # fmt: skip
+    assert res.exit_code == 0, res.output

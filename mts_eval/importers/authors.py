@@ -110,10 +110,12 @@ def _load(path: Path, trust_pickle: bool) -> dict[str, Any]:
     return doc
 
 
-def _pose(row: NDArray[np.float64]) -> NDArray[np.float64]:
+def _pose(row: NDArray[np.float64], where: str) -> NDArray[np.float64]:
     T = np.eye(4)
     T[:3, 3] = row[:3]
     if row.size >= 7:
+        if not np.linalg.norm(row[3:7]) > 0:
+            raise MtsError(f"{where}: ee_pose quaternion {row[3:7].tolist()} has no length")
         T[:3, :3] = quat_to_matrix(*row[3:7])
     elif row.size == 6:
         a, b, c = row[3:6]
@@ -122,7 +124,7 @@ def _pose(row: NDArray[np.float64]) -> NDArray[np.float64]:
         rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
         T[:3, :3] = rx @ ry @ rz
     else:
-        raise MtsError(f"ee_pose rows must hold 6 or 7 values, got {row.size}")
+        raise MtsError(f"{where}: ee_pose rows must hold 6 or 7 values, got {row.size}")
     return T
 
 
@@ -235,12 +237,17 @@ class AuthorsTrial(TrialSource):
                 gradient=grads[k][:3] if k < len(grads) else None,
                 pose_delta=deltas[k][:3] if k < len(deltas) else None,
             )
-            yield Step(k, k * 10**9, cams, _pose(poses[k]), logged=lv)
+            yield Step(k, k * 10**9, cams, _pose(poses[k], where), logged=lv)
         if "end_image" in self.doc:
             end = _bgr_to_rgb(self.doc["end_image"], f"{self.path}: end_image")
         if end is not None and (self.method != "naive" or start is None):
             last = poses[n] if poses.shape[0] > n else poses[n - 1]
-            yield Step(n, n * 10**9, (CameraImage(ref, end, n * 10**9),), _pose(last))
+            yield Step(
+                n,
+                n * 10**9,
+                (CameraImage(ref, end, n * 10**9),),
+                _pose(last, f"{self.path}: step {n}"),
+            )
 
     def _start_end(self, n: int) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8] | None]:
         """The V-REP files' ``start_end_images`` (two reference views), or (None, None)."""

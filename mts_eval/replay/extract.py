@@ -88,6 +88,7 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
     """p and the reference centroid as the controller logged them (segmenter 'logged')."""
     lv = step.logged
     if lv is not None and lv.pixel_sizes is None and lv.p_ref is not None:
+        _shares(np.array([lv.p_ref]), step, "p_ref", ref)
         p = np.full((n, 1), np.nan)  # p_ref only (the authors' files)
         p[ref] = lv.p_ref
         return p, {ref: None}
@@ -101,9 +102,28 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
             f"step {step.index}: no logged pixel sizes for {n} cameras (segmenter 'logged')"
             + images
         )
+    _shares(lv.pixel_sizes, step, "pixel size")
+    if lv.pixel_sizes_unfiltered is not None and lv.pixel_sizes_unfiltered.size == n:
+        _shares(lv.pixel_sizes_unfiltered, step, "unfiltered pixel size")
     cx = lv.centre_x[ref] if lv.centre_x is not None and lv.centre_x.size == n else np.nan
     cy = lv.centre_y[ref] if lv.centre_y is not None and lv.centre_y.size == n else np.nan
     return lv.pixel_sizes[:, None].copy(), {ref: None if np.isnan(cx) else (cx, cy)}
+
+
+SHARE_SLACK = 0.5  # how far beyond [0, 1] a logged p may lie: the authors' noise is unclipped
+
+
+def _shares(values: NDArray[np.float64], step: Any, what: str, camera: int = 0) -> None:
+    """Logged pixel sizes are shares of the image, eq. 1's p in [0, 1] (with the authors'
+    unclipped N(0, sigma) noise, a little beyond): a NaN, or a value far beyond (a pixel
+    count, a percentage), is an error line, not a score."""
+    bad = np.flatnonzero(~(np.abs(values - np.clip(values, 0, 1)) <= SHARE_SLACK))
+    if bad.size:
+        i = int(bad[0])
+        raise MtsError(
+            f"step {step.index}: logged {what} {float(values[i])!r} of camera {camera + i} is "
+            "not a share of the image in [0, 1] (segmenter 'logged')"
+        )
 
 
 def _camera_p(
