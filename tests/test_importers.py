@@ -1934,6 +1934,15 @@ def test_an_authors_file_with_a_nan_p_or_a_zero_quaternion_is_refused(tmp_path):
         args = ["replay", str(tmp_path / f"{name}.mat"), "--segmenter", "logged"]
         res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / name)])
         assert res.exit_code == 2 and said in res.output and "Warning" not in res.output
+    # a V-REP file's steps between its two images take p_ref from the log, whatever the
+    # segmenter
+    rgb = np.zeros((24, 32, 3), np.uint8)
+    vrep = _vrep_fields(4, rgb, rgb)
+    vrep["ref_pixel_size"] = np.array([0.05, 0.1, math.nan, 0.45])
+    savemat(tmp_path / "vrep_sim_trial_0.mat", vrep)
+    res = CliRunner().invoke(main, ["replay", str(tmp_path / "vrep_sim_trial_0.mat"),
+                                    "--out", str(tmp_path / "v")])  # fmt: skip
+    assert res.exit_code == 2 and "step 2: logged p_ref nan of camera 4" in res.output, res.output
     ok = tmp_path / "ok.mat"
     savemat(ok, fields)
     res = CliRunner().invoke(main, ["replay", str(ok), "--segmenter", "logged", "--out",

@@ -122,7 +122,7 @@ def _shares(values: NDArray[np.float64], step: Any, what: str, camera: int = 0) 
         i = int(bad[0])
         raise MtsError(
             f"step {step.index}: logged {what} {float(values[i])!r} of camera {camera + i} is "
-            "not a share of the image in [0, 1] (segmenter 'logged')"
+            "not a share of the image in [0, 1]"
         )
 
 
@@ -151,6 +151,7 @@ def _camera_p(
         lv = step.logged
         if lv is None or lv.p_ref is None:
             raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
+        _shares(np.array([lv.p_ref]), step, "p_ref", ref)
         out[ref] = lv.p_ref
     ref_c = None
     for im in step.images:
