@@ -1948,3 +1948,30 @@ def test_an_authors_file_with_a_nan_p_or_a_zero_quaternion_is_refused(tmp_path):
     res = CliRunner().invoke(main, ["replay", str(ok), "--segmenter", "logged", "--out",
                                     str(tmp_path / "ok")])  # fmt: skip
     assert res.exit_code == 0, res.output
+
+
+def test_a_step_without_a_logged_gradient_leaves_the_stop_undecided(tmp_path):
+    """An authors' file whose gradient is NaN at step 3 (the steps take it from the log):
+    every window holding it was NaN, so the eps rule first stopped at step 9, where with
+    the missing norm at or below 7.1 it stops at 8: scored at 9, unsaid. Now censored."""
+    from scipy.io import savemat
+
+    fields = authors_fields(make_trial(n_steps=12, labels=False))
+    for key in ("images", "end_image"):
+        del fields[key]
+    fields["ref_pixel_size"] = np.full(12, 0.1)
+    norms = [10.0, 10.0, 10.0, math.nan] + [0.1] * 8
+    fields["gradient"] = np.array([[0.0, 0.0, n] for n in norms])
+    savemat(tmp_path / "trial.mat", fields)
+    args = ["replay", str(tmp_path / "trial.mat"), "--segmenter", "logged", "--out"]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "r")])
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert row["censored"] and row["stop_reason"] == "censored"
+    assert "the stopping rule cannot decide at step 8" in row["notes"]
+    fields["gradient"][3] = [0.0, 0.0, 10.0]  # known: it stops at 9, as before
+    savemat(tmp_path / "known.mat", fields)
+    args = ["replay", str(tmp_path / "known.mat"), "--segmenter", "logged", "--out"]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "k")])
+    row = pd.read_csv(tmp_path / "k" / "trials.csv").iloc[0]
+    assert (row["stop_reason"], row["steps"], row["censored"]) == ("gradient", 9, False)

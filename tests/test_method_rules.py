@@ -16,6 +16,7 @@ from mts_eval.method import (
     first_stop,
     moving_average,
     objective,
+    undecided_step,
     window_means,
 )
 
@@ -60,6 +61,47 @@ def test_vectorised_stopping_equals_step_by_step(norms, window, queue_init, eps,
     assert window_means(rule, norms).tolist() == [d.window_mean for d in steps]
     want = next(((k, d.reason) for k, d in enumerate(steps) if d.stop), None)
     assert first_stop(rule, norms, p_refs, zero) == want
+
+
+def test_a_missing_gradient_leaves_the_rule_undecided_hand_worked():
+    """A step without a gradient (NaN) made every window holding it NaN, which never
+    compares <= eps: the rule ran on past where it may have stopped, unsaid."""
+    rule = StoppingRule(eps=1.5, p_max=0.4, window=5, queue_init=50.0)
+    norms = [10.0, 10.0, 10.0, math.nan] + [0.1] * 8
+    # step 8's window is (nan, 0.1, 0.1, 0.1, 0.1): <= 1.5 if the missing norm is <= 7.1
+    assert first_stop(rule, norms, [0.1] * 12) == (9, "gradient")  # as if it did not
+    assert undecided_step(rule, norms, [0.1] * 12, (9, "gradient")) == 8
+    # a missing norm beside large ones cannot bring the window down to eps: decided
+    norms = [10.0, 10.0, 10.0, math.nan, 10.0] + [0.1] * 7
+    found = first_stop(rule, norms, [0.1] * 12)
+    assert found == (10, "gradient") and undecided_step(rule, norms, [0.1] * 12, found) is None
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    norms=st.lists(st.one_of(st.floats(0, 10), st.just(math.nan)), min_size=1, max_size=30),
+    window=st.integers(1, 7),
+    queue_init=st.sampled_from([None, 50.0]),
+    eps=st.floats(0.1, 3.0),
+    k_max=st.integers(0, 35),
+    fill=st.lists(st.floats(0, 20), min_size=30, max_size=30),
+)
+def test_an_undecided_rule_is_one_the_missing_norms_could_change(
+    norms, window, queue_init, eps, k_max, fill
+):
+    """With every decision known (None), any non-negative values for the missing norms
+    stop the rule at the same step; with step u undecided, zeros for them stop it at u."""
+    rule = StoppingRule(eps, 0.4, k_max, window, queue_init)
+    p_refs = [0.1] * len(norms)
+    found = first_stop(rule, norms, p_refs)
+    u = undecided_step(rule, norms, p_refs, found)
+    filled = [f if math.isnan(n) else n for n, f in zip(norms, fill, strict=False)]
+    zeros = [0.0 if math.isnan(n) else n for n in norms]
+    if u is None:
+        got = first_stop(rule, filled, p_refs)
+        assert (got and got[0]) == (found and found[0])
+    else:
+        assert first_stop(rule, zeros, p_refs)[0] == u
 
 
 def test_p_max_k_max_and_zero_differences():

@@ -16,7 +16,13 @@ from mts_eval.method.gradient import (
 )
 from mts_eval.method.objective import delta_area_pct, manipulability_index, objective
 from mts_eval.method.orientation import centring_angles, centring_angles_all
-from mts_eval.method.stopping import StopDecision, StoppingRule, first_stop, window_means
+from mts_eval.method.stopping import (
+    StopDecision,
+    StoppingRule,
+    first_stop,
+    undecided_step,
+    window_means,
+)
 
 __all__ = [
     "GradientEstimate",
@@ -38,5 +44,6 @@ __all__ = [
     "moving_average",
     "objective",
     "relative_differences",
+    "undecided_step",
     "window_means",
 ]

@@ -103,3 +103,21 @@ def first_stop(
         return None
     k = int(stops[0])
     return k, next(name for name, hit in reasons.items() if hit[k])
+
+
+def undecided_step(
+    rule: StoppingRule,
+    norms: Sequence[float] | NDArray[np.float64],
+    p_refs: Sequence[float] | NDArray[np.float64],
+    found: tuple[int, str] | None,
+) -> int | None:
+    """The first step before the rule's stop (anywhere, if it never stops) whose decision
+    is not known: p_ref is NaN there, or a norm in its window is (a step without a
+    gradient, e.g. one the log lacks) and the window's mean could be <= eps (with 0 for
+    the unknown norms it is). The rule might have stopped there, so a stop found later
+    is not the rule's. None: every decision up to the stop is known."""
+    lowest = window_means(rule, np.nan_to_num(np.asarray(norms, np.float64), nan=0.0))
+    blind = ~np.isfinite(window_means(rule, norms)) & (lowest <= rule.eps)
+    blind |= ~np.isfinite(np.asarray(p_refs, np.float64))
+    steps = np.flatnonzero(blind[: len(blind) if found is None else found[0]])
+    return int(steps[0]) if steps.size else None

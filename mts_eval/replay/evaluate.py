@@ -20,6 +20,7 @@ from mts_eval.method import (
     first_stop,
     length_ratio,
     moving_average,
+    undecided_step,
     window_means,
 )
 from mts_eval.method.gradient import GRADIENT_FORMS, estimate_gradient
@@ -170,11 +171,20 @@ def _estimator_columns(
 
 
 def _censor_note(
-    config: ReplayConfig, found: tuple[int, str] | None, n: int, unknown: list[int]
+    config: ReplayConfig,
+    found: tuple[int, str] | None,
+    n: int,
+    unknown: list[int],
+    blind: int | None = None,
 ) -> str:
     """Why a trial is censored, in one phrase."""
     if unknown:
         return f"censored: f (p or m) is not known (NaN) at step {unknown[0]}"
+    if blind is not None:
+        return (
+            f"censored: the stopping rule cannot decide at step {blind} (p_ref or a |grad f| "
+            "of its window is not known): it may have stopped there"
+        )
     if found is not None:  # the final move's view would lie past the recording
         return f"censored: stop at step {found[0]} ({found[1]}) needs the final move's view"
     return (
@@ -246,12 +256,16 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     windows = window_means(rule, norms)
     method = data.method
     found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
-    stop_at, reason = _final_step(data, config, found, len(p_ref))
+    blind = None if method in RECORDED_STOP else undecided_step(rule, norms, p_ref, found)
+    if blind is None:
+        stop_at, reason = _final_step(data, config, found, len(p_ref))
+    else:  # the rule may have stopped at step ``blind``: whatever came after is not known
+        stop_at, reason = len(p_ref) - 1, "censored"
     unknown = [k for k in (0, stop_at) if not np.isfinite(f_score[k])]
     if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
         reason = "censored"
     censored_because = (
-        [_censor_note(config, found, len(p_ref), unknown)] if reason == "censored" else []
+        [_censor_note(config, found, len(p_ref), unknown, blind)] if reason == "censored" else []
     )
     angles = centring_angles_all(data.centroid, data.ref_size, g.fov_deg, config.dead_band)
     if config.centring == "half":

@@ -202,8 +202,11 @@ def eps_never_fired(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
     runs = "they ended" if len(mts) == n else f"their {len(mts)} runs at the settings ended"
     text = f"the eps rule stopped none of {n} 3DMTS trial(s) ({runs}: {why})"
     if steps is not None and len(steps) and "grad_norm" in steps.columns:
-        norms = steps.loc[steps["method"] == "3dmts", "grad_norm"]
-        text += f"; median |grad f| {norms.median():.3g}: eps may be far below the gradient scale"
+        norms = steps.loc[steps["method"] == "3dmts", "grad_norm"].dropna()
+        if len(norms):
+            text += (
+                f"; median |grad f| {norms.median():.3g}: eps may be far below the gradient scale"
+            )
     return text
 
 
