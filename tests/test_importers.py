@@ -1918,7 +1918,8 @@ def test_logged_pixel_sizes_that_are_not_shares_are_refused(tmp_path, scale, nan
 
 def test_an_authors_file_with_a_nan_p_or_a_zero_quaternion_is_refused(tmp_path):
     """A NaN ref_pixel_size scored p_0 (or p at that step) as NaN; a zero quaternion
-    became a NaN rotation, reported as a NaN pose after a numpy warning."""
+    became a NaN rotation, reported as a NaN pose after a numpy warning; an empty
+    ref_pixel_size ended in a traceback."""
     from scipy.io import savemat
 
     fields = authors_fields(make_trial(n_steps=3, labels=False))
@@ -1926,7 +1927,9 @@ def test_an_authors_file_with_a_nan_p_or_a_zero_quaternion_is_refused(tmp_path):
     nan_p = {**fields, "ref_pixel_size": np.array([0.1, math.nan, 0.2])}
     zero_q = {**fields, "ee_pose": fields["ee_pose"].copy()}
     zero_q["ee_pose"][2, 3:] = 0
+    no_p = {**fields, "ref_pixel_size": np.zeros(0)}  # a traceback (IndexError) before
     for name, doc, said in (
+        ("no_p", no_p, "field 'ref_pixel_size' must hold one value per step, got shape (0,)"),
         ("nan_p", nan_p, "step 1: logged p_ref nan of camera 4 is not a share"),
         ("zero_q", zero_q, "step 2: ee_pose quaternion [0.0, 0.0, 0.0, 0.0] has no length"),
     ):

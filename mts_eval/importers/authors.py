@@ -202,6 +202,11 @@ class AuthorsTrial(TrialSource):
 
     def steps(self) -> Iterator[Step]:
         p_ref = self._field("ref_pixel_size")
+        if p_ref.ndim != 1 or not p_ref.size:
+            raise MtsError(
+                f"{self.path}: field 'ref_pixel_size' must hold one value per step, got "
+                f"shape {p_ref.shape}"
+            )
         n = p_ref.size
         poses = self._field("ee_pose", cols=(6, 7))
         none = np.full((n, 3), np.nan)

@@ -240,6 +240,8 @@ def extract(
             )
     finally:
         src.close()
+    if not rows["t"]:  # a source that yields no step (the bag readers refuse one before)
+        raise MtsError(f"{inp.path}: the trial holds no step")
     # what the import did (an authors' file has no report: nothing to say)
     rep = src.report if isinstance(src.report, ImportReport) else ImportReport()
     dropped, far = list(rep.dropped_captures), list(rep.far_samples)
