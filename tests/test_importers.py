@@ -1978,3 +1978,47 @@ def test_a_step_without_a_logged_gradient_leaves_the_stop_undecided(tmp_path):
     res = CliRunner().invoke(main, [*args, str(tmp_path / "k")])
     row = pd.read_csv(tmp_path / "k" / "trials.csv").iloc[0]
     assert (row["stop_reason"], row["steps"], row["censored"]) == ("gradient", 9, False)
+
+
+def _swap_stamps(src: Path, dst: Path, topic: str, k: int) -> None:
+    """``src`` rewritten to ``dst`` with the header stamps of ``topic``'s messages k and
+    k + 1 swapped, every log time kept: a stream whose stamps go back once."""
+    from rosbags.rosbag1 import Reader, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Reader(src) as r, Writer(dst) as w:
+        conns = {
+            c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            for c in r.connections
+        }
+        msgs = [list(m) for m in r.messages()]
+        a, b = [i for i, (c, _, _) in enumerate(msgs) if c.topic == topic][k : k + 2]
+        ma, mb = (store.deserialize_ros1(msgs[i][2], msgs[i][0].msgtype) for i in (a, b))
+        ma.header.stamp, mb.header.stamp = mb.header.stamp, ma.header.stamp
+        for i, m in ((a, ma), (b, mb)):
+            msgs[i][2] = store.serialize_ros1(m, msgs[i][0].msgtype)
+        for c, t, raw in msgs:
+            w.write(conns[c.id], t, bytes(raw))
+
+
+def test_a_camera_whose_stamps_go_back_is_said(tmp_path):
+    """A camera whose clock stepped back sent an image stamped before its previous one:
+    the synchroniser, which takes each stream in time order, dropped a capture and said
+    "capture at t=... dropped: no ;" (no camera named). Now the image is not used, the
+    capture it belonged to is dropped naming the camera, and both are in the notes."""
+    path = write(tmp_path, "ros1", make_trial(n_steps=6))
+    swapped = tmp_path / "swapped.bag"
+    _swap_stamps(path, swapped, "/pi_camera_3/rgb_image", 2)
+    args = ["replay", str(swapped), "--segmenter", "logged", "--out"]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "r")])
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "r" / "trials.csv").iloc[0]
+    assert (row["recorded_steps"], row["dropped_captures"]) == (4, 1)  # steps 0..4 of 6
+    assert "/pi_camera_3/rgb_image stamped t=" in row["notes"]
+    assert "(its stamps went back): not used" in row["notes"]
+    sync = next(c for c in doctor(swapped, RIG) if c.name == "sync")
+    assert sync.status == "WARN" and "its stamps went back" in sync.detail
+    assert "dropped: no camera(s) [3]" in row["notes"]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "s"), "--strict"])
+    assert res.exit_code == 2 and "its stamps went back" in res.output

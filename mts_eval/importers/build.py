@@ -115,6 +115,9 @@ class ImportReport:
     unlogged_steps: int = 0
     steps: int = 0
     dropped_captures: list[str] = field(default_factory=list)  # incomplete captures, said
+    # messages of a synchronised stream stamped before the one before them (a clock that
+    # stepped back): not used, as the synchroniser pairs streams in time order; said
+    backward_stamps: list[str] = field(default_factory=list)
     # captures whose pose or joints came from a sample further than the sync tolerance
     # (outside the sampled span, or between samples that cannot be blended), said
     far_samples: list[str] = field(default_factory=list)
@@ -166,14 +169,15 @@ class ImportReport:
         """What a trial's notes must say of its import, by the ``doctor`` check that shows
         it: cameras read from more than one kind of topic (cameras), cameras on another
         clock and messages without a stamp (clocks), logged values extra or late
-        (logged-timing), a sync tolerance wide for the frame period (sync), a static
-        transform of the pose chain published again with another value (pose-sync)."""
+        (logged-timing), a stream whose stamps went back or a sync tolerance wide for the
+        frame period (sync), a static transform of the pose chain published again with
+        another value (pose-sync)."""
         mixed = RigProfile.mixed_sources(self.camera_sources)
         notes: dict[str, list[str]] = {
             "cameras": [mixed] if mixed else [],
             "clocks": [],
             "logged-timing": [],
-            "sync": [],
+            "sync": list(self.backward_stamps),
             "pose-sync": list(self.static_changes),
         }
         if abs(off := self.clock_offset_s) > CLOCK_TOLERANCE_S:
@@ -335,6 +339,7 @@ class RecordingTrial(TrialSource):
         frames: dict[int, str] = {}  # camera -> its images' frame_id
         clocks = Clocks()
         frame_times: dict[int, list[int]] = {}  # camera -> its images' times
+        latest: dict[str, int] = {}  # synchronised topic -> the latest stamp pushed
         for m in self.recording.messages(watch):
             try:  # a message of another type than the rig profile reads there: one line
                 if (s := streams.get(m.topic)) is not None:
@@ -344,6 +349,13 @@ class RecordingTrial(TrialSource):
                     t = clocks.stamp(kind, m.msg, m.log_ns)
                     if s.kind == "camera":
                         frame_times.setdefault(s.camera, []).append(t)
+                    if t < latest.get(m.topic, t):
+                        self.report.backward_stamps.append(
+                            f"{m.topic} stamped t={t / 1e9:.3f} s after t="
+                            f"{latest[m.topic] / 1e9:.3f} s (its stamps went back): not used"
+                        )
+                        continue
+                    latest[m.topic] = t
                     pending += sync.push(index[m.topic], t, self._decode(s, m))
                 elif m.topic in ("/tf", "/tf_static"):
                     if m.topic == "/tf":
@@ -413,7 +425,8 @@ class RecordingTrial(TrialSource):
             missing = [order[i] for i in range(len(order)) if i not in have]
             cams = [streams[m].camera for m in missing if streams[m].kind == "camera"]
             what = f"camera(s) {cams}" if cams else ", ".join(missing)
-            out.append(f"capture at t={t / 1e9:.3f} s dropped: no {what}")
+            why = f"no {what}" if missing else "its messages formed no set within the tolerance"
+            out.append(f"capture at t={t / 1e9:.3f} s dropped: {why}")
         return out
 
     def _camera_offsets(

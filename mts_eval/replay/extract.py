@@ -245,8 +245,8 @@ def extract(
     # what the import did (an authors' file has no report: nothing to say)
     rep = src.report if isinstance(src.report, ImportReport) else ImportReport()
     dropped, far = list(rep.dropped_captures), list(rep.far_samples)
-    if (dropped or far) and strict:
-        said = dropped + far
+    if (dropped or far or rep.backward_stamps) and strict:
+        said = rep.backward_stamps + dropped + far
         more = f" (and {len(said) - 1} more)" if len(said) > 1 else ""
         raise MtsError(f"{inp.path}: {said[0]}{more}; strict checking refuses it")
     lacking = [q for q in rows["q"] if isinstance(q, str)]
