@@ -116,8 +116,10 @@ def undecided_step(
     gradient, e.g. one the log lacks) and the window's mean could be <= eps (with 0 for
     the unknown norms it is). The rule might have stopped there, so a stop found later
     is not the rule's. None: every decision up to the stop is known."""
-    lowest = window_means(rule, np.nan_to_num(np.asarray(norms, np.float64), nan=0.0))
-    blind = ~np.isfinite(window_means(rule, norms)) & (lowest <= rule.eps)
-    blind |= ~np.isfinite(np.asarray(p_refs, np.float64))
+    x, p = np.asarray(norms, np.float64), np.asarray(p_refs, np.float64)
+    if np.isfinite(x).all() and np.isfinite(p).all():  # every decision is known
+        return None
+    lowest = window_means(rule, np.nan_to_num(x, nan=0.0))
+    blind = ~np.isfinite(window_means(rule, x)) & (lowest <= rule.eps) | ~np.isfinite(p)
     steps = np.flatnonzero(blind[: len(blind) if found is None else found[0]])
     return int(steps[0]) if steps.size else None
