@@ -119,7 +119,7 @@ def test_fit_refuses_what_it_cannot_fit(tmp_path):
 
 
 def _tiny_onnx(path, weights):
-    """A network: the mean of each input channel over the image, times ``weights`` (3 x 5)."""
+    """A network: the mean of each input channel over the image, times ``weights`` (3 x k)."""
     import onnx
     from onnx import TensorProto, helper
 
@@ -130,8 +130,12 @@ def _tiny_onnx(path, weights):
         ],
         "tiny",
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, None, None])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 5])],
-        [helper.make_tensor("w", TensorProto.FLOAT, [3, 5], weights.astype(np.float32).ravel())],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, weights.shape[1]])],
+        [
+            helper.make_tensor(
+                "w", TensorProto.FLOAT, list(weights.shape), weights.astype(np.float32).ravel()
+            )
+        ],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
@@ -155,6 +159,10 @@ def test_onnx_estimator_output_is_the_networks(tmp_path):
         y = x @ weights  # the network computes in float32: agreement to ~1e-5
         assert out.direction == pytest.approx(unit(y[:3]), abs=1e-4)
         assert (out.pitch, out.roll) == pytest.approx((y[3], y[4]), abs=1e-4)
+    # four (or a classifier's 1000) outputs: the first three were taken as a direction
+    _tiny_onnx(tmp_path / "four.onnx", weights[:, :4])
+    with pytest.raises(MtsError, match="the network gives 4 numbers, not 3 or 5"):
+        get_estimator(f"onnx:model={tmp_path / 'four.onnx'}").estimate(rgb)
     (tmp_path / "junk.onnx").write_bytes(b"not a network")
     with pytest.raises(MtsError, match="not a loadable ONNX model"):
         get_estimator(f"onnx:model={tmp_path / 'junk.onnx'}")

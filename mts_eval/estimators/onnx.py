@@ -68,7 +68,7 @@ class OnnxEstimator:
                 f"{self.spec}: the network failed on a {rgb.shape} image ({err})"
             ) from None
         y = out.reshape(-1).astype(np.float64)
-        if y.size < 3:
+        if y.size not in (3, 5):  # e.g. a classifier's 1000 logits: not a direction
             raise MtsError(f"{self.spec}: the network gives {y.size} numbers, not 3 or 5")
-        pitch, roll = (float(y[3]), float(y[4])) if y.size >= 5 else (None, None)
+        pitch, roll = (float(y[3]), float(y[4])) if y.size == 5 else (None, None)
         return Estimate(unit(y[:3]), pitch, roll)
