@@ -123,9 +123,6 @@ def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfi
     settings = [with_weights(s, base) for s in grid.settings()]
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
-            seg = None if seg_spec == LOGGED else get_segmenter(seg_spec)
-            if grid.log_taus and not isinstance(seg, SupportsSweep):
-                raise MtsError(f"a tau grid needs a segmenter with a sweep, not {seg_spec!r}")
             data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
             for geom in grid.values.get("geometry", [base.geometry]):
                 for t_index in range(max(len(grid.log_taus), 1)):
@@ -153,7 +150,11 @@ def run_sweep(
     setting is checked before any trial is read."""
     for s in grid.settings():
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
-    threshold_once(grid.values.get("segmenter", [base.segmenter]), bool(grid.log_taus))
+    segmenters = grid.values.get("segmenter", [base.segmenter])
+    threshold_once(segmenters, bool(grid.log_taus))
+    for spec in segmenters if grid.log_taus else ():
+        if spec == LOGGED or not isinstance(get_segmenter(spec), SupportsSweep):
+            raise MtsError(f"a tau grid needs a segmenter with a sweep, not {spec!r}")
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]

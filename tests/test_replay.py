@@ -1042,7 +1042,8 @@ def test_a_plugin_segmenter_with_a_sweep_takes_a_tau_grid(dataset, tmp_path, mon
         assert (g["p_0"] == 0.01 * (k + 1)).all() and (g["p_N"] == 0.01 * (k + 1)).all()
     res = run("sweep", dataset, "--segmenter", "plain", "--grid", "log_tau=-3,-2",
               "--out", tmp_path / "p")  # fmt: skip
-    assert res.exit_code != 0 and "needs a segmenter with a sweep" in res.output
+    assert res.exit_code == 2 and "needs a segmenter with a sweep" in res.output
+    assert "failed:" not in res.output  # refused once, before any trial is read (was: each)
 
 
 def test_a_segmenter_left_to_its_defaults_is_said(small_dataset, tmp_path):
