@@ -25,12 +25,11 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
-from mts_eval.replay import LOGGED, ReplayConfig, TrialData, evaluate, extract, failure
+from mts_eval.replay import ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds
 from mts_eval.replay.config import derived_weight, with_weights
 from mts_eval.report.stats import interval, method_means, pair_keys, pairs
-from mts_eval.segment import get_segmenter, threshold_once
-from mts_eval.segment.base import SupportsSweep
+from mts_eval.segment import require_sweep, threshold_once
 
 NUMERIC = ("w1", "w2", "eps", "p_max", "k_max")
 TEXT = ("gradient", "geometry", "segmenter")
@@ -152,9 +151,8 @@ def run_sweep(
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
     segmenters = grid.values.get("segmenter", [base.segmenter])
     threshold_once(segmenters, bool(grid.log_taus))
-    for spec in segmenters if grid.log_taus else ():
-        if spec == LOGGED or not isinstance(get_segmenter(spec), SupportsSweep):
-            raise MtsError(f"a tau grid needs a segmenter with a sweep, not {spec!r}")
+    if grid.log_taus:
+        require_sweep(segmenters, "a tau grid")
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]

@@ -30,11 +30,10 @@ from mts_eval.fileio import digest, spec_files
 from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
 from mts_eval.parallel import Progress, parallel_map
-from mts_eval.replay import LOGGED, ReplayConfig, TrialData, config_dict, extract, failure
+from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds
 from mts_eval.replay.config import with_weights
-from mts_eval.segment import get_segmenter, threshold_once
-from mts_eval.segment.base import SupportsSweep
+from mts_eval.segment import require_sweep, threshold_once
 from mts_eval.sweep import (
     LOWER_IS_BETTER,
     NUMERIC,
@@ -177,10 +176,8 @@ def prepare(
 ) -> tuple[Tuning, list[dict[str, str]]]:
     """Read and segment every trial once (for the whole threshold ladder), and check each
     at every geometry and gradient form of the space; the trials that fail are listed."""
-    if space.log_taus and (
-        base.segmenter == LOGGED or not isinstance(get_segmenter(base.segmenter), SupportsSweep)
-    ):
-        raise MtsError(f"a tau space needs a segmenter with a sweep, not {base.segmenter!r}")
+    if space.log_taus:
+        require_sweep([base.segmenter], "a tau space")
     threshold_once([base.segmenter], bool(space.log_taus))
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
     data, failed, ids = [], [], DistinctIds()

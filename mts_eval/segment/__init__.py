@@ -34,6 +34,7 @@ __all__ = [
     "SupportsSweep",
     "fit",
     "get_segmenter",
+    "require_sweep",
     "segment_batch",
     "segmenter_names",
     "threshold_once",
@@ -69,6 +70,15 @@ def threshold_once(seg_specs: list[str], swept: bool) -> None:
                 f"segmenter {spec!r} sets a threshold and the thresholds are swept too: "
                 "give it once (drop tau, log_tau from the spec)"
             )
+
+
+def require_sweep(seg_specs: list[str], what: str) -> None:
+    """Refuse, before any trial is read, a segmenter without a threshold sweep
+    (SupportsSweep) where ``what`` (a tau grid, a tau space) sweeps thresholds; ``logged``
+    (no segmenter) has none."""
+    for spec in seg_specs:
+        if spec == "logged" or not isinstance(get_segmenter(spec), SupportsSweep):
+            raise MtsError(f"{what} needs a segmenter with a sweep, not {spec!r}")
 
 
 def get_segmenter(spec: str) -> Segmenter:
