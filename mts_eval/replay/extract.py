@@ -88,9 +88,8 @@ def _logged_p(step: Any, n: int, ref: int) -> tuple[NDArray, Any]:
     """p and the reference centroid as the controller logged them (segmenter 'logged')."""
     lv = step.logged
     if lv is not None and lv.pixel_sizes is None and lv.p_ref is not None:
-        _shares(np.array([lv.p_ref]), step, "p_ref", ref)
         p = np.full((n, 1), np.nan)  # p_ref only (the authors' files)
-        p[ref] = lv.p_ref
+        p[ref] = _logged_p_ref(step, ref)
         return p, {ref: None}
     if lv is None or lv.pixel_sizes is None or lv.pixel_sizes.size != n:
         images = (
@@ -126,6 +125,13 @@ def _shares(values: NDArray[np.float64], step: Any, what: str, camera: int = 0) 
         )
 
 
+def _logged_p_ref(step: Any, ref: int) -> float:
+    """The step's logged p_ref, checked as a share (``_shares``)."""
+    p_ref = float(step.logged.p_ref)
+    _shares(np.array([p_ref]), step, "p_ref", ref)
+    return p_ref
+
+
 def _camera_p(
     seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int
 ) -> tuple[NDArray, Any]:
@@ -151,8 +157,7 @@ def _camera_p(
         lv = step.logged
         if lv is None or lv.p_ref is None:
             raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
-        _shares(np.array([lv.p_ref]), step, "p_ref", ref)
-        out[ref] = lv.p_ref
+        out[ref] = _logged_p_ref(step, ref)
     ref_c = None
     for im in step.images:
         labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
