@@ -168,7 +168,7 @@ class Step:
         pose = np.asarray(self.ee_pose, dtype=np.float64)
         if pose.shape != (4, 4):
             raise MtsError(f"step {self.index}: end-effector pose must be 4x4, got {pose.shape}")
-        if not np.all(np.isfinite(pose)):
+        if not np.isfinite(pose).all():
             raise MtsError(f"step {self.index}: end-effector pose contains NaN or inf")
         object.__setattr__(self, "ee_pose", _frozen(pose))
         q = np.asarray(self.joint_positions, dtype=np.float64)
@@ -177,7 +177,7 @@ class Step:
                 f"step {self.index}: {len(self.joint_names)} joint names but "
                 f"{q.size} joint positions"
             )
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise MtsError(f"step {self.index}: joint positions contain NaN or inf")
         object.__setattr__(self, "joint_positions", _frozen(q))
         indices = [im.index for im in self.images]

@@ -1367,6 +1367,19 @@ def test_rig_init_and_show_round_trip(tmp_path):
     assert {**again.to_dict(), "source_file": ""} == {**RIG.to_dict(), "source_file": ""}
 
 
+def test_a_shipped_rig_is_read_once_and_each_caller_has_its_own(tmp_path):
+    """get_rig keeps a shipped profile once read; what one caller changes in its pose the
+    next does not see. A profile file is read anew each time (it may have changed)."""
+    first = get_rig("harvey-2019")
+    first.pose["child"] = "elsewhere"
+    assert get_rig("harvey-2019").pose == RIG.pose != first.pose
+    path = tmp_path / "r.toml"
+    path.write_text(CliRunner().invoke(main, ["rig", "show", "harvey-2019"]).output)
+    assert get_rig(str(path)).sync_tolerance == RIG.sync_tolerance
+    path.write_text(path.read_text().replace("sync_tolerance = ", "sync_tolerance = 0.5 #"))
+    assert get_rig(str(path)).sync_tolerance == 0.5
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     st.dictionaries(

@@ -3,6 +3,8 @@
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Ros1Writer
@@ -78,6 +80,29 @@ def test_zero_copy_equals_rosbags_on_written_recordings(recordings, kind):
     ref, got = _both(recordings[kind])
     assert got is not None, "this recording should take the zero-copy path"
     assert got == ref and len(ref) > 40
+
+
+def _field(name: bytes, value: bytes) -> bytes:
+    return len(name + b"=" + value).to_bytes(4, "little") + name + b"=" + value
+
+
+@given(
+    st.permutations(["op", "conn", "time"]),
+    st.binary(min_size=1, max_size=1),
+    st.binary(min_size=4, max_size=4),
+    st.binary(min_size=8, max_size=8),
+    st.booleans(),
+)
+def test_record_header_op_and_conn_as_parsed_field_by_field(order, op, conn, time, extra):
+    """The header shortcut (rosbags' order op, conn, time and the C++ rosbag's sorted
+    conn, op, time) gives what parsing every field gives, in any order, with any values
+    and with a field more (then parsed field by field)."""
+    values = {"op": op, "conn": conn, "time": time}
+    head = b"".join(_field(k.encode(), values[k]) for k in order)
+    head += _field(b"x", b"1") if extra else b""
+    chunk = memoryview(b"\0" * 5 + head + b"\0" * 9)
+    fields = zerocopy._ros1_fields(chunk[5 : 5 + len(head)])
+    assert zerocopy._op_conn(chunk, 5, len(head)) == (fields[b"op"], fields[b"conn"]) == (op, conn)
 
 
 def test_a_topic_subset_keeps_order_and_bytes(recordings):

@@ -508,7 +508,7 @@ class RecordingTrial(TrialSource):
                 f"{where}: no transform {parent} -> {child} "
                 f"({'pose topic' if parent == 'pose_parent' else '/tf'})"
             )
-        if not np.all(np.isfinite(lk.T)):
+        if not np.isfinite(lk.T).all():
             src = self.rig.pose.get("topic", "/tf")
             raise MtsError(f"{where}: {src}: pose {parent} -> {child} contains NaN")
         self.report.pose_method.add(lk.method)
@@ -518,7 +518,7 @@ class RecordingTrial(TrialSource):
         q = np.zeros(0)
         if joints:
             (names, q), method, gap = joints.at(t)
-            if not np.all(np.isfinite(q)):
+            if not np.isfinite(q).all():
                 raise MtsError(f"{where}: {self.rig.joint_states}: joint positions contain NaN")
             self.report.joint_method.add(method)
             self.report.joint_gap_ns = max(self.report.joint_gap_ns, gap)

@@ -14,6 +14,8 @@ import heapq
 import mmap
 import struct
 from collections.abc import Collection, Iterator
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -85,12 +87,32 @@ def _ros1_fields(header: memoryview) -> dict[bytes, bytes]:
     return fields
 
 
+# A message record's header as rosbags and rospy write it (op, conn, time) and as the C++
+# rosbag does (its fields sorted by name: conn, op, time); any other is parsed field by field.
+_OP, _CONN = b"\x04\x00\x00\x00op=", b"\t\x00\x00\x00conn="
+
+
+def _op_conn(chunk: memoryview, start: int, size: int) -> tuple[bytes | None, bytes | None]:
+    """The op and conn fields of the record header at ``start`` (``size`` bytes)."""
+    if size == 38:  # op (8 bytes), conn (13) and time (17)
+        head = bytes(chunk[start : start + 21])
+        if head[:7] == _OP and head[8:17] == _CONN:
+            return head[7:8], head[17:21]
+        if head[:9] == _CONN and head[13:20] == _OP:
+            return head[20:21], head[9:13]
+    fields = _ros1_fields(_slice(chunk, start, size, "record header"))
+    return fields.get(b"op"), fields.get(b"conn")
+
+
 def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
     """ROS 1: rosbags' per-connection index gives chunk and offset of every message."""
     buf = _map(Path(str(sub.path)))
     conns = {c.id: c for c in connections}
     chunk_pos, chunk = -1, memoryview(b"")
-    for entry in heapq.merge(*(sub.indexes[i] for i in conns)):
+    # by log time, ties in the order of ``connections`` (as rosbags' heapq.merge of the
+    # per-connection indexes gives them, but sorted in C rather than compared in Python)
+    entries = sorted(chain.from_iterable(sub.indexes[i] for i in conns), key=itemgetter(0))
+    for entry in entries:
         if entry.chunk_pos != chunk_pos:
             info = sub.chunks[entry.chunk_pos]
             data = _slice(buf, info.datapos, info.datasize, "chunk")
@@ -100,13 +122,12 @@ def _ros1(sub: Ros1Reader, connections: Collection[Any]) -> Iterator[Raw]:
         pos = entry.offset
         while True:
             (hlen,) = _U32.unpack_from(chunk, pos)
-            fields = _ros1_fields(_slice(chunk, pos + 4, hlen, "record header"))
+            op, conn = _op_conn(chunk, pos + 4, hlen)
             (dlen,) = _U32.unpack_from(chunk, pos + 4 + hlen)
-            if fields.get(b"op") != _ROS1_CONNECTION:
+            if op != _ROS1_CONNECTION:
                 break
             pos += 8 + hlen + dlen
-        conn = fields.get(b"conn", b"")
-        if fields.get(b"op") != _ROS1_MSGDATA or len(conn) != 4:
+        if op != _ROS1_MSGDATA or conn is None or len(conn) != 4:
             raise ValueError(f"no message record at chunk {chunk_pos} offset {entry.offset}")
         connection = conns.get(int.from_bytes(conn, "little"))
         if connection is None:

@@ -6,11 +6,13 @@ name or a path. Every topic field may use ``{i}`` for the camera index.
 
 from __future__ import annotations
 
+import copy
 import math
 import string
 import tomllib
 from collections.abc import Container
 from dataclasses import dataclass, field
+from functools import cache, lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -180,6 +182,7 @@ class RigProfile:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
+@lru_cache(maxsize=1)
 def _builtin_paths() -> dict[str, Path]:
     folder = resources.files("mts_eval") / RIG_DIR
     return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
@@ -207,11 +210,19 @@ def load_rig(path: Path) -> RigProfile:
         raise MtsError(f"rig profile {path}: {err}") from None
 
 
+@cache
+def _builtin_rig(path: Path) -> RigProfile:
+    """A shipped profile, read and checked once (a replay asks for it once per trial)."""
+    return load_rig(path)
+
+
 def get_rig(name_or_path: str) -> RigProfile:
-    """A built-in profile by name, or a profile file."""
+    """A built-in profile by name, or a profile file (read each time: it may change)."""
     builtin = _builtin_paths()
     if name_or_path in builtin:
-        return load_rig(builtin[name_or_path])
+        rig = copy.copy(_builtin_rig(builtin[name_or_path]))
+        object.__setattr__(rig, "pose", dict(rig.pose))  # the caller's own, as if read anew
+        return rig
     if name_or_path.endswith(".toml"):
         return load_rig(Path(name_or_path))
     raise MtsError(f"unknown rig {name_or_path!r}; known: {', '.join(builtin)} or a .toml file")
