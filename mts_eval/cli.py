@@ -171,7 +171,7 @@ def _pairs(
     folders (no count: every image has its mask)."""
     from mts_eval.importers import expand_inputs, get_rig
     from mts_eval.importers.labelled import LabelledCount, labelled_images
-    from mts_eval.segment.pngs import image_mask_pairs
+    from mts_eval.segment.folders import image_mask_pairs
 
     if dataset:
         rig = get_rig(rig_name) if rig_name else None
@@ -208,12 +208,12 @@ def _labelled_options(fn: Any) -> Any:
         click.option(
             "--images",
             type=click.Path(exists=True, file_okay=False),
-            help="Folder of PNG images (instead of a DATASET).",
+            help="Folder of images: PNG, JPEG, BMP or TIFF (instead of a DATASET).",
         ),
         click.option(
             "--masks",
             type=click.Path(exists=True, file_okay=False),
-            help="PNG masks named as the images; non-zero = target.",
+            help="Masks named as the images (PNG, BMP or TIFF); non-zero = target.",
         ),
         click.option(
             "--rig",

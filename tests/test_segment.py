@@ -342,12 +342,37 @@ def test_cli_fit_and_eval(tmp_path):
     assert res.exit_code == 2 and "exists; use --force" in res.output
 
 
+def test_fit_takes_jpeg_images_and_refuses_a_jpeg_mask(tmp_path):
+    """Images of any common format pair with the lossless mask of their name. Only PNG
+    images were read before: a folder of JPEGs beside PNGs was fitted on the PNGs alone,
+    unsaid but for the count."""
+    img, mask = tmp_path / "img", tmp_path / "mask"
+    img.mkdir()
+    mask.mkdir()
+    for s, suffix in enumerate((".jpg", ".png", ".jpeg")):
+        rgb, lab = pepper_image(s, size=(64, 64))
+        cv2.imwrite(str(img / f"{s}{suffix}"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(mask / f"{s}.png"), lab * 255)
+    (img / "notes.txt").write_text("not an image")
+    args = ["segment", "fit", "--images", str(img), "--masks", str(mask), "--out"]
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "m.toml")])
+    assert res.exit_code == 0 and " of 3 images" in res.output, res.output
+    (mask / "0.png").rename(mask / "0.jpg")
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "n.toml")])
+    assert res.exit_code == 2 and "0.jpg: a .jpg mask is lossy" in res.output, res.output
+    assert not (tmp_path / "n.toml").exists()
+    (mask / "0.jpg").rename(mask / "0.png")
+    (img / "1.png").rename(img / "0.png")
+    res = CliRunner().invoke(main, [*args, str(tmp_path / "n.toml")])
+    assert res.exit_code == 2 and "two images named 0: 0.jpg, 0.png" in res.output, res.output
+
+
 @pytest.mark.parametrize("kind", ["8-bit 0/255", "16-bit 0/1", "colour", "colour with alpha"])
 def test_a_mask_file_of_any_depth_or_colour_gives_the_same_labels(tmp_path, kind):
     """A mask PNG is target where non-zero. Read as 8-bit grey, a 16-bit label mask of 0
     and 1 was all background (OpenCV scales 16 bits down), and segment fit / eval scored
     against no target, unsaid."""
-    from mts_eval.segment.pngs import read_labels
+    from mts_eval.segment.folders import read_labels
 
     target = np.zeros((6, 7), bool)
     target[1:4, 2:6] = True
