@@ -15,19 +15,18 @@ def objective(p: ArrayLike, m: ArrayLike, w1: float, w2: float) -> NDArray[np.fl
     return w1 * np.asarray(p, dtype=np.float64) + w2 * np.asarray(m, dtype=np.float64)
 
 
-def manipulability_index(J: NDArray[np.float64]) -> float:
-    """Eq. 2: Yoshikawa manipulability ``m = sqrt(det(J J^T))`` of a 6xN Jacobian.
-
-    det is clipped at 0 so a singular J (det rounding to -1e-20) gives 0, not NaN.
-    """
-    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
-
-
 def manipulability_indices(J: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``manipulability_index`` over leading batch axes: ``J`` of shape (..., 6, N) gives
-    m of shape (...) (one stacked det, for the cameras of a capture)."""
+    """Eq. 2: Yoshikawa manipulability ``m = sqrt(det(J J^T))`` of 6xN Jacobians, over
+    leading batch axes: ``J`` of shape (..., 6, N) gives m of shape (...) (one stacked
+    det, for the cameras of a capture). det is clipped at 0 so a singular J (det rounding
+    to -1e-20) gives 0, not NaN."""
     det = np.linalg.det(J @ J.swapaxes(-1, -2))
     return np.asarray(np.sqrt(np.maximum(det, 0.0)), dtype=np.float64)
+
+
+def manipulability_index(J: NDArray[np.float64]) -> float:
+    """Eq. 2 of one 6xN Jacobian (``manipulability_indices``)."""
+    return float(manipulability_indices(J))
 
 
 def delta_area_pct(p_0: float, p_N: float) -> float:
