@@ -4,21 +4,28 @@ by the tf buffer, the .mat importer, the simulator's recorder and the Rerun writ
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 
+def _rows(x: float, y: float, z: float, w: float) -> list[list[float]]:
+    """The rotation matrix's rows of a quaternion, normalised first (in Python floats:
+    numpy scalars would make each of the few dozen operations several times slower). A
+    zero quaternion gives NaN, as numpy's division by a zero norm did."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = (x / n, y / n, z / n, w / n) if n else (math.nan,) * 4
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+
+
 def quat_to_matrix(x: float, y: float, z: float, w: float) -> NDArray[np.float64]:
     """Rotation matrix of a (normalised) quaternion."""
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(_rows(float(x), float(y), float(z), float(w)))
 
 
 def matrix_to_quat(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
@@ -50,7 +57,6 @@ def slerp(q0: NDArray[np.float64], q1: NDArray[np.float64], s: float) -> NDArray
 
 def to_matrix(t: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
     """The 4 x 4 homogeneous transform of translation ``t`` and quaternion ``q``."""
-    T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(*q)
-    T[:3, 3] = t
-    return T
+    r0, r1, r2 = _rows(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    tx, ty, tz = (float(v) for v in t)
+    return np.array([[*r0, tx], [*r1, ty], [*r2, tz], [0.0, 0.0, 0.0, 1.0]])

@@ -38,3 +38,10 @@ def test_to_matrix_is_rotation_then_translation():
         np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
     )
     assert T @ np.array([1.0, 0, 0, 1]) == pytest.approx([1, 3, 3, 1], abs=1e-12)
+    assert T[3].tolist() == [0.0, 0.0, 0.0, 1.0] and T.shape == (4, 4)
+
+
+def test_a_zero_quaternion_is_no_rotation_but_nan():
+    """Callers refuse it before (tf, the authors' files); asked anyway, NaN, not a raise."""
+    assert np.isnan(quat_to_matrix(0.0, 0.0, 0.0, 0.0)).all()
+    assert np.isnan(to_matrix(np.zeros(3), np.zeros(4))[:3, :3]).all()

@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from mts_eval.model import Step, Trial
 
@@ -22,9 +22,9 @@ class TopicInfo:
     count: int
 
 
-@dataclass(frozen=True)
-class Message:
-    """One deserialised message with its log (receive) time in ns."""
+class Message(NamedTuple):
+    """One deserialised message with its log (receive) time in ns (a tuple: one is made
+    for every message of a trial)."""
 
     topic: str
     msgtype: str

@@ -27,10 +27,10 @@ class Capture:
     """One matched set: per stream (time ns, payload); ``t_ns`` = the earliest time."""
 
     items: tuple[tuple[int, Any], ...]
+    t_ns: int = field(init=False)
 
-    @property
-    def t_ns(self) -> int:
-        return min(t for t, _ in self.items)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_ns", min(t for t, _ in self.items))
 
     @property
     def spread_ns(self) -> int:

@@ -199,13 +199,14 @@ class TfBuffer:
             return None
         if bad := [self.bad[f] for f in frames[:-1] if f in self.bad]:
             raise MtsError(bad[0])
-        T, method, gap = np.eye(4), "static", 0
+        T, method, gap = None, "static", 0
         for f in frames[:-1]:
             if f in self.dynamic:
                 lk = self.dynamic[f].at(t_ns)
-                T = lk.T @ T
+                edge = lk.T
                 gap = max(gap, lk.gap_ns)
                 method = max(method, lk.method, key=METHOD_RANK.index)  # the loosest
-            else:
-                T = self.static_at(f, t_ns) @ T
-        return Lookup(T, method, gap)
+            else:  # the buffer's own array: not handed out
+                edge = self.static_at(f, t_ns).copy()
+            T = edge if T is None else edge @ T
+        return Lookup(np.eye(4) if T is None else T, method, gap)
