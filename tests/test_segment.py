@@ -139,6 +139,25 @@ VIEWS = {
 }
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    shape=st.tuples(st.integers(1, 40), st.integers(1, 40)),
+    flip=st.sampled_from([(1, 1), (-1, 1), (1, -1), (-1, -1)]),
+)
+def test_a_masks_centroid_is_its_pixels_mean_position_in_any_view(seed, shape, flip):
+    """Exactly the mean (x, y) of its non-zero pixels, a flipped view's too (summed as its
+    buffer lies, the moments flipped in integers)."""
+    from mts_eval.segment.base import mask_centroid
+
+    rng = np.random.default_rng(seed)
+    buf = (rng.random(shape) < rng.random()).astype(np.uint8) * 255
+    view = buf[:: flip[0], :: flip[1]]
+    ys, xs = np.nonzero(np.ascontiguousarray(view))
+    want = None if not xs.size else (xs.sum() / xs.size, ys.sum() / ys.size)
+    assert mask_centroid(view) == want
+
+
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 10_000), view=st.sampled_from(sorted(VIEWS)))
 def test_views_of_a_buffer_segment_as_their_contiguous_copy(seed, view):

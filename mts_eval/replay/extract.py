@@ -174,7 +174,7 @@ def uniform_cameras(step: Any, p: NDArray[np.float64]) -> list[int]:
     """The cameras of a step whose image is one colour throughout and scores p = 0 at
     every threshold: a dead, covered or unexposed camera, whose p = 0 would pull the
     gradient toward the others. (Checked only where p = 0, so it costs nothing else.)"""
-    return [im.index for im in step.images if not np.any(p[im.index]) and _one_colour(im.rgb)]
+    return [im.index for im in step.images if not p[im.index].any() and _one_colour(im.rgb)]
 
 
 def _one_colour(rgb: NDArray[np.uint8]) -> bool:

@@ -103,15 +103,22 @@ def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:
 
 def mask_centroid(mask8: NDArray[np.uint8]) -> Centroid:
     """Mean pixel position of a 0/255 mask (the binary image moments m10/m00, m01/m00,
-    from exact integer row and column sums, one rounding each); None when empty."""
-    count = cv2.countNonZero(mask8)
+    from exact integer row and column sums, one rounding each); None when empty. A mask
+    that is a flipped view (a rotated camera's) is summed as its buffer lies, and its
+    moments flipped in integers (OpenCV would first copy it, three times)."""
+    rows_back, cols_back = mask8.strides[0] < 0, mask8.strides[1] < 0
+    base = mask8[:: -1 if rows_back else 1, :: -1 if cols_back else 1]
+    count = cv2.countNonZero(base)
     if not count:
         return None
-    h, w = mask8.shape
-    cols = cv2.reduce(mask8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
-    rows = cv2.reduce(mask8, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
+    h, w = base.shape
+    cols = cv2.reduce(base, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
+    rows = cv2.reduce(base, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
     total = 255 * count
-    return int(cols @ _ramp(w)) / total, int(rows @ _ramp(h)) / total
+    m10, m01 = int(cols @ _ramp(w)), int(rows @ _ramp(h))
+    m10 = (w - 1) * total - m10 if cols_back else m10  # column j of the view is w-1-j here
+    m01 = (h - 1) * total - m01 if rows_back else m01
+    return m10 / total, m01 / total
 
 
 @lru_cache(maxsize=16)
