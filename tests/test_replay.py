@@ -711,6 +711,31 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
         assert not (tmp_path / command).exists()
 
 
+def test_a_recording_given_twice_is_refused(dataset, tmp_path):
+    """A dataset named twice, a manifest listing a file twice, or a recording given as a
+    file and by its dataset: replayed twice, its trial counted twice in every mean (the
+    summary's n and mean delta-A weighed it double), unsaid. Now one error line."""
+    from mts_eval.layout.manifest import read_manifest, write_manifest
+
+    one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
+    _, inputs = read_manifest(dataset / "manifest.toml")
+    first = {"recording": str(inputs[0].path.resolve()), **inputs[0].overrides}
+    write_manifest(tmp_path / "m" / "manifest.toml", {"name": "twice"}, [first, first])
+    cases = {
+        "dataset twice": ([dataset, dataset], "both times"),
+        "file twice": ([one, Path(str(one).replace("/recordings/", "/recordings/./"))], "both"),
+        "file and its dataset": ([one, dataset], "the command line and manifest"),
+        "manifest listing it twice": ([tmp_path / "m"], "both times"),
+    }
+    for name, (inputs_given, by) in cases.items():
+        for command, *more in (("replay",), ("sweep", "--grid", "w1=1,0.8")):
+            out = tmp_path / f"{command}-{len(inputs_given)}"
+            res = run(command, *inputs_given, "--segmenter", "logged", *more, "--out", out)
+            assert res.exit_code == 2, (name, res.output)
+            assert "given twice" in res.output and by in res.output, (name, res.output)
+            assert res.output.count("error:") == 1 and not out.exists(), name
+
+
 def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     res = run(
         "sweep",

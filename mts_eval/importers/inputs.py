@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+from mts_eval.errors import MtsError
 from mts_eval.layout.manifest import MANIFEST, TrialInput, read_manifest
 
 
@@ -12,16 +13,34 @@ def expand_inputs(args: list[str], trust_pickle: bool = False) -> list[TrialInpu
     """Recordings, manifests and dataset folders (holding manifest.toml) as TrialInputs;
     ``trust_pickle`` allows .pickle trial files among them."""
     out: list[TrialInput] = []
+    given: dict[Path, str] = {}  # each recording, resolved -> what gave it
     for a in args:
         p = Path(a)
         if p.name == MANIFEST or p.suffix == ".toml":
-            out += _dataset(read_manifest(p)[1], p.parent)
+            more, source = _dataset(read_manifest(p)[1], p.parent), f"manifest {p}"
         elif p.is_dir() and (p / MANIFEST).exists():
-            out += _dataset(read_manifest(p / MANIFEST)[1], p)
+            more, source = _dataset(read_manifest(p / MANIFEST)[1], p), f"manifest {p / MANIFEST}"
         else:
-            out.append(TrialInput(p))
+            more, source = [TrialInput(p)], "the command line"
+        for i in more:
+            _once(given, i.path, source)
+        out += more
     out = _distinct_ids(out)
     return [replace(i, trust_pickle=trust_pickle) for i in out] if trust_pickle else out
+
+
+def _once(given: dict[Path, str], path: Path, source: str) -> None:
+    """Refuse a recording given twice (a dataset named twice, a manifest listing a file
+    twice, overlapping globs): each time it would be replayed and counted again, and weigh
+    double in every mean and pair, unsaid."""
+    key = path.resolve()
+    if key in given:
+        by = f"{source}, both times" if given[key] == source else f"{given[key]} and {source}"
+        raise MtsError(
+            f"{path}: given twice (by {by}): its trial would count twice in every mean and "
+            "pair; give each recording once"
+        )
+    given[key] = source
 
 
 def _dataset(inputs: list[TrialInput], folder: Path) -> list[TrialInput]:
