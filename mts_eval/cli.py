@@ -169,14 +169,15 @@ def _pairs(
     """Labelled images from trials (DATASET..., each read with ``rig_name`` or else its
     manifest's rig, with what was read counted as they are) or from PNG image/mask
     folders (no count: every image has its mask)."""
-    from mts_eval.importers import expand_inputs, get_rig
+    from mts_eval.importers import expand_inputs, get_rig, refuse_same_content
     from mts_eval.importers.labelled import LabelledCount, labelled_images
     from mts_eval.segment.folders import image_mask_pairs
 
     if dataset:
         rig = get_rig(rig_name) if rig_name else None
-        count = LabelledCount()
-        return labelled_images(expand_inputs(list(dataset)), rig, count), count
+        count, inputs = LabelledCount(), expand_inputs(list(dataset))
+        refuse_same_content(inputs)
+        return labelled_images(inputs, rig, count), count
     if not (images and masks):
         raise MtsError("give a DATASET (trials with ground truth) or --images and --masks")
     return image_mask_pairs(Path(images), Path(masks)), None
@@ -781,13 +782,14 @@ def _check_settings(
     fail every trial (and on an --out that would replace an input)."""
     from mts_eval.fileio import refuse_overlap
     from mts_eval.geometry import get_geometry
-    from mts_eval.importers import expand_inputs, get_rig
+    from mts_eval.importers import expand_inputs, get_rig, refuse_same_content
     from mts_eval.replay import LOGGED, rig_robot
     from mts_eval.segment import get_segmenter
 
     trial_inputs = expand_inputs(list(inputs), kw["trust_pickle"])
     if not trial_inputs:
         raise MtsError("no trials given")
+    refuse_same_content(trial_inputs)
     if kw["jobs"] < 1:
         raise MtsError(f"--jobs must be at least 1, got {kw['jobs']}")
     out = kw.get("out")

@@ -667,15 +667,14 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     trials were merged (steps of two runs under one id) and paired across datasets. Now
     each becomes <dataset>/<id>, pairs stay within a dataset, and two recordings given
     directly under one id are refused."""
-    import shutil
-
-    other = tmp_path / "copy"
-    shutil.copytree(dataset, other)
+    other = tmp_path / "other"  # two scenes of another seed: ids t0000-*, t0001-* again
+    res = run("simulate", other, "--grid", "real", "--trials", "2", "--seed", "4")
+    assert res.exit_code == 0, res.output
     res = run("replay", dataset, other, "--segmenter", "logged", "--out", tmp_path / "r")
     assert res.exit_code == 0, res.output
     trials = pd.read_csv(tmp_path / "r" / "trials.csv")
-    assert len(trials) == 16 and trials["trial"].is_unique
-    assert set(trials["trial"].str.split("/").str[0]) == {dataset.name, "copy"}
+    assert len(trials) == 12 and trials["trial"].is_unique
+    assert set(trials["trial"].str.split("/").str[0]) == {dataset.name, "other"}
     steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
     assert (steps.groupby("trial")["step"].nunique() == steps.groupby("trial").size()).all()
     res = run(
@@ -690,7 +689,7 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     )
     assert res.exit_code == 0, res.output
     table = pd.read_csv(tmp_path / "rep" / "table.csv")
-    assert table["pairs"].sum() == 8  # 4 scenes x 2 datasets, none across them
+    assert table["pairs"].sum() == 6  # 4 + 2 scenes, none paired across the datasets
     one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
     res = run(
         "replay",
@@ -712,9 +711,10 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
 
 
 def test_a_recording_given_twice_is_refused(dataset, tmp_path):
-    """A dataset named twice, a manifest listing a file twice, or a recording given as a
-    file and by its dataset: replayed twice, its trial counted twice in every mean (the
-    summary's n and mean delta-A weighed it double), unsaid. Now one error line."""
+    """A dataset named twice, a manifest listing a file twice, a recording given as a file
+    and by its dataset, or with a copy of it: replayed twice, its trial counted twice in
+    every mean (the summary's n and mean delta-A weighed it double), unsaid. Now one
+    error line."""
     from mts_eval.layout.manifest import read_manifest, write_manifest
 
     one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
@@ -726,13 +726,15 @@ def test_a_recording_given_twice_is_refused(dataset, tmp_path):
         "file twice": ([one, Path(str(one).replace("/recordings/", "/recordings/./"))], "both"),
         "file and its dataset": ([one, dataset], "the command line and manifest"),
         "manifest listing it twice": ([tmp_path / "m"], "both times"),
+        "a copy": ([one, tmp_path / "copy.bag"], "hold the same bytes"),
     }
+    (tmp_path / "copy.bag").write_bytes(one.read_bytes())
     for name, (inputs_given, by) in cases.items():
         for command, *more in (("replay",), ("sweep", "--grid", "w1=1,0.8")):
             out = tmp_path / f"{command}-{len(inputs_given)}"
             res = run(command, *inputs_given, "--segmenter", "logged", *more, "--out", out)
             assert res.exit_code == 2, (name, res.output)
-            assert "given twice" in res.output and by in res.output, (name, res.output)
+            assert by in res.output, (name, res.output)
             assert res.output.count("error:") == 1 and not out.exists(), name
 
 
@@ -844,9 +846,8 @@ def test_a_replay_folder_keeps_its_inputs_as_replayed(dataset, tmp_path, monkeyp
     """report and view of a replay folder read the trials with the manifest's ids and
     conditions (they re-read the bare recordings, so <dataset>/<id> trials lost their plots
     and .rrd scalars), from any working directory (paths were relative)."""
-    import shutil
-
-    shutil.copytree(dataset, tmp_path / "copy")
+    res = run("simulate", tmp_path / "copy", "--grid", "real", "--trials", "1", "--seed", "5")
+    assert res.exit_code == 0, res.output  # another dataset whose ids are t0000-*
     monkeypatch.chdir(tmp_path)
     res = run("replay", "copy", dataset, "--segmenter", "logged", "--out", "r")
     assert res.exit_code == 0, res.output

@@ -13,7 +13,7 @@ from mts_eval.errors import MtsError
 from mts_eval.fileio import digest
 from mts_eval.importers.authors import AuthorsTrial
 from mts_eval.importers.build import RecordingTrial
-from mts_eval.importers.inputs import expand_inputs
+from mts_eval.importers.inputs import expand_inputs, refuse_same_content
 from mts_eval.layout.manifest import TrialInput, read_manifest
 from mts_eval.layout.rig import RigProfile, get_rig, rig_names
 
@@ -28,6 +28,7 @@ __all__ = [
     "open_input",
     "open_trial",
     "read_manifest",
+    "refuse_same_content",
     "rig_assumed",
     "rig_names",
 ]

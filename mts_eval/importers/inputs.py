@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mts_eval.errors import MtsError
+from mts_eval.fileio import digest
 from mts_eval.layout.manifest import MANIFEST, TrialInput, read_manifest
 
 
@@ -41,6 +42,23 @@ def _once(given: dict[Path, str], path: Path, source: str) -> None:
             "pair; give each recording once"
         )
     given[key] = source
+
+
+def refuse_same_content(inputs: list[TrialInput]) -> None:
+    """Refuse two inputs that hold the same bytes (a recording copied under another name,
+    a dataset beside its copy): as with one given twice, its trial would count twice.
+    The digests are those run.json records (``fileio.digest``, kept for the process)."""
+    seen: dict[str, Path] = {}
+    for i in inputs:
+        if not i.path.exists():
+            continue  # said when it is read
+        sha = digest(i.path)[1]
+        if sha in seen:
+            raise MtsError(
+                f"{i.path} and {seen[sha]} hold the same bytes (sha256 {sha[:12]}...): its "
+                "trial would count twice in every mean and pair; give the recording once"
+            )
+        seen[sha] = i.path
 
 
 def _dataset(inputs: list[TrialInput], folder: Path) -> list[TrialInput]:
