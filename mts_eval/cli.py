@@ -167,8 +167,8 @@ def _pairs(
     dataset: tuple[str, ...], images: str | None, masks: str | None, rig_name: str | None
 ) -> tuple[Iterator[tuple[Any, Any]], LabelledCount | None]:
     """Labelled images from trials (DATASET..., each read with ``rig_name`` or else its
-    manifest's rig, with what was read counted as they are) or from PNG image/mask
-    folders (no count: every image has its mask)."""
+    manifest's rig, with what was read counted as they are) or from image/mask folders
+    (no count: every image has its mask)."""
     from mts_eval.importers import expand_inputs, get_rig, refuse_same_content
     from mts_eval.importers.labelled import LabelledCount, labelled_images
     from mts_eval.segment.folders import image_mask_pairs

@@ -12,7 +12,7 @@ import string
 import tomllib
 from collections.abc import Container
 from dataclasses import dataclass, field
-from functools import cache, lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -182,7 +182,7 @@ class RigProfile:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
-@lru_cache(maxsize=1)
+@cache
 def _builtin_paths() -> dict[str, Path]:
     folder = resources.files("mts_eval") / RIG_DIR
     return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
