@@ -729,6 +729,11 @@ def test_a_recording_given_twice_is_refused(dataset, tmp_path):
         "a copy": ([one, tmp_path / "copy.bag"], "hold the same bytes"),
     }
     (tmp_path / "copy.bag").write_bytes(one.read_bytes())
+    (tmp_path / "empty1.bag").write_bytes(b"")  # empty files fail one by one, as before
+    (tmp_path / "empty2.bag").write_bytes(b"")
+    res = run("replay", one, tmp_path / "empty1.bag", tmp_path / "empty2.bag", "--segmenter",
+              "logged", "--out", tmp_path / "e")  # fmt: skip
+    assert res.exit_code == 1 and res.output.count("failed:") == 2, res.output
     for name, (inputs_given, by) in cases.items():
         for command, *more in (("replay",), ("sweep", "--grid", "w1=1,0.8")):
             out = tmp_path / f"{command}-{len(inputs_given)}"

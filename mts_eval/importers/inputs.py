@@ -52,7 +52,9 @@ def refuse_same_content(inputs: list[TrialInput]) -> None:
     for i in inputs:
         if not i.path.exists():
             continue  # said when it is read
-        sha = digest(i.path)[1]
+        size, sha = digest(i.path)
+        if not size:
+            continue  # empty: it fails alone when read, and the batch goes on
         if sha in seen:
             raise MtsError(
                 f"{i.path} and {seen[sha]} hold the same bytes (sha256 {sha[:12]}...): its "
