@@ -23,6 +23,7 @@ from mts_eval.registry import float_params, number_text, parse_spec
 
 # A direction set with a condition number above this is treated as not spanning 3-D.
 MAX_CONDITION = 1e8
+MAX_OFFSET_M = 1.0  # no camera of an array on an arm lies further from the reference
 
 
 OFFSET_TOLERANCE_MM = 1.0  # a camera this far from where a recording's tf puts it: said
@@ -69,6 +70,12 @@ class ArrayGeometry:
         coincident = [i for i in range(len(v)) if i != self.ref_index and norms[i] == 0]
         if coincident:
             raise MtsError(f"{where}: camera(s) {coincident} sit on the reference camera")
+        if norms.max() > MAX_OFFSET_M:  # offsets in millimetres scale |grad f| by 1/1000
+            raise MtsError(
+                f"{where}: camera {int(norms.argmax())} lies {norms.max():g} m from the "
+                f"reference; offsets are metres (an array on an arm spans centimetres; "
+                f"{MAX_OFFSET_M:g} m at most): are they millimetres?"
+            )
         v.setflags(write=False)
         object.__setattr__(self, "offsets", v)
         if self.cameras is not None:

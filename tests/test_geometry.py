@@ -48,6 +48,7 @@ def test_sphere_radius(r):
         ([[0.01, 0, 0], [0.02, 0, 0], [0, 0.01, 0], [0, 0, 0]], "span only 2-D"),
         ([[0.01, 0, 0], [-0.01, 0, 0], [0.03, 0, 0], [0, 0, 0]], "span only 1-D"),
         ([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [0.0, 0, 0]], "sit on the reference"),
+        ([[30.0, 0, 0], [0, 30, 0], [0, 0, 15], [0, 0, 0]], "30 m from the reference; offsets are"),
     ],
 )
 def test_degenerate_geometry_refused(offsets, message):
