@@ -23,6 +23,7 @@ from mts_eval.registry import float_params, number_text, parse_spec
 
 # A direction set with a condition number above this is treated as not spanning 3-D.
 MAX_CONDITION = 1e8
+MIN_FOV_DEG = 5.0  # a camera of the array sees more: a smaller one is radians
 MAX_OFFSET_M = 1.0  # no camera of an array on an arm lies further from the reference
 
 
@@ -278,6 +279,11 @@ def from_definition(doc: dict[str, Any], where: str) -> ArrayGeometry:
             raise MtsError(
                 f"{where}: fov_deg must lie in (0, 180) and image_size be > 0, got "
                 f"{[fov_x, fov_y]} and {[w, h]}"
+            )
+        if min(fov_x, fov_y) < MIN_FOV_DEG:  # radians read as degrees: 1.09 for 62.2
+            raise MtsError(
+                f"{where}: fov_deg {[fov_x, fov_y]} is under {MIN_FOV_DEG:g} degrees: degrees, "
+                "not radians (a Pi camera's is [62.2, 48.8])?"
             )
         return ArrayGeometry(
             name=str(doc["name"]),

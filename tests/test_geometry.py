@@ -101,6 +101,10 @@ def test_toml_geometry(tmp_path):
     path.write_text(path.read_text() + "fov_deg = [0, 45]\n")
     with pytest.raises(MtsError, match=r"fov_deg must lie in \(0, 180\)"):
         get_geometry(str(path))
+    # a field of view in radians (1.09 for 62.2 degrees): refused, not read as degrees
+    path.write_text(path.read_text().replace("fov_deg = [0, 45]", "fov_deg = [1.09, 0.85]"))
+    with pytest.raises(MtsError, match=r"under 5 degrees: degrees, not radians"):
+        get_geometry(str(path))
 
 
 def test_cli_list_and_show():
