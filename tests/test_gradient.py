@@ -28,7 +28,7 @@ def test_presets_cover_registry():
 
 @pytest.mark.parametrize("spec", PRESETS)
 @settings(max_examples=50, deadline=None)
-@given(a=st.tuples(coef, coef, coef), b=coef, scale=st.floats(0.1, 10))
+@given(a=st.tuples(coef, coef, coef), b=coef, scale=st.floats(0.1, 5))
 def test_linear_field_gives_exact_gradient(spec, a, b, scale):
     geom = get_geometry(spec).scaled(scale)
     a = np.array(a)

@@ -1548,9 +1548,10 @@ def test_captures_the_controller_did_not_log_are_said(tmp_path):
 def test_camera_poses_out_of_reach_are_counted_and_said(tmp_path):
     """With w2 > 0 a camera pose the arm cannot reach scores m = 0, the simulator's rule.
     Before, only the trial's notes said so; now it is counted and a warning line. An
-    array of 3 m radius puts every camera but the reference out of the UR5's reach."""
+    array of 1 m radius (the largest an array may have) puts every camera but the reference
+    out of the UR5's reach."""
     path = write(tmp_path, "ros1", make_trial(n_steps=3))
-    far = ["--w2", "0.2", "--geometry", "sphere:r=3,polar=30"]
+    far = ["--w2", "0.2", "--geometry", "sphere:r=1,polar=30"]
     res, row = _replay_logged(path, tmp_path / "a", *far)
     assert row["unreachable_steps"] == 3 and "m = 0 for camera poses out of reach" in row["notes"]
     assert (
