@@ -743,6 +743,36 @@ def test_a_recording_given_twice_is_refused(dataset, tmp_path):
             assert res.output.count("error:") == 1 and not out.exists(), name
 
 
+def test_a_robot_that_does_not_move_as_the_recording_is_said(dataset, tmp_path):
+    """m(q) is computed on the rig's robot at the recorded joints. Joint states in degrees
+    (or another URDF, another robot_frame) moved that robot's camera elsewhere than the
+    recorded pose, unsaid; now fk_error_mm (0 for the simulator's own recordings) and,
+    where m weighs in f (w2 > 0), a warning."""
+    import dataclasses
+
+    from mts_eval.geometry import get_geometry
+    from mts_eval.model import Trial
+    from mts_eval.sim.recorder import write_trial
+
+    one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
+    src = open_trial(one, get_rig("harvey-2019"))
+    steps = tuple(
+        dataclasses.replace(s, joint_positions=np.degrees(s.joint_positions)) for s in src.steps()
+    )
+    meta = {**src.meta, "trial_id": "deg-3dmts"}
+    src.close()
+    trial = Trial("deg-3dmts", src.method, steps, src.condition)
+    bag = write_trial(tmp_path / "deg.bag", "ros1", trial, get_rig("harvey-2019"),
+                      get_geometry("harvey-2019"), meta)  # fmt: skip
+    for w2, said in ((0.1, True), (0.0, False)):
+        out = tmp_path / f"r{w2}"
+        res = run("replay", one, bag, "--segmenter", "logged", "--w2", w2, "--out", out)
+        assert res.exit_code == 0, res.output
+        assert ("1 trial(s): the rig's robot" in res.output) == said, res.output
+        errors = pd.read_csv(out / "trials.csv").set_index("trial")["fk_error_mm"]
+        assert errors.min() < 1e-6 and errors.max() > 50, errors
+
+
 def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     res = run(
         "sweep",

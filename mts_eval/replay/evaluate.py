@@ -338,6 +338,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "p_source": data.p_source
         + (", moving average for the gradient and stop" if config.moving_average else ""),
         "offset_error_mm": offset_error_mm(data.camera_offsets, g),
+        "fk_error_mm": data.fk_error_mm,
         "assumed": ", ".join(f"{k} {v}" for k, v in assumed.items()),
         "angle_to_true_deg": _median(steps.get("angle_to_true_deg")),
         "angle_to_full_deg": _median(steps.get("angle_to_full_deg")),

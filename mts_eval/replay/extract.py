@@ -73,6 +73,9 @@ class TrialData:
     extra_logged: int = 0  # logged messages beside another for one capture, not used
     static_changes: int = 0  # static transforms of the pose chain that changed value
     mixed_sources: int = 0  # cameras read from another kind of topic than most (segmented)
+    # how far the robot's forward kinematics at the recorded joints moves the reference
+    # camera from where the recorded pose moves it (``fk_error_mm``); NaN without joints
+    fk_error_mm: float = math.nan
     logged_late: int = 0  # steps whose logged values came later than the sync tolerance
     tolerance_share: float = math.nan  # the sync tolerance over the cameras' frame period
 
@@ -207,7 +210,7 @@ def extract(
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     n = geometry.n_cameras
-    columns = ("t", "p", "pu", "q", "c", "wh", "x", "lp", "lg", "ld", "gt", "est")
+    columns = ("t", "p", "pu", "q", "c", "wh", "x", "T", "lp", "lg", "ld", "gt", "est")
     rows: dict[str, list[Any]] = {k: [] for k in columns}
     uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
     robot = rig_robot(rig)
@@ -232,6 +235,7 @@ def extract(
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
             rows["wh"].append(_ref_size(step, geometry.ref_index))
             rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
+            rows["T"].append(step.ee_pose)
             rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
             rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
             rows["ld"].append(
@@ -326,6 +330,7 @@ def extract(
         mixed_sources=_odd_cameras(rep.camera_sources) if seg is not None else 0,
         logged_late=rep.logged_late,
         tolerance_share=rep.tolerance_share,
+        fk_error_mm=fk_error_mm(robot, qs, rows["T"]),
     )
 
 
@@ -418,6 +423,23 @@ def _ref_size(step: Any, ref: int) -> tuple[float, float]:
         if im.index == ref:
             return float(im.rgb.shape[1]), float(im.rgb.shape[0])
     return math.nan, math.nan
+
+
+def fk_error_mm(
+    robot: Robot, qs: NDArray[np.float64] | None, poses: list[NDArray[np.float64]]
+) -> float:
+    """How far the robot's forward kinematics, at each step's recorded joints, moves the
+    reference camera from where the recorded pose moves it: the largest distance (mm)
+    between the translations of FK(q_0)^-1 FK(q_k) and P_0^-1 P_k, each in its first
+    step's frame (so independent of where either puts the base). m(q) is computed on that
+    robot: a wrong URDF, ``robot_frame`` or joint unit (degrees) shows here. NaN without
+    joints at every step."""
+    if qs is None or len(qs) < 2:
+        return math.nan
+    fk = [robot.frame_pose(q) for q in qs]
+    fk0, p0 = np.linalg.inv(fk[0]), np.linalg.inv(poses[0])
+    moves = [(fk0 @ f)[:3, 3] - (p0 @ p)[:3, 3] for f, p in zip(fk, poses, strict=True)]
+    return 1e3 * float(np.max(np.linalg.norm(moves, axis=1)))
 
 
 def _joints(robot: Robot, step: Any) -> NDArray[np.float64] | str:

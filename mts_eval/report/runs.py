@@ -95,7 +95,7 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
         ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
-    lines += offset_lines(trials)
+    lines += offset_lines(trials) + fk_lines(per_trial)
     replay = "trial" in trials.columns and trials["trial"].is_unique  # not a sweep's grid
     lines += [*reweighted_lines(trials), *blind_start_lines(trials)] if replay else []
     if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
@@ -141,6 +141,26 @@ def blind_start_lines(trials: pd.DataFrame) -> list[str]:
         f"{len(blind)} trial(s) show no target in their first view (p_0 = 0: "
         f"{first_few(blind)}); "
         "they are scored, dA = 100 p_N, and count in every mean and pair"
+    ]
+
+
+FK_TOLERANCE_MM = 5.0  # the robot's kinematics this far from the recorded motion: said
+
+
+def fk_lines(trials: pd.DataFrame) -> list[str]:
+    """One line when the rig's robot, at the recorded joints, moves the reference camera
+    otherwise than the recorded pose does (``fk_error_mm`` above FK_TOLERANCE_MM) in
+    trials whose f weighs m(q) (``f_w2`` > 0): m is computed on that robot."""
+    if not {"fk_error_mm", "f_w2"} <= set(trials.columns):
+        return []
+    off = trials[(trials["fk_error_mm"] > FK_TOLERANCE_MM) & (trials["f_w2"] > 0)]
+    if off.empty:
+        return []
+    return [
+        f"{len(off)} trial(s): the rig's robot, at the recorded joints, moves the reference "
+        f"camera up to {off['fk_error_mm'].max():.1f} mm from where the recorded pose does "
+        "(fk_error_mm), and m(q), computed on it, weighs in f: a wrong URDF, robot_frame or "
+        "joint unit?"
     ]
 
 

@@ -64,6 +64,7 @@ LIMIT_WARNINGS = {
 # trials.csv columns that are results or bookkeeping, not conditions to group by
 NOT_CONDITIONS = {"trial", "method", "steps", "p_0", "p_N", "delta_area_pct", "f_N", "m_N"}
 NOT_CONDITIONS |= {"stop_reason", "censored", "notes", "source", "assumed", "offset_error_mm"}
+NOT_CONDITIONS |= {"fk_error_mm"}
 NOT_CONDITIONS |= {"recorded_steps", "area_ratio", "path_length", "angle_to_true_deg"}
 NOT_CONDITIONS |= {"p_source", "eps_above_gradient", "f_w1", "f_w2", "angle_to_full_deg"}
 NOT_CONDITIONS |= {"est_angle_to_full_deg", "est_angle_to_true_deg"}
