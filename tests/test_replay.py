@@ -773,6 +773,33 @@ def test_a_robot_that_does_not_move_as_the_recording_is_said(dataset, tmp_path):
         assert errors.min() < 1e-6 and errors.max() > 50, errors
 
 
+def test_a_naive_trial_without_its_view_after_the_move_is_censored(dataset, tmp_path):
+    """A naive recording that ends before the view after its move (one capture) was
+    scored at its start view: delta-A 0, counted in every mean and pair, unsaid. Now it
+    is censored, saying why; one whose recorded stop says it never moved (no target) is
+    scored as it is."""
+    from mts_eval.geometry import get_geometry
+    from mts_eval.model import Trial
+    from mts_eval.sim.recorder import write_trial
+
+    one = sorted((dataset / "recordings").glob("t0000-naive*"))[0]
+    src = open_trial(one, get_rig("harvey-2019"))
+    first = tuple(src.steps())[:1]
+    src.close()
+    bags = []
+    for stop in ("moved", "no_target"):
+        meta = {**src.meta, "trial_id": f"{stop}-naive", "stop_reason": stop}
+        trial = Trial(f"{stop}-naive", "naive", first, src.condition)
+        bags.append(write_trial(tmp_path / f"{stop}.bag", "ros1", trial, get_rig("harvey-2019"),
+                                get_geometry("harvey-2019"), meta))  # fmt: skip
+    res = run("replay", *bags, "--segmenter", "logged", "--out", tmp_path / "r")
+    assert res.exit_code == 0 and "1 censored" in res.output, res.output
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv").set_index("trial")
+    moved = trials.loc["moved-naive"]
+    assert moved["censored"] and "after its move is not recorded" in moved["notes"]
+    assert not trials.loc["no_target-naive", "censored"]
+
+
 def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     res = run(
         "sweep",

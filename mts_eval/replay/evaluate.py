@@ -176,8 +176,14 @@ def _censor_note(
     n: int,
     unknown: list[int],
     blind: int | None = None,
+    method: str = "3dmts",
 ) -> str:
     """Why a trial is censored, in one phrase."""
+    if method == "naive":
+        return (
+            "censored: one capture: the naive trial's view after its move is not recorded "
+            "(scored, its delta-A would be 0)"
+        )
     if unknown:
         return f"censored: f (p or m) is not known (NaN) at step {unknown[0]}"
     if blind is not None:
@@ -201,6 +207,8 @@ def _final_step(
     its last step with its reason; past the recorded end the trial is censored."""
     if data.method == "single-view":  # its own rule's stop, as recorded
         return n - 1, str(data.recorded.get("stop_reason") or "recorded end")
+    if data.method == "naive" and n == 1 and data.recorded.get("stop_reason") != "no_target":
+        return 0, "censored"  # it moved (or may have), and its view after the move is missing
     if data.method in RECORDED_STOP:
         return n - 1, "recorded end"
     if found is not None:
@@ -265,7 +273,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
         reason = "censored"
     censored_because = (
-        [_censor_note(config, found, len(p_ref), unknown, blind)] if reason == "censored" else []
+        [_censor_note(config, found, len(p_ref), unknown, blind, method)]
+        if reason == "censored"
+        else []
     )
     angles = centring_angles_all(data.centroid, data.ref_size, g.fov_deg, config.dead_band)
     if config.centring == "half":
