@@ -136,7 +136,7 @@ def _logged_p_ref(step: Any, ref: int) -> float:
 
 
 def _camera_p(
-    seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int
+    seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int, sweeps: bool = False
 ) -> tuple[NDArray, Any]:
     """(cameras, taus) p of one step, and the reference camera's centroid (tau 0; None
     when a sweep gives p only). A step may hold every camera, the reference camera only
@@ -164,7 +164,7 @@ def _camera_p(
     ref_c = None
     for im in step.images:
         labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
-        if taus and isinstance(seg, SupportsSweep):
+        if sweeps:  # a segmenter with a tau sweep (SupportsSweep), and taus
             out[im.index] = seg.sweep(im.rgb, taus)
         else:
             s = seg.segment(im.rgb, labels)
@@ -209,6 +209,7 @@ def extract(
     recorded = recorded_params(src.meta)
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
+    sweeps = bool(taus) and isinstance(seg, SupportsSweep)  # a Protocol check: once, not per image
     n = geometry.n_cameras
     columns = ("t", "p", "pu", "q", "c", "wh", "x", "T", "lp", "lg", "ld", "gt", "est")
     rows: dict[str, list[Any]] = {k: [] for k in columns}
@@ -220,9 +221,9 @@ def extract(
             if seg is None:
                 p, cents = _logged_p(step, n, geometry.ref_index)
             else:
-                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index)
+                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index, sweeps)
             ref_c = cents.get(geometry.ref_index)
-            if taus and ref_c is None and isinstance(seg, SupportsSweep):
+            if sweeps and ref_c is None and seg is not None:
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
             q = _joints(robot, step)
             lv = step.logged
