@@ -37,6 +37,8 @@ def _rows(msg: Any, channels: int, where: object) -> NDArray[np.uint8]:
             f"{where}: image data length {data.size} does not match height x step "
             f"= {h} x {step} (width {w}, {msg.encoding})"
         )
+    if step == w * channels:  # no row padding: the buffer as it is
+        return data.reshape(h, step)
     return data.reshape(h, step)[:, : w * channels]
 
 
@@ -68,8 +70,10 @@ def raw_rgb(
         raise MtsError(f"{where}: unknown image encoding {enc!r}")
     channels, bgr = COLOUR[enc]
     img = _rows(msg, channels, where).reshape(h, w, channels)
-    rgb = img[..., 2::-1] if bgr or enc in bgr_encodings else img[..., :3]
-    return rotate(rgb, degrees)
+    colour = slice(2, None, -1) if bgr or enc in bgr_encodings else slice(0, 3)
+    if degrees == 180:  # the rotation and the channel order in one view
+        return img[::-1, ::-1, colour]
+    return rotate(img[..., colour], degrees)
 
 
 def compressed_rgb(msg: Any, where: object) -> tuple[NDArray[np.uint8], bytes, str]:
