@@ -771,6 +771,9 @@ def test_a_robot_that_does_not_move_as_the_recording_is_said(dataset, tmp_path):
         assert ("1 trial(s): the rig's robot" in res.output) == said, res.output
         errors = pd.read_csv(out / "trials.csv").set_index("trial")["fk_error_mm"]
         assert errors.min() < 1e-6 and errors.max() > 50, errors
+    # a sweep says it where any of its settings weighs m (w1 = 0.8: w2 = 0.2), not only the first
+    res = run("sweep", bag, "--segmenter", "logged", "--grid", "w1=1,0.8", "--out", tmp_path / "s")
+    assert res.exit_code == 0 and "1 trial(s): the rig's robot" in res.output, res.output
 
 
 def test_a_naive_trial_without_its_view_after_the_move_is_censored(dataset, tmp_path):

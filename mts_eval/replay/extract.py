@@ -211,7 +211,7 @@ def extract(
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
     sweeps = bool(taus) and isinstance(seg, SupportsSweep)  # a Protocol check: once, not per image
     n = geometry.n_cameras
-    columns = ("t", "p", "pu", "q", "c", "wh", "x", "T", "lp", "lg", "ld", "gt", "est")
+    columns = ("t", "p", "pu", "q", "c", "wh", "T", "lp", "lg", "ld", "gt", "est")
     rows: dict[str, list[Any]] = {k: [] for k in columns}
     uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
     robot = rig_robot(rig)
@@ -235,7 +235,6 @@ def extract(
             rows["q"].append(q)
             rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
             rows["wh"].append(_ref_size(step, geometry.ref_index))
-            rows["x"].append(np.asarray(step.ee_pose[:3, 3]))
             rows["T"].append(step.ee_pose)
             rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
             rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
@@ -303,7 +302,7 @@ def extract(
         qs,
         np.array(rows["c"]),
         np.array(rows["wh"], float).reshape(-1, 2),
-        np.array(rows["x"]),
+        np.array(rows["T"])[:, :3, 3],
         np.array(rows["lp"], float),
         logged_grad,
         np.array(rows["ld"], float),

@@ -95,7 +95,7 @@ def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> 
         ]
     if "assumed" in trials.columns:
         lines += assumed_lines(trials.drop_duplicates(["trial", "assumed"]))
-    lines += offset_lines(trials) + fk_lines(per_trial)
+    lines += offset_lines(trials) + fk_lines(trials)
     replay = "trial" in trials.columns and trials["trial"].is_unique  # not a sweep's grid
     lines += [*reweighted_lines(trials), *blind_start_lines(trials)] if replay else []
     if "array" in trials.columns and trials["array"].astype(str).str.contains("planar=true").any():
@@ -154,11 +154,12 @@ def fk_lines(trials: pd.DataFrame) -> list[str]:
     if not {"fk_error_mm", "f_w2"} <= set(trials.columns):
         return []
     off = trials[(trials["fk_error_mm"] > FK_TOLERANCE_MM) & (trials["f_w2"] > 0)]
-    if off.empty:
+    if off.empty:  # (a sweep: any of a trial's settings that weighs m)
         return []
     return [
-        f"{len(off)} trial(s): the rig's robot, at the recorded joints, moves the reference "
-        f"camera up to {off['fk_error_mm'].max():.1f} mm from where the recorded pose does "
+        f"{off['trial'].nunique()} trial(s): the rig's robot, at the recorded joints, moves "
+        f"the reference camera up to {off['fk_error_mm'].max():.1f} mm from where the recorded "
+        "pose does "
         "(fk_error_mm), and m(q), computed on it, weighs in f: a wrong URDF, robot_frame or "
         "joint unit?"
     ]
