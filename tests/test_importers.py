@@ -874,6 +874,36 @@ def test_the_depth_cameras_own_clock_size_and_gaps_leave_the_captures_alone(tmp_
         assert src.report.dropped_captures == [], name
 
 
+def test_a_recording_of_several_trials_is_refused(tmp_path):
+    """Two trials in one bag (bags merged, a session recorded whole) were read as one:
+    the first trial record's id and condition, delta-A from the first trial's first view
+    to the second's last, unsaid. Now one error line; a trial record repeated as it was
+    (a latched topic published again) is one trial."""
+    import copy
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=3))
+
+    def second(topic, t, msg, t0, doc=None):
+        if topic != RIG.trial_topic:
+            return [(t, msg)]
+        other = copy.deepcopy(msg)
+        more = {"trial_id": "t0001-3dmts"} if doc is None else doc
+        other.data = json.dumps({**json.loads(msg.data), **more})
+        return [(t, msg), (t + 1, other)]
+
+    res = CliRunner().invoke(main, ["doctor", str(_rewrite(path, tmp_path / "two.bag", second))])
+    assert res.exit_code == 1 and "2 different trial records (embedded-id, t0001-3dmts)" in (
+        res.output
+    ), res.output
+    with pytest.raises(MtsError, match="holds several trials, which would be scored as one"):
+        open_trial(tmp_path / "two.bag", RIG)
+
+    def again(topic, t, msg, t0):
+        return second(topic, t, msg, t0, doc={})
+
+    assert open_trial(_rewrite(path, tmp_path / "again.bag", again), RIG).trial_id == "embedded-id"
+
+
 def _merge(out, *parts):
     """A ROS 1 bag of the messages of each (bag, keep(topic)) part."""
     from rosbags.rosbag1 import Reader, Writer

@@ -248,6 +248,7 @@ class RecordingTrial(TrialSource):
         meta = dict(self.recording.info.metadata)
         topic = self.rig.trial_topic
         if topic and topic in self.recording.info.topics:
+            docs: list[dict[str, Any]] = []
             for m in self.recording.messages([topic]):
                 try:
                     doc = json.loads(m.msg.data)
@@ -257,8 +258,16 @@ class RecordingTrial(TrialSource):
                     ) from None
                 if not isinstance(doc, dict):
                     raise MtsError(f"{self.path}: {topic}: trial metadata must be a JSON object")
-                meta.update(doc)
-                break
+                if doc not in docs:
+                    docs.append(doc)
+            if len(docs) > 1:  # bags merged, or a session recorded whole: one trial from all
+                ids = ", ".join(str(d.get("trial_id", "?")) for d in docs[:3])
+                raise MtsError(
+                    f"{self.path}: {topic}: {len(docs)} different trial records ({ids}"
+                    f"{', ...' if len(docs) > 3 else ''}): the recording holds several trials, "
+                    "which would be scored as one; give one recording per trial"
+                )
+            meta.update(docs[0] if docs else {})
         meta.update({k: v for k, v in overrides.items() if k != "condition"})
         if "condition" in overrides:
             meta["condition"] = {**meta.get("condition", {}), **overrides["condition"]}
