@@ -904,6 +904,22 @@ def test_a_recording_of_several_trials_is_refused(tmp_path):
     assert open_trial(_rewrite(path, tmp_path / "again.bag", again), RIG).trial_id == "embedded-id"
 
 
+def test_a_label_image_of_other_values_than_the_labels_is_refused(tmp_path):
+    """Label images hold 0 background, 1 target, 2 occluder, 3 stem. A 0/255 mask on the
+    label topic had no pixel of label 1: ground truth read p = 0 at every camera, and
+    3DMTS stopped at once (no target), unsaid. Now one line naming the topic and value."""
+    path = write(tmp_path, "ros1", make_trial(n_steps=2))
+
+    def binary(topic, t, msg, t0):
+        if topic.endswith("/labels"):
+            msg.data = np.where(np.asarray(msg.data) > 0, 255, 0).astype(np.uint8)
+        return [(t, msg)]
+
+    src = open_trial(_rewrite(path, tmp_path / "mask.bag", binary), RIG)
+    with pytest.raises(MtsError, match=r"labels at .* label image holds 255: labels are 0"):
+        src.load()
+
+
 def _merge(out, *parts):
     """A ROS 1 bag of the messages of each (bag, keep(topic)) part."""
     from rosbags.rosbag1 import Reader, Writer

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
+from mts_eval.model import LABEL_BACKGROUND, LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET
 
 COLOUR = {
     "rgb8": (3, False),
@@ -105,7 +106,17 @@ def _grey(bgr: NDArray[Any]) -> bool:
 
 
 def label_image(msg: Any, where: object) -> NDArray[np.uint8]:
-    """A ground-truth label image (mono8 / 8UC1) as uint8 HxW."""
+    """A ground-truth label image (mono8 / 8UC1) as uint8 HxW, each pixel one of the
+    model's labels (0 background, 1 target, 2 occluder, 3 stem): a 0/255 mask would
+    hold no target pixel, and every p read from it would be 0."""
     if str(msg.encoding) not in MONO:
         raise MtsError(f"{where}: label image must be mono8, got {msg.encoding!r}")
-    return _rows(msg, 1, where).reshape(int(msg.height), int(msg.width))
+    labels = _rows(msg, 1, where).reshape(int(msg.height), int(msg.width))
+    top = int(labels.max())
+    if top > LABEL_STEM:
+        raise MtsError(
+            f"{where}: label image holds {top}: labels are {LABEL_BACKGROUND} background, "
+            f"{LABEL_TARGET} target, {LABEL_OCCLUDER} occluder and {LABEL_STEM} stem "
+            "(a 0/255 mask has no target pixel)"
+        )
+    return labels
