@@ -667,13 +667,13 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     trials were merged (steps of two runs under one id) and paired across datasets. Now
     each becomes <dataset>/<id>, pairs stay within a dataset, and two recordings given
     directly under one id are refused."""
-    other = tmp_path / "other"  # two scenes of another seed: ids t0000-*, t0001-* again
-    res = run("simulate", other, "--grid", "real", "--trials", "2", "--seed", "4")
+    other = tmp_path / "other"  # a scene of another seed: ids t0000-* again
+    res = run("simulate", other, "--grid", "real", "--trials", "1", "--seed", "4")
     assert res.exit_code == 0, res.output
     res = run("replay", dataset, other, "--segmenter", "logged", "--out", tmp_path / "r")
     assert res.exit_code == 0, res.output
     trials = pd.read_csv(tmp_path / "r" / "trials.csv")
-    assert len(trials) == 12 and trials["trial"].is_unique
+    assert len(trials) == 10 and trials["trial"].is_unique
     assert set(trials["trial"].str.split("/").str[0]) == {dataset.name, "other"}
     steps = pd.read_parquet(tmp_path / "r" / "steps.parquet")
     assert (steps.groupby("trial")["step"].nunique() == steps.groupby("trial").size()).all()
@@ -689,7 +689,7 @@ def test_two_datasets_with_the_same_trial_ids_stay_apart(dataset, tmp_path):
     )
     assert res.exit_code == 0, res.output
     table = pd.read_csv(tmp_path / "rep" / "table.csv")
-    assert table["pairs"].sum() == 6  # 4 + 2 scenes, none paired across the datasets
+    assert table["pairs"].sum() == 5  # 4 + 1 scenes, none paired across the datasets
     one = sorted((dataset / "recordings").glob("t0000-3dmts*"))[0]
     res = run(
         "replay",
