@@ -179,13 +179,13 @@ def _censor_note(
     method: str = "3dmts",
 ) -> str:
     """Why a trial is censored, in one phrase."""
-    if method == "naive":
+    if unknown:
+        return f"censored: f (p or m) is not known (NaN) at step {unknown[0]}"
+    if method == "naive" and n == 1:  # ``_final_step``: its view after the move is missing
         return (
             "censored: one capture: the naive trial's view after its move is not recorded "
             "(scored, its delta-A would be 0)"
         )
-    if unknown:
-        return f"censored: f (p or m) is not known (NaN) at step {unknown[0]}"
     if blind is not None:
         return (
             f"censored: the stopping rule cannot decide at step {blind} (p_ref or a |grad f| "
