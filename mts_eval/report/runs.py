@@ -159,9 +159,8 @@ def fk_lines(trials: pd.DataFrame) -> list[str]:
     return [
         f"{off['trial'].nunique()} trial(s): the rig's robot, at the recorded joints, moves "
         f"the reference camera up to {off['fk_error_mm'].max():.1f} mm from where the recorded "
-        "pose does "
-        "(fk_error_mm), and m(q), computed on it, weighs in f: a wrong URDF, robot_frame or "
-        "joint unit?"
+        "pose does (fk_error_mm), and m(q), computed on it, weighs in f: a wrong URDF, "
+        "robot_frame or joint unit?"
     ]
 
 
