@@ -89,14 +89,18 @@ def every_colour():
 @pytest.mark.parametrize(("m", "d"), [(MODELS[0], 3.0), (MODELS[1], 0.7), (MODELS[2], 6.0)])
 def test_fast_path_is_exact_on_every_colour(every_colour, m, d):
     """Over all 2^24 colours at once, the hull pass and the two-level table give the
-    float reference's mask, and a sweep's shares are the reference's counts."""
+    float reference's mask, also read from a BGR buffer (its own row-number table), and a
+    sweep's shares are the reference's counts. The models' red-share bounds are equal
+    (7, 7; 0, 0) and not (23, 20: the hull pass tests the lesser on both)."""
     ll = reference_ll(every_colour, m.mu, m.var)
     seg = RotatedHsvGaussian(m, log_tau=m.log_tau_at_mahalanobis(d))
     assert np.array_equal(seg.segment(every_colour).mask, ll > seg.log_tau)
+    bgr = np.ascontiguousarray(every_colour[..., ::-1])[..., ::-1]  # RGB, as a BGR buffer
+    assert np.array_equal(seg.segment(bgr).mask, ll > seg.log_tau)
     taus = np.linspace(m.log_tau_at_mahalanobis(6), m.log_tau_at_mahalanobis(0.5), 4)
-    assert seg.sweep(every_colour, taus).tolist() == [
-        np.count_nonzero(ll > t) / ll.size for t in taus
-    ]
+    counts = [np.count_nonzero(ll > t) / ll.size for t in taus]
+    assert seg.sweep(every_colour, taus).tolist() == counts
+    assert seg.sweep(bgr, taus).tolist() == counts
 
 
 @pytest.mark.parametrize("log_tau", [math.inf, -math.inf])

@@ -24,17 +24,22 @@ The yes/no table has two levels: per (g, b) the number of a distinct 256-bit row
 (uint16, 128 KiB) and the distinct rows (32 B each; for the default Gaussian 1,338 rows,
 42 KiB): 170 KiB in all, which stays in a core's cache beside another process that
 crowds the shared cache, where one bit per colour (2 MiB) did not (1.0 against 1.7-1.9
-times the time alone). Looking a pixel up is two loads: its row number at g | b << 8,
-then bit ``r & 31`` of word ``r >> 5`` of that row.
+times the time alone). Looking a pixel up is two loads: its row number at its g and b
+bytes read as one uint16 (g | b << 8; a BGR buffer's b | g << 8 has a row-number table of
+its own, the same transposed), then bit ``r & 31`` of word ``r >> 5`` of that row.
 """
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from mts_eval.images import contiguous_rgb, layout
@@ -76,11 +81,13 @@ def _red_share(r: NDArray[np.intp], y: NDArray[np.intp]) -> int:
 @dataclass(frozen=True)
 class DecisionTable:
     """A yes/no decision per colour: its ``hull``, and per (g, b) (``index``, at
-    ``g | b << 8``) the number of its 256-bit row over r in ``rows`` (8 uint32 each)."""
+    ``g | b << 8``; ``index_bgr`` the same at ``b | g << 8``) the number of its 256-bit
+    row over r in ``rows`` (8 uint32 each)."""
 
     hull: NDArray[np.int16]
     index: NDArray[np.uint16]
     rows: NDArray[np.uint32]
+    index_bgr: NDArray[np.uint16]
 
     @classmethod
     def of(cls, accepted: NDArray[np.bool_]) -> DecisionTable:
@@ -89,11 +96,12 @@ class DecisionTable:
         # rows compared as 32-byte strings: 60 times faster than unique(axis=0)
         rows, index = np.unique(packed.view("V32").reshape(-1), return_inverse=True)
         words = rows.view("<u4").astype(np.uint32, copy=False)
-        return cls(colour_hull(accepted), index.reshape(-1).astype(np.uint16), words)
+        by_gb = index.reshape(256, 256).astype(np.uint16)  # [b, g]
+        return cls(colour_hull(accepted), by_gb.reshape(-1), words, by_gb.T.copy().reshape(-1))
 
     @property
     def nbytes(self) -> int:
-        """What a lookup may read: the row numbers and the rows."""
+        """What a lookup may read: the row numbers (of one channel order) and the rows."""
         return int(self.index.nbytes + self.rows.nbytes)
 
 
@@ -143,24 +151,25 @@ def _share(x, m1, m2, m3, m4, m5):  # type: ignore[no-untyped-def]
 def _inside(flat, hull, out, ro, bo):  # type: ignore[no-untyped-def]
     """``out[j]`` = 1 where pixel j (bytes 3j..3j+2 of ``flat``, r at byte ``ro`` and b at
     ``bo`` of them: constants once inlined, so each channel order compiles to its own
-    vectorised loop) lies in ``hull``, else 0 (``colour_hull``; a red share as
-    ``r - min(r, y) >= _share(r, k)``, which is at most the share's floor, so no accepted
-    colour is left out)."""
+    vectorised loop) lies in ``hull``, else 0 (``colour_hull``).
+
+    The two red shares are tested as one, ``r - min(r, max(g, b)) >= _share(r, k)`` with
+    k the lesser of k_g and k_b (the built-in Gaussian's are equal): a lower bound on
+    both, at most the shares' floor, so no accepted colour is left out; 13.6 against 15.3
+    us per 224 x 224 for the two tests, and half the compile time of a loop for each."""
     r0, r1, g0, g1 = np.uint8(hull[0]), np.uint8(hull[1]), np.uint8(hull[2]), np.uint8(hull[3])
     b0, b1 = np.uint8(hull[4]), np.uint8(hull[5])
     rg0, rg1, gb0, gb1 = int(hull[6]), int(hull[7]), int(hull[8]), int(hull[9])
     br0, br1 = int(hull[10]), int(hull[11])
-    g1_, g2_, g3_, g4_, g5_ = _share_masks(int(hull[12]))
-    b1_, b2_, b3_, b4_, b5_ = _share_masks(int(hull[13]))
+    m1, m2, m3, m4, m5 = _share_masks(min(int(hull[12]), int(hull[13])))
     for j in range(out.size):
         r, g, b = flat[3 * j + ro], flat[3 * j + 1], flat[3 * j + bo]
         box = (r >= r0) & (r <= r1) & (g >= g0) & (g <= g1) & (b >= b0) & (b <= b1)
         rg = _diff_at_least(r, g, rg0) & _diff_at_least(g, r, -rg1)
         gb = _diff_at_least(g, b, gb0) & _diff_at_least(b, g, -gb1)
         br = _diff_at_least(b, r, br0) & _diff_at_least(r, b, -br1)
-        red_g = np.uint8(r - min(r, g)) >= _share(r, g1_, g2_, g3_, g4_, g5_)
-        red_b = np.uint8(r - min(r, b)) >= _share(r, b1_, b2_, b3_, b4_, b5_)
-        out[j] = np.uint8(box & rg & gb & br & red_g & red_b)
+        red = np.uint8(r - min(r, max(g, b))) >= _share(r, m1, m2, m3, m4, m5)
+        out[j] = np.uint8(box & rg & gb & br & red)
 
 
 # The hull pass compiled once per channel order, and called from the passes below rather
@@ -175,9 +184,41 @@ def _inside_bgr(flat, hull, out):  # type: ignore[no-untyped-def]
     _inside(flat, hull, out, 2, 0)
 
 
+def _unaligned_load(width: int) -> Any:
+    """A compiled function reading the little-endian unsigned integer of ``width`` bits
+    at byte ``offset`` of a uint8 array as one unaligned load (a pixel's bytes loaded one
+    by one and joined took three or four instructions more)."""
+    result = types.Integer.from_bitwidth(width, signed=False)
+
+    @intrinsic
+    def load(typingctx, buf, offset):  # type: ignore[no-untyped-def]
+        if not (isinstance(buf, types.Array) and buf.dtype == types.uint8):
+            return None
+        sig = result(buf, types.intp)
+
+        def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+            data = context.make_array(sig.args[0])(context, builder, args[0]).data
+            at = context.cast(builder, args[1], sig.args[1], types.intp)
+            ptr = builder.bitcast(builder.gep(data, [at]), ir.IntType(width).as_pointer())
+            return builder.load(ptr, align=1)
+
+        return sig, codegen
+
+    return load
+
+
+_load_u16, _load_u32 = _unaligned_load(16), _unaligned_load(32)
+
+
 @numba.njit(inline="always")
 def _colour(flat, i, ro, bo):  # type: ignore[no-untyped-def]
-    """Pixel i's colour index: r | g << 8 | b << 16 (r at byte ``ro``, b at ``bo``)."""
+    """Pixel i's colour index: r | g << 8 | b << 16 (r at byte ``ro``, b at ``bo``): its
+    three bytes and the next one read as a uint32, or byte by byte for the last pixel."""
+    if 3 * i + 3 < flat.size:
+        w = _load_u32(flat, 3 * i)
+        if ro == 0:
+            return w & np.uint32(0xFFFFFF)
+        return ((w >> 16) & np.uint32(0xFF)) | (w & np.uint32(0xFF00)) | (w & np.uint32(0xFF)) << 16
     return (
         np.uint32(flat[3 * i + ro])
         | np.uint32(flat[3 * i + 1]) << 8
@@ -188,9 +229,10 @@ def _colour(flat, i, ro, bo):  # type: ignore[no-untyped-def]
 @numba.njit(inline="always")
 def _accepted(flat, i, index, rows, ro, bo):  # type: ignore[no-untyped-def]
     """1 if pixel i's colour is accepted, else 0: bit ``r & 31`` of word ``r >> 5`` of
-    the row numbered at g | b << 8."""
+    the row numbered at the pixel's g and b bytes read as one uint16 (g | b << 8 where r
+    is at byte 0, ``index``; b | g << 8 where b is, ``index_bgr``)."""
     r = np.uint32(flat[3 * i + ro])
-    row = np.uint32(index[np.uint32(flat[3 * i + 1]) | np.uint32(flat[3 * i + bo]) << 8])
+    row = np.uint32(index[_load_u16(flat, 3 * i + (1 if bo == 2 else 0))])
     return (rows[(row << np.uint32(3)) | (r >> np.uint32(5))] >> (r & np.uint32(31))) & 1
 
 
@@ -284,35 +326,39 @@ def _shares_above(levels, k):  # type: ignore[no-untyped-def]
 
 # Each pass compiled once per channel order (r at byte 0 and b at 2, or the reverse): a
 # branch on the order inside one compiled function cost 3-18 % (its loops vectorise less).
+# They take the image's buffer as an H x W x 3 array and the results' as H x W (or a
+# pixel count): flattened here rather than by numpy, 0.4 us a call less.
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _mask_rgb(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
-    return _mask(flat, hull, index, rows, out, 0, 2, _inside_rgb)
-
-
-@numba.njit(cache=True, nogil=True, boundscheck=False)
-def _mask_bgr(flat, hull, index, rows, out):  # type: ignore[no-untyped-def]
-    return _mask(flat, hull, index, rows, out, 2, 0, _inside_bgr)
+def _mask_rgb(img, hull, index, rows, out):  # type: ignore[no-untyped-def]
+    return _mask(img.reshape(-1), hull, index, rows, out.reshape(-1), 0, 2, _inside_rgb)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather_rgb(flat, hull, table, out):  # type: ignore[no-untyped-def]
-    _gather(flat, hull, table, out, 0, 2, _inside_rgb)
+def _mask_bgr(img, hull, index, rows, out):  # type: ignore[no-untyped-def]
+    return _mask(img.reshape(-1), hull, index, rows, out.reshape(-1), 2, 0, _inside_bgr)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _gather_bgr(flat, hull, table, out):  # type: ignore[no-untyped-def]
-    _gather(flat, hull, table, out, 2, 0, _inside_bgr)
+def _gather_rgb(img, hull, table, out):  # type: ignore[no-untyped-def]
+    _gather(img.reshape(-1), hull, table, out.reshape(-1), 0, 2, _inside_rgb)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _shares_above_rgb(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
-    _gather_rgb(flat, hull, table, levels)
+def _gather_bgr(img, hull, table, out):  # type: ignore[no-untyped-def]
+    _gather(img.reshape(-1), hull, table, out.reshape(-1), 2, 0, _inside_bgr)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _shares_above_rgb(img, hull, table, k):  # type: ignore[no-untyped-def]
+    levels = np.empty(img.shape[0] * img.shape[1], np.uint8)
+    _gather(img.reshape(-1), hull, table, levels, 0, 2, _inside_rgb)
     return _shares_above(levels, k)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _shares_above_bgr(flat, hull, table, k, levels):  # type: ignore[no-untyped-def]
-    _gather_bgr(flat, hull, table, levels)
+def _shares_above_bgr(img, hull, table, k):  # type: ignore[no-untyped-def]
+    levels = np.empty(img.shape[0] * img.shape[1], np.uint8)
+    _gather(img.reshape(-1), hull, table, levels, 2, 0, _inside_bgr)
     return _shares_above(levels, k)
 
 
@@ -328,8 +374,9 @@ def _scratch(shape: tuple[int, ...]) -> NDArray[np.uint8]:
 
 
 def _pixels(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], bool, int | None]:
-    """The bytes the compiled passes read (pixel i at 3i..3i+2), whether they hold B, G, R,
-    and the cv2.flip code taking their pixel grid to the image's (None: the same grid).
+    """The buffer the compiled passes read (C-contiguous H x W x 3: pixel i at bytes
+    3i..3i+2), whether it holds B, G, R, and the cv2.flip code taking its pixel grid to
+    the image's (None: the same grid).
 
     A rotated or BGR camera's image is a view of its message buffer with axes reversed:
     the passes read that buffer as it lies, and the per-pixel results are flipped back as
@@ -337,11 +384,11 @@ def _pixels(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], bool, 
     padded rows) is first copied by one OpenCV pass into a per-thread buffer."""
     require_rgb(rgb, who)
     if rgb.flags.c_contiguous:
-        return rgb.reshape(-1), False, None
+        return rgb, False, None
     lay = layout(rgb)
     if lay is None:
-        return contiguous_rgb(rgb, _scratch(rgb.shape)).reshape(-1), False, None
-    return lay.base.reshape(-1), lay.bgr, lay.flip
+        return contiguous_rgb(rgb, _scratch(rgb.shape)), False, None
+    return lay.base, lay.bgr, lay.flip
 
 
 def _on_grid(out: NDArray[np.uint8], flip: int | None) -> NDArray[np.uint8]:
@@ -353,18 +400,18 @@ def _on_grid(out: NDArray[np.uint8], flip: int | None) -> NDArray[np.uint8]:
 
 def lookup(table: LevelTable, rgb: NDArray[np.uint8], who: str) -> NDArray[np.uint8]:
     """Each pixel's level (HxW)."""
-    flat, bgr, flip = _pixels(rgb, who)
+    buf, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    (_gather_bgr if bgr else _gather_rgb)(flat, table.hull, table.levels, out.reshape(-1))
+    (_gather_bgr if bgr else _gather_rgb)(buf, table.hull, table.levels, out)
     return _on_grid(out, flip)
 
 
 def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], int]:
     """The 0/255 mask of the pixels whose colour ``table`` accepts (HxW), and their count."""
-    flat, bgr, flip = _pixels(rgb, who)
+    buf, bgr, flip = _pixels(rgb, who)
     out = np.empty(rgb.shape[:2], np.uint8)
-    mask = _mask_bgr if bgr else _mask_rgb
-    count = mask(flat, table.hull, table.index, table.rows, out.reshape(-1))
+    mask, index = (_mask_bgr, table.index_bgr) if bgr else (_mask_rgb, table.index)
+    count = mask(buf, table.hull, index, table.rows, out)
     return _on_grid(out, flip), int(count)
 
 
@@ -372,8 +419,7 @@ def shares_above(
     table: LevelTable, rgb: NDArray[np.uint8], k: int, who: str
 ) -> NDArray[np.float64]:
     """For each j < k, the share of the image's pixels with a level above j."""
-    flat, bgr, _ = _pixels(rgb, who)  # a share does not depend on the grid
-    levels = np.empty(rgb.shape[0] * rgb.shape[1], np.uint8)
+    buf, bgr, _ = _pixels(rgb, who)  # a share does not depend on the grid
     kernel = _shares_above_bgr if bgr else _shares_above_rgb
-    shares: NDArray[np.float64] = kernel(flat, table.hull, table.levels, k, levels)
+    shares: NDArray[np.float64] = kernel(buf, table.hull, table.levels, k)
     return shares
