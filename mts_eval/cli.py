@@ -601,6 +601,10 @@ def simulate(
 
     means = pd.DataFrame(method_means(table)).T[list(METHOD_MEANS)].rename_axis("method")
     click.echo(f"{len(rows)} trials in {out_dir}/recordings, manifest {out_dir / 'manifest.toml'}")
+    click.echo(
+        f"means of the closed-loop runs, p as the controllers measured it ({seg_spec}; "
+        "replay and report recompute them with the segmenter they are given):"
+    )
     click.echo(means.to_string(float_format=lambda v: f"{v:.3f}"))
 
 

@@ -333,6 +333,8 @@ def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
     for name in ("a", "b"):
         res = runner.invoke(main, ["simulate", str(tmp_path / name), *args])
         assert res.exit_code == 0, res.output
+    # its means are the closed loop's, and it says with what p was measured
+    assert "p as the controllers measured it (ground-truth;" in res.output
     inputs = expand_inputs([str(tmp_path / "a")])
     assert sorted(i.overrides["method"] for i in inputs) == ["3dmts", "naive"]
     for inp in inputs:
