@@ -1153,7 +1153,25 @@ def test_a_segmenter_left_to_its_defaults_is_said(small_dataset, tmp_path):
     spec = f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'},log_tau=-17.12"
     res = run("replay", small_dataset, "--segmenter", spec, "--out", tmp_path / "b")
     assert res.exit_code == 0, res.output
-    assert "segmenter" not in "".join(w for w in res.output.splitlines() if "warning" in w)
+    assert "assumed segmenter" not in "".join(w for w in res.output.splitlines() if "warning" in w)
+
+
+def test_p_from_another_segmenter_than_the_run_s_is_said(small_dataset, tmp_path):
+    """The simulator's controllers measured p with the ground-truth labels (recorded in
+    each trial); a replay that segments the images otherwise scores other p along the
+    recorded path, and says so, per trial and as one warning line."""
+    res = run("replay", small_dataset, "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    said = "4 trial(s) scored on p from the images, segmented by rotated-hsv-gaussian, not by "
+    assert (
+        said + "ground-truth as in the run (segmenter 'logged' gives the p it used)" in res.output
+    )
+    sources = pd.read_csv(tmp_path / "a" / "trials.csv")["p_source"]
+    assert sources.str.startswith("images, segmented by rotated-hsv-gaussian").all()
+    res = run("replay", small_dataset, "--segmenter", "ground-truth", "--out", tmp_path / "b")
+    assert res.exit_code == 0, res.output
+    assert "scored on p" not in res.output
+    assert (pd.read_csv(tmp_path / "b" / "trials.csv")["p_source"] == "images").all()
 
 
 def test_an_eps_above_the_gradient_scale_is_said(small_dataset, tmp_path):
@@ -1292,7 +1310,10 @@ def test_the_authors_filter_feeds_the_rule_and_the_images_score(small_dataset, t
     images' own, as in a replay without it."""
     res = run("replay", small_dataset, "--moving-average", "--out", tmp_path / "a")
     assert res.exit_code == 0, res.output
-    assert "scored on p from the images, moving average for the gradient and stop" in res.output
+    assert (
+        "as in the run (segmenter 'logged' gives the p it used), moving average for the "
+        in res.output
+    )
     steps = pd.read_parquet(tmp_path / "a" / "steps.parquet").query("step == 0")
     assert steps["p_ref"].to_numpy() == pytest.approx(steps["p_ref_measured"].to_numpy() / 5)
     res = run("replay", small_dataset, "--out", tmp_path / "b")

@@ -266,7 +266,7 @@ def extract(
     logged_grad = np.array(rows["lg"], float)
     notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
     p_measured = None if seg is not None else _measured(p_all, rows["pu"], src.meta, notes)
-    source = _p_source(seg is None, p_measured is not None, src.meta, src.method)
+    source = _p_source(seg is None, p_measured is not None, src.meta, src.method, segmenter)
     if geometry.spec != get_geometry(rig.geometry).spec:  # the recording names its own
         notes.append(f"geometry {geometry.spec} as recorded, not rig {rig.name}'s {rig.geometry}")
     if uniform:
@@ -346,22 +346,29 @@ def _segmenter_assumed(seg: Any, taus: tuple[float, ...]) -> dict[str, str]:
     return dict(said(swept=bool(taus))) if callable(said) else {}
 
 
-def _p_source(logged: bool, unfiltered: bool, meta: dict[str, Any], method: str) -> str:
-    """Where the trial's p come from, in a phrase that says what differs from the run."""
+def _p_source(
+    logged: bool, unfiltered: bool, meta: dict[str, Any], method: str, segmenter: str
+) -> str:
+    """Where the trial's p come from, in a phrase that says what differs from the run: a
+    simulated run records the segmenter its controller measured p with and the noise it
+    added (``segmenter``: the replay's spec)."""
     if logged:
         return (
             "log, unfiltered (the filtered p drive the gradient and stop)" if unfiltered else "log"
         )
+    differs = []
+    ran = meta.get("segmenter")
+    if isinstance(ran, str) and ran != segmenter:
+        differs.append(f"segmented by {segmenter}, not by {ran} as in the run")
     params = meta.get("params")
     sigma = 0.0
     if isinstance(params, dict) and method != "naive":  # the naive loop adds no noise
         sigma = float(params.get("sigma") or 0)
     if sigma > 0:
-        return (
-            f"images, without the N(0, {sigma:g}) noise the simulator's controller added "
-            "to p (segmenter 'logged' gives the p it used)"
-        )
-    return "images"
+        differs.append(f"without the N(0, {sigma:g}) noise the simulator's controller added to p")
+    if not differs:
+        return "images"
+    return f"images, {' and '.join(differs)} (segmenter 'logged' gives the p it used)"
 
 
 def _unfiltered(lv: LoggedValues | None, n: int) -> NDArray[np.float64]:
