@@ -103,6 +103,19 @@ def test_fast_path_is_exact_on_every_colour(every_colour, m, d):
     assert seg.sweep(bgr, taus).tolist() == counts
 
 
+@pytest.mark.slow
+def test_colour_log_likelihood_is_the_numpy_expression_bit_for_bit():
+    """The compiled pass that tabulates eq. 10 for all 2^24 colours adds the three
+    channel terms in numpy's order: the same float64 bits, colour by colour."""
+    from mts_eval.segment.gaussian import _all_colours_features, colour_log_likelihood
+
+    feats = _all_colours_features()
+    for m in MODELS[:2]:
+        terms = [m.channel_terms(c, np.arange(256, dtype=np.float64)) for c in range(3)]
+        want = terms[0][feats[:, 0]] + terms[1][feats[:, 1]] + terms[2][feats[:, 2]]
+        assert np.array_equal(colour_log_likelihood(m).view(np.int64), want.view(np.int64))
+
+
 @pytest.mark.parametrize("log_tau", [math.inf, -math.inf])
 def test_a_table_of_no_colour_or_every_colour(log_tau):
     rgb = np.random.default_rng(0).integers(0, 256, (31, 17, 3), np.uint8)
