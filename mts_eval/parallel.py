@@ -22,25 +22,30 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+Died = Callable[[Any, str], Any]  # (task, why its process died) -> the task's result
+
+
 def parallel_map(
     fn: Callable[[Any], Any],
     tasks: list[Any],
     jobs: int = 1,
     dask: str | None = None,
     progress: Progress | None = None,
+    died: Died | None = None,
 ) -> list[Any]:
     """``fn`` over ``tasks``: in this process (``jobs`` 1), in ``jobs`` processes, or with
     ``dask`` (a scheduler address, or "local" for a local cluster of ``jobs`` worker
-    processes) on Dask distributed."""
+    processes) on Dask distributed.
+
+    A worker process that dies (killed for want of memory, a crash in a native library)
+    takes no other task with it: the task it ran gives ``died(task, why)`` as its result
+    and the others go on; without ``died`` it is an MtsError naming why."""
     if dask:
         results: Iterator[Any] = _dask_map(fn, tasks, jobs, dask)
         return _collect(results, len(tasks), progress)
     if jobs <= 1 or len(tasks) <= 1:
         return _collect(map(fn, tasks), len(tasks), progress)
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-        return _collect(pool.map(fn, tasks, chunksize=1), len(tasks), progress)
+    return _pool_map(fn, tasks, jobs, progress, died)
 
 
 def _collect(results: Iterator[Any], total: int, progress: Progress | None) -> list[Any]:
@@ -50,6 +55,93 @@ def _collect(results: Iterator[Any], total: int, progress: Progress | None) -> l
         if progress is not None:
             progress(len(out), total)
     return out
+
+
+_UNSET = object()
+
+
+def _pool_map(
+    fn: Callable[[Any], Any],
+    tasks: list[Any],
+    jobs: int,
+    progress: Progress | None,
+    died: Died | None,
+) -> list[Any]:
+    """``parallel_map`` on a process pool. When a worker dies the pool breaks and every
+    unfinished task with it; the pool hands tasks out in order, so the one that died is
+    among the first 2 jobs + 1 unfinished (those running or queued for a worker): each of
+    these runs alone in a process of its own (``_alone``), the rest on a new pool."""
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    results: list[Any] = [_UNSET] * len(tasks)
+    todo, done = list(range(len(tasks))), 0
+
+    def finished(i: int, result: Any) -> None:
+        nonlocal done
+        results[i], done = result, done + 1
+        if progress is not None:
+            progress(done, len(tasks))
+
+    while todo:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
+            futures = [(i, pool.submit(fn, tasks[i])) for i in todo]
+            broken = []
+            for i, fut in futures:
+                try:
+                    finished(i, fut.result())
+                except BrokenProcessPool:
+                    broken.append(i)
+        suspects, todo = broken[: 2 * jobs + 1], broken[2 * jobs + 1 :]
+        for i in suspects:
+            finished(i, _alone(fn, tasks[i], died))
+    return results
+
+
+def _alone(fn: Callable[[Any], Any], task: Any, died: Died | None) -> Any:
+    """``fn(task)`` in a process of its own; ``died(task, why)`` if that process dies."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context()
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_send, args=(fn, task, send))
+    proc.start()
+    send.close()
+    try:
+        ok, value = receive.recv()
+    except EOFError:  # it died before it could answer
+        proc.join()
+        why = _death(proc.exitcode)
+        if died is None:
+            raise MtsError(f"a worker process died ({why})") from None
+        return died(task, why)
+    finally:
+        receive.close()
+    proc.join()
+    if not ok:
+        raise value
+    return value
+
+
+def _send(fn: Callable[[Any], Any], task: Any, conn: Any) -> None:
+    """``_alone``'s child: fn's result, or the exception it raised, through ``conn``."""
+    try:
+        out = (True, fn(task))
+    except Exception as err:  # noqa: BLE001 - re-raised in the parent, as a pool does
+        out = (False, err)
+    conn.send(out)
+    conn.close()
+
+
+def _death(exitcode: int | None) -> str:
+    """Why a process ended without its result: its signal or exit status."""
+    import signal
+
+    if exitcode is not None and exitcode < 0:
+        name = signal.Signals(-exitcode).name
+        memory = " (the kernel's out-of-memory killer sends it)" if name == "SIGKILL" else ""
+        return f"its process was killed by {name}{memory}"
+    return f"its process exited with status {exitcode} before it gave a result"
 
 
 def _dask_map(fn: Callable[[Any], Any], tasks: list[Any], jobs: int, address: str) -> Iterator[Any]:

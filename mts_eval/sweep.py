@@ -26,7 +26,7 @@ from mts_eval.importers import RigProfile, TrialInput
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import ReplayConfig, TrialData, evaluate, extract, failure
-from mts_eval.replay.batch import DistinctIds
+from mts_eval.replay.batch import DistinctIds, worker_died
 from mts_eval.replay.config import derived_weight, with_weights
 from mts_eval.report.stats import interval, method_means, pair_keys, pairs
 from mts_eval.segment import require_sweep, threshold_once
@@ -157,7 +157,8 @@ def run_sweep(
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]
     ids = DistinctIds()
-    for inp, res in zip(inputs, parallel_map(_sweep_one, tasks, jobs, dask, progress), strict=True):
+    results = parallel_map(_sweep_one, tasks, jobs, dask, progress, worker_died)
+    for inp, res in zip(inputs, results, strict=True):
         if isinstance(res, dict):
             failed.append(res)
         else:

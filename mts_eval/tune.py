@@ -31,7 +31,7 @@ from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
 from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
-from mts_eval.replay.batch import DistinctIds
+from mts_eval.replay.batch import DistinctIds, worker_died
 from mts_eval.replay.config import with_weights
 from mts_eval.segment import require_sweep, threshold_once
 from mts_eval.sweep import (
@@ -182,7 +182,7 @@ def prepare(
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
     data, failed, ids = [], [], DistinctIds()
     for inp, res in zip(
-        inputs, parallel_map(_extract_one, tasks, jobs, dask, progress), strict=True
+        inputs, parallel_map(_extract_one, tasks, jobs, dask, progress, worker_died), strict=True
     ):
         if isinstance(res, dict):
             failed.append(res)

@@ -406,3 +406,87 @@ def test_digest_of_a_file_and_of_a_folder(tmp_path):
     before = digest(a / "x.db3")
     (a / "x.db3").write_bytes(b"\x00\x01" * 999 + b"\x00\x00")
     assert digest(a / "x.db3") != before
+
+
+def _square_unless(task):
+    """A task's square; task 3 kills its own process (what the out-of-memory killer or a
+    crash in a native library does), task 5 exits without a result."""
+    if task == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+    if task == 5:
+        os._exit(7)
+    if task == 8:
+        raise ValueError("a bug in the task")
+    return task * task
+
+
+def test_a_worker_process_that_dies_takes_no_other_task_with_it():
+    """Without the isolation, a process pool that loses a worker fails every unfinished
+    task with a traceback (BrokenProcessPool): a batch of 800 trials was lost to one."""
+    from mts_eval.parallel import parallel_map
+
+    got = parallel_map(_square_unless, list(range(8)), 2, died=lambda t, why: (t, why))
+    assert [g for k, g in enumerate(got) if k not in (3, 5)] == [0, 1, 4, 16, 36, 49]
+    assert got[3] == (
+        3,
+        "its process was killed by SIGKILL (the kernel's out-of-memory killer sends it)",
+    )
+    assert got[5] == (5, "its process exited with status 7 before it gave a result")
+    with pytest.raises(MtsError, match=r"worker process died \(its process was killed by SIGKILL"):
+        parallel_map(_square_unless, [1, 3, 4], 2)
+    with pytest.raises(ValueError, match="a bug in the task"):  # raised as a pool raises it
+        parallel_map(_square_unless, [1, 3, 8], 2, died=lambda t, why: None)
+
+
+def test_a_replay_whose_worker_dies_lists_that_trial_and_writes_the_others(
+    small_dataset, tmp_path, monkeypatch
+):
+    """One recording that kills the process reading it (forked workers inherit the patch)
+    is one failure line naming it; the other trials are replayed and written."""
+    from mts_eval.replay import batch
+
+    real = batch.extract
+
+    def extract(inp, *args, **kw):
+        if inp.path.name == "t0001-naive.bag":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(inp, *args, **kw)
+
+    monkeypatch.setattr(batch, "extract", extract)
+    res = run(
+        "replay", small_dataset, "--segmenter", "logged", "--jobs", "2", "--out", tmp_path / "r"
+    )
+    assert res.exit_code == 1, res.output
+    assert (
+        "t0001-naive.bag: the process reading it died: its process was killed by SIGKILL"
+        in res.output
+    )
+    assert "Traceback" not in res.output
+    trials = pd.read_csv(tmp_path / "r" / "trials.csv")
+    assert sorted(trials["trial"]) == ["t0000-3dmts", "t0000-naive", "t0001-3dmts"]
+    failed = pd.read_csv(tmp_path / "r" / "failures.csv")
+    assert failed["stage"].tolist() == ["process"]
+
+
+def test_a_simulation_whose_worker_dies_is_resumed(tmp_path, monkeypatch):
+    """A scene whose process dies stops the simulation with one line after the others
+    finish; --resume simulates only that one."""
+    from mts_eval.sim import run as sim_run
+
+    real = sim_run.simulate_trial
+
+    def simulate_trial(spec, method, *args, **kw):
+        if method == "naive" and os.environ.get("KILL_NAIVE"):
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(spec, method, *args, **kw)
+
+    monkeypatch.setattr(sim_run, "simulate_trial", simulate_trial)
+    monkeypatch.setenv("KILL_NAIVE", "1")
+    args = ["simulate", tmp_path / "s", "--grid", "real", "--trials", "1", "--jobs", "2"]
+    res = run(*args)
+    assert res.exit_code == 2, res.output
+    assert "1 simulation(s) lost their process (t0000-naive: its process was killed" in res.output
+    assert "the 1 finished are kept" in res.output and "--resume" in res.output
+    monkeypatch.delenv("KILL_NAIVE")
+    res = run(*args, "--resume")
+    assert res.exit_code == 0 and "resumed: 1 of 2" in res.output, res.output

@@ -48,10 +48,16 @@ def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) 
 
 def failure(path: Any, stage: str, err: MtsError) -> dict[str, str]:
     """One failed trial: its recording, the stage that failed (read: reading and
-    segmenting; evaluate: the method; sweep; rerun), the error's one line and, for an
-    error of a named kind, its ``kind``."""
+    segmenting; evaluate: the method; sweep; rerun; process: its worker process died),
+    the error's one line and, for an error of a named kind, its ``kind``."""
     out = {"recording": str(path), "stage": stage, "error": located(path, err)}
     return out | ({"kind": err.kind} if err.kind else {})
+
+
+def worker_died(task: tuple[Any, ...], why: str) -> dict[str, str]:
+    """The failure of a trial (a task whose first item is its TrialInput) whose worker
+    process died (``parallel_map``'s ``died``)."""
+    return failure(task[0].path, "process", MtsError(f"the process reading it died: {why}"))
 
 
 def located(path: Any, err: MtsError) -> str:
@@ -79,7 +85,7 @@ def replay_batch(
     tasks = [(i, rig, config, strict) for i in inputs]
     ids = DistinctIds()
     for inp, res in zip(
-        inputs, parallel_map(_replay_one, tasks, jobs, dask, progress), strict=True
+        inputs, parallel_map(_replay_one, tasks, jobs, dask, progress, worker_died), strict=True
     ):
         if isinstance(res, dict):
             out.failed.append(res)

@@ -298,7 +298,7 @@ def simulate_trial(
     else:
         run = run_3dmts if method == "3dmts" else run_naive
         steps, reason = run(rig, pose, HOME_Q.copy(), t0, params)
-    trial_id = f"t{spec.index:04d}-{method}"
+    trial_id = sim_trial_id(spec, method)
     p0, pn = (measured_p_ref(s, geometry.ref_index) for s in (steps[0], steps[-1]))
     summary = {
         "trial": trial_id,
@@ -357,6 +357,16 @@ def _job(args: tuple[TrialSpec, str, str, Path, str, bool, str | None]) -> dict[
     finally:
         _remove(tmp)
     return row
+
+
+def sim_trial_id(spec: TrialSpec, method: str) -> str:
+    """The simulator's name of scene ``spec`` run by ``method``."""
+    return f"t{spec.index:04d}-{method}"
+
+
+def _died(task: tuple[Any, ...], why: str) -> dict[str, str]:
+    """``_job``'s result for a trial whose process died (``parallel_map``'s ``died``)."""
+    return {"died": f"{sim_trial_id(task[0], task[1])}: {why}"}
 
 
 PARTIAL = ".partial"
@@ -506,7 +516,15 @@ def simulate_dataset(
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
     done = {n: row for n, t in enumerate(tasks) if (row := _finished(out, t)) is not None}
     todo = [t for n, t in enumerate(tasks) if n not in done]
-    fresh = iter(parallel_map(_job, todo, jobs, progress=progress))
+    made = parallel_map(_job, todo, jobs, progress=progress, died=_died)
+    lost = [r["died"] for r in made if "died" in r]
+    if lost:
+        raise MtsError(
+            f"{len(lost)} simulation(s) lost their process ({'; '.join(lost)}); the "
+            f"{len(made) - len(lost) + len(done)} finished are kept in {out}: run the same "
+            "command with --resume"
+        )
+    fresh = iter(made)
     rows = [done[n] if n in done else next(fresh) for n in range(len(tasks))]
     write_manifest(
         out / MANIFEST,
