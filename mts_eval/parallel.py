@@ -41,7 +41,7 @@ def parallel_map(
     takes no other task with it: the task it ran gives ``died(task, why)`` as its result
     and the others go on; without ``died`` it is an MtsError naming why."""
     if dask:
-        results: Iterator[Any] = _dask_map(fn, tasks, jobs, dask)
+        results: Iterator[Any] = _dask_map(fn, tasks, jobs, dask, died)
         return _collect(results, len(tasks), progress)
     if jobs <= 1 or len(tasks) <= 1:
         return _collect(map(fn, tasks), len(tasks), progress)
@@ -144,7 +144,9 @@ def _death(exitcode: int | None) -> str:
     return f"its process exited with status {exitcode} before it gave a result"
 
 
-def _dask_map(fn: Callable[[Any], Any], tasks: list[Any], jobs: int, address: str) -> Iterator[Any]:
+def _dask_map(
+    fn: Callable[[Any], Any], tasks: list[Any], jobs: int, address: str, died: Died | None
+) -> Iterator[Any]:
     try:
         from distributed import Client, LocalCluster
     except ImportError:
@@ -156,11 +158,28 @@ def _dask_map(fn: Callable[[Any], Any], tasks: list[Any], jobs: int, address: st
             ) as cluster,
             Client(cluster) as client,
         ):
-            yield from client.gather(client.map(fn, tasks, pure=False))
+            yield from _dask_results(client, fn, tasks, died)
         return
     try:
         client = Client(address, timeout=10)
     except OSError as err:
         raise MtsError(f"Dask scheduler {address}: {err}") from None
     with client:
-        yield from client.gather(client.map(fn, tasks, pure=False))
+        yield from _dask_results(client, fn, tasks, died)
+
+
+def _dask_results(
+    client: Any, fn: Callable[[Any], Any], tasks: list[Any], died: Died | None
+) -> Iterator[Any]:
+    """The tasks' results in order; a task whose workers died (Dask gives it to another
+    worker until ``distributed.scheduler.allowed-failures`` have) is ``died``'s."""
+    from distributed import KilledWorker
+
+    for task, future in zip(tasks, client.map(fn, tasks, pure=False), strict=True):
+        try:
+            yield future.result()
+        except KilledWorker:
+            why = "the Dask workers running it died (allowed-failures reached)"
+            if died is None:
+                raise MtsError(f"a task's {why}") from None
+            yield died(task, why)

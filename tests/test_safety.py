@@ -490,3 +490,29 @@ def test_a_simulation_whose_worker_dies_is_resumed(tmp_path, monkeypatch):
     monkeypatch.delenv("KILL_NAIVE")
     res = run(*args, "--resume")
     assert res.exit_code == 0 and "resumed: 1 of 2" in res.output, res.output
+
+
+def test_a_dask_task_whose_workers_die_is_listed_and_the_others_go_on():
+    """On Dask a task whose workers die is given to another until the scheduler's
+    allowed-failures are spent, then its future raises KilledWorker: that task is
+    ``died``'s and the others' results come through (a client whose futures do so, as a
+    local cluster takes seconds to start)."""
+    from types import SimpleNamespace
+
+    distributed = pytest.importorskip("distributed")
+    from mts_eval.parallel import _dask_results
+
+    class Future:
+        def __init__(self, task):
+            self.task = task
+
+        def result(self):
+            if self.task == 3:
+                raise distributed.KilledWorker(3, SimpleNamespace(address="tcp://w"), 3)
+            return self.task * self.task
+
+    client = SimpleNamespace(map=lambda fn, tasks, pure: [Future(t) for t in tasks])
+    got = list(_dask_results(client, _square_unless, [0, 1, 3, 4], lambda t, why: (t, why)))
+    assert got == [0, 1, (3, "the Dask workers running it died (allowed-failures reached)"), 16]
+    with pytest.raises(MtsError, match="the Dask workers running it died"):
+        list(_dask_results(client, _square_unless, [3], None))
