@@ -57,9 +57,6 @@ def _collect(results: Iterator[Any], total: int, progress: Progress | None) -> l
     return out
 
 
-_UNSET = object()
-
-
 def _pool_map(
     fn: Callable[[Any], Any],
     tasks: list[Any],
@@ -74,7 +71,7 @@ def _pool_map(
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
-    results: list[Any] = [_UNSET] * len(tasks)
+    results: list[Any] = [None] * len(tasks)
     todo, done = list(range(len(tasks))), 0
 
     def finished(i: int, result: Any) -> None:
