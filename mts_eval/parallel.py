@@ -84,11 +84,15 @@ def _pool_map(
         with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
             futures = [(i, pool.submit(fn, tasks[i])) for i in todo]
             broken = []
-            for i, fut in futures:
-                try:
-                    finished(i, fut.result())
-                except BrokenProcessPool:
-                    broken.append(i)
+            try:
+                for i, fut in futures:
+                    try:
+                        finished(i, fut.result())
+                    except BrokenProcessPool:
+                        broken.append(i)
+            except BaseException:  # Ctrl-C, SIGTERM, a task's error: run nothing more
+                pool.shutdown(cancel_futures=True)
+                raise
         suspects, todo = broken[: 2 * jobs + 1], broken[2 * jobs + 1 :]
         for i in suspects:
             finished(i, _alone(fn, tasks[i], died))

@@ -516,3 +516,26 @@ def test_a_dask_task_whose_workers_die_is_listed_and_the_others_go_on():
     assert got == [0, 1, (3, "the Dask workers running it died (allowed-failures reached)"), 16]
     with pytest.raises(MtsError, match="the Dask workers running it died"):
         list(_dask_results(client, _square_unless, [3], None))
+
+
+def _mark(task):
+    """Write the task's marker file after a fifth of a second."""
+    folder, k = task
+    time.sleep(0.2)
+    (folder / f"{k}.done").write_text("")
+    return k
+
+
+def test_an_interrupted_pool_runs_no_more_tasks(tmp_path):
+    """Ctrl-C or SIGTERM while trials run in processes stops the batch: the tasks no
+    worker has begun are cancelled (they ran on to the end of a 20-task batch before)."""
+    from mts_eval.parallel import parallel_map
+
+    def interrupt(done, total):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        parallel_map(_mark, [(tmp_path, k) for k in range(20)], 2, progress=interrupt)
+    time.sleep(1.0)  # any task still going would have written its marker by now
+    # the two first, those running and those queued for a worker (7 here), not all 20
+    assert len(list(tmp_path.glob("*.done"))) <= 12
