@@ -116,6 +116,10 @@ def _alone(fn: Callable[[Any], Any], task: Any, died: Died | None) -> Any:
         if died is None:
             raise MtsError(f"a worker process died ({why})") from None
         return died(task, why)
+    except BaseException:  # interrupted: the task is not waited for
+        proc.terminate()
+        proc.join()
+        raise
     finally:
         receive.close()
     proc.join()
