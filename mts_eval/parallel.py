@@ -101,22 +101,44 @@ def _pool_map(
 
 def _alone(fn: Callable[[Any], Any], task: Any, died: Died | None) -> Any:
     """``fn(task)`` in a process of its own; ``died(task, why)`` if that process dies."""
+    try:
+        return in_own_process(fn, task)
+    except ProcessDiedError as err:
+        why = _death(err.exitcode)
+        if died is None:
+            raise MtsError(f"a worker process died ({why})") from None
+        return died(task, why)
+
+
+class ProcessDiedError(Exception):
+    """``in_own_process``'s child ended without a result (``exitcode``: its exit status,
+    or minus the signal that killed it)."""
+
+    def __init__(self, exitcode: int | None) -> None:
+        super().__init__(f"process ended with exit code {exitcode}")
+        self.exitcode = exitcode
+
+
+def in_own_process(fn: Callable[[Any], Any], arg: Any) -> Any:
+    """``fn(arg)`` in a child process, so that a crash in native code (a segfault, the
+    out-of-memory killer) ends only the child: ProcessDiedError. An exception ``fn`` raises is
+    raised here; an interrupt here ends the child. Inside a daemonic process, which may
+    not start children, ``fn`` runs in place."""
     import multiprocessing
 
+    if multiprocessing.current_process().daemon:
+        return fn(arg)
     ctx = multiprocessing.get_context()
     receive, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_send, args=(fn, task, send))
+    proc = ctx.Process(target=_send, args=(fn, arg, send))
     proc.start()
     send.close()
     try:
         ok, value = receive.recv()
     except EOFError:  # it died before it could answer
         proc.join()
-        why = _death(proc.exitcode)
-        if died is None:
-            raise MtsError(f"a worker process died ({why})") from None
-        return died(task, why)
-    except BaseException:  # interrupted: the task is not waited for
+        raise ProcessDiedError(proc.exitcode) from None
+    except BaseException:  # interrupted: the child is not waited for
         proc.terminate()
         proc.join()
         raise
@@ -128,11 +150,15 @@ def _alone(fn: Callable[[Any], Any], task: Any, died: Died | None) -> Any:
     return value
 
 
-def _send(fn: Callable[[Any], Any], task: Any, conn: Any) -> None:
-    """``_alone``'s child: fn's result, or the exception it raised, through ``conn``."""
+def _send(fn: Callable[[Any], Any], arg: Any, conn: Any) -> None:
+    """``in_own_process``'s child: fn's result, or the exception it raised, through
+    ``conn`` (its crash is reported by the parent, in one line: no fault handler dump)."""
+    import faulthandler
+
+    faulthandler.disable()
     try:
-        out = (True, fn(task))
-    except Exception as err:  # noqa: BLE001 - re-raised in the parent, as a pool does
+        out = (True, fn(arg))
+    except Exception as err:  # noqa: BLE001 - re-raised in the parent
         out = (False, err)
     conn.send(out)
     conn.close()

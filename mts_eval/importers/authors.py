@@ -19,8 +19,6 @@ Unpickling runs code, so ``.pickle`` files are read only when the caller trusts 
 
 from __future__ import annotations
 
-import faulthandler
-import multiprocessing
 import pickle
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,6 +32,7 @@ from mts_eval.geometry import get_geometry
 from mts_eval.importers.base import TrialSource
 from mts_eval.layout.rig import RigProfile
 from mts_eval.model import CameraImage, LoggedValues, Step
+from mts_eval.parallel import ProcessDiedError, in_own_process
 from mts_eval.transforms import quat_to_matrix
 
 # How the authors' V-REP experiment ran (docs/authors-experiment.md); its files do not say.
@@ -55,44 +54,18 @@ def _loadmat(path: str) -> dict[str, Any]:
     return {k: v for k, v in loadmat(path, squeeze_me=True).items() if not k.startswith("__")}
 
 
-def _loadmat_child(path: str, conn: Any) -> None:
-    faulthandler.disable()  # a crash is reported by the parent, in one line
-    try:
-        conn.send((True, _loadmat(path)))
-    except Exception as err:  # noqa: BLE001 - any reader failure is one line in the parent
-        conn.send((False, f"{type(err).__name__}: {err}"))
-    conn.close()
-
-
 def _loadmat_isolated(path: Path) -> dict[str, Any]:
-    """``_loadmat`` in a forked child: scipy's reader crashes the process (SIGSEGV) on
-    some corrupt files, which must be one error line, not the end of a batch. (Inside a
-    daemonic worker, which may not fork, it runs in place.)"""
-    if multiprocessing.current_process().daemon:
-        try:
-            return _loadmat(str(path))
-        except Exception as err:  # noqa: BLE001
-            raise MtsError(f"{path}: not a readable .mat file: {err}") from None
-    ctx = multiprocessing.get_context("fork")
-    receive, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_loadmat_child, args=(str(path), send), daemon=True)
-    child.start()
-    send.close()
+    """``_loadmat`` in a process of its own: scipy's reader crashes the process (SIGSEGV)
+    on some corrupt files, which must be one error line, not the end of a batch."""
     try:
-        ok, value = receive.recv()
-    except EOFError:
-        ok, value = False, None
-    finally:
-        receive.close()
-        child.join()
-    if value is None:
+        return dict(in_own_process(_loadmat, str(path)))
+    except ProcessDiedError as err:
         raise MtsError(
             f"{path}: not a readable .mat file: scipy's reader crashed on it "
-            f"(exit code {child.exitcode}); the file is corrupt"
-        )
-    if not ok:
-        raise MtsError(f"{path}: not a readable .mat file: {value}")
-    return value
+            f"(exit code {err.exitcode}); the file is corrupt"
+        ) from None
+    except Exception as err:  # noqa: BLE001 - any reader failure is one line
+        raise MtsError(f"{path}: not a readable .mat file: {type(err).__name__}: {err}") from None
 
 
 def _load(path: Path, trust_pickle: bool) -> dict[str, Any]:
