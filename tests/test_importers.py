@@ -208,6 +208,26 @@ def test_truncated_and_corrupt_files(tmp_path):
             assert "Traceback" not in res.output and str(bad) in res.output
 
 
+def test_a_bag_without_its_index_says_why(tmp_path):
+    """A ROS 1 bag whose index was never written (rosbag record stopped before it closed
+    the file: its header's index_pos is 0) or lies past the end (a copy cut short) is one
+    line that says which, and how to recover it."""
+    path = write(tmp_path, "ros1", make_trial(n_steps=3, labels=False))
+    data = bytearray(path.read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    index_pos = int.from_bytes(data[at : at + 8], "little")
+    unindexed = tmp_path / "unindexed.bag"
+    unindexed.write_bytes(bytes(data[:at]) + bytes(8) + bytes(data[at + 8 :]))
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bytes(data[: index_pos - 100]))
+    for bad, said in (
+        (unindexed, "it has no index: its rosbag record was stopped before it closed the file"),
+        (cut, f"it ends at byte {index_pos - 100}, before its index at byte {index_pos}"),
+    ):
+        res = CliRunner().invoke(main, ["replay", str(bad), "--out", str(tmp_path / "o")])
+        assert res.exit_code == 2 and said in res.output and "rosbag reindex" in res.output
+
+
 def test_custom_rig_hits_malformed_images(tmp_path):
     if not FIXTURES.exists():
         pytest.skip("../shared/fixtures absent")

@@ -153,7 +153,9 @@ class RosbagsRecording:
             self.reader = _AnyReader([path], default_typestore=typestore_with(msg_texts))
             self.reader.open()
         except (AnyReaderError, OSError, ValueError, KeyError, IndexError) as err:
-            raise MtsError(f"{path}: cannot be read as a ROS bag: {err}") from None
+            gap = zerocopy.ros1_index_gap(path) if path.is_file() else None
+            said = f" ({gap})" if gap else ""
+            raise MtsError(f"{path}: cannot be read as a ROS bag: {err}{said}") from None
         self.info = self._info(metadata)
 
     def _info(self, metadata: dict[str, Any]) -> RecordingInfo:

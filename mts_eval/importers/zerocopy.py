@@ -87,6 +87,37 @@ def _ros1_fields(header: memoryview) -> dict[bytes, bytes]:
     return fields
 
 
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
+def ros1_index_gap(path: Path) -> str | None:
+    """Why a ROS 1 bag's index cannot be read, where its bag header says so: none written
+    (rosbag record stopped before it closed the file) or one past the file's end (a copy
+    cut short); None where the header does not say (or the file is no ROS 1 bag)."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+            size = fh.seek(0, 2)
+    except OSError:
+        return None
+    if not head.startswith(ROS1_MAGIC) or len(head) < len(ROS1_MAGIC) + 4:
+        return None
+    (hlen,) = _U32.unpack_from(head, len(ROS1_MAGIC))
+    fields = _ros1_fields(memoryview(head)[len(ROS1_MAGIC) + 4 : len(ROS1_MAGIC) + 4 + hlen])
+    index_pos = int.from_bytes(fields.get(b"index_pos", b""), "little")
+    if b"index_pos" in fields and index_pos == 0:
+        return (
+            "it has no index: its rosbag record was stopped before it closed the file "
+            "(`rosbag reindex` rebuilds the index from what was written)"
+        )
+    if index_pos > size:
+        return (
+            f"it ends at byte {size}, before its index at byte {index_pos}: the file is cut "
+            "short (copy it again; `rosbag reindex` recovers what is left)"
+        )
+    return None
+
+
 # A message record's header as rosbags and rospy write it (op, conn, time) and as the C++
 # rosbag does (its fields sorted by name: conn, op, time); any other is parsed field by field.
 _OP, _CONN = b"\x04\x00\x00\x00op=", b"\t\x00\x00\x00conn="
