@@ -161,18 +161,24 @@ VIEWS = {
     seed=st.integers(0, 10_000),
     shape=st.tuples(st.integers(1, 40), st.integers(1, 40)),
     flip=st.sampled_from([(1, 1), (-1, 1), (1, -1), (-1, -1)]),
+    value=st.sampled_from([255, 1, 7]),
+    wide=st.booleans(),
 )
-def test_a_masks_centroid_is_its_pixels_mean_position_in_any_view(seed, shape, flip):
-    """Exactly the mean (x, y) of its non-zero pixels, a flipped view's too (summed as its
-    buffer lies, the moments flipped in integers)."""
-    from mts_eval.segment.base import mask_centroid
+def test_a_masks_centroid_is_its_pixels_mean_position_in_any_view(seed, shape, flip, value, wide):
+    """Exactly the mean (x, y) of its non-zero pixels, whatever their value (a 0/1 mask's
+    was 1/255 of it), a flipped view's too (summed as its buffer lies, the moments
+    flipped in integers), and a mask wider than the compiled sums hold (``wide``)."""
+    from unittest import mock
+
+    from mts_eval.segment import base
 
     rng = np.random.default_rng(seed)
-    buf = (rng.random(shape) < rng.random()).astype(np.uint8) * 255
+    buf = (rng.random(shape) < rng.random()).astype(np.uint8) * np.uint8(value)
     view = buf[:: flip[0], :: flip[1]]
     ys, xs = np.nonzero(np.ascontiguousarray(view))
     want = None if not xs.size else (xs.sum() / xs.size, ys.sum() / ys.size)
-    assert mask_centroid(view) == want
+    with mock.patch.object(base, "WIDEST", 0 if wide else base.WIDEST):
+        assert base.mask_centroid(view) == want
 
 
 @settings(max_examples=30, deadline=None)

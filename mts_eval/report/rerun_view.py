@@ -210,7 +210,8 @@ def _segmentation(step: Step, im: Any, segmenter: Segmenter | None) -> np.ndarra
         return np.ascontiguousarray(gt)
     if segmenter is None:
         return None
-    return segmenter.segment(im.rgb).mask8 // 255 * np.uint8(LABEL_TARGET)
+    target = segmenter.segment(im.rgb).mask  # any non-zero value (a 0/1 mask's too)
+    return target.astype(np.uint8) * np.uint8(LABEL_TARGET)
 
 
 def save_rrd(

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any, Protocol, runtime_checkable
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -102,28 +102,43 @@ def from_mask(mask8: NDArray[np.uint8]) -> Segmentation:
 
 
 def mask_centroid(mask8: NDArray[np.uint8]) -> Centroid:
-    """Mean pixel position of a 0/255 mask (the binary image moments m10/m00, m01/m00,
-    from exact integer row and column sums, one rounding each); None when empty. A mask
-    that is a flipped view (a rotated camera's) is summed as its buffer lies, and its
-    moments flipped in integers (OpenCV would first copy it, three times)."""
+    """Mean pixel position of a mask's non-zero pixels (the binary image moments m10/m00,
+    m01/m00, from exact integer sums, one rounding each); None when empty. A mask that is
+    a flipped view (a rotated camera's) is summed as its buffer lies, and its moments
+    flipped in integers. Any non-zero value is target, as in ``Segmentation.mask`` (the
+    moments of the values gave a 0/1 mask's centroid 1/255 of its place)."""
     rows_back, cols_back = mask8.strides[0] < 0, mask8.strides[1] < 0
     base = mask8[:: -1 if rows_back else 1, :: -1 if cols_back else 1]
-    count = cv2.countNonZero(base)
-    if not count:
+    if base.shape[1] > WIDEST:
+        ys, xs = np.nonzero(base)
+        n, sx, sy = xs.size, int(xs.sum()), int(ys.sum())
+    else:
+        n, sx, sy = (int(v) for v in _moments(np.ascontiguousarray(base)))
+    if not n:
         return None
     h, w = base.shape
-    cols = cv2.reduce(base, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0]
-    rows = cv2.reduce(base, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
-    total = 255 * count
-    m10, m01 = int(cols @ _ramp(w)), int(rows @ _ramp(h))
-    m10 = (w - 1) * total - m10 if cols_back else m10  # column j of the view is w-1-j here
-    m01 = (h - 1) * total - m01 if rows_back else m01
-    return m10 / total, m01 / total
+    sx = (w - 1) * n - sx if cols_back else sx  # column j of the view is w-1-j here
+    sy = (h - 1) * n - sy if rows_back else sy
+    return sx / n, sy / n
 
 
-@lru_cache(maxsize=16)
-def _ramp(n: int) -> NDArray[np.int64]:
-    return np.arange(n, dtype=np.int64)
+WIDEST = 92_681  # the widest row whose column numbers sum below 2^32 (``_moments``)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _moments(mask):  # type: ignore[no-untyped-def]
+    """The count of a 2-D array's non-zero elements and the sums of their column and row
+    numbers, in one pass: per row in uint32 (exact up to WIDEST columns), which the
+    compiler vectorises 8 wide (three OpenCV passes took 20-35 against 11 us per 224 x 224)."""
+    n = sx = sy = 0
+    for y in range(mask.shape[0]):
+        row, count, xs = mask[y], np.uint32(0), np.uint32(0)
+        for x in range(mask.shape[1]):
+            hit = np.uint32(row[x] != 0)
+            count = np.uint32(count + hit)
+            xs = np.uint32(xs + hit * np.uint32(x))
+        n, sx, sy = n + int(count), sx + int(xs), sy + int(count) * y
+    return n, sx, sy
 
 
 def segment_batch(
