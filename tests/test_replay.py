@@ -1101,6 +1101,40 @@ def test_tune_without_optuna_says_how_to_install_it(dataset, tmp_path, monkeypat
     assert not (tmp_path / "t").exists()
 
 
+@pytest.mark.parametrize("p", [15.7, float("nan"), -0.1])
+def test_a_segmenter_s_p_that_is_no_share_is_one_error_line(
+    small_dataset, tmp_path, monkeypatch, p
+):
+    """A plugin's p as a percentage, a NaN or below 0 was scored as a share (every 3DMTS
+    trial stopped at p_max at once with a percentage); now replay, sweep and simulate
+    name the segmenter, the step, the camera and the value."""
+    from mts_eval import segment
+    from mts_eval.segment.base import Segmentation
+
+    class Percent:
+        name = "percent"
+
+        def __init__(self, spec="percent"):
+            self.spec = spec
+
+        def segment(self, rgb, labels=None):
+            return Segmentation(np.zeros(rgb.shape[:2], np.uint8), p, None)
+
+        def sweep(self, rgb, log_taus):
+            return np.full(len(log_taus), p)
+
+    monkeypatch.setitem(segment.SEGMENTERS, "percent", Percent)
+    said = f"step 0, camera 0: segmenter percent gave p = {p!r}: not a share of the image in [0, 1]"
+    for args in (
+        ["replay", small_dataset, "--segmenter", "percent"],
+        ["sweep", small_dataset, "--segmenter", "percent", "--grid", "log_tau=-3,-2"],
+        ["simulate", tmp_path / "sim", "--grid", "real", "--trials", "1", "--segmenter", "percent"],
+    ):
+        res = run(*args, "--out", tmp_path / "o") if args[0] != "simulate" else run(*args)
+        assert res.exit_code == 2 and said in res.output, res.output
+        assert not (tmp_path / "o").exists()
+
+
 def test_a_plugin_segmenter_with_a_sweep_takes_a_tau_grid(dataset, tmp_path, monkeypatch):
     """Tau grids go to any segmenter with ``sweep`` (the SupportsSweep protocol), not only
     to rotated-hsv-gaussian: a toy one whose p is 0.01 k at the k-th threshold gives

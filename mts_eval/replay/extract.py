@@ -21,7 +21,7 @@ from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
 from mts_eval.segment import get_segmenter
-from mts_eval.segment.base import SupportsSweep
+from mts_eval.segment.base import SupportsSweep, require_shares
 
 
 @dataclass
@@ -170,6 +170,8 @@ def _camera_p(
             s = seg.segment(im.rgb, labels)
             out[im.index] = s.p
             ref_c = s.centroid if im.index == ref else ref_c
+    cams = [im.index for im in step.images]
+    require_shares(out[cams], getattr(seg, "name", type(seg).__name__), f"step {step.index}", cams)
     return out, {ref: ref_c}
 
 

@@ -90,6 +90,22 @@ def require_rgb(rgb: NDArray[np.generic], who: str) -> None:
         raise MtsError(f"{who}: the image is empty ({rgb.shape[1]}x{rgb.shape[0]} pixels)")
 
 
+def require_shares(
+    p: NDArray[np.float64], who: str, where: str, cameras: Sequence[int] = ()
+) -> None:
+    """A segmenter's p (a row per camera of ``cameras``) are shares of the image, eq. 1's
+    p in [0, 1]: a NaN, a percentage or a pixel count (a plugin's) would be scored as
+    one, so it is an error line naming the segmenter, ``where``, the camera and the value."""
+    bad = np.flatnonzero(~((p >= 0) & (p <= 1)))
+    if bad.size:
+        row = int(bad[0]) // max(p.size // max(len(cameras), 1), 1)
+        cam = f", camera {cameras[row]}" if cameras else ""
+        raise MtsError(
+            f"{where}{cam}: segmenter {who} gave p = {float(p.flat[bad[0]])!r}: not a share "
+            "of the image in [0, 1]"
+        )
+
+
 def check_rgb(rgb: NDArray[np.generic], who: str) -> NDArray[np.uint8]:
     """``require_rgb``, then the image as a contiguous array (one OpenCV pass for a view)."""
     require_rgb(rgb, who)

@@ -27,6 +27,7 @@ from mts_eval.method import (
 )
 from mts_eval.model import CameraImage, GroundTruth, LoggedValues, Step
 from mts_eval.segment import Segmenter
+from mts_eval.segment.base import require_shares
 from mts_eval.sim.render import render
 from mts_eval.sim.truth import TRUTH_H, TRUTH_H_FINE, true_gradient
 
@@ -136,6 +137,8 @@ class SimRig:
             images.append(CameraImage(i, rgb, t_ns, dep if depth and ref else None))
             labels[i] = lab
             segs.append(self.segmenter.segment(rgb, lab))
+        name = getattr(self.segmenter, "name", type(self.segmenter).__name__)
+        require_shares(np.array([sg.p for sg in segs]), name, f"step {k}", range(len(segs)))
         step = Step(
             k,
             t_ns,
