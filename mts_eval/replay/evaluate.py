@@ -90,6 +90,19 @@ def _gradients(
     return grad, residual, diffs
 
 
+def _truth_cached(
+    data: TrialData, config: ReplayConfig, g: ArrayGeometry, p: NDArray[np.float64], tau: int
+) -> dict[str, NDArray[Any]]:
+    """``_truth_columns``, kept per trial for what they depend on (the gradient form, the
+    geometry, the threshold and the filter of p; not the weights): a sweep's weights at
+    one threshold score the same estimate of grad p against the truth."""
+    window = config.window if config.moving_average else 0
+    key = (config.gradient, g.spec, g.offsets.tobytes(), g.cameras, tau, window)
+    if key not in data.truth_cache:
+        data.truth_cache[key] = _truth_columns(data, config, g, p)
+    return data.truth_cache[key]
+
+
 def _truth_columns(
     data: TrialData, config: ReplayConfig, g: ArrayGeometry, p: NDArray[np.float64]
 ) -> dict[str, NDArray[Any]]:
@@ -302,7 +315,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "logged_p_ref": data.logged_p_ref,
         **({"p_ref_measured": p_score} if filtered else {}),
         "angle_to_logged_deg": angle_deg(grad, logged_dir),
-        **_truth_columns(data, config, g, p),
+        **_truth_cached(data, config, g, p, tau_index),
         **_subset_columns(config, g, p, m, grad),
         **_estimator_columns(data, config, g, p, m, grad),
         "x": data.position[:, 0],

@@ -58,6 +58,8 @@ class TrialData:
     recorded: dict[str, Any] = field(default_factory=dict)
     assumed: dict[str, Any] = field(default_factory=dict)  # what the importer assumed
     m_cache: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    # the true-gradient columns per (form, geometry, threshold, filter): no weight changes them
+    truth_cache: dict[tuple[Any, ...], dict[str, NDArray[Any]]] = field(default_factory=dict)
     robot: Robot | None = None  # the rig's robot, whose joints ``q`` are
     robot_assumed: bool = False  # the rig names no URDF: ``robot`` is the shipped one
     # a single-view estimator's output per step: direction (steps, 3), pitch and roll
