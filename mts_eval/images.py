@@ -35,8 +35,8 @@ _FLIP = {(True, True): -1, (True, False): 0, (False, True): 1, (False, False): N
 def layout(img: NDArray[np.uint8]) -> Layout | None:
     """The Layout of a 3-channel uint8 image that is a contiguous buffer with some axes
     reversed; None for anything else (another dtype, a 90-degree rotation, ...). Asked
-    once per image segmented: 1.2 us (a frozen dataclass and a tuple built per call took
-    3.5)."""
+    once per image segmented: 2.7 us (3.5 with a frozen dataclass and the index built per
+    call)."""
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         return None
     s0, s1, s2 = img.strides

@@ -145,7 +145,7 @@ WIDEST = 92_681  # the widest row whose column numbers sum below 2^32 (``_moment
 def _moments(mask):  # type: ignore[no-untyped-def]
     """The count of a 2-D array's non-zero elements and the sums of their column and row
     numbers, in one pass: per row in uint32 (exact up to WIDEST columns), which the
-    compiler vectorises 8 wide (three OpenCV passes took 20-35 against 11 us per 224 x 224)."""
+    compiler vectorises 8 wide: 11 us per 224 x 224, where three OpenCV passes took 20-35."""
     n = sx = sy = 0
     for y in range(mask.shape[0]):
         row, count, xs = mask[y], np.uint32(0), np.uint32(0)
