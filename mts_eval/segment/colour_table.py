@@ -11,14 +11,15 @@ g - b and b - r, and bounds on the share of r that g and b may reach, all taken 
 table itself, so they are exact. A first, vectorised pass tests every pixel against the
 hull in 8-bit operations; a block of 8 pixels that has none inside is 0 without a lookup,
 the others are looked up. Measured on a 2-core AMD EPYC VM per 224 x 224 image (best of
-15), against one bit per colour looked up for every pixel (the session-10 kernel):
+15; session 11, with session 19's figures after its changes), against one bit per colour
+looked up for every pixel (the session-10 kernel):
 
-- a noisy scene of green leaves and a red target: 17 us for the hull pass, 35 us in all,
-  against 45 us;
+- a noisy scene of green leaves and a red target: 17 us for the hull pass, 35 us in all
+  (13.6 and 30), against 45 us;
 - the simulator's view (brown ground, whose colours are near the target's: the
   differences alone let 46 % of its pixels through, the red shares 10 %): 40 against 36
-  us; without the red shares it took 60 us, and the scene 29 us;
-- a random image, every block inside the hull: about 70 us, what a plain lookup costs.
+  us (31-33); without the red shares it took 60 us, and the scene 29 us;
+- a random image, every block inside the hull: about 70 us (67), what a plain lookup costs.
 
 The yes/no table has two levels: per (g, b) the number of a distinct 256-bit row over r
 (uint16, 128 KiB) and the distinct rows (32 B each; for the default Gaussian 1,338 rows,
