@@ -410,7 +410,7 @@ def test_digest_of_a_file_and_of_a_folder(tmp_path):
 
 def _square_unless(task):
     """A task's square; task 3 kills its own process (what the out-of-memory killer or a
-    crash in a native library does), task 5 exits without a result."""
+    crash in a native library does), task 5 exits without a result, task 8 raises."""
     if task == 3:
         os.kill(os.getpid(), signal.SIGKILL)
     if task == 5:
@@ -422,7 +422,7 @@ def _square_unless(task):
 
 def test_a_worker_process_that_dies_takes_no_other_task_with_it():
     """Without the isolation, a process pool that loses a worker fails every unfinished
-    task with a traceback (BrokenProcessPool): a batch of 800 trials was lost to one."""
+    task with a traceback (BrokenProcessPool): a 12-trial replay --jobs 2 wrote nothing."""
     from mts_eval.parallel import parallel_map
 
     got = parallel_map(_square_unless, list(range(8)), 2, died=lambda t, why: (t, why))
