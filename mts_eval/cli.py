@@ -854,7 +854,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
-    warnings = _warn(replay_warnings(trials, steps))
+    warnings = _warn(replay_warnings(trials, steps) + result.notes)
     return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings)
 
 

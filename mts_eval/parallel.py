@@ -32,6 +32,7 @@ def parallel_map(
     dask: str | None = None,
     progress: Progress | None = None,
     died: Died | None = None,
+    said: Callable[[str], None] | None = None,
 ) -> list[Any]:
     """``fn`` over ``tasks``: in this process (``jobs`` 1), in ``jobs`` processes, or with
     ``dask`` (a scheduler address, or "local" for a local cluster of ``jobs`` worker
@@ -39,13 +40,15 @@ def parallel_map(
 
     A worker process that dies (killed for want of memory, a crash in a native library)
     takes no other task with it: the task it ran gives ``died(task, why)`` as its result
-    and the others go on; without ``died`` it is an MtsError naming why."""
+    and the others go on; without ``died`` it is an MtsError naming why. ``said`` is told
+    each time tasks were run again so (their results are the same; the machine may be
+    short of memory)."""
     if dask:
         results: Iterator[Any] = _dask_map(fn, tasks, jobs, dask, died)
         return _collect(results, len(tasks), progress)
     if jobs <= 1 or len(tasks) <= 1:
         return _collect(map(fn, tasks), len(tasks), progress)
-    return _pool_map(fn, tasks, jobs, progress, died)
+    return _pool_map(fn, tasks, jobs, progress, died, said)
 
 
 def _collect(results: Iterator[Any], total: int, progress: Progress | None) -> list[Any]:
@@ -63,6 +66,7 @@ def _pool_map(
     jobs: int,
     progress: Progress | None,
     died: Died | None,
+    said: Callable[[str], None] | None = None,
 ) -> list[Any]:
     """``parallel_map`` on a process pool. When a worker dies the pool breaks and every
     unfinished task with it; the pool hands tasks out in order, so the one that died is
@@ -94,6 +98,11 @@ def _pool_map(
                 pool.shutdown(cancel_futures=True)
                 raise
         suspects, todo = broken[: 2 * jobs + 1], broken[2 * jobs + 1 :]
+        if broken and said is not None:
+            said(
+                f"a worker process died with {len(broken)} task(s) unfinished: they were "
+                f"run again, {len(suspects)} of them each in a process of its own"
+            )
         for i in suspects:
             finished(i, _alone(fn, tasks[i], died))
     return results

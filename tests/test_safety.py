@@ -2,6 +2,7 @@
 mix, interruptions leave nothing half-written, and bad settings fail in one line first."""
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -466,6 +467,33 @@ def test_a_replay_whose_worker_dies_lists_that_trial_and_writes_the_others(
     assert sorted(trials["trial"]) == ["t0000-3dmts", "t0000-naive", "t0001-3dmts"]
     failed = pd.read_csv(tmp_path / "r" / "failures.csv")
     assert failed["stage"].tolist() == ["process"]
+
+
+def test_a_worker_killed_once_costs_no_trial_and_is_said(small_dataset, tmp_path, monkeypatch):
+    """A worker killed from outside (the out-of-memory killer picks a process, not a
+    trial): the trials it took with it run again and all are replayed, with the same
+    numbers, and a warning line (and run.json) says so, the machine may be short of
+    memory."""
+    from mts_eval.replay import batch
+
+    real, marker = batch.extract, tmp_path / "killed"
+
+    def extract(inp, *args, **kw):
+        if inp.path.name == "t0001-naive.bag" and not marker.exists():
+            marker.write_text("")
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(inp, *args, **kw)
+
+    monkeypatch.setattr(batch, "extract", extract)
+    common = [small_dataset, "--segmenter", "logged"]
+    res = run("replay", *common, "--jobs", "2", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    assert "warning: a worker process died with " in res.output
+    said = json.loads((tmp_path / "r" / "run.json").read_text())["warnings"]
+    assert any("they were run again" in w for w in said)
+    again = pd.read_csv(tmp_path / "r" / "trials.csv")
+    assert run("replay", *common, "--out", tmp_path / "s").exit_code == 0
+    pd.testing.assert_frame_equal(again, pd.read_csv(tmp_path / "s" / "trials.csv"))
 
 
 def test_a_simulation_whose_worker_dies_is_resumed(tmp_path, monkeypatch):

@@ -3,7 +3,7 @@ listed, results in input order."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from mts_eval.errors import MtsError
@@ -21,6 +21,7 @@ class BatchResult:
     trials: list[dict[str, Any]]
     steps: list[dict[str, Any]]
     failed: list[dict[str, str]]
+    notes: list[str] = field(default_factory=list)  # of the batch: tasks run again
 
 
 def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) -> Any:
@@ -84,9 +85,8 @@ def replay_batch(
     out = BatchResult([], [], [])
     tasks = [(i, rig, config, strict) for i in inputs]
     ids = DistinctIds()
-    for inp, res in zip(
-        inputs, parallel_map(_replay_one, tasks, jobs, dask, progress, worker_died), strict=True
-    ):
+    results = parallel_map(_replay_one, tasks, jobs, dask, progress, worker_died, out.notes.append)
+    for inp, res in zip(inputs, results, strict=True):
         if isinstance(res, dict):
             out.failed.append(res)
             continue
