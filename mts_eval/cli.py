@@ -1074,10 +1074,12 @@ def sweep(
     grid = parse_sweep_grid(list(grid_items))
     _given_once(grid.values, "--grid")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
+    notes: list[str] = []  # tasks run again after a worker died
     with _progress("sweeping") as progress:
         rows, failed = run_sweep(
-            trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"], progress
-        )
+            trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"], progress,
+            notes.append,
+        )  # fmt: skip
     _print_failures(failed)
     if rows.empty:
         raise MtsError(f"no trial could be swept ({len(failed)} failed); nothing written")
@@ -1087,7 +1089,7 @@ def sweep(
 
         params |= {"holdout": holdout, "holdout_seed": holdout_seed}
         rows = rows.assign(held_out=held_out(rows, holdout, holdout_seed).to_numpy())
-    _rank_and_write(rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw)
+    _rank_and_write(rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw, notes=notes)
 
 
 @main.command()
@@ -1181,6 +1183,7 @@ def tune(
     space = parse_space(list(space_items), tau_levels)
     _given_once(space.names(), "--space")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
+    notes: list[str] = []  # tasks run again after a worker died
     with _progress("reading") as progress:
         tuning, failed = prepare(
             trial_inputs,
@@ -1192,6 +1195,7 @@ def tune(
             kw["jobs"],
             kw["dask"],
             progress,
+            notes.append,
         )
     _print_failures(failed)
     if not tuning.data:
@@ -1213,8 +1217,9 @@ def tune(
     extra = {"study": str(db.resolve()), "optuna_trials": len(study.trials)}
     table = study_table(study)
     _rank_and_write(
-        rows, grid_of(space), best_by, inputs, trial_inputs, failed, params, out, kw, table, extra
-    )
+        rows, grid_of(space), best_by, inputs, trial_inputs, failed, params, out, kw, table, extra,
+        notes,
+    )  # fmt: skip
 
 
 def _held_out_line(
@@ -1246,9 +1251,11 @@ def _rank_and_write(
     kw: dict[str, Any],
     study: Any = None,
     extra: dict[str, Any] | None = None,
+    notes: list[str] | None = None,
 ) -> None:
     """Rank the settings of a sweep (or a tune's ``study``), print the best with the
-    command that reproduces it, and write the output folder."""
+    command that reproduces it, and write the output folder (``notes``: warnings of the
+    batch, a worker's death)."""
     from mts_eval.replay import config_dict
     from mts_eval.replay.config import derived_weight
     from mts_eval.report.runs import replay_warnings, write_sweep
@@ -1275,7 +1282,7 @@ def _rank_and_write(
         else replay_command(best, keys, list(inputs), _config(kw), _reading_args(kw))
     )
     params = {**params, **config_dict(_config(kw))}
-    warnings = _warn(replay_warnings(rows))
+    warnings = _warn(replay_warnings(rows) + list(notes or []))
     if inert:
         warnings += _warn([inert_text(inert, best_by)])
     extra = {"inert": inert, "replay_command": command, **(extra or {})}

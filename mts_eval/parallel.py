@@ -11,6 +11,7 @@ from typing import Any
 from mts_eval.errors import MtsError
 
 Progress = Callable[[int, int], None]  # (tasks done, tasks in all)
+Said = Callable[[str], None]  # told a line for the user (tasks run again)
 
 
 def usable_cores() -> int:
@@ -32,7 +33,7 @@ def parallel_map(
     dask: str | None = None,
     progress: Progress | None = None,
     died: Died | None = None,
-    said: Callable[[str], None] | None = None,
+    said: Said | None = None,
 ) -> list[Any]:
     """``fn`` over ``tasks``: in this process (``jobs`` 1), in ``jobs`` processes, or with
     ``dask`` (a scheduler address, or "local" for a local cluster of ``jobs`` worker
@@ -66,7 +67,7 @@ def _pool_map(
     jobs: int,
     progress: Progress | None,
     died: Died | None,
-    said: Callable[[str], None] | None = None,
+    said: Said | None = None,
 ) -> list[Any]:
     """``parallel_map`` on a process pool. When a worker dies the pool breaks and every
     unfinished task with it; the pool hands tasks out in order, so the one that died is

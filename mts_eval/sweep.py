@@ -23,7 +23,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
-from mts_eval.parallel import Progress, parallel_map
+from mts_eval.parallel import Progress, Said, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
@@ -144,9 +144,10 @@ def run_sweep(
     jobs: int = 1,
     dask: str | None = None,
     progress: Progress | None = None,
+    said: Said | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
     """One tidy row per (trial, setting), in input order; and the failed trials. Every
-    setting is checked before any trial is read."""
+    setting is checked before any trial is read. ``said``: ``parallel_map``'s."""
     for s in grid.settings():
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
     segmenters = grid.values.get("segmenter", [base.segmenter])
@@ -157,7 +158,7 @@ def run_sweep(
     failed: list[dict[str, str]] = []
     tasks = [(i, rig, grid, base) for i in inputs]
     ids = DistinctIds()
-    results = parallel_map(_sweep_one, tasks, jobs, dask, progress, worker_died)
+    results = parallel_map(_sweep_one, tasks, jobs, dask, progress, worker_died, said)
     for inp, res in zip(inputs, results, strict=True):
         if isinstance(res, dict):
             failed.append(res)

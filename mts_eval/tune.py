@@ -29,7 +29,7 @@ from mts_eval.errors import MtsError
 from mts_eval.fileio import digest, spec_files
 from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
-from mts_eval.parallel import Progress, parallel_map
+from mts_eval.parallel import Progress, Said, parallel_map
 from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
 from mts_eval.replay.config import with_weights
@@ -173,17 +173,18 @@ def prepare(
     jobs: int = 1,
     dask: str | None = None,
     progress: Progress | None = None,
+    said: Said | None = None,
 ) -> tuple[Tuning, list[dict[str, str]]]:
     """Read and segment every trial once (for the whole threshold ladder), and check each
-    at every geometry and gradient form of the space; the trials that fail are listed."""
+    at every geometry and gradient form of the space; the trials that fail are listed.
+    ``said``: ``parallel_map``'s."""
     if space.log_taus:
         require_sweep([base.segmenter], "a tau space")
     threshold_once([base.segmenter], bool(space.log_taus))
     tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
     data, failed, ids = [], [], DistinctIds()
-    for inp, res in zip(
-        inputs, parallel_map(_extract_one, tasks, jobs, dask, progress, worker_died), strict=True
-    ):
+    results = parallel_map(_extract_one, tasks, jobs, dask, progress, worker_died, said)
+    for inp, res in zip(inputs, results, strict=True):
         if isinstance(res, dict):
             failed.append(res)
             continue

@@ -494,6 +494,12 @@ def test_a_worker_killed_once_costs_no_trial_and_is_said(small_dataset, tmp_path
     again = pd.read_csv(tmp_path / "r" / "trials.csv")
     assert run("replay", *common, "--out", tmp_path / "s").exit_code == 0
     pd.testing.assert_frame_equal(again, pd.read_csv(tmp_path / "s" / "trials.csv"))
+    from mts_eval import sweep
+
+    marker.unlink()  # a sweep says it too
+    monkeypatch.setattr(sweep, "extract", extract)
+    res = run("sweep", *common, "--grid", "eps=1,2", "--jobs", "2", "--out", tmp_path / "w")
+    assert res.exit_code == 0 and "warning: a worker process died with " in res.output
 
 
 def test_a_simulation_whose_worker_dies_is_resumed(tmp_path, monkeypatch):
