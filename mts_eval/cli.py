@@ -584,6 +584,7 @@ def simulate(
                 resume,
                 geom_spec,
                 estimator,
+                lambda line: click.echo(f"warning: {line}", err=True),
             )
     except KeyboardInterrupt:
         done = len(list((out_dir / "recordings").glob("t*")))

@@ -524,6 +524,17 @@ def test_a_simulation_whose_worker_dies_is_resumed(tmp_path, monkeypatch):
     monkeypatch.delenv("KILL_NAIVE")
     res = run(*args, "--resume")
     assert res.exit_code == 0 and "resumed: 1 of 2" in res.output, res.output
+    marker = tmp_path / "killed"  # killed once from outside: run again, and said
+
+    def killed_once(spec, method, *args, **kw):
+        if method == "naive" and not marker.exists():
+            marker.write_text("")
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(spec, method, *args, **kw)
+
+    monkeypatch.setattr(sim_run, "simulate_trial", killed_once)
+    res = run("simulate", tmp_path / "t", *args[2:])
+    assert res.exit_code == 0 and "warning: a worker process died with " in res.output
 
 
 def test_a_dask_task_whose_workers_die_is_listed_and_the_others_go_on():

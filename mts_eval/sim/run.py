@@ -31,7 +31,7 @@ from mts_eval.layout.manifest import MANIFEST, write_manifest
 from mts_eval.layout.rig import get_rig
 from mts_eval.method import delta_area_pct
 from mts_eval.model import Trial
-from mts_eval.parallel import parallel_map
+from mts_eval.parallel import Said, parallel_map
 from mts_eval.registry import with_full_paths
 from mts_eval.schema import check_keys, matches, type_name
 from mts_eval.segment import get_segmenter
@@ -488,10 +488,12 @@ def simulate_dataset(
     resume: bool = False,
     geometry: str | None = None,
     estimator: str | None = None,
+    said: Said | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
     """Simulate a grid into ``out``: recordings/, manifest.toml (written last: a folder
     without it is unfinished) and simulation.json. With ``resume``, recordings that read
-    back whole are kept. Returns the summary rows and how many recordings were kept."""
+    back whole are kept. Returns the summary rows and how many recordings were kept.
+    ``said``: ``parallel_map``'s (scenes run again after a worker died)."""
     if fmt not in EXT:
         raise MtsError(f"unknown format {fmt!r}; known: {', '.join(EXT)}")
     grid = load_grid(grid_name)
@@ -516,7 +518,7 @@ def simulate_dataset(
     tasks = [(s, m, segmenter, out, fmt, compressed, estimator) for s in specs for m in methods]
     done = {n: row for n, t in enumerate(tasks) if (row := _finished(out, t)) is not None}
     todo = [t for n, t in enumerate(tasks) if n not in done]
-    made = parallel_map(_job, todo, jobs, progress=progress, died=_died)
+    made = parallel_map(_job, todo, jobs, progress=progress, died=_died, said=said)
     lost = [r["died"] for r in made if "died" in r]
     if lost:
         raise MtsError(
