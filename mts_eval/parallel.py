@@ -67,7 +67,7 @@ def _pool_map(
     jobs: int,
     progress: Progress | None,
     died: Died | None,
-    said: Said | None = None,
+    said: Said | None,
 ) -> list[Any]:
     """``parallel_map`` on a process pool. When a worker dies the pool breaks and every
     unfinished task with it; the pool hands tasks out in order, so the one that died is

@@ -173,7 +173,7 @@ def _camera_p(
             out[im.index] = s.p
             ref_c = s.centroid if im.index == ref else ref_c
     cams = [im.index for im in step.images]
-    require_shares(out[cams], getattr(seg, "name", type(seg).__name__), f"step {step.index}", cams)
+    require_shares(out[cams], seg, f"step {step.index}", cams)
     return out, {ref: ref_c}
 
 

@@ -91,13 +91,14 @@ def require_rgb(rgb: NDArray[np.generic], who: str) -> None:
 
 
 def require_shares(
-    p: NDArray[np.float64], who: str, where: str, cameras: Sequence[int] = ()
+    p: NDArray[np.float64], segmenter: Any, where: str, cameras: Sequence[int] = ()
 ) -> None:
-    """A segmenter's p (a row per camera of ``cameras``) are shares of the image, eq. 1's
+    """``segmenter``'s p (a row per camera of ``cameras``) are shares of the image, eq. 1's
     p in [0, 1]: a NaN, a percentage or a pixel count (a plugin's) would be scored as
     one, so it is an error line naming the segmenter, ``where``, the camera and the value."""
     bad = np.flatnonzero(~((p >= 0) & (p <= 1)))
     if bad.size:
+        who = getattr(segmenter, "name", type(segmenter).__name__)
         row = int(bad[0]) // max(p.size // max(len(cameras), 1), 1)
         cam = f", camera {cameras[row]}" if cameras else ""
         raise MtsError(

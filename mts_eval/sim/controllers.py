@@ -137,8 +137,8 @@ class SimRig:
             images.append(CameraImage(i, rgb, t_ns, dep if depth and ref else None))
             labels[i] = lab
             segs.append(self.segmenter.segment(rgb, lab))
-        name = getattr(self.segmenter, "name", type(self.segmenter).__name__)
-        require_shares(np.array([sg.p for sg in segs]), name, f"step {k}", range(len(segs)))
+        shares = np.array([sg.p for sg in segs])
+        require_shares(shares, self.segmenter, f"step {k}", range(len(segs)))
         step = Step(
             k,
             t_ns,

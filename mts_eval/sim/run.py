@@ -383,7 +383,7 @@ def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
     ones written, else None (a recording without that proof is removed, to be simulated
     again)."""
     spec, method, _, _, fmt, _, _ = task
-    path = out / "recordings" / f"t{spec.index:04d}-{method}{EXT[fmt]}"
+    path = out / "recordings" / f"{sim_trial_id(spec, method)}{EXT[fmt]}"
     note = out / PROGRESS / f"{path.name}.json"
     try:
         done = json.loads(note.read_text())
