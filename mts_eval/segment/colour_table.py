@@ -199,8 +199,7 @@ def _unaligned_load(width: int) -> Any:
 
         def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
             data = context.make_array(sig.args[0])(context, builder, args[0]).data
-            at = context.cast(builder, args[1], sig.args[1], types.intp)
-            ptr = builder.bitcast(builder.gep(data, [at]), ir.IntType(width).as_pointer())
+            ptr = builder.bitcast(builder.gep(data, [args[1]]), ir.IntType(width).as_pointer())
             return builder.load(ptr, align=1)
 
         return sig, codegen
