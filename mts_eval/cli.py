@@ -707,6 +707,14 @@ def _replay_options(fn: Any) -> Any:
         ),
         _jobs_option(ranged=False),  # checked with the other settings
         click.option(
+            "--threads",
+            type=int,
+            default=None,
+            show_default="the usable cores over the worker processes busy",
+            help="Threads segmenting each capture's images at once, in each worker process "
+            "(rotated-hsv-gaussian; the same p on any number).",
+        ),
+        click.option(
             "--dask",
             default=None,
             metavar="ADDRESS",
@@ -802,8 +810,8 @@ def _check_settings(
         refuse_overlap(Path(out), [Path(i) for i in inputs] + [i.path for i in trial_inputs])
         if Path(out).exists() and not kw["force"]:
             raise MtsError(f"{out} exists; use --force to replace it")
-    if config.segmenter != LOGGED:
-        get_segmenter(config.segmenter)
+    seg = None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
+    _check_threads(kw["threads"], seg)
     if config.geometry:  # a subset alone ("cameras=plus") is checked on a 3 x 3 array
         get_geometry(config.geometry, get_geometry("harvey-2019"))
     if config.estimator:
@@ -814,6 +822,27 @@ def _check_settings(
     for name in names:  # every rig named, and its robot, loads once before any trial
         rig_robot(get_rig(name))
     return _with_chosen_rig(trial_inputs, kw["rig_name"])
+
+
+def _check_threads(threads: int | None, seg: Any) -> None:
+    """--threads: from 1 to numba's most; a warning where more than one cannot be used
+    (``seg`` None: p as logged)."""
+    from mts_eval.segment.base import SupportsMany
+    from mts_eval.segment.threads import max_threads, parallel_layer
+
+    if threads is None:
+        return
+    if not 1 <= threads <= max_threads():
+        raise MtsError(f"--threads must be from 1 to {max_threads()} (the cores), got {threads}")
+    if threads == 1:
+        return
+    why = parallel_layer()
+    if seg is None:
+        why = "p is read from the log"
+    elif why is None and not isinstance(seg, SupportsMany):
+        why = f"segmenter {seg.name} segments one image at a time"
+    if why:
+        click.echo(f"warning: --threads {threads}: each capture on one thread: {why}", err=True)
 
 
 def _with_chosen_rig(trial_inputs: list[TrialInput], rig_name: str | None) -> list[TrialInput]:
@@ -850,7 +879,14 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     trial_inputs = _check_settings(config, kw, inputs)
     with _progress("replaying") as progress:
         result = replay_batch(
-            trial_inputs, _rig(kw), config, kw["jobs"], kw["dask"], kw["strict"], progress
+            trial_inputs,
+            _rig(kw),
+            config,
+            kw["jobs"],
+            kw["dask"],
+            kw["strict"],
+            progress,
+            kw["threads"],
         )
     _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
@@ -1079,7 +1115,7 @@ def sweep(
     with _progress("sweeping") as progress:
         rows, failed = run_sweep(
             trial_inputs, _rig(kw), grid, _config(kw), kw["jobs"], kw["dask"], progress,
-            notes.append,
+            notes.append, kw["threads"],
         )  # fmt: skip
     _print_failures(failed)
     if rows.empty:
@@ -1197,6 +1233,7 @@ def tune(
             kw["dask"],
             progress,
             notes.append,
+            kw["threads"],
         )
     _print_failures(failed)
     if not tuning.data:

@@ -23,7 +23,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
-from mts_eval.parallel import Progress, Said, parallel_map
+from mts_eval.parallel import Progress, Said, parallel_map, worker_threads
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
@@ -116,13 +116,13 @@ def setting_row(
     }
 
 
-def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfig]) -> Any:
-    inp, rig, grid, base = args
+def _sweep_one(args: tuple[TrialInput, RigProfile | None, SweepGrid, ReplayConfig, int]) -> Any:
+    inp, rig, grid, base, threads = args
     rows = []
     settings = [with_weights(s, base) for s in grid.settings()]
     try:
         for seg_spec in grid.values.get("segmenter", [base.segmenter]):
-            data = extract(inp, rig, seg_spec, grid.log_taus)  # read and segment once
+            data = extract(inp, rig, seg_spec, grid.log_taus, threads=threads)  # read once
             for geom in grid.values.get("geometry", [base.geometry]):
                 for t_index in range(max(len(grid.log_taus), 1)):
                     for s in settings:
@@ -145,9 +145,11 @@ def run_sweep(
     dask: str | None = None,
     progress: Progress | None = None,
     said: Said | None = None,
+    threads: int | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
     """One tidy row per (trial, setting), in input order; and the failed trials. Every
-    setting is checked before any trial is read. ``said``: ``parallel_map``'s."""
+    setting is checked before any trial is read. ``said``: ``parallel_map``'s;
+    ``threads``: ``worker_threads``'."""
     for s in grid.settings():
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
     segmenters = grid.values.get("segmenter", [base.segmenter])
@@ -156,7 +158,8 @@ def run_sweep(
         require_sweep(segmenters, "a tau grid")
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
-    tasks = [(i, rig, grid, base) for i in inputs]
+    threads = worker_threads(threads, jobs, len(inputs), dask)
+    tasks = [(i, rig, grid, base, threads) for i in inputs]
     ids = DistinctIds()
     results = parallel_map(_sweep_one, tasks, jobs, dask, progress, worker_died, said)
     for inp, res in zip(inputs, results, strict=True):

@@ -29,7 +29,7 @@ from mts_eval.errors import MtsError
 from mts_eval.fileio import digest, spec_files
 from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
-from mts_eval.parallel import Progress, Said, parallel_map
+from mts_eval.parallel import Progress, Said, parallel_map, worker_threads
 from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
 from mts_eval.replay.config import with_weights
@@ -130,10 +130,12 @@ def _suggest(trial: Any, space: Space) -> tuple[dict[str, Any], int]:
     return _setting(trial.params, space)
 
 
-def _extract_one(args: tuple[TrialInput, RigProfile | None, str, tuple[float, ...], bool]) -> Any:
-    inp, rig, segmenter, log_taus, strict = args
+def _extract_one(
+    args: tuple[TrialInput, RigProfile | None, str, tuple[float, ...], bool, int],
+) -> Any:
+    inp, rig, segmenter, log_taus, strict, threads = args
     try:
-        return extract(inp, rig, segmenter, log_taus, strict)
+        return extract(inp, rig, segmenter, log_taus, strict, threads=threads)
     except MtsError as err:
         return failure(inp.path, "read", err)
 
@@ -174,14 +176,16 @@ def prepare(
     dask: str | None = None,
     progress: Progress | None = None,
     said: Said | None = None,
+    threads: int | None = None,
 ) -> tuple[Tuning, list[dict[str, str]]]:
     """Read and segment every trial once (for the whole threshold ladder), and check each
     at every geometry and gradient form of the space; the trials that fail are listed.
-    ``said``: ``parallel_map``'s."""
+    ``said``: ``parallel_map``'s; ``threads``: ``worker_threads``'."""
     if space.log_taus:
         require_sweep([base.segmenter], "a tau space")
     threshold_once([base.segmenter], bool(space.log_taus))
-    tasks = [(i, rig, base.segmenter, space.log_taus, strict) for i in inputs]
+    threads = worker_threads(threads, jobs, len(inputs), dask)
+    tasks = [(i, rig, base.segmenter, space.log_taus, strict, threads) for i in inputs]
     data, failed, ids = [], [], DistinctIds()
     results = parallel_map(_extract_one, tasks, jobs, dask, progress, worker_died, said)
     for inp, res in zip(inputs, results, strict=True):

@@ -1251,6 +1251,48 @@ def test_jobs_default_to_the_usable_cores_and_change_no_result(
         pd.testing.assert_frame_equal(read(tmp_path / "a" / name), read(tmp_path / "b" / name))
 
 
+def test_threads_change_no_result_and_are_checked(small_dataset, tmp_path, monkeypatch):
+    """A replay whose captures are segmented on two threads at once writes what one
+    thread writes (and really ran the threaded kernel); --threads out of range is one
+    error line, and a segmenter that segments one image at a time says so."""
+    import mts_eval.segment.colour_table as colour_table
+
+    calls, real = [], colour_table._mask_many
+
+    def spy(*args):
+        calls.append(len(args[0]))
+        return real(*args)
+
+    monkeypatch.setattr(colour_table, "_mask_many", spy)
+    args = ["replay", small_dataset, "--out"]
+    assert run(*args, tmp_path / "one", "--threads", "1").exit_code == 0
+    assert not calls
+    res = run(*args, tmp_path / "two", "--threads", "2")
+    assert res.exit_code == 0, res.output
+    assert calls and "--threads" not in res.output
+    for name in ("trials.csv", "steps.parquet"):
+        read = pd.read_csv if name.endswith("csv") else pd.read_parquet
+        pd.testing.assert_frame_equal(read(tmp_path / "one" / name), read(tmp_path / "two" / name))
+    for bad in ("0", "100000"):
+        res = run(*args, tmp_path / "bad", "--threads", bad)
+        assert res.exit_code != 0 and "--threads must be from 1 to" in res.output
+        assert "Traceback" not in res.output and not (tmp_path / "bad").exists()
+    res = run(*args, tmp_path / "gt", "--threads", "2", "--segmenter", "ground-truth")
+    assert res.exit_code == 0
+    assert "--threads 2: each capture on one thread: segmenter ground-truth" in res.output
+    import mts_eval.segment.threads as threads
+
+    monkeypatch.setattr(threads, "parallel_layer", lambda: "Intel TBB is not installed")
+    calls.clear()
+    res = run(*args, tmp_path / "no-tbb", "--threads", "2")
+    assert res.exit_code == 0 and not calls
+    assert "--threads 2: each capture on one thread: Intel TBB is not installed" in res.output
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "one" / "trials.csv"),
+        pd.read_csv(tmp_path / "no-tbb" / "trials.csv"),
+    )
+
+
 def test_trials_that_start_without_a_target_are_said(small_dataset, tmp_path):
     """A scene whose first view shows no target has nothing to improve, yet both methods
     are scored there (dA 0 for a 3DMTS trial that stops at once) and count in the means

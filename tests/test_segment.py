@@ -314,6 +314,62 @@ def test_ground_truth_segmenter_and_batch():
         seg.segment(rgb)
 
 
+def _views(rng, n):
+    """n images of a capture in every layout a recording hands out: contiguous RGB, a
+    BGR buffer's view, a rotated camera's (both axes reversed), a 90-degree turn (copied
+    before segmenting), read-only buffers beside writable ones, and two sizes."""
+    out = []
+    for k in range(n):
+        rgb, _ = pepper_image(int(rng.integers(1 << 16)), size=(64 + 8 * (k % 2), 48))
+        rgb = rgb if k % 3 else rng.integers(0, 256, rgb.shape, dtype=np.uint8)  # every colour
+        kind = k % 5
+        if kind == 1:
+            rgb = np.ascontiguousarray(rgb[..., ::-1])[..., ::-1]
+        elif kind == 2:
+            rgb = np.ascontiguousarray(rgb[::-1, ::-1])[::-1, ::-1]
+        elif kind == 3:
+            rgb = np.ascontiguousarray(rgb.transpose(1, 0, 2)).transpose(1, 0, 2)
+        elif kind == 4:
+            rgb = np.frombuffer(rgb.tobytes(), np.uint8).reshape(rgb.shape)  # read-only
+        out.append(rgb)
+    return out
+
+
+@pytest.mark.parametrize("spec", ["", ",morph=3,largest=true"])
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 11), threads=st.integers(1, 2))
+def test_threads_give_each_image_its_own_mask(spec, seed, n, threads):
+    """A capture segmented on several threads at once: each image's mask, p and centroid
+    are those of segmenting it alone (a threshold near the scenes' colours)."""
+    seg = get_segmenter(f"rotated-hsv-gaussian:log_tau=-14{spec}")
+    images = _views(np.random.default_rng(seed), n)
+    together = segment_batch(seg, images, threads=threads)
+    for rgb, s in zip(images, together, strict=True):
+        alone = seg.segment(rgb)
+        assert np.array_equal(s.mask8, alone.mask8) and s.p == alone.p
+        assert s.centroid == alone.centroid
+
+
+def test_threads_load_tbb_where_numba_can_use_it():
+    """Where the tbb wheel installs (Linux x86_64) more than one thread really runs:
+    TBB loads, and a capture's kernel starts numba's TBB layer."""
+    import platform
+
+    import numba
+
+    from mts_eval.segment.threads import parallel_layer, parallel_ready
+
+    if not (platform.system() == "Linux" and platform.machine() == "x86_64"):
+        pytest.skip("the tbb wheel is for Linux x86_64")
+    assert parallel_layer() is None
+    assert parallel_ready(2) or numba.config.NUMBA_NUM_THREADS < 2
+    if parallel_ready(2):
+        segment_batch(
+            get_segmenter("rotated-hsv-gaussian"), _views(np.random.default_rng(0), 3), threads=2
+        )
+        assert numba.threading_layer() == "tbb"
+
+
 def test_unknown_segmenter_and_plugin(monkeypatch):
     with pytest.raises(MtsError, match="unknown segmenter 'cnn'"):
         get_segmenter("cnn")

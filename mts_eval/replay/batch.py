@@ -8,7 +8,7 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
-from mts_eval.parallel import Progress, parallel_map
+from mts_eval.parallel import Progress, parallel_map, worker_threads
 from mts_eval.replay.config import ReplayConfig
 from mts_eval.replay.evaluate import evaluate
 from mts_eval.replay.extract import extract
@@ -24,10 +24,10 @@ class BatchResult:
     notes: list[str] = field(default_factory=list)  # of the batch: tasks run again
 
 
-def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool]) -> Any:
-    inp, rig, config, strict = args
+def _replay_one(args: tuple[TrialInput, RigProfile | None, ReplayConfig, bool, int]) -> Any:
+    inp, rig, config, strict, threads = args
     try:
-        data = extract(inp, rig, config.segmenter, strict=strict, estimator=config.estimator)
+        data = extract(inp, rig, config.segmenter, (), strict, config.estimator, threads)
     except MtsError as err:
         return failure(inp.path, "read", err)
     try:
@@ -79,11 +79,14 @@ def replay_batch(
     dask: str | None = None,
     strict: bool = False,
     progress: Progress | None = None,
+    threads: int | None = None,
 ) -> BatchResult:
     """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
-    is listed and the others go on. ``strict``: a dropped capture fails its trial."""
+    is listed and the others go on. ``strict``: a dropped capture fails its trial.
+    ``threads``: ``worker_threads``'."""
     out = BatchResult([], [], [])
-    tasks = [(i, rig, config, strict) for i in inputs]
+    threads = worker_threads(threads, jobs, len(inputs), dask)
+    tasks = [(i, rig, config, strict, threads) for i in inputs]
     ids = DistinctIds()
     results = parallel_map(_replay_one, tasks, jobs, dask, progress, worker_died, out.notes.append)
     for inp, res in zip(inputs, results, strict=True):

@@ -21,7 +21,7 @@ from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
 from mts_eval.segment import get_segmenter
-from mts_eval.segment.base import SupportsSweep, require_shares
+from mts_eval.segment.base import SupportsSweep, require_shares, segment_batch
 
 
 @dataclass
@@ -138,12 +138,19 @@ def _logged_p_ref(step: Any, ref: int) -> float:
 
 
 def _camera_p(
-    seg: Any, step: Any, taus: tuple[float, ...], n: int, ref: int, sweeps: bool = False
+    seg: Any,
+    step: Any,
+    taus: tuple[float, ...],
+    n: int,
+    ref: int,
+    sweeps: bool = False,
+    threads: int = 1,
 ) -> tuple[NDArray, Any]:
     """(cameras, taus) p of one step, and the reference camera's centroid (tau 0; None
-    when a sweep gives p only). A step may hold every camera, the reference camera only
-    (an end image: the other cameras' p are NaN) or none (p_ref then comes from the log);
-    any other gap is an error naming the cameras."""
+    when a sweep gives p only), the images segmented on ``threads`` threads where the
+    segmenter can. A step may hold every camera, the reference camera only (an end
+    image: the other cameras' p are NaN) or none (p_ref then comes from the log); any
+    other gap is an error naming the cameras."""
     out = np.full((n, max(len(taus), 1)), np.nan)
     present = {im.index for im in step.images}
     missing = sorted(set(range(n)) - present)
@@ -164,12 +171,14 @@ def _camera_p(
             raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
         out[ref] = _logged_p_ref(step, ref)
     ref_c = None
-    for im in step.images:
-        labels = step.ground_truth.labels.get(im.index) if step.ground_truth else None
-        if sweeps:  # a segmenter with a tau sweep (SupportsSweep), and taus
+    if sweeps:  # a segmenter with a tau sweep (SupportsSweep), and taus
+        for im in step.images:
             out[im.index] = seg.sweep(im.rgb, taus)
-        else:
-            s = seg.segment(im.rgb, labels)
+    else:
+        truth = step.ground_truth
+        labels = [truth.labels.get(im.index) if truth else None for im in step.images]
+        images = [im.rgb for im in step.images]
+        for im, s in zip(step.images, segment_batch(seg, images, labels, threads), strict=True):
             out[im.index] = s.p
             ref_c = s.centroid if im.index == ref else ref_c
     cams = [im.index for im in step.images]
@@ -200,13 +209,15 @@ def extract(
     taus: tuple[float, ...] = (),
     strict: bool = False,
     estimator: str | None = None,
+    threads: int = 1,
 ) -> TrialData:
     """Read one trial and compute its per-step, per-camera quantities (see TrialData).
 
     ``taus`` (log thresholds, ascending) sweep a rotated-HSV Gaussian segmenter. A capture
     the synchroniser dropped (a camera without an image for it) is noted in the trial
     (``dropped``), or with ``strict`` is an error. ``estimator`` (a spec) runs a
-    single-view estimator on every step's reference image."""
+    single-view estimator on every step's reference image. Each capture's images are
+    segmented on ``threads`` threads where the segmenter can (the same p)."""
     assumed_rig = rig_assumed(inp, rig)  # the default's, said
     src = open_input(inp, rig)
     rig = src.rig
@@ -225,7 +236,7 @@ def extract(
             if seg is None:
                 p, cents = _logged_p(step, n, geometry.ref_index)
             else:
-                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index, sweeps)
+                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index, sweeps, threads)
             ref_c = cents.get(geometry.ref_index)
             if sweeps and ref_c is None and seg is not None:
                 ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid

@@ -158,12 +158,26 @@ def _moments(mask):  # type: ignore[no-untyped-def]
     return n, sx, sy
 
 
+@runtime_checkable
+class SupportsMany(Protocol):
+    """A segmenter that segments a capture's images on several threads at once, giving
+    what ``segment`` gives each (it takes no labels)."""
+
+    def segment_many(
+        self, images: Sequence[NDArray[np.uint8]], threads: int
+    ) -> list[Segmentation]: ...
+
+
 def segment_batch(
     segmenter: Segmenter,
     images: Sequence[NDArray[np.uint8]],
     labels: Sequence[NDArray[np.uint8] | None] | None = None,
+    threads: int = 1,
 ) -> list[Segmentation]:
-    """The n images of one capture, in camera order."""
+    """The n images of one capture, in camera order: on ``threads`` threads where the
+    segmenter can (``SupportsMany``), else one after another."""
+    if threads > 1 and isinstance(segmenter, SupportsMany):
+        return segmenter.segment_many(images, threads)
     labs = labels if labels is not None else [None] * len(images)
     return [segmenter.segment(im, lab) for im, lab in zip(images, labs, strict=True)]
 

@@ -33,6 +33,7 @@ its own, the same transposed), then bit ``r & 31`` of word ``r >> 5`` of that ro
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,6 +46,7 @@ from numpy.typing import NDArray
 
 from mts_eval.images import contiguous_rgb, layout
 from mts_eval.segment.base import require_rgb
+from mts_eval.segment.threads import parallel_ready
 
 NOTHING = np.array([1, 0] * 6 + [0, 0], np.int16)  # the hull of no colour: r >= 1 and r <= 0
 SHARE_STEPS = 32  # the red-share bounds in 32nds: r >> 1 ... r >> 5
@@ -373,7 +375,9 @@ def _scratch(shape: tuple[int, ...]) -> NDArray[np.uint8]:
     return buf
 
 
-def _pixels(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], bool, int | None]:
+def _pixels(
+    rgb: NDArray[np.uint8], who: str, own: bool = False
+) -> tuple[NDArray[np.uint8], bool, int | None]:
     """The buffer the compiled passes read (C-contiguous H x W x 3: pixel i at bytes
     3i..3i+2), whether it holds B, G, R, and the cv2.flip code taking its pixel grid to
     the image's (None: the same grid).
@@ -381,13 +385,14 @@ def _pixels(rgb: NDArray[np.uint8], who: str) -> tuple[NDArray[np.uint8], bool, 
     A rotated or BGR camera's image is a view of its message buffer with axes reversed:
     the passes read that buffer as it lies, and the per-pixel results are flipped back as
     a view (``_on_grid``), so no pixel is copied. Any other layout (a 90-degree rotation,
-    padded rows) is first copied by one OpenCV pass into a per-thread buffer."""
+    padded rows) is first copied by one OpenCV pass into a per-thread buffer (with
+    ``own``, a buffer of its own: several images are then read at once)."""
     require_rgb(rgb, who)
     if rgb.flags.c_contiguous:
         return rgb, False, None
     lay = layout(rgb)
     if lay is None:
-        return contiguous_rgb(rgb, _scratch(rgb.shape)), False, None
+        return contiguous_rgb(rgb, None if own else _scratch(rgb.shape)), False, None
     return lay.base, lay.bgr, lay.flip
 
 
@@ -413,6 +418,57 @@ def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDAr
     mask, index = (_mask_bgr, table.index_bgr) if bgr else (_mask_rgb, table.index)
     count = mask(buf, table.hull, index, table.rows, out)
     return _on_grid(out, flip), int(count)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, boundscheck=False)
+def _mask_many(bufs, bgr, hull, index, index_bgr, rows, outs, counts):  # type: ignore[no-untyped-def]
+    """``_mask_rgb`` or ``_mask_bgr`` of each buffer of a tuple (by ``bgr``), the images
+    shared among numba's threads (``decide_many``)."""
+    for k in numba.prange(len(bufs)):
+        if bgr[k]:
+            counts[k] = _mask_bgr(bufs[k], hull, index_bgr, rows, outs[k])
+        else:
+            counts[k] = _mask_rgb(bufs[k], hull, index, rows, outs[k])
+
+
+def decide_many(
+    table: DecisionTable, images: Sequence[NDArray[np.uint8]], who: str, threads: int
+) -> list[tuple[NDArray[np.uint8], int]]:
+    """``decide`` of each image, the same masks and counts, the images segmented on
+    ``threads`` threads at once (one compiled call: threads of Python around each image's
+    30-60 us pass hold the GIL, and gave 1.05 times one thread). With one thread, or one
+    image, it is ``decide`` in turn."""
+    if threads <= 1 or len(images) <= 1 or not parallel_ready(threads):
+        return [decide(table, im, who) for im in images]
+    numba.set_num_threads(threads)
+    out = []
+    for start in range(0, len(images), MANY):
+        out += _decide_many(table, images[start : start + MANY], who)
+    return out
+
+
+MANY = 9  # images per compiled call: a tuple's length is compiled for, so fewer are padded
+_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
+_NO_IMAGE.flags.writeable = False
+
+
+def _decide_many(
+    table: DecisionTable, images: Sequence[NDArray[np.uint8]], who: str
+) -> list[tuple[NDArray[np.uint8], int]]:
+    """``decide_many`` of at most MANY images, in one call of ``_mask_many``."""
+    bufs, bgr, flips = [_NO_IMAGE] * MANY, np.zeros(MANY, np.bool_), []
+    for k, rgb in enumerate(images):
+        buf, bgr[k], flip = _pixels(rgb, who, own=True)
+        bufs[k] = buf.view()
+        bufs[k].flags.writeable = False  # one array type (a message's buffer is read-only)
+        flips.append(flip)
+    outs = [np.empty(rgb.shape[:2], np.uint8) for rgb in images]
+    outs += [np.empty((0, 0), np.uint8)] * (MANY - len(images))
+    counts = np.empty(MANY, np.int64)
+    _mask_many(
+        tuple(bufs), bgr, table.hull, table.index, table.index_bgr, table.rows, tuple(outs), counts
+    )
+    return [(_on_grid(o, f), int(c)) for o, f, c in zip(outs, flips, counts)]
 
 
 def shares_above(

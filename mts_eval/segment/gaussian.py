@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +30,14 @@ from numpy.typing import ArrayLike, NDArray
 from mts_eval.errors import MtsError
 from mts_eval.fileio import atomic_write_text
 from mts_eval.segment.base import Segmentation, check_rgb, from_mask, keep_largest
-from mts_eval.segment.colour_table import DecisionTable, LevelTable, decide, lookup, shares_above
+from mts_eval.segment.colour_table import (
+    DecisionTable,
+    LevelTable,
+    decide,
+    decide_many,
+    lookup,
+    shares_above,
+)
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -218,6 +226,14 @@ class RotatedHsvGaussian:
         if self.morph > 1 or self.largest:
             return from_mask(self.postprocess(mask8))
         return Segmentation(mask8, count / mask8.size)
+
+    def segment_many(self, images: Sequence[NDArray[np.uint8]], threads: int) -> list[Segmentation]:
+        """``segment`` of each of a capture's images, on ``threads`` threads at once
+        (``decide_many``): the same masks and p."""
+        decided = decide_many(self.table, images, self.name, threads)
+        if self.morph > 1 or self.largest:
+            return [from_mask(self.postprocess(mask8)) for mask8, _ in decided]
+        return [Segmentation(mask8, count / mask8.size) for mask8, count in decided]
 
     def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
