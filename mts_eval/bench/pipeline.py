@@ -68,10 +68,11 @@ DATASET_TRIALS = 4  # recordings of 40 captures each
 def replay_figures() -> Figures:
     """Replay (and a sweep) of a 4-trial dataset against reading the same files' raw bytes
     with rosbags alone (in one process). The replay runs as the CLI's does, on the usable
-    cores (``replay_jobs_speedup``: against one process); the sweep's cost is against the
-    replay in one process, as both ran. Each timed replay starts with no typestore parsed
-    (``cold``); the trials after the first share the one their rig's definitions give, as
-    in any batch."""
+    cores (``replay_jobs_speedup``: against one process on one thread); in one process,
+    each capture's images segmented on as many threads (``replay_threads_speedup``); the
+    sweep's cost is against the replay in one process on one thread. Each timed replay
+    starts with no typestore parsed (``cold``); the trials after the first share the one
+    their rig's definitions give, as in any batch."""
     rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
     trial = bench_trial(40)
     with tempfile.TemporaryDirectory() as tmp:
@@ -86,18 +87,26 @@ def replay_figures() -> Figures:
             for p in paths:
                 _raw_read(p)
 
+        def replay_one_process(threads: int) -> None:
+            replay_batch(inputs, rig, config, threads=threads)
+
+        def sweep_one_thread() -> None:
+            run_sweep(inputs, rig, grid, config, threads=1)
+
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
         jobs = usable_cores()
         t = interleaved_best(
             {
                 "raw": (raw_all, 1),
                 "one": (lambda: _cold_then(replay_batch, inputs, rig, config, jobs), 1),
-                "serial": (lambda: _cold_then(replay_batch, inputs, rig, config), 1),
-                "swept": (lambda: _cold_then(run_sweep, inputs, rig, grid, config), 1),
+                "serial": (lambda: _cold_then(replay_one_process, 1), 1),
+                "threaded": (lambda: _cold_then(replay_one_process, jobs), 1),
+                "swept": (lambda: _cold_then(sweep_one_thread), 1),
             },
             3,
         )
         raw, one, serial, swept = t["raw"], t["one"], t["serial"], t["swept"]
+        threaded = t["threaded"]
     captures = len(trial) * DATASET_TRIALS
     return {
         "replay_vs_raw": figure(raw / one, "ratio", ">= 0.8"),
@@ -105,6 +114,9 @@ def replay_figures() -> Figures:
         "replay_jobs_speedup": figure(serial / one, "x", "none set"),
         "replay_captures_per_s": figure(captures / one, "captures/s", "none set"),
         "replay_serial_vs_raw": figure(raw / serial, "ratio", "none set (one process)"),
+        "replay_threads_speedup": figure(
+            serial / threaded, "x", f"none set (one process: {jobs} threads against 1)"
+        ),
         "sweep80_cost_ratio": figure(swept / serial, "ratio", "<= 3"),
     }
 

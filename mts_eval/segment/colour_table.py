@@ -468,7 +468,7 @@ def _decide_many(
     _mask_many(
         tuple(bufs), bgr, table.hull, table.index, table.index_bgr, table.rows, tuple(outs), counts
     )
-    return [(_on_grid(o, f), int(c)) for o, f, c in zip(outs, flips, counts)]
+    return [(_on_grid(outs[k], flips[k]), int(counts[k])) for k in range(len(images))]
 
 
 def shares_above(
