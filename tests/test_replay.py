@@ -1280,6 +1280,18 @@ def test_threads_change_no_result_and_are_checked(small_dataset, tmp_path, monke
     res = run(*args, tmp_path / "gt", "--threads", "2", "--segmenter", "ground-truth")
     assert res.exit_code == 0
     assert "--threads 2: each capture on one thread: segmenter ground-truth" in res.output
+    res = run(
+        "sweep",
+        small_dataset,
+        "--grid",
+        "log_tau=-20,-15",
+        "--threads",
+        "2",
+        "--out",
+        tmp_path / "s",
+    )
+    assert res.exit_code == 0, res.output
+    assert "--threads 2: each capture on one thread: a threshold grid sweeps" in res.output
     import mts_eval.segment.threads as threads
 
     monkeypatch.setattr(threads, "parallel_layer", lambda: "Intel TBB is not installed")
