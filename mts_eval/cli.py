@@ -712,7 +712,7 @@ def _replay_options(fn: Any) -> Any:
             default=None,
             show_default="the usable cores over the worker processes busy",
             help="Threads segmenting each capture's images at once, in each worker process "
-            "(rotated-hsv-gaussian, not over a threshold grid; the same p on any number).",
+            "(rotated-hsv-gaussian; the same p on any number).",
         ),
         click.option(
             "--dask",
@@ -789,11 +789,10 @@ def _estimator_option(fn: Any) -> Any:
 
 
 def _check_settings(
-    config: ReplayConfig, kw: dict[str, Any], inputs: tuple[str, ...], tau_grid: bool = False
+    config: ReplayConfig, kw: dict[str, Any], inputs: tuple[str, ...]
 ) -> list[TrialInput]:
     """The trials to read; fails once, before any trial is read, on settings that would
-    fail every trial (and on an --out that would replace an input). ``tau_grid``: the
-    images are swept over thresholds (one at a time, whatever --threads says)."""
+    fail every trial (and on an --out that would replace an input)."""
     from mts_eval.fileio import refuse_overlap
     from mts_eval.geometry import get_geometry
     from mts_eval.importers import expand_inputs, get_rig, refuse_same_content
@@ -812,7 +811,7 @@ def _check_settings(
         if Path(out).exists() and not kw["force"]:
             raise MtsError(f"{out} exists; use --force to replace it")
     seg = None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
-    _check_threads(kw["threads"], seg, tau_grid)
+    _check_threads(kw["threads"], seg)
     if config.geometry:  # a subset alone ("cameras=plus") is checked on a 3 x 3 array
         get_geometry(config.geometry, get_geometry("harvey-2019"))
     if config.estimator:
@@ -825,7 +824,7 @@ def _check_settings(
     return _with_chosen_rig(trial_inputs, kw["rig_name"])
 
 
-def _check_threads(threads: int | None, seg: Any, tau_grid: bool) -> None:
+def _check_threads(threads: int | None, seg: Any) -> None:
     """--threads: from 1 to numba's most; a warning where more than one cannot be used
     (``seg`` None: p as logged)."""
     from mts_eval.segment.base import SupportsMany
@@ -840,8 +839,6 @@ def _check_threads(threads: int | None, seg: Any, tau_grid: bool) -> None:
     why = parallel_layer()
     if seg is None:
         why = "p is read from the log"
-    elif tau_grid:
-        why = "a threshold grid sweeps one image at a time"
     elif why is None and not isinstance(seg, SupportsMany):
         why = f"segmenter {seg.name} segments one image at a time"
     if why:
@@ -1113,7 +1110,7 @@ def sweep(
 
     grid = parse_sweep_grid(list(grid_items))
     _given_once(grid.values, "--grid")
-    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs, bool(grid.log_taus))
+    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("sweeping") as progress:
         rows, failed = run_sweep(
@@ -1222,9 +1219,7 @@ def tune(
     require_optuna()  # the extra is installed, before any trial is read
     space = parse_space(list(space_items), tau_levels)
     _given_once(space.names(), "--space")
-    trial_inputs = _check_settings(
-        _config(kw), {**kw, "out": out}, inputs, bool(space.log_taus)
-    )  # refuses --out
+    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("reading") as progress:
         tuning, failed = prepare(

@@ -1253,8 +1253,9 @@ def test_jobs_default_to_the_usable_cores_and_change_no_result(
 
 def test_threads_change_no_result_and_are_checked(small_dataset, tmp_path, monkeypatch):
     """A replay whose captures are segmented on two threads at once writes what one
-    thread writes (and really ran the threaded kernel); --threads out of range is one
-    error line, and a segmenter that segments one image at a time says so."""
+    thread writes (and really ran the threaded kernel), also in worker processes and in
+    a threshold sweep; --threads out of range is one error line, and a segmenter that
+    segments one image at a time says so."""
     import mts_eval.segment.colour_table as colour_table
 
     calls, real = [], colour_table._mask_many
@@ -1280,18 +1281,19 @@ def test_threads_change_no_result_and_are_checked(small_dataset, tmp_path, monke
     res = run(*args, tmp_path / "gt", "--threads", "2", "--segmenter", "ground-truth")
     assert res.exit_code == 0
     assert "--threads 2: each capture on one thread: segmenter ground-truth" in res.output
-    res = run(
-        "sweep",
-        small_dataset,
-        "--grid",
-        "log_tau=-20,-15",
-        "--threads",
-        "2",
-        "--out",
-        tmp_path / "s",
+    # worker processes forked after this one ran TBB's threads, on two threads each
+    assert run(*args, tmp_path / "forked", "--jobs", "2", "--threads", "2").exit_code == 0
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "one" / "steps.parquet"),
+        pd.read_parquet(tmp_path / "forked" / "steps.parquet"),
     )
-    assert res.exit_code == 0, res.output
-    assert "--threads 2: each capture on one thread: a threshold grid sweeps" in res.output
+    sweep = ["sweep", small_dataset, "--grid", "log_tau=-20:-14:4", "--out"]
+    for n in ("1", "2"):
+        assert run(*sweep, tmp_path / f"s{n}", "--threads", n).exit_code == 0
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "s1" / "sweep_trials.csv"),
+        pd.read_csv(tmp_path / "s2" / "sweep_trials.csv"),
+    )
     import mts_eval.segment.threads as threads
 
     monkeypatch.setattr(threads, "parallel_layer", lambda: "Intel TBB is not installed")

@@ -18,6 +18,7 @@ from mts_eval.errors import MtsError
 from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_TARGET
 from mts_eval.segment import GaussianModel, fit, get_segmenter, segment_batch
+from mts_eval.segment.base import sweep_batch
 from mts_eval.segment.colour_table import colour_hull
 from mts_eval.segment.evaluate import evaluate_tau_grid
 from mts_eval.segment.gaussian import RotatedHsvGaussian
@@ -348,6 +349,18 @@ def test_threads_give_each_image_its_own_mask(spec, seed, n, threads):
         alone = seg.segment(rgb)
         assert np.array_equal(s.mask8, alone.mask8) and s.p == alone.p
         assert s.centroid == alone.centroid
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 11))
+def test_threads_give_each_image_its_own_sweep(seed, n):
+    """A capture swept over thresholds on two threads at once: each image's p are those
+    of sweeping it alone."""
+    seg = get_segmenter("rotated-hsv-gaussian")
+    taus = np.linspace(-24.0, -10.0, 7)
+    images = _views(np.random.default_rng(seed), n)
+    for rgb, p in zip(images, sweep_batch(seg, images, taus, threads=2), strict=True):
+        assert np.array_equal(p, seg.sweep(rgb, taus))
 
 
 def test_threads_load_tbb_where_numba_can_use_it():

@@ -21,7 +21,7 @@ from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
 from mts_eval.segment import get_segmenter
-from mts_eval.segment.base import SupportsSweep, require_shares, segment_batch
+from mts_eval.segment.base import SupportsSweep, require_shares, segment_batch, sweep_batch
 
 
 @dataclass
@@ -171,13 +171,13 @@ def _camera_p(
             raise MtsError(f"step {step.index}: no camera images and no logged p_ref")
         out[ref] = _logged_p_ref(step, ref)
     ref_c = None
+    images = [im.rgb for im in step.images]
     if sweeps:  # a segmenter with a tau sweep (SupportsSweep), and taus
-        for im in step.images:
-            out[im.index] = seg.sweep(im.rgb, taus)
+        for im, p in zip(step.images, sweep_batch(seg, images, taus, threads), strict=True):
+            out[im.index] = p
     else:
         truth = step.ground_truth
         labels = [truth.labels.get(im.index) if truth else None for im in step.images]
-        images = [im.rgb for im in step.images]
         for im, s in zip(step.images, segment_batch(seg, images, labels, threads), strict=True):
             out[im.index] = s.p
             ref_c = s.centroid if im.index == ref else ref_c

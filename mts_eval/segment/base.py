@@ -182,6 +182,26 @@ def segment_batch(
     return [segmenter.segment(im, lab) for im, lab in zip(images, labs, strict=True)]
 
 
+@runtime_checkable
+class SupportsSweepMany(Protocol):
+    """A segmenter that sweeps a capture's images on several threads at once, giving what
+    ``sweep`` gives each."""
+
+    def sweep_many(
+        self, images: Sequence[NDArray[np.uint8]], log_taus: Any, threads: int
+    ) -> list[NDArray[np.float64]]: ...
+
+
+def sweep_batch(
+    segmenter: SupportsSweep, images: Sequence[NDArray[np.uint8]], log_taus: Any, threads: int = 1
+) -> list[NDArray[np.float64]]:
+    """Each image's p for every threshold (``SupportsSweep``): on ``threads`` threads
+    where the segmenter can (``SupportsSweepMany``), else one after another."""
+    if threads > 1 and isinstance(segmenter, SupportsSweepMany):
+        return segmenter.sweep_many(images, log_taus, threads)
+    return [segmenter.sweep(im, log_taus) for im in images]
+
+
 def keep_largest(mask8: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """Only the largest 8-connected component of a 0/255 mask."""
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask8, connectivity=8)

@@ -386,14 +386,21 @@ def _pixels(
     the passes read that buffer as it lies, and the per-pixel results are flipped back as
     a view (``_on_grid``), so no pixel is copied. Any other layout (a 90-degree rotation,
     padded rows) is first copied by one OpenCV pass into a per-thread buffer (with
-    ``own``, a buffer of its own: several images are then read at once)."""
+    ``own``, a buffer of its own: several images are then read at once).
+
+    The buffer is handed out read-only, as a message's is: a kernel is compiled for one
+    array type only, not again for a writable image (3-4 s a kernel)."""
     require_rgb(rgb, who)
     if rgb.flags.c_contiguous:
-        return rgb, False, None
-    lay = layout(rgb)
-    if lay is None:
-        return contiguous_rgb(rgb, None if own else _scratch(rgb.shape)), False, None
-    return lay.base, lay.bgr, lay.flip
+        buf, bgr, flip = rgb, False, None
+    elif (lay := layout(rgb)) is None:
+        buf, bgr, flip = contiguous_rgb(rgb, None if own else _scratch(rgb.shape)), False, None
+    else:
+        buf, bgr, flip = lay
+    if buf.flags.writeable:
+        buf = buf.view()
+        buf.flags.writeable = False
+    return buf, bgr, flip
 
 
 def _on_grid(out: NDArray[np.uint8], flip: int | None) -> NDArray[np.uint8]:
@@ -456,19 +463,58 @@ def _decide_many(
     table: DecisionTable, images: Sequence[NDArray[np.uint8]], who: str
 ) -> list[tuple[NDArray[np.uint8], int]]:
     """``decide_many`` of at most MANY images, in one call of ``_mask_many``."""
-    bufs, bgr, flips = [_NO_IMAGE] * MANY, np.zeros(MANY, np.bool_), []
-    for k, rgb in enumerate(images):
-        buf, bgr[k], flip = _pixels(rgb, who, own=True)
-        bufs[k] = buf.view()
-        bufs[k].flags.writeable = False  # one array type (a message's buffer is read-only)
-        flips.append(flip)
+    bufs, bgr, flips = _buffers(images, who)
     outs = [np.empty(rgb.shape[:2], np.uint8) for rgb in images]
     outs += [np.empty((0, 0), np.uint8)] * (MANY - len(images))
     counts = np.empty(MANY, np.int64)
-    _mask_many(
-        tuple(bufs), bgr, table.hull, table.index, table.index_bgr, table.rows, tuple(outs), counts
-    )
+    _mask_many(bufs, bgr, table.hull, table.index, table.index_bgr, table.rows, tuple(outs), counts)
     return [(_on_grid(outs[k], flips[k]), int(counts[k])) for k in range(len(images))]
+
+
+def _buffers(
+    images: Sequence[NDArray[np.uint8]], who: str
+) -> tuple[tuple[NDArray[np.uint8], ...], NDArray[np.bool_], list[int | None]]:
+    """The read-only buffers of at most MANY images (``_pixels``, each its own), padded
+    to MANY with empty ones (a tuple's length is compiled for); which hold B, G, R; and
+    each image's flip."""
+    bufs, bgr, flips = [_NO_IMAGE] * MANY, np.zeros(MANY, np.bool_), []
+    for k, rgb in enumerate(images):
+        bufs[k], bgr[k], flip = _pixels(rgb, who, own=True)
+        flips.append(flip)
+    return tuple(bufs), bgr, flips
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, boundscheck=False)
+def _shares_many(bufs, bgr, hull, levels, k, out):  # type: ignore[no-untyped-def]
+    """``_shares_above_rgb`` or ``_bgr`` of each non-empty buffer of a tuple, as rows of
+    ``out``, the images shared among numba's threads (``shares_above_many``)."""
+    for i in numba.prange(len(bufs)):
+        if bufs[i].size == 0:  # a padding slot
+            continue
+        if bgr[i]:
+            shares = _shares_above_bgr(bufs[i], hull, levels, k)
+        else:
+            shares = _shares_above_rgb(bufs[i], hull, levels, k)
+        for j in range(k):  # not out[i] = shares: an array expression, another parfor
+            out[i, j] = shares[j]
+
+
+def shares_above_many(
+    table: LevelTable, images: Sequence[NDArray[np.uint8]], k: int, who: str, threads: int
+) -> list[NDArray[np.float64]]:
+    """``shares_above`` of each image, the same shares, on ``threads`` threads at once
+    (as ``decide_many``)."""
+    if threads <= 1 or len(images) <= 1 or not parallel_ready(threads):
+        return [shares_above(table, im, k, who) for im in images]
+    numba.set_num_threads(threads)
+    out: list[NDArray[np.float64]] = []
+    for start in range(0, len(images), MANY):
+        chunk = images[start : start + MANY]
+        bufs, bgr, _ = _buffers(chunk, who)
+        shares = np.zeros((MANY, k), np.float64)
+        _shares_many(bufs, bgr, table.hull, table.levels, k, shares)
+        out += list(shares[: len(chunk)])
+    return out
 
 
 def shares_above(

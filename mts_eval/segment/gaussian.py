@@ -37,6 +37,7 @@ from mts_eval.segment.colour_table import (
     decide_many,
     lookup,
     shares_above,
+    shares_above_many,
 )
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
@@ -234,6 +235,18 @@ class RotatedHsvGaussian:
         if self.morph > 1 or self.largest:
             return [from_mask(self.postprocess(mask8)) for mask8, _ in decided]
         return [Segmentation(mask8, count / mask8.size) for mask8, count in decided]
+
+    def sweep_many(
+        self, images: Sequence[NDArray[np.uint8]], log_taus: ArrayLike, threads: int
+    ) -> list[NDArray[np.float64]]:
+        """``sweep`` of each of a capture's images, on ``threads`` threads at once
+        (``shares_above_many``; with morphology or the largest-component filter, one
+        image after another): the same p."""
+        taus = np.asarray(log_taus, dtype=np.float64)
+        if self.morph > 1 or self.largest:
+            return [self.sweep(im, taus) for im in images]
+        table = _cached_levels(self.model, taus.tobytes())
+        return shares_above_many(table, images, taus.size, self.name, threads)
 
     def sweep(self, rgb: NDArray[np.uint8], log_taus: ArrayLike) -> NDArray[np.float64]:
         """p for every threshold in ``log_taus`` (ascending) from one lookup and one
