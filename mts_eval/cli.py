@@ -710,7 +710,8 @@ def _replay_options(fn: Any) -> Any:
             "--threads",
             type=int,
             default=None,
-            show_default="the usable cores over the worker processes busy",
+            envvar="MTS_EVAL_THREADS",
+            show_default="the usable cores over the worker processes busy, or $MTS_EVAL_THREADS",
             help="Threads segmenting each capture's images at once, in each worker process "
             "(rotated-hsv-gaussian; the same p on any number).",
         ),
@@ -824,6 +825,14 @@ def _check_settings(
     return _with_chosen_rig(trial_inputs, kw["rig_name"])
 
 
+def _default_threads(kw: dict[str, Any], tasks: int) -> None:
+    """--threads, unless given: the usable cores over the processes the run keeps busy."""
+    from mts_eval.parallel import worker_threads
+
+    if kw["threads"] is None:
+        kw["threads"] = worker_threads(kw["jobs"], tasks, kw["dask"])
+
+
 def _check_threads(threads: int | None, seg: Any) -> None:
     """--threads: from 1 to numba's most; a warning where more than one cannot be used
     (``seg`` None: p as logged)."""
@@ -877,6 +886,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
 
     config = _config(kw)
     trial_inputs = _check_settings(config, kw, inputs)
+    _default_threads(kw, len(trial_inputs))
     with _progress("replaying") as progress:
         result = replay_batch(
             trial_inputs,
@@ -1111,6 +1121,7 @@ def sweep(
     grid = parse_sweep_grid(list(grid_items))
     _given_once(grid.values, "--grid")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
+    _default_threads(kw, len(trial_inputs))
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("sweeping") as progress:
         rows, failed = run_sweep(
@@ -1220,6 +1231,7 @@ def tune(
     space = parse_space(list(space_items), tau_levels)
     _given_once(space.names(), "--space")
     trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
+    _default_threads(kw, len(trial_inputs))
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("reading") as progress:
         tuning, failed = prepare(

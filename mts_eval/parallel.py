@@ -23,13 +23,11 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def worker_threads(threads: int | None, jobs: int, tasks: int, dask: str | None) -> int:
-    """Threads per worker process: ``threads`` if given, else the usable cores shared
-    among the processes a run of ``tasks`` tasks on ``jobs`` processes keeps busy (a
-    one-trial replay segments on every core; ``--jobs`` equal to the cores, on one
-    thread each); one on Dask, whose workers may share a machine."""
-    if threads is not None:
-        return threads
+def worker_threads(jobs: int, tasks: int, dask: str | None) -> int:
+    """The commands' default threads per worker process: the usable cores shared among
+    the processes a run of ``tasks`` tasks on ``jobs`` processes keeps busy (a one-trial
+    replay segments on every core; ``--jobs`` equal to the cores, on one thread each);
+    one on Dask, whose workers may share a machine."""
     return 1 if dask else max(1, usable_cores() // max(1, min(jobs, tasks)))
 
 

@@ -23,7 +23,7 @@ import pandas as pd
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
-from mts_eval.parallel import Progress, Said, parallel_map, worker_threads
+from mts_eval.parallel import Progress, Said, parallel_map
 from mts_eval.registry import number_text, parse_grid
 from mts_eval.replay import ReplayConfig, TrialData, evaluate, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
@@ -145,11 +145,11 @@ def run_sweep(
     dask: str | None = None,
     progress: Progress | None = None,
     said: Said | None = None,
-    threads: int | None = None,
+    threads: int = 1,
 ) -> tuple[pd.DataFrame, list[dict[str, str]]]:
     """One tidy row per (trial, setting), in input order; and the failed trials. Every
     setting is checked before any trial is read. ``said``: ``parallel_map``'s;
-    ``threads``: ``worker_threads``'."""
+    ``threads``: those segmenting each capture's images in a worker."""
     for s in grid.settings():
         ReplayConfig(**{**base.__dict__, **with_weights(s, base)})
     segmenters = grid.values.get("segmenter", [base.segmenter])
@@ -158,7 +158,6 @@ def run_sweep(
         require_sweep(segmenters, "a tau grid")
     rows: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
-    threads = worker_threads(threads, jobs, len(inputs), dask)
     tasks = [(i, rig, grid, base, threads) for i in inputs]
     ids = DistinctIds()
     results = parallel_map(_sweep_one, tasks, jobs, dask, progress, worker_died, said)

@@ -29,7 +29,7 @@ from mts_eval.errors import MtsError
 from mts_eval.fileio import digest, spec_files
 from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
-from mts_eval.parallel import Progress, Said, parallel_map, worker_threads
+from mts_eval.parallel import Progress, Said, parallel_map
 from mts_eval.replay import ReplayConfig, TrialData, config_dict, extract, failure
 from mts_eval.replay.batch import DistinctIds, worker_died
 from mts_eval.replay.config import with_weights
@@ -176,15 +176,15 @@ def prepare(
     dask: str | None = None,
     progress: Progress | None = None,
     said: Said | None = None,
-    threads: int | None = None,
+    threads: int = 1,
 ) -> tuple[Tuning, list[dict[str, str]]]:
     """Read and segment every trial once (for the whole threshold ladder), and check each
     at every geometry and gradient form of the space; the trials that fail are listed.
-    ``said``: ``parallel_map``'s; ``threads``: ``worker_threads``'."""
+    ``said``: ``parallel_map``'s; ``threads``: those segmenting each capture's images in
+    a worker."""
     if space.log_taus:
         require_sweep([base.segmenter], "a tau space")
     threshold_once([base.segmenter], bool(space.log_taus))
-    threads = worker_threads(threads, jobs, len(inputs), dask)
     tasks = [(i, rig, base.segmenter, space.log_taus, strict, threads) for i in inputs]
     data, failed, ids = [], [], DistinctIds()
     results = parallel_map(_extract_one, tasks, jobs, dask, progress, worker_died, said)

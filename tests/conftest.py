@@ -12,6 +12,9 @@ from mts_eval.fileio import exclusive
 # every usable core): the coverage of what they run is measured, and the two xdist
 # workers do not each start a pool.
 os.environ.setdefault("MTS_EVAL_JOBS", "1")
+# and on one thread (by default as many as the cores): the two workers' commands would
+# each run two threads on the two cores; a test of --threads gives it
+os.environ.setdefault("MTS_EVAL_THREADS", "1")
 
 
 @pytest.fixture(scope="session")

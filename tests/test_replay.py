@@ -1235,17 +1235,18 @@ def test_jobs_default_to_the_usable_cores_and_change_no_result(
     seen, real = [], batch.parallel_map
 
     def spy(fn, tasks, jobs, *args, **kwargs):
-        seen.append(jobs)
+        seen.append((jobs, tasks[0][-1]))  # processes, and each one's threads
         return real(fn, tasks, jobs, *args, **kwargs)
 
     monkeypatch.setattr(batch, "parallel_map", spy)
     monkeypatch.setattr(parallel, "usable_cores", lambda: 2)
     monkeypatch.delenv("MTS_EVAL_JOBS")
+    monkeypatch.delenv("MTS_EVAL_THREADS")
     args = ["replay", small_dataset, "--segmenter", "ground-truth", "--out"]
     assert run(*args, tmp_path / "a").exit_code == 0
     monkeypatch.setenv("MTS_EVAL_JOBS", "1")
     assert run(*args, tmp_path / "b").exit_code == 0
-    assert seen == [2, 1]
+    assert seen == [(2, 1), (1, 2)]  # the two cores: in processes, or threads of one
     for name in ("trials.csv", "steps.parquet"):
         read = pd.read_csv if name.endswith("csv") else pd.read_parquet
         pd.testing.assert_frame_equal(read(tmp_path / "a" / name), read(tmp_path / "b" / name))

@@ -90,9 +90,6 @@ def replay_figures() -> Figures:
         def replay_one_process(threads: int) -> None:
             replay_batch(inputs, rig, config, threads=threads)
 
-        def sweep_one_thread() -> None:
-            run_sweep(inputs, rig, grid, config, threads=1)
-
         grid = parse_sweep_grid(["log_tau=-30:-10:16", "w1=1.0,0.9,0.8,0.7,0.6"])
         jobs = usable_cores()
         t = interleaved_best(
@@ -101,7 +98,7 @@ def replay_figures() -> Figures:
                 "one": (lambda: _cold_then(replay_batch, inputs, rig, config, jobs), 1),
                 "serial": (lambda: _cold_then(replay_one_process, 1), 1),
                 "threaded": (lambda: _cold_then(replay_one_process, jobs), 1),
-                "swept": (lambda: _cold_then(sweep_one_thread), 1),
+                "swept": (lambda: _cold_then(run_sweep, inputs, rig, grid, config), 1),
             },
             3,
         )

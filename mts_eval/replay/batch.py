@@ -8,7 +8,7 @@ from typing import Any
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import RigProfile, TrialInput
-from mts_eval.parallel import Progress, parallel_map, worker_threads
+from mts_eval.parallel import Progress, parallel_map
 from mts_eval.replay.config import ReplayConfig
 from mts_eval.replay.evaluate import evaluate
 from mts_eval.replay.extract import extract
@@ -79,13 +79,12 @@ def replay_batch(
     dask: str | None = None,
     strict: bool = False,
     progress: Progress | None = None,
-    threads: int | None = None,
+    threads: int = 1,
 ) -> BatchResult:
     """Replay every input (``rig`` None: each with its manifest's rig); a failing trial
     is listed and the others go on. ``strict``: a dropped capture fails its trial.
-    ``threads``: ``worker_threads``'."""
+    ``threads``: those segmenting each capture's images in a worker."""
     out = BatchResult([], [], [])
-    threads = worker_threads(threads, jobs, len(inputs), dask)
     tasks = [(i, rig, config, strict, threads) for i in inputs]
     ids = DistinctIds()
     results = parallel_map(_replay_one, tasks, jobs, dask, progress, worker_died, out.notes.append)
