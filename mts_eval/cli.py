@@ -632,7 +632,15 @@ def calibrate(
     params = {"scenes": scenes, "options": list(options), "seed": seed}
     with _progress("calibrating") as progress:
         table = write_calibration(
-            Path(out), scenes, seed, jobs, list(options), params, force, progress
+            Path(out),
+            scenes,
+            seed,
+            jobs,
+            list(options),
+            params,
+            force,
+            progress,
+            lambda line: click.echo(f"warning: {line}", err=True),
         )
     click.echo(table)
     click.echo(f"wrote {out}/calibration.md, calibration.csv, runs.csv, run.json")

@@ -185,6 +185,35 @@ def test_calibration_pairs_each_scene_across_sigma(tmp_path):
     assert res.exit_code == 2 and "exists" in res.output
 
 
+def test_a_calibration_whose_worker_is_killed_says_so_and_gives_the_same_runs(
+    tmp_path, monkeypatch
+):
+    """A worker killed from outside (the out-of-memory killer, say): its runs are done
+    again, the same, and a warning line says so."""
+    import os
+    import signal
+
+    from mts_eval.sim import calibrate
+
+    real, marker = calibrate.simulate_trial, tmp_path / "killed"
+
+    def killed_once(spec, method, *args):
+        if method == "naive" and not marker.exists():
+            marker.write_text("")
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(spec, method, *args)
+
+    args = ["calibrate", "--scenes", "1", "--option", "authors", "--jobs", "2"]
+    assert CliRunner().invoke(main, [args[0], str(tmp_path / "a"), *args[1:]]).exit_code == 0
+    monkeypatch.setattr(calibrate, "simulate_trial", killed_once)
+    res = CliRunner().invoke(main, [args[0], str(tmp_path / "b"), *args[1:]])
+    assert res.exit_code == 0, res.output
+    assert marker.exists() and "warning: a worker process died with " in res.output
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "a" / "runs.csv"), pd.read_csv(tmp_path / "b" / "runs.csv")
+    )
+
+
 def test_a_trial_without_the_condition_is_a_row_not_dropped():
     t = _trials([30.0, 20.0], [10.0, 5.0])
     t.loc[t["trial"].str.startswith("t0001"), "theta"] = np.nan

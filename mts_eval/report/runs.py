@@ -454,14 +454,16 @@ def write_calibration(
     params: dict[str, Any],
     force: bool,
     progress: Any = None,
+    said: Any = None,
 ) -> str:
     """Run the calibration study into ``out``: calibration.md/.csv (one row per option),
-    runs.csv (every run's summary) and run.json. Returns the table as Markdown."""
+    runs.csv (every run's summary) and run.json. Returns the table as Markdown.
+    ``said``: ``run_calibration``'s."""
     if out.exists() and not force:
         raise OutputExistsError(out)
     from mts_eval.sim.calibrate import calibration_table, run_calibration
 
-    runs = run_calibration(scenes, seed, jobs, options or None, progress)
+    runs = run_calibration(scenes, seed, jobs, options or None, progress, said)
     table = calibration_table(runs)
     md = (
         plain_markdown(table.drop(columns=["about"]), {})

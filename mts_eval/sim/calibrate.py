@@ -17,7 +17,7 @@ from typing import Any
 import pandas as pd
 
 from mts_eval.errors import MtsError
-from mts_eval.parallel import parallel_map
+from mts_eval.parallel import Said, parallel_map
 from mts_eval.report.stats import mean_ci
 from mts_eval.sim.run import grid_specs, load_grid, simulate_trial
 
@@ -98,8 +98,10 @@ def run_calibration(
     jobs: int,
     options: list[str] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    said: Said | None = None,
 ) -> pd.DataFrame:
-    """Every option's runs: one row per (option, scene, sigma, method) summary."""
+    """Every option's runs: one row per (option, scene, sigma, method) summary. ``said``:
+    ``parallel_map``'s (runs done again after a worker process died)."""
     if scenes < 1:
         raise MtsError(f"scenes must be at least 1, got {scenes}")
     names = options or list(OPTIONS)
@@ -115,7 +117,7 @@ def run_calibration(
             for method in ("3dmts", "naive"):
                 tasks.append((spec, method, segmenter))
                 labels.append(name)
-    rows = parallel_map(_summary, tasks, jobs, progress=progress)
+    rows = parallel_map(_summary, tasks, jobs, progress=progress, said=said)
     return pd.DataFrame([{"option": n, **r} for n, r in zip(labels, rows, strict=True)])
 
 
