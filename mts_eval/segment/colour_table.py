@@ -33,9 +33,9 @@ its own, the same transposed), then bit ``r & 31`` of word ``r >> 5`` of that ro
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numba
 import numpy as np
@@ -427,6 +427,12 @@ def decide(table: DecisionTable, rgb: NDArray[np.uint8], who: str) -> tuple[NDAr
     return _on_grid(out, flip), int(count)
 
 
+MANY = 9  # images per compiled call: a tuple's length is compiled for, so fewer are padded
+_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
+_NO_IMAGE.flags.writeable = False
+T = TypeVar("T")
+
+
 @numba.njit(cache=True, nogil=True, parallel=True, boundscheck=False)
 def _mask_many(bufs, bgr, hull, index, index_bgr, rows, outs, counts):  # type: ignore[no-untyped-def]
     """``_mask_rgb`` or ``_mask_bgr`` of each buffer of a tuple (by ``bgr``), the images
@@ -447,16 +453,20 @@ def decide_many(
     image, it is ``decide`` in turn."""
     if threads <= 1 or len(images) <= 1 or not parallel_ready(threads):
         return [decide(table, im, who) for im in images]
+    return _in_calls(images, threads, lambda chunk: _decide_many(table, chunk, who))
+
+
+def _in_calls(
+    images: Sequence[NDArray[np.uint8]],
+    threads: int,
+    call: Callable[[Sequence[NDArray[np.uint8]]], list[T]],
+) -> list[T]:
+    """``call`` on each MANY images in turn, on ``threads`` of numba's threads."""
     numba.set_num_threads(threads)
-    out = []
+    out: list[T] = []
     for start in range(0, len(images), MANY):
-        out += _decide_many(table, images[start : start + MANY], who)
+        out += call(images[start : start + MANY])
     return out
-
-
-MANY = 9  # images per compiled call: a tuple's length is compiled for, so fewer are padded
-_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
-_NO_IMAGE.flags.writeable = False
 
 
 def _decide_many(
@@ -506,15 +516,14 @@ def shares_above_many(
     (as ``decide_many``)."""
     if threads <= 1 or len(images) <= 1 or not parallel_ready(threads):
         return [shares_above(table, im, k, who) for im in images]
-    numba.set_num_threads(threads)
-    out: list[NDArray[np.float64]] = []
-    for start in range(0, len(images), MANY):
-        chunk = images[start : start + MANY]
+
+    def call(chunk: Sequence[NDArray[np.uint8]]) -> list[NDArray[np.float64]]:
         bufs, bgr, _ = _buffers(chunk, who)
         shares = np.zeros((MANY, k), np.float64)
         _shares_many(bufs, bgr, table.hull, table.levels, k, shares)
-        out += list(shares[: len(chunk)])
-    return out
+        return list(shares[: len(chunk)])
+
+    return _in_calls(images, threads, call)
 
 
 def shares_above(
