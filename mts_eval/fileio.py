@@ -138,3 +138,18 @@ def digest(path: Path) -> tuple[int, str]:
     if all(max(s.st_mtime_ns, s.st_ctime_ns) < started - SETTLED_NS for s in stats):
         _DIGESTS[key] = size, h.hexdigest()
     return size, h.hexdigest()
+
+
+CODE_SUFFIXES = (".py", ".toml", ".urdf", ".msg")
+PACKAGE_ROOT = Path(__file__).resolve().parent
+
+
+def code_digest(root: Path = PACKAGE_ROOT) -> str:
+    """SHA-256 of mts-eval's own files (sources and package data, each one's name and
+    bytes, in sorted order; compiled caches left out): which code made a result. The
+    version number stays 0.1.0 while the code changes, so it cannot tell; every run.json
+    records this, and a resumed simulation must be made by the code that began it."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.suffix in CODE_SUFFIXES and p.is_file()):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()

@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from mts_eval.cli import main
+from mts_eval.fileio import code_digest
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.model import GroundTruth
 from tests.test_importers import write
@@ -79,6 +80,7 @@ def test_ground_truth_replay_reproduces_logged_values(dataset, tmp_path):
     doc = json.loads((tmp_path / "r" / "run.json").read_text())
     assert doc["parameters"]["segmenter"] == "ground-truth"
     assert len(doc["inputs"]) == 8 and all(len(i["sha256"]) == 64 for i in doc["inputs"])
+    assert doc["code"] == code_digest()  # which code made it: the version number cannot tell
     again = run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / "r")
     assert again.exit_code == 2 and "use --force" in again.output
 
@@ -139,6 +141,7 @@ def test_report_tables(small_dataset, tmp_path):
     assert res.exit_code == 0, res.output
     for name in ("table.md", "table.csv", "table.tex", "table.html", "trials.csv", "run.json"):
         assert (tmp_path / "rep" / name).stat().st_size > 0
+    assert code_digest() in (tmp_path / "rep" / "table.html").read_text()
     table = pd.read_csv(tmp_path / "rep" / "table.csv")
     trials = pd.read_csv(tmp_path / "rep" / "trials.csv")
     for _, row in table.iterrows():

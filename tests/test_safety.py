@@ -163,10 +163,11 @@ def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkey
     refused."""
     import json
 
+    from mts_eval.fileio import code_digest
     from mts_eval.sim import run as sim_run
 
     out = tmp_path / "s"
-    settings = {"grid": "real", "code": sim_run.code_digest()}
+    settings = {"grid": "real", "code": code_digest()}
     sim_run._start(out, settings, resume=False)
     assert json.loads((out / "simulation.json").read_text())["code"] == settings["code"]
     sim_run._start(out, settings, resume=True)  # the same code: it goes on
@@ -407,6 +408,29 @@ def test_digest_of_a_file_and_of_a_folder(tmp_path):
     before = digest(a / "x.db3")
     (a / "x.db3").write_bytes(b"\x00\x01" * 999 + b"\x00\x00")
     assert digest(a / "x.db3") != before
+
+
+def test_the_code_digest_changes_with_the_code_and_not_with_its_caches(tmp_path):
+    """run.json's ``code``: the package's sources and data by name and bytes. One changed
+    byte or a renamed module gives another digest; a compiled cache beside them (Python's
+    .pyc, numba's .nbi/.nbc) does not, and the installed package's is that of its files."""
+    import shutil
+
+    from mts_eval.fileio import PACKAGE_ROOT, code_digest
+
+    pkg = tmp_path / "pkg"
+    shutil.copytree(PACKAGE_ROOT, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    assert code_digest(pkg) == code_digest() and len(code_digest()) == 64
+    (pkg / "__pycache__").mkdir(exist_ok=True)
+    for cache in ("fileio.cpython-311.pyc", "colour_table._mask_many-440.py311.nbi"):
+        (pkg / "__pycache__" / cache).write_bytes(b"compiled")
+    assert code_digest(pkg) == code_digest()
+    source = pkg / "method" / "stopping.py"
+    source.write_text(source.read_text() + "\n")
+    changed = code_digest(pkg)
+    assert changed != code_digest()
+    source.rename(pkg / "method" / "stopping2.py")
+    assert code_digest(pkg) not in (changed, code_digest())
 
 
 def _square_unless(task):

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mts_eval.errors import OutputExistsError
-from mts_eval.fileio import digest, exclusive
+from mts_eval.fileio import code_digest, digest, exclusive
 
 PACKAGES = (
     "mts-eval",
@@ -37,7 +37,9 @@ PACKAGES = (
 
 
 def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
-    """The command, parameters, versions, and each input's path, size and sha256."""
+    """The command, parameters, versions, the SHA-256 of mts-eval's own files
+    (``code_digest``: the version number does not change with the code), and each
+    input's path, size and sha256."""
     versions: dict[str, str | None] = {}
     for pkg in PACKAGES:
         try:
@@ -55,6 +57,7 @@ def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
         "command": ["mts-eval", *sys.argv[1:]],
         "parameters": params,
         "versions": versions,
+        "code": code_digest(),
         "python": platform.python_version(),
         "inputs": files,
     }

@@ -296,6 +296,7 @@ def header_html(meta: dict[str, Any]) -> str:
         ("settings", settings),
         ("inputs", f"{len(meta['inputs'])} (paths, sizes and sha256 in run.json)"),
         ("versions", f"{versions}; Python {meta['python']}"),
+        ("code", f"SHA-256 of mts-eval's files {meta['code']}"),
     )
     cells = "".join(f"<tr><th>{k}</th><td><code>{html.escape(v)}</code></td></tr>" for k, v in rows)
     return f"<table class='meta'>{cells}</table><p></p>"

@@ -6,7 +6,6 @@ scenes, runs and bytes. Both methods run on the same scene (a paired comparison)
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import math
@@ -24,7 +23,7 @@ import numpy as np
 from mts_eval import __version__
 from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
-from mts_eval.fileio import atomic_write_text, digest, spec_files
+from mts_eval.fileio import atomic_write_text, code_digest, digest, spec_files
 from mts_eval.geometry import ArrayGeometry, definition, geometry_file, get_geometry, in_folder
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.layout.manifest import MANIFEST, write_manifest
@@ -394,20 +393,6 @@ def _finished(out: Path, task: tuple[Any, ...]) -> dict[str, Any] | None:
     _remove(path)
     note.unlink(missing_ok=True)
     return None
-
-
-CODE_SUFFIXES = (".py", ".toml", ".urdf", ".msg")
-
-
-def code_digest() -> str:
-    """SHA-256 of mts-eval's own files (sources and package data, by name and bytes): a
-    resumed simulation must be made by the code that began it. (The version number stays
-    0.1.0 while the code changes, so it cannot tell.)"""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for f in sorted(p for p in root.rglob("*") if p.suffix in CODE_SUFFIXES and p.is_file()):
-        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()
 
 
 def _start(out: Path, settings: dict[str, Any], resume: bool) -> None:
