@@ -584,7 +584,7 @@ def simulate(
                 resume,
                 geom_spec,
                 estimator,
-                lambda line: click.echo(f"warning: {line}", err=True),
+                _warn_line,
             )
     except KeyboardInterrupt:
         done = len(list((out_dir / "recordings").glob("t*")))
@@ -640,7 +640,7 @@ def calibrate(
             params,
             force,
             progress,
-            lambda line: click.echo(f"warning: {line}", err=True),
+            _warn_line,
         )
     click.echo(table)
     click.echo(f"wrote {out}/calibration.md, calibration.csv, runs.csv, run.json")
@@ -741,10 +741,15 @@ def _replay_options(fn: Any) -> Any:
     return _stack(fn, opts)
 
 
+def _warn_line(line: str) -> None:
+    """One warning line on stderr (a library call's ``said``)."""
+    click.echo(f"warning: {line}", err=True)
+
+
 def _warn(lines: list[str]) -> list[str]:
     """Print each line as a warning on stderr; returns them (for run.json)."""
     for w in lines:
-        click.echo(f"warning: {w}", err=True)
+        _warn_line(w)
     return lines
 
 
@@ -941,7 +946,7 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
                 f"{', '.join(ignored)} ignored (replay the recordings to apply them)",
                 err=True,
             )
-        return load_replay_dir(Path(inputs[0]), kw["trust_pickle"])
+        return load_replay_dir(Path(inputs[0]), kw["trust_pickle"], _warn_line)
     return _run_replay(inputs, kw)
 
 

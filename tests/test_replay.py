@@ -450,6 +450,28 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     assert f"{tmp_path / 'r'} is a replay folder, which is read alone" in both.output
 
 
+def test_a_replay_folder_of_other_code_says_so(small_dataset, tmp_path):
+    """A report of a replay folder takes its per-trial numbers as they were replayed; when
+    other code replayed them (or its run.json names none, as before it recorded it), the
+    report said nothing, and its run.json named only the code that made the tables."""
+    res = run("replay", small_dataset, "--segmenter", "ground-truth", "--out", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "r" / "run.json").read_text())
+    cases = {"b" * 64: "replayed by other mts-eval code (files SHA-256 bbbbbbbbbbbb...)"}
+    cases[None] = "replayed by mts-eval code its run.json does not name"
+    for code, said in cases.items():
+        old = {k: v for k, v in doc.items() if k != "code"} | ({"code": code} if code else {})
+        (tmp_path / "r" / "run.json").write_text(json.dumps(old))
+        out = tmp_path / f"rep-{code is None}"
+        rep = run("report", tmp_path / "r", "--by", "theta", "--max-trial-plots", "0", "--out", out)
+        assert rep.exit_code == 0, rep.output
+        line = f"warning: {tmp_path / 'r'} was {said}"
+        assert line in rep.output and f"this code's ({code_digest()[:12]}...)" in rep.output
+        kept = json.loads((out / "run.json").read_text())
+        assert any(w.startswith(line[len("warning: ") :]) for w in kept["warnings"])
+        assert kept["code"] == code_digest() and said in (out / "table.md").read_text()
+
+
 @pytest.mark.slow
 def test_logged_replay_reproduces_noisy_simulated_runs(tmp_path):
     """Table I conditions add noise to p (sigma); replaying the logged p reproduces each

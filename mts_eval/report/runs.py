@@ -9,6 +9,7 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError, OutputExistsError, first_few
-from mts_eval.fileio import atomic_write_text
+from mts_eval.fileio import atomic_write_text, code_digest
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
@@ -234,9 +235,13 @@ def is_replay_dir(path: Path) -> bool:
     return (path / "run.json").exists() and (path / "trials.csv").exists()
 
 
-def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
+def load_replay_dir(
+    path: Path, trust_pickle: bool = False, said: Callable[[str], None] | None = None
+) -> ReplayRun:
     """A folder written by ``write_replay_dir`` (``trust_pickle``: its inputs may be
-    .pickle files, read again for plots and .rrd files)."""
+    .pickle files, read again for plots and .rrd files). Replayed by other code than
+    this (or by code its run.json does not name), it says so: the line is told to
+    ``said`` and kept with the run's warnings."""
     try:
         doc = json.loads((path / "run.json").read_text())
         fields = ReplayConfig.__dataclass_fields__
@@ -265,8 +270,31 @@ def load_replay_dir(path: Path, trust_pickle: bool = False) -> ReplayRun:
         ]
     else:  # written before run.json kept them
         inputs = expand_inputs(sources, trust_pickle)
-    files, warned = [path / "trials.csv", steps_file], doc.get("warnings", [])
+    files, warned = [path / "trials.csv", steps_file], list(doc.get("warnings", []))
+    other = other_code(path, doc.get("code"))
+    if other is not None:
+        warned.append(other)
+        if said is not None:
+            said(other)
     return ReplayRun(config, inputs, steps, trials, doc.get("failed", []), files, warned)
+
+
+def other_code(path: Path, replayed_by: str | None) -> str | None:
+    """What to say when a replay folder's numbers were computed by other code than the
+    one reading them now (``replayed_by``: the SHA-256 of mts-eval's files its run.json
+    records), or None when the code is the same."""
+    now = code_digest()
+    if replayed_by == now:
+        return None
+    who = (
+        f"other mts-eval code (files SHA-256 {replayed_by[:12]}...)"
+        if replayed_by
+        else "mts-eval code its run.json does not name (written before run.json recorded it)"
+    )
+    return (
+        f"{path} was replayed by {who}; its per-trial numbers are that code's, the tables "
+        f"this code's ({now[:12]}...): replay the recordings to compute them all anew"
+    )
 
 
 def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
