@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
-from mts_eval.fileio import digest, spec_files
+from mts_eval.fileio import code_digest, digest, spec_files
 from mts_eval.importers import RigProfile, TrialInput, input_rig
 from mts_eval.layout.rig import rig_toml
 from mts_eval.parallel import Progress, Said, parallel_map
@@ -233,9 +233,10 @@ def setup_doc(
     rig: RigProfile | None = None,
 ) -> str:
     """What a study was run on (each input by path, manifest values and SHA-256, the rig
-    profiles they were read with, the files the settings and profiles name, and the
-    held-out share and seed): a study is continued only with the same, so never over
-    recordings, a profile or a model changed in place, or another split of them."""
+    profiles they were read with, the files the settings and profiles name, the held-out
+    share and seed, and the code scoring it): a study is continued only with the same, so
+    never over recordings, a profile or a model changed in place, another split of them,
+    or with other code."""
     read: list[dict[str, Any]] = [
         {"path": str(Path(i.path).resolve()), "manifest": i.overrides}
         | {"sha256": digest(i.path)[1] if Path(i.path).exists() else None}
@@ -252,6 +253,7 @@ def setup_doc(
         "config": config_dict(t.base),
         "rigs": sorted(rig_toml(r) for r in rigs),
         "files": spec_files(named),
+        "code": code_digest(),
     }
     if holdout is not None:
         doc["holdout"] = list(holdout)
@@ -270,6 +272,24 @@ def require_optuna() -> Any:
         raise MtsError("tune needs Optuna: pip install 'mts-eval[tune]'") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     return optuna
+
+
+def _other_setup(before: str | None, setup: str) -> str:
+    """Why a study's ``setup`` (``setup_doc``) is not this one, in one phrase."""
+    try:
+        code = json.loads(before or "{}").get("code")
+    except (ValueError, AttributeError):
+        code = None
+    if code != json.loads(setup)["code"]:
+        scored = f"other mts-eval code ({code[:12]}...)" if code else "code it does not name"
+        return (
+            f"its trials were scored by {scored}: continuing would mix the two codes' "
+            "values; use another study file or delete that one"
+        )
+    return (
+        "holds a study of other inputs or settings (see its 'setup'); use another study "
+        "file or delete that one"
+    )
 
 
 def optimise(
@@ -291,10 +311,7 @@ def optimise(
     names = optuna.study.get_all_study_names(storage)
     study = optuna.load_study(study_name="mts-eval", storage=storage) if names else None
     if study is not None and study.user_attrs.get("setup") != setup:
-        raise MtsError(
-            f"{study_path}: holds a study of other inputs or settings (see its 'setup'); "
-            "use another study file or delete that one"
-        )
+        raise MtsError(f"{study_path}: {_other_setup(study.user_attrs.get('setup'), setup)}")
     done = 0 if study is None else len(_counted(study))
     sampler = optuna.samplers.TPESampler(seed=seed + done)  # a resumed study samples anew
     study = optuna.create_study(

@@ -1082,6 +1082,21 @@ def test_a_study_is_not_continued_with_a_rig_profile_changed_in_place(small_data
     assert res.exit_code != 0 and "holds a study of other inputs or settings" in res.output
 
 
+def test_a_study_is_not_continued_with_other_code(small_dataset, tmp_path, monkeypatch):
+    """A study continued after mts-eval's code changed mixed the objective values of two
+    codes in one ranking (the version number does not change with the code); now the
+    study's setup holds the code's digest, and other code is refused, saying why."""
+    args = ["tune", small_dataset, "--segmenter", "logged", "--space", "eps=0.5:3"]
+    out = tmp_path / "t"
+    assert run(*args, "--n-trials", "2", "--out", out).exit_code == 0
+    monkeypatch.setattr("mts_eval.tune.code_digest", lambda: "d" * 64)  # the code changed
+    res = run(*args, "--n-trials", "3", "--out", out, "--force")
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    said = f"{tmp_path / 't.study.db'}: its trials were scored by other mts-eval code ("
+    assert said in res.output and "continuing would mix the two codes' values" in res.output
+    assert len(pd.read_csv(out / "study.csv")) == 2  # the first run's, untouched
+
+
 def test_tune_holds_out_scenes_the_study_never_sees(dataset, tmp_path):
     """--holdout 0.5: the study scores its settings on two of the four scenes only, and
     the best is measured on the other two; another split is another study."""
