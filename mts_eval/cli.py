@@ -895,11 +895,13 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     import pandas as pd
 
     from mts_eval.replay import replay_batch
+    from mts_eval.replay.config import setting_files
     from mts_eval.report.runs import ReplayRun, replay_warnings
 
     config = _config(kw)
     trial_inputs = _check_settings(config, kw, inputs)
     _default_threads(kw, len(trial_inputs))
+    files = setting_files(config, [i.rig for i in trial_inputs])  # as they are replayed
     with _progress("replaying") as progress:
         result = replay_batch(
             trial_inputs,
@@ -915,7 +917,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
     warnings = _warn(replay_warnings(trials, steps) + result.notes)
-    return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings)
+    return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings, files)
 
 
 def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
@@ -1320,7 +1322,7 @@ def _rank_and_write(
     command that reproduces it, and write the output folder (``notes``: warnings of the
     batch, a worker's death)."""
     from mts_eval.replay import config_dict
-    from mts_eval.replay.config import derived_weight
+    from mts_eval.replay.config import derived_weight, setting_files
     from mts_eval.report.runs import replay_warnings, write_sweep
     from mts_eval.sweep import (
         best_setting,
@@ -1348,7 +1350,9 @@ def _rank_and_write(
     warnings = _warn(replay_warnings(rows) + list(notes or []))
     if inert:
         warnings += _warn([inert_text(inert, best_by)])
-    extra = {"inert": inert, "replay_command": command, **(extra or {})}
+    specs = [str(v) for k in ("segmenter", "geometry") for v in grid.values.get(k, [])]
+    files = setting_files(_config(kw), [i.rig for i in trial_inputs], specs)
+    extra = {"inert": inert, "replay_command": command, "files": files, **(extra or {})}
     fixed = [k for k in keys if len(summary) > 1 and summary[k].nunique(dropna=False) == 1]
     shown = compact(summary, keys, best_by).drop(columns=fixed)
     lines = (

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from mts_eval.cli import main
-from mts_eval.fileio import code_digest
+from mts_eval.fileio import code_digest, digest
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.model import GroundTruth
 from tests.test_importers import write
@@ -1508,6 +1508,21 @@ def test_files_of_the_settings_are_kept_by_their_full_paths(small_dataset, tmp_p
     params = json.loads((tmp_path / "r" / "run.json").read_text())["parameters"]
     assert params["geometry"] == str(tmp_path / "arr.toml")
     assert params["segmenter"] == f"rotated-hsv-gaussian:model={tmp_path / 'm.toml'}"
+    # and their SHA-256 as replayed (before, nothing told which model made the numbers);
+    # a report of the folder keeps those, not the files as they are later
+    made = {str(tmp_path / n): digest(tmp_path / n)[1] for n in ("arr.toml", "m.toml")}
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["files"] == made
+    GaussianModel((70.0, 190.0, 150.0), (64.0, 1600.0, 3600.0), 1).save(tmp_path / "m.toml", True)
+    rep = run("report", "r", "--by", "theta", "--max-trial-plots", "0", "--out", "p")
+    assert rep.exit_code == 0, rep.output
+    assert json.loads((tmp_path / "p" / "run.json").read_text())["files"] == made
+    said = f"warning: r: {tmp_path / 'm.toml'} changed or gone since the replay: the numbers"
+    line = next(x for x in rep.output.splitlines() if x.startswith(said))
+    assert "arr.toml" not in line  # unchanged
+    res = run("sweep", small_dataset, "--segmenter", seg, "--grid", "eps=1,2", "--out", "s")
+    assert res.exit_code == 0, res.output
+    kept = json.loads((tmp_path / "s" / "run.json").read_text())["files"]
+    assert kept == {str(tmp_path / "m.toml"): digest(tmp_path / "m.toml")[1]}
 
 
 def test_a_sweep_grid_name_given_twice_sweeps_both_and_a_value_twice_once(dataset, tmp_path):

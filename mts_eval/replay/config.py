@@ -4,11 +4,12 @@ falls back on."""
 from __future__ import annotations
 
 import math
-from collections.abc import Collection
+from collections.abc import Collection, Iterable
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from mts_eval.errors import MtsError
+from mts_eval.fileio import spec_files
 from mts_eval.method import (
     StoppingRule,
 )
@@ -161,3 +162,13 @@ LOGGED = "logged"  # p source: the values the controller logged, not a segmenter
 def config_dict(config: ReplayConfig) -> dict[str, Any]:
     """The setting as run.json keeps it: a weight given alone with its partner set."""
     return asdict(config.weighed())
+
+
+def setting_files(
+    config: ReplayConfig, rigs: Iterable[str | None] = (), more: Iterable[str | None] = ()
+) -> dict[str, str]:
+    """SHA-256 of each file a setting names (a segmenter's ``model=FILE``, a geometry or
+    rig profile .toml, an estimator's model; ``more``: a sweep's other specs), taken when
+    its numbers are computed: run.json keeps them beside the code's digest, so a result
+    can be checked against the files it was made with."""
+    return spec_files([config.segmenter, config.geometry, config.estimator, *rigs, *more])

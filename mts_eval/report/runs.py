@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError, OutputExistsError, first_few
-from mts_eval.fileio import atomic_write_text, code_digest
+from mts_eval.fileio import atomic_write_text, code_digest, digest
 from mts_eval.geometry import OFFSET_TOLERANCE_MM
 from mts_eval.importers import TrialInput, expand_inputs
 from mts_eval.replay import ReplayConfig, config_dict
@@ -65,6 +65,7 @@ class ReplayRun:
     failed: list[dict[str, str]]
     sources: list[Path]  # what the results were computed from (for provenance)
     warnings: list[str] = field(default_factory=list)
+    files: dict[str, str] = field(default_factory=dict)  # setting_files, when replayed
 
 
 def replay_warnings(trials: pd.DataFrame, steps: pd.DataFrame | None = None) -> list[str]:
@@ -270,13 +271,27 @@ def load_replay_dir(
         ]
     else:  # written before run.json kept them
         inputs = expand_inputs(sources, trust_pickle)
-    files, warned = [path / "trials.csv", steps_file], list(doc.get("warnings", []))
-    other = other_code(path, doc.get("code"))
-    if other is not None:
-        warned.append(other)
+    files = [path / "run.json", path / "trials.csv", steps_file]
+    warned = list(doc.get("warnings", []))
+    failed, named = doc.get("failed", []), doc.get("files", {})
+    for line in filter(None, [other_code(path, doc.get("code")), changed_files(path, named)]):
+        warned.append(line)
         if said is not None:
-            said(other)
-    return ReplayRun(config, inputs, steps, trials, doc.get("failed", []), files, warned)
+            said(line)
+    return ReplayRun(config, inputs, steps, trials, failed, files, warned, named)
+
+
+def changed_files(path: Path, files: dict[str, str]) -> str | None:
+    """What to say when files a replay folder's settings name (``files``: their SHA-256
+    as replayed) have changed or gone since, or None."""
+    changed = [f for f, sha in files.items() if not Path(f).is_file() or digest(Path(f))[1] != sha]
+    if not changed:
+        return None
+    return (
+        f"{path}: {', '.join(changed)} changed or gone since the replay: the numbers are "
+        "the replay's, what is drawn or re-read with these files (masks, .rrd files, "
+        "training images) is theirs as they are now"
+    )
 
 
 def other_code(path: Path, replayed_by: str | None) -> str | None:
@@ -306,7 +321,7 @@ def write_replay_dir(out: Path, run: ReplayRun, force: bool) -> None:
         run.trials.to_csv(tmp / "trials.csv", index=False)
         write_failures(tmp, run.failed)
         meta = provenance(config_dict(run.config), run.sources)
-        doc = {**meta, "failed": run.failed, "warnings": run.warnings}
+        doc = {**meta, "files": run.files, "failed": run.failed, "warnings": run.warnings}
         hashed = {str(f["path"]): f["sha256"] for f in meta["inputs"]}  # each recording's
         trial_inputs = [_input_doc(i, hashed.get(str(i.path))) for i in run.inputs]
         write_json(tmp / "run.json", {**doc, "trial_inputs": trial_inputs})
@@ -441,7 +456,8 @@ def write_report(
         title = f"3DMTS vs naive by {by}"
         (tmp / "table.html").write_text(to_html(table, by, title, page, header_html(meta)))
         write_failures(tmp, run.failed)
-        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
+        doc = {**meta, "files": run.files, "failed": run.failed, "warnings": run.warnings}
+        write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)
     return main + rest  # the console has had the failures and warnings as lines of their own
@@ -575,7 +591,8 @@ def write_export(
         write_failures(tmp, run.failed)
         params = {**config_dict(run.config), "split": list(fractions), "seed": seed}
         meta = provenance({**params, "formats": list(formats)}, run.sources)
-        write_json(tmp / "run.json", {**meta, "failed": run.failed, "warnings": run.warnings})
+        doc = {**meta, "files": run.files, "failed": run.failed, "warnings": run.warnings}
+        write_json(tmp / "run.json", doc)
 
     write_dir(out, force, fill)
     return table.drop(columns=["image"])
