@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from rosbags.highlevel import AnyReader
 
 from mts_eval.cli import main
+from mts_eval.fileio import code_digest
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.importers.inspect import doctor
 from mts_eval.model import LABEL_OCCLUDER, LABEL_TARGET
@@ -358,7 +359,9 @@ def test_simulate_cli_writes_rig_layout_deterministically(tmp_path, fmt):
         assert {"/tf", "/tf_static", "/joint_states", "/move_to_see_data"} <= topics
         checks = doctor(inp.path, get_rig("harvey-2019"))
         assert all(c.status in ("PASS", "INFO") for c in checks), checks
-        trial = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides).load()
+        source = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides)
+        assert source.meta["simulator_code"] == code_digest()  # which code simulated it
+        trial = source.load()
         assert trial.steps[0].ground_truth.scene["target"]
     again = runner.invoke(main, ["simulate", str(tmp_path / "a"), *args])
     assert again.exit_code == 2 and "exists" in again.output

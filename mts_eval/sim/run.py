@@ -322,6 +322,7 @@ def simulate_trial(
         "params": asdict(params),
         "stop_reason": reason,
         "simulator": f"mts-eval {__version__}",
+        "simulator_code": code_digest(),  # the version does not change with the code
         "summary": summary,
     }
     trial = Trial(trial_id, method, tuple(steps), spec.condition(), "simulated", "harvey-2019")  # type: ignore[arg-type]
