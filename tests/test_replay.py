@@ -860,6 +860,7 @@ def test_export_with_a_corrupt_recording_exports_the_others(dataset, tmp_path):
     assert res.exit_code == 1 and "broken.bag" in res.output, res.output
     card = (out / "README.md").read_text()
     assert "Failed trials" in card and str(bad) in card
+    assert f"(mts-eval files SHA-256 `{code_digest()}`)" in card  # which code made it
     assert set(pd.read_csv(out / "failures.csv")["recording"]) == {str(bad)}
     assert pd.read_parquet(out / "data").shape[0] > 0
 

@@ -180,15 +180,15 @@ def write_mat(table: pd.DataFrame, path: Path) -> None:
     savemat(path, doc, do_compression=True)
 
 
-def card(table: pd.DataFrame, files: list[str], command: list[str]) -> str:
+def card(table: pd.DataFrame, files: list[str], command: list[str], code: str) -> str:
     """The dataset card (README.md): what every column means, its unit, and how it was
-    made."""
+    made (``code``: the SHA-256 of mts-eval's files)."""
     counts = table.groupby("split").size()
     scenes = table.groupby("split")["scene"].nunique().to_dict()
     lines = [
         "# mts-eval export: single-view training data (Deep-3DMTS)",
         "",
-        f"Made by: `{' '.join(command)}`",
+        f"Made by: `{' '.join(command)}` (mts-eval files SHA-256 `{code}`)",
         "",
         "One example per replayed step. Splits are by scene: no scene is in two splits.",
         "",

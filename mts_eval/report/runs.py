@@ -587,10 +587,11 @@ def write_export(
             files.append("MTSdataset.mat")
         command = ["mts-eval", *sys.argv[1:]]
         left_out, _, _ = failure_sections(run.failed, run.warnings)
-        (tmp / "README.md").write_text(export.card(table, files, command) + left_out)
-        write_failures(tmp, run.failed)
         params = {**config_dict(run.config), "split": list(fractions), "seed": seed}
         meta = provenance({**params, "formats": list(formats)}, run.sources)
+        text = export.card(table, files, command, meta["code"]) + left_out
+        (tmp / "README.md").write_text(text)
+        write_failures(tmp, run.failed)
         doc = {**meta, "files": run.files, "failed": run.failed, "warnings": run.warnings}
         write_json(tmp / "run.json", doc)
 
