@@ -9,6 +9,7 @@ import rerun.chunk as rc
 from click.testing import CliRunner
 
 from mts_eval.cli import main
+from mts_eval.fileio import code_digest
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import expand_inputs, get_rig, open_trial
 from mts_eval.report.rerun_view import physical_order
@@ -115,6 +116,7 @@ def test_view_rrd_contents(one_trial, tmp_path):
     assert props["method"][0] == "3dmts" and props["stop_reason"][0] == replayed["stop_reason"]
     assert props["delta_area_pct"][0] == pytest.approx(replayed["delta_area_pct"])
     assert props["setting_segmenter"][0] == "ground-truth"
+    assert props["mts_eval_code"][0] == code_digest()  # which code made the .rrd
     assert "theta" in props
     raw = tmp_path / "raw.rrd"
     res = CliRunner().invoke(

@@ -328,6 +328,7 @@ def _trial_rrd(
     """The .rrd of one opened trial (None when ``only`` names another trial)."""
     from dataclasses import asdict
 
+    from mts_eval.fileio import code_digest
     from mts_eval.importers import verify_replayed
     from mts_eval.replay import trial_geometry
 
@@ -341,7 +342,7 @@ def _trial_rrd(
         rows = {int(r["step"]): r for r in mine.to_dict("records")}
         path = out_dir / rrd_name(src.trial_id)
         settings = {f"setting_{k}": v for k, v in asdict(config).items() if v is not None}
-        properties = {**by_id.get(src.trial_id, {}), **settings}
+        properties = {**by_id.get(src.trial_id, {}), **settings, "mts_eval_code": code_digest()}
         quality = None if raw_images else JPEG_QUALITY
         save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows, properties, quality)
         return path
