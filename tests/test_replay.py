@@ -85,6 +85,14 @@ def test_ground_truth_replay_reproduces_logged_values(dataset, tmp_path):
     assert again.exit_code == 2 and "use --force" in again.output
 
 
+def tables(out):
+    """A report's table.md without its last line, the command that made it."""
+    text = (out / "table.md").read_text()
+    last = text.rstrip("\n").rsplit("\n", 1)[1]
+    assert last.startswith("Made by `mts-eval ") and code_digest() in last
+    return text[: -len(last) - 1]
+
+
 def _trial_rows(dataset, tmp_path, name, *extra):
     res = run("replay", dataset, "--segmenter", "ground-truth", "--out", tmp_path / name, *extra)
     assert res.exit_code == 0, res.output
@@ -344,7 +352,7 @@ def test_report_by_any_condition_of_a_manifest(dataset, tmp_path):
     res = run("replay", tmp_path / "m", *args[:2], "--out", tmp_path / "rp")
     back = run("report", tmp_path / "rp", "--by", "theta", *args[2:], "--out", tmp_path / "t2")
     assert back.exit_code == 0, back.output
-    assert (tmp_path / "t2" / "table.md").read_text() == (tmp_path / "t" / "table.md").read_text()
+    assert tables(tmp_path / "t2") == tables(tmp_path / "t")
 
 
 def _trial_rows_seg(dataset, tmp_path, seg):
@@ -434,7 +442,7 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
         "report", tmp_path / "r", "--by", "theta", "--max-trial-plots", "1", "--out", tmp_path / "b"
     )
     assert via.exit_code == 0, via.output
-    assert (tmp_path / "a" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
+    assert tables(tmp_path / "a") == tables(tmp_path / "b")
     assert (tmp_path / "b" / "overlay_by_theta.png").exists()
     assert len(list((tmp_path / "b").glob("trial_*.png"))) == 1
     assert "warning" not in via.output
@@ -443,7 +451,7 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     again = run(*args, "--max-trial-plots", "0", "--out", tmp_path / "c")
     assert again.exit_code == 0, again.output
     assert "--segmenter, --eps ignored" in again.output
-    assert (tmp_path / "c" / "table.md").read_text() == (tmp_path / "b" / "table.md").read_text()
+    assert tables(tmp_path / "c") == tables(tmp_path / "b")
     # a replay folder beside other inputs is refused in one line, naming it
     both = run("report", tmp_path / "r", dataset, "--by", "theta", "--out", tmp_path / "d")
     assert both.exit_code == 2 and not (tmp_path / "d").exists()

@@ -32,6 +32,7 @@ from mts_eval.report.tables import (
     condition_values,
     gradient_error_table,
     header_html,
+    made_by,
     method_details,
     paper_table,
     plain_html,
@@ -448,8 +449,9 @@ def write_report(
                 raw_images,
             )[1]
         fail_md, fail_html, fail_tex = failure_sections(run.failed, run.warnings)
-        (tmp / "table.md").write_text(main + fail_md + rest)  # right below the table
-        (tmp / "table.tex").write_text(tex + fail_tex)
+        made = made_by(meta)  # failures right below the table, how it was made at the end
+        (tmp / "table.md").write_text(main + fail_md + rest + f"\n{made}\n")
+        (tmp / "table.tex").write_text(tex + fail_tex + f"\n% {made}\n")
         rrds = {p.name for p in (tmp / "rrd").glob("*.rrd")} if with_rerun else set()
         page = fail_html + extra + imgs + thumbs + trials_html(run.trials, by, rrds)
         page += trial_imgs if per_trial else ""

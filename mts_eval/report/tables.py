@@ -283,6 +283,14 @@ def to_html(table: pd.DataFrame, by: str, title: str, extra: str = "", header: s
     )
 
 
+def made_by(meta: dict[str, Any]) -> str:
+    """One line under a table: the command and the code that made it (from its run.json)."""
+    return (
+        f"Made by `{' '.join(meta['command'])}` (mts-eval files SHA-256 `{meta['code']}`); "
+        "settings, versions and input hashes in run.json."
+    )
+
+
 def header_html(meta: dict[str, Any]) -> str:
     """How a report was made, from its run.json: the command, the settings that are set,
     the inputs and the versions."""
