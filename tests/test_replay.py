@@ -89,7 +89,7 @@ def tables(out):
     """A report's table.md without its last line, the command that made it."""
     text = (out / "table.md").read_text()
     last = text.rstrip("\n").rsplit("\n", 1)[1]
-    assert last.startswith("Made by `mts-eval ") and code_digest() in last
+    assert last.startswith("Made by `mts-eval") and code_digest() in last
     return text[: -len(last) - 1]
 
 

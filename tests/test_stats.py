@@ -334,3 +334,41 @@ def test_the_tables_escape_a_conditions_name_and_values():
     table = paper_table(t, "leaf_density")
     assert r"| <5 \| x | " in to_markdown(table, "leaf_density")
     assert "<td>&lt;5 | x</td>" in to_html(table, "leaf_density", "t")
+
+
+def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interval():
+    """The pooled median angle weighs each trial by its steps (a poorly aimed run that
+    goes on to k_max counts most) and had no interval; now each group also gives the
+    median of its trials' median angles with the distribution-free interval over trials
+    (steps of one trial are not independent). Exact: from the steps as given."""
+    from mts_eval.report.tables import error_display, gradient_error_table
+
+    rng = np.random.default_rng(4)
+    rows, trials = [], []
+    for group, n_trials in ((0.06, 7), (0.12, 2)):
+        for t in range(n_trials):
+            tid = f"r{group}-t{t}"
+            trials.append({"trial": tid, "r": group, "sigma": 0.0})
+            for k in range(int(rng.integers(3, 40))):  # trials of different lengths
+                angle = float(rng.uniform(0, 10) if t % 2 else rng.uniform(80, 95))
+                rows.append({"trial": tid, "method": "3dmts", "step": k})
+                rows[-1] |= {"angle_to_true_deg": angle, "length_ratio_true": 1.0}
+                rows[-1] |= {"true_noise_floor_deg": 1.0}
+    steps, trials = pd.DataFrame(rows), pd.DataFrame(trials)
+    errors = gradient_error_table(steps, trials, "r", {"segmenter": "ground-truth"})
+    for _, row in errors.iterrows():
+        mine = steps[steps["trial"].str.startswith(f"r{row['r']}-")]
+        per_trial = mine.groupby("trial")["angle_to_true_deg"].median().to_numpy()
+        mid, lo, hi = median_ci(per_trial)
+        assert row["n_trials"] == len(per_trial) and row["n_steps"] == len(mine)
+        assert row["angle_trial_median_deg"] == mid
+        assert row["angle_median_deg"] == mine["angle_to_true_deg"].median()
+        assert (row["angle_trial_lo_deg"], row["angle_trial_hi_deg"]) == pytest.approx(
+            (lo, hi), nan_ok=True
+        )
+    shown = error_display(errors)["angle_trial_median"].tolist()
+    first = errors.iloc[0]
+    assert shown[0] == f"{first['angle_trial_median_deg']:.3g} [" + (
+        f"{first['angle_trial_lo_deg']:.3g}, {first['angle_trial_hi_deg']:.3g}]"
+    )
+    assert shown[1].endswith("(no interval: 2)")  # too few trials for a 95 % interval

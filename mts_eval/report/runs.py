@@ -30,6 +30,7 @@ from mts_eval.report.tables import (
     LIMIT_WARNINGS,
     SINGLE_VIEW_COLUMNS,
     condition_values,
+    error_display,
     gradient_error_table,
     header_html,
     made_by,
@@ -403,7 +404,8 @@ def write_report(
     if single is not None:
         sections.append(("Single view against the array", single, SINGLE_VIEW_COLUMNS))
     if errors is not None:
-        sections.append(("Gradient error: angle to the true gradient", errors, ERROR_COLUMNS))
+        title = "Gradient error: angle to the true gradient"
+        sections.append((title, error_display(errors), ERROR_COLUMNS))
     rest = "\n" + DEFINITIONS + "\n"
     rest += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
     main = to_markdown(table, by)

@@ -17,7 +17,7 @@ import pandas as pd
 from mts_eval.errors import MtsError
 from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE
 from mts_eval.report.outputs import rrd_name
-from mts_eval.report.stats import counts_text, mean_ci, method_means, pairs
+from mts_eval.report.stats import counts_text, mean_ci, median_ci, method_means, pairs
 
 METHOD_NAMES = {"naive": "Naive", "3dmts": "3DMTS"}
 BY = {"theta": "theta", "w": "w", "r": "r", "sigma": "sigma"}
@@ -312,7 +312,9 @@ def header_html(meta: dict[str, Any]) -> str:
 
 ERROR_COLUMNS = {
     "n_steps": "steps",
+    "n_trials": "trials",
     "angle_median_deg": "median angle [deg]",
+    "angle_trial_median": "trials' median angle [95 % CI] [deg]",
     "angle_p90_deg": "p90 angle [deg]",
     "length_ratio_median": "median length ratio",
     "noise_floor_median_deg": "median noise floor [deg]",
@@ -326,8 +328,11 @@ def gradient_error_table(
 ) -> pd.DataFrame | None:
     """The array's gradient against the true one (3DMTS steps that carry it), per value
     of ``by``, of sigma, of the gradient form and of the array: median and 90th-percentile
-    angle, median length ratio and the truth's own noise floor. ``setting`` (e.g. the
-    segmenter) labels every row. None when no step carries a true gradient."""
+    angle, median length ratio and the truth's own noise floor; and the median over
+    trials of each trial's median angle with its distribution-free 95 % interval
+    (``median_ci``: the steps of one trial follow each other and are not independent, so
+    the interval is over trials). ``setting`` (e.g. the segmenter) labels every row. None
+    when no step carries a true gradient."""
     if "angle_to_true_deg" not in steps.columns:
         return None
     keys = [by] + [
@@ -353,10 +358,48 @@ def gradient_error_table(
             else {}
         ),
     )
-    out = out.reset_index()
+    out = out.reset_index().merge(_trial_medians(rows, keys), on=keys, how="left")
+    first = [*keys, "n_steps", "n_trials", "angle_median_deg", "angle_p90_deg"]
+    first += ["angle_trial_median_deg", "angle_trial_lo_deg", "angle_trial_hi_deg"]
+    out = out[first + [c for c in out.columns if c not in first]]
     for k, v in setting.items():
         out[k] = v
     return out
+
+
+def _trial_medians(rows: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """Per group of ``keys``: its trials, the median of their median angles to the truth,
+    and that median's 95 % interval (NaN bounds below 6 trials)."""
+    per_trial = rows.groupby([*keys, "trial"], dropna=False)["angle_to_true_deg"].median()
+    out = []
+    for group, angles in per_trial.groupby(level=list(range(len(keys))), dropna=False):
+        mid, lo, hi = median_ci(angles.to_numpy())
+        values = group if isinstance(group, tuple) else (group,)
+        out.append(
+            {**dict(zip(keys, values, strict=True)), "n_trials": len(angles)}
+            | {"angle_trial_median_deg": mid, "angle_trial_lo_deg": lo, "angle_trial_hi_deg": hi}
+        )
+    return pd.DataFrame(out)
+
+
+def error_display(errors: pd.DataFrame) -> pd.DataFrame:
+    """The gradient-error table as shown: the trials' median angle and its interval in one
+    column ("4.37 [3.1, 5.9]"; no interval below 6 trials)."""
+    shown = errors.copy()
+    cells = [
+        f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]"
+        if np.isfinite(lo)
+        else f"{_fmt(m)} (no interval: {n})"
+        for m, lo, hi, n in zip(
+            shown.pop("angle_trial_median_deg"),
+            shown.pop("angle_trial_lo_deg"),
+            shown.pop("angle_trial_hi_deg"),
+            shown["n_trials"],
+            strict=True,
+        )
+    ]
+    shown.insert(list(shown.columns).index("angle_p90_deg") + 1, "angle_trial_median", cells)
+    return shown
 
 
 def _p90(a: pd.Series) -> float:
