@@ -214,15 +214,22 @@ def _error_panel(
     labels: list[str],
     groups: list[tuple[str, pd.DataFrame]],
 ) -> None:
-    """Median (solid) and 90th-percentile (dashed) angle to the true gradient by ``by``,
-    one colour per group (``_error_groups``); the legend below the axes, one entry per
-    colour and one per line style (inside, a dozen series hid the lines)."""
+    """Median (solid) and 90th-percentile (dashed) angle to the true gradient over the
+    views by ``by``, and the trials' median with its 95 % interval (diamonds, bars), one
+    colour per group (``_error_groups``); the legend below the axes, one entry per colour
+    and one per line style (inside, a dozen series hid the lines)."""
     for n, (name, g) in enumerate(groups):
-        x = [labels.index(_fmt(v)) for v in g[by]]
+        x = np.array([labels.index(_fmt(v)) for v in g[by]], dtype=float)
         ax.plot(x, g["angle_median_deg"], "o-", color=f"C{n}", label=name or "3DMTS")
         ax.plot(x, g["angle_p90_deg"], "s--", color=f"C{n}")
-    ax.plot([], [], "k-", label="solid: median")
+        mid = g["angle_trial_median_deg"].to_numpy()
+        bars = [mid - g["angle_trial_lo_deg"].to_numpy(), g["angle_trial_hi_deg"].to_numpy() - mid]
+        ax.errorbar(
+            x + 0.08 * (n + 1), mid, np.nan_to_num(bars), fmt="D", ms=4, color=f"C{n}", capsize=2
+        )
+    ax.plot([], [], "k-", label="solid: median over the views")
     ax.plot([], [], "k--", label="dashed: 90th percentile")
+    ax.plot([], [], "kD", ms=4, label="diamonds: the trials' median [95 % CI]")
     ax.plot(
         [labels.index(_fmt(v)) for v in errors[by]],
         errors["noise_floor_median_deg"],
