@@ -313,9 +313,9 @@ def header_html(meta: dict[str, Any]) -> str:
 ERROR_COLUMNS = {
     "n_steps": "steps",
     "n_trials": "trials",
-    "angle_median_deg": "median angle [deg]",
+    "angle_median_deg": "views' median angle [deg]",
     "angle_trial_median": "trials' median angle [95 % CI] [deg]",
-    "angle_p90_deg": "p90 angle [deg]",
+    "angle_p90_deg": "views' p90 angle [deg]",
     "length_ratio_median": "median length ratio",
     "noise_floor_median_deg": "median noise floor [deg]",
     "est_angle_median_deg": "estimator's median angle [deg]",
