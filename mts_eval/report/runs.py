@@ -243,8 +243,8 @@ def load_replay_dir(
 ) -> ReplayRun:
     """A folder written by ``write_replay_dir`` (``trust_pickle``: its inputs may be
     .pickle files, read again for plots and .rrd files). Replayed by other code than
-    this (or by code its run.json does not name), it says so: the line is told to
-    ``said`` and kept with the run's warnings."""
+    this (or by code its run.json does not name), or with setting files that have changed
+    since, it says so: each line is told to ``said`` and kept with the run's warnings."""
     try:
         doc = json.loads((path / "run.json").read_text())
         fields = ReplayConfig.__dataclass_fields__
@@ -404,8 +404,8 @@ def write_report(
     if single is not None:
         sections.append(("Single view against the array", single, SINGLE_VIEW_COLUMNS))
     if errors is not None:
-        title = "Gradient error: angle to the true gradient"
-        sections.append((title, error_display(errors), ERROR_COLUMNS))
+        heading = "Gradient error: angle to the true gradient"
+        sections.append((heading, error_display(errors), ERROR_COLUMNS))
     rest = "\n" + DEFINITIONS + "\n"
     rest += "".join(f"\n### {t}\n\n" + plain_markdown(d, n) for t, d, n in sections)
     main = to_markdown(table, by)
