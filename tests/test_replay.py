@@ -853,6 +853,7 @@ def test_sweep_writes_its_page_and_plot(dataset, tmp_path):
     page = (tmp_path / "s" / "sweep.html").read_text()
     assert "<img src='sweep.png'" in page and "reproduce it: mts-eval replay" in page
     assert "w1 changes nothing" in page  # the warning, on the page too
+    assert code_digest() in page and "<th>command</th>" in page  # how it was made
     png = (tmp_path / "s" / "sweep.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

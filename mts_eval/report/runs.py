@@ -556,10 +556,10 @@ def write_sweep(
         summary.to_csv(tmp / f"{kind}.csv", index=False)
         if study is not None:
             study.to_csv(tmp / "study.csv", index=False)
-        if page is not None and "rank" in summary:
-            _sweep_page(tmp, summary, *page, warnings or [], study, failed)
-        write_failures(tmp, failed)
         meta = provenance(params, [i.path for i in inputs])
+        if page is not None and "rank" in summary:
+            _sweep_page(tmp, summary, *page, warnings or [], study, failed, header_html(meta))
+        write_failures(tmp, failed)
         best_doc = None if best is None else best.to_dict()
         doc = {**meta, "failed": failed, "best": best_doc, "warnings": warnings or []}
         doc |= extra or {}
@@ -613,10 +613,12 @@ def _sweep_page(
     warnings: list[str],
     study: pd.DataFrame | None = None,
     failed: list[dict[str, str]] | None = None,
+    header: str = "",
 ) -> None:
-    """sweep.html: what the sweep found (best setting, ties, the replay command, the
-    warnings, the trials that failed), sweep.png and the ranked table; for a tune,
-    tune.html with tune.png (the objective per Optuna trial and against each parameter)."""
+    """sweep.html: how it was made (``header``: the command, settings, versions and code),
+    what the sweep found (best setting, ties, the replay command, the warnings, the trials
+    that failed), sweep.png and the ranked table; for a tune, tune.html with tune.png (the
+    objective per Optuna trial and against each parameter)."""
     from mts_eval.report.plots import sweep_plot, tune_plot
     from mts_eval.sweep import LOWER_IS_BETTER
 
@@ -634,7 +636,7 @@ def _sweep_page(
         f"<!doctype html><html><head><meta charset='utf-8'><title>{kind}</title><style>"
         "table{border-collapse:collapse}td,th{border:1px solid #999;padding:3px 6px}"
         f"</style></head><body><h1>{kind.capitalize()}: 3DMTS {html.escape(by)}</h1>"
-        f"{notes}{image}"
+        f"{header}{notes}{image}"
         f"{shown.to_html(index=False, float_format=lambda v: f'{v:.4g}')}</body></html>\n"
     )
 
