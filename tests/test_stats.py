@@ -354,6 +354,8 @@ def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interva
                 rows.append({"trial": tid, "method": "3dmts", "step": k})
                 rows[-1] |= {"angle_to_true_deg": angle, "length_ratio_true": 1.0}
                 rows[-1] |= {"true_noise_floor_deg": 1.0}
+                est = float(rng.uniform(0, 30)) if k % 3 else float("nan")  # some unknown
+                rows[-1] |= {"est_angle_to_true_deg": est}
     steps, trials = pd.DataFrame(rows), pd.DataFrame(trials)
     errors = gradient_error_table(steps, trials, "r", {"segmenter": "ground-truth"})
     for _, row in errors.iterrows():
@@ -366,9 +368,14 @@ def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interva
         assert (row["angle_trial_lo_deg"], row["angle_trial_hi_deg"]) == pytest.approx(
             (lo, hi), nan_ok=True
         )
+        # the estimator's, each trial over its known angles only
+        per_trial = mine.groupby("trial")["est_angle_to_true_deg"].median().to_numpy()
+        est = [row[f"est_angle_trial_{k}_deg"] for k in ("median", "lo", "hi")]
+        assert est == pytest.approx(list(median_ci(per_trial)), nan_ok=True)
     shown = error_display(errors)["angle_trial_median"].tolist()
     first = errors.iloc[0]
     assert shown[0] == f"{first['angle_trial_median_deg']:.3g} [" + (
         f"{first['angle_trial_lo_deg']:.3g}, {first['angle_trial_hi_deg']:.3g}]"
     )
     assert shown[1].endswith("(no interval: 2)")  # too few trials for a 95 % interval
+    assert error_display(errors)["est_angle_trial_median"].iloc[1].endswith("(no interval: 2)")

@@ -320,6 +320,7 @@ ERROR_COLUMNS = {
     "noise_floor_median_deg": "median noise floor [deg]",
     "est_angle_median_deg": "estimator's median angle [deg]",
     "est_angle_p90_deg": "estimator's p90 angle [deg]",
+    "est_angle_trial_median": "estimator's trials' median angle [95 % CI] [deg]",
 }
 
 
@@ -358,7 +359,11 @@ def gradient_error_table(
             else {}
         ),
     )
-    out = out.reset_index().merge(_trial_medians(rows, keys), on=keys, how="left")
+    out = out.reset_index()
+    out = out.merge(_trial_medians(rows, keys, "angle_to_true_deg", "angle"), on=keys, how="left")
+    if "est_angle_to_true_deg" in rows.columns:
+        est = _trial_medians(rows, keys, "est_angle_to_true_deg", "est_angle")
+        out = out.merge(est.rename(columns={"n_trials": "est_n_trials"}), on=keys, how="left")
     first = [*keys, "n_steps", "n_trials", "angle_median_deg", "angle_p90_deg"]
     first += ["angle_trial_median_deg", "angle_trial_lo_deg", "angle_trial_hi_deg"]
     out = out[first + [c for c in out.columns if c not in first]]
@@ -367,38 +372,47 @@ def gradient_error_table(
     return out
 
 
-def _trial_medians(rows: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
-    """Per group of ``keys``: its trials, the median of their median angles to the truth,
-    and that median's 95 % interval (NaN bounds below 6 trials)."""
-    per_trial = rows.groupby([*keys, "trial"], dropna=False)["angle_to_true_deg"].median()
+def _trial_medians(rows: pd.DataFrame, keys: list[str], column: str, name: str) -> pd.DataFrame:
+    """Per group of ``keys``: its trials, the median of their median ``column`` (each
+    trial's over its finite values), and that median's 95 % interval (NaN bounds below 6
+    trials), as ``<name>_trial_median_deg``, ``_lo_deg`` and ``_hi_deg``."""
+    finite = rows[np.isfinite(rows[column])]
+    per_trial = finite.groupby([*keys, "trial"], dropna=False)[column].median()
     out = []
     for group, angles in per_trial.groupby(level=list(range(len(keys))), dropna=False):
         mid, lo, hi = median_ci(angles.to_numpy())
         values = group if isinstance(group, tuple) else (group,)
         out.append(
             {**dict(zip(keys, values, strict=True)), "n_trials": len(angles)}
-            | {"angle_trial_median_deg": mid, "angle_trial_lo_deg": lo, "angle_trial_hi_deg": hi}
+            | {f"{name}_trial_median_deg": mid, f"{name}_trial_lo_deg": lo}
+            | {f"{name}_trial_hi_deg": hi}
         )
-    return pd.DataFrame(out)
+    columns = [*keys, "n_trials"] + [f"{name}_trial_{k}_deg" for k in ("median", "lo", "hi")]
+    return pd.DataFrame(out, columns=columns)
 
 
 def error_display(errors: pd.DataFrame) -> pd.DataFrame:
     """The gradient-error table as shown: the trials' median angle and its interval in one
-    column ("4.37 [3.1, 5.9]"; no interval below 6 trials)."""
+    column ("4.37 [3.1, 5.9]"; no interval below 6 trials), the array's and, where there
+    is one, the estimator's, each after its 90th percentile."""
     shown = errors.copy()
-    cells = [
-        f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]"
-        if np.isfinite(lo)
-        else f"{_fmt(m)} (no interval: {n})"
-        for m, lo, hi, n in zip(
-            shown.pop("angle_trial_median_deg"),
-            shown.pop("angle_trial_lo_deg"),
-            shown.pop("angle_trial_hi_deg"),
-            shown["n_trials"],
-            strict=True,
-        )
-    ]
-    shown.insert(list(shown.columns).index("angle_p90_deg") + 1, "angle_trial_median", cells)
+    for name in ("angle", "est_angle"):
+        if f"{name}_trial_median_deg" not in shown:
+            continue
+        cells = [
+            f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]"
+            if np.isfinite(lo)
+            else f"{_fmt(m)} (no interval: {n})"
+            for m, lo, hi, n in zip(
+                shown.pop(f"{name}_trial_median_deg"),
+                shown.pop(f"{name}_trial_lo_deg"),
+                shown.pop(f"{name}_trial_hi_deg"),
+                shown["n_trials"] if name == "angle" else shown.pop("est_n_trials"),
+                strict=True,
+            )
+        ]
+        at = list(shown.columns).index(f"{name}_p90_deg") + 1
+        shown.insert(at, f"{name}_trial_median", cells)
     return shown
 
 
