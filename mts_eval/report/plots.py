@@ -238,6 +238,7 @@ def _error_panel(
         label="truth's noise floor",
     )
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
+    ax.set_xlim(-0.5, len(labels) - 0.5)  # one condition too: its diamond beside its dot
     ax.set(xlabel=by, ylabel="angle to the true gradient [deg]", title="3DMTS gradient error")
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=1)
