@@ -332,8 +332,9 @@ def gradient_error_table(
     angle, median length ratio and the truth's own noise floor; and the median over
     trials of each trial's median angle with its distribution-free 95 % interval
     (``median_ci``: the steps of one trial follow each other and are not independent, so
-    the interval is over trials). ``setting`` (e.g. the segmenter) labels every row. None
-    when no step carries a true gradient."""
+    the interval is over trials); the same for a single-view estimator's angle where the
+    steps carry one. ``setting`` (e.g. the segmenter) labels every row. None when no step
+    carries a true gradient."""
     if "angle_to_true_deg" not in steps.columns:
         return None
     keys = [by] + [
