@@ -9,6 +9,7 @@ import tempfile
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -144,11 +145,22 @@ CODE_SUFFIXES = (".py", ".toml", ".urdf", ".msg")
 PACKAGE_ROOT = Path(__file__).resolve().parent
 
 
-def code_digest(root: Path = PACKAGE_ROOT) -> str:
+def code_digest(root: Path | None = None) -> str:
     """SHA-256 of mts-eval's own files (sources and package data, each one's name and
     bytes, in sorted order; compiled caches left out): which code made a result. The
     version number stays 0.1.0 while the code changes, so it cannot tell; every run.json
-    records this, and a resumed simulation must be made by the code that began it."""
+    records this, and a resumed simulation must be made by the code that began it.
+    The installed package's (``root`` None) is computed once a process: the code it runs
+    is the code it imported, and each simulated trial and .rrd asks for it."""
+    return _package_digest() if root is None else _tree_digest(root)
+
+
+@cache
+def _package_digest() -> str:
+    return _tree_digest(PACKAGE_ROOT)
+
+
+def _tree_digest(root: Path) -> str:
     h = hashlib.sha256()
     for f in sorted(p for p in root.rglob("*") if p.suffix in CODE_SUFFIXES and p.is_file()):
         h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
