@@ -433,6 +433,20 @@ def test_the_code_digest_changes_with_the_code_and_not_with_its_caches(tmp_path)
     assert code_digest(pkg) not in (changed, code_digest())
 
 
+def test_bench_json_says_which_code_on_which_machine_measured_it():
+    """``make bench`` keeps, beside its figures, the code digest, versions and machine."""
+    from importlib.metadata import version
+
+    from mts_eval.bench.__main__ import made_by
+    from mts_eval.fileio import code_digest
+    from mts_eval.parallel import usable_cores
+
+    made = made_by()
+    assert made["code"] == code_digest() and made["cores"] == usable_cores()
+    assert made["versions"]["numpy"] == version("numpy") and made["processor"]
+    assert made["command"][:3] == ["python", "-m", "mts_eval.bench"]
+
+
 def _square_unless(task):
     """A task's square; task 3 kills its own process (what the out-of-memory killer or a
     crash in a native library does), task 5 exits without a result, task 8 raises."""

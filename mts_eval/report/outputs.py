@@ -10,6 +10,7 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Callable
+from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -40,12 +41,6 @@ def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
     """The command, parameters, versions, the SHA-256 of mts-eval's own files
     (``code_digest``: the version number does not change with the code), and each
     input's path, size and sha256."""
-    versions: dict[str, str | None] = {}
-    for pkg in PACKAGES:
-        try:
-            versions[pkg] = version(pkg)
-        except PackageNotFoundError:
-            versions[pkg] = None
     files = []
     for p in inputs:
         if p.exists():
@@ -56,11 +51,24 @@ def provenance(params: dict[str, Any], inputs: list[Path]) -> dict[str, Any]:
     return {
         "command": ["mts-eval", *sys.argv[1:]],
         "parameters": params,
-        "versions": versions,
+        "versions": dict(_versions()),
         "code": code_digest(),
         "python": platform.python_version(),
         "inputs": files,
     }
+
+
+@cache
+def _versions() -> tuple[tuple[str, str | None], ...]:
+    """Each of PACKAGES' installed version (None: not installed), read once a process
+    (``importlib.metadata`` parses each package's METADATA: about 40 ms for all)."""
+    out: list[tuple[str, str | None]] = []
+    for pkg in PACKAGES:
+        try:
+            out.append((pkg, version(pkg)))
+        except PackageNotFoundError:
+            out.append((pkg, None))
+    return tuple(out)
 
 
 def write_dir(out: Path, force: bool, fill: Callable[[Path], None]) -> None:
