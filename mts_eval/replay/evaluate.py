@@ -272,24 +272,9 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     p_score = p_measured[:, g.ref_index]  # what the images show: p_0, p_N, delta-A, f_N
     filtered = data.p_measured is not None or config.moving_average
     f_score = w1 * p_score + w2 * m[:, g.ref_index]
-    rule = config.rule()
-    zero = np.all(diffs == 0, axis=1)
-    windows = window_means(rule, norms)
+    windows = window_means(config.rule(), norms)
+    stop_at, reason, censored_because = _stop(data, config, norms, p_ref, diffs, windows, f_score)
     method = data.method
-    found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
-    blind = None if method in RECORDED_STOP else undecided_step(rule, norms, p_ref, found)
-    if blind is None:
-        stop_at, reason = _final_step(data, config, found, len(p_ref))
-    else:  # the rule may have stopped at step ``blind``: whatever came after is not known
-        stop_at, reason = len(p_ref) - 1, "censored"
-    unknown = [k for k in (0, stop_at) if not np.isfinite(f_score[k])]
-    if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
-        reason = "censored"
-    censored_because = (
-        [_censor_note(config, found, len(p_ref), unknown, blind, method)]
-        if reason == "censored"
-        else []
-    )
     angles = centring_angles_all(data.centroid, data.ref_size, g.fov_deg, config.dead_band)
     if config.centring == "half":
         angles = angles / 2
@@ -346,17 +331,7 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
         "gradient_form": config.gradient,
         "array": g.spec,
         "censored": reason == "censored",
-        "dropped_captures": len(data.dropped),
-        "far_samples": len(data.far),
-        "uniform_images": sum(data.uniform.values()),
-        "unlogged_steps": data.unlogged,
-        "unstamped_messages": data.unstamped,
-        "extra_logged": data.extra_logged,
-        "static_changes": data.static_changes,
-        "mixed_source_cameras": data.mixed_sources,
-        "logged_late_steps": data.logged_late,
-        "sync_tolerance_share": data.tolerance_share,
-        "clock_offset_s": data.clock_offset_s,
+        **_reading_counts(data),
         "unreachable_steps": unreachable,
         "p_source": data.p_source
         + (", moving average for the gradient and stop" if config.moving_average else ""),
@@ -373,6 +348,55 @@ def evaluate(data: TrialData, config: ReplayConfig, tau_index: int = 0) -> Evalu
     # value under condition_<name> instead of replacing the metric
     metrics |= {(f"condition_{k}" if k in metrics else k): v for k, v in data.condition.items()}
     return Evaluation(steps, metrics)
+
+
+def _stop(
+    data: TrialData,
+    config: ReplayConfig,
+    norms: NDArray[np.float64],
+    p_ref: NDArray[np.float64],
+    diffs: NDArray[np.float64],
+    windows: NDArray[np.float64],
+    f_score: NDArray[np.float64],
+) -> tuple[int, str, list[str]]:
+    """The final step N, the stop reason and, for a censored trial, why: the rule's first
+    stop (the paper's eps window and p_max, k_max, all differences 0), unless the
+    rule cannot decide at a step (censored) or f of the first or final view is unknown."""
+    rule, method, n = config.rule(), data.method, len(p_ref)
+    zero = np.all(diffs == 0, axis=1)
+    found = None if method in RECORDED_STOP else first_stop(rule, norms, p_ref, zero, windows)
+    blind = None if method in RECORDED_STOP else undecided_step(rule, norms, p_ref, found)
+    if blind is None:
+        stop_at, reason = _final_step(data, config, found, n)
+    else:  # the rule may have stopped at step ``blind``: whatever came after is not known
+        stop_at, reason = n - 1, "censored"
+    unknown = [k for k in (0, stop_at) if not np.isfinite(f_score[k])]
+    if unknown:  # p (or m) of the first or final view is not known: it cannot be scored
+        reason = "censored"
+    if reason != "censored":
+        return stop_at, reason, []
+    return stop_at, reason, [_censor_note(config, found, n, unknown, blind, method)]
+
+
+def _reading_counts(data: TrialData) -> dict[str, Any]:
+    """What reading the trial counted, as trials.csv columns (each a warning of the
+    report where it is not 0): dropped captures, pose or joints of another time, images
+    of one colour, steps without logged values, unstamped messages, extra logged values,
+    changed static transforms, cameras of a mixed source, late logged values, the sync
+    tolerance over the frame period and the cameras' clock offset."""
+    return {
+        "dropped_captures": len(data.dropped),
+        "far_samples": len(data.far),
+        "uniform_images": sum(data.uniform.values()),
+        "unlogged_steps": data.unlogged,
+        "unstamped_messages": data.unstamped,
+        "extra_logged": data.extra_logged,
+        "static_changes": data.static_changes,
+        "mixed_source_cameras": data.mixed_sources,
+        "logged_late_steps": data.logged_late,
+        "sync_tolerance_share": data.tolerance_share,
+        "clock_offset_s": data.clock_offset_s,
+    }
 
 
 def offset_error_mm(recorded: dict[int, tuple[float, float, float]], g: ArrayGeometry) -> float:

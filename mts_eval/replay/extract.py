@@ -221,47 +221,12 @@ def extract(
     assumed_rig = rig_assumed(inp, rig)  # the default's, said
     src = open_input(inp, rig)
     rig = src.rig
-    recorded = recorded_params(src.meta)
     geometry = trial_geometry(src.meta, rig)
     seg = None if segmenter == LOGGED else get_segmenter(segmenter)
-    sweeps = bool(taus) and isinstance(seg, SupportsSweep)  # a Protocol check: once, not per image
-    n = geometry.n_cameras
-    columns = ("t", "p", "pu", "q", "c", "wh", "T", "lp", "lg", "ld", "gt", "est")
-    rows: dict[str, list[Any]] = {k: [] for k in columns}
-    uniform: Counter[int] = Counter()  # camera -> its images of one colour that score p = 0
     robot = rig_robot(rig)
     single = None if estimator is None else get_estimator(estimator)
     try:
-        for step in src.steps():
-            if seg is None:
-                p, cents = _logged_p(step, n, geometry.ref_index)
-            else:
-                p, cents = _camera_p(seg, step, taus, n, geometry.ref_index, sweeps, threads)
-            ref_c = cents.get(geometry.ref_index)
-            if sweeps and ref_c is None and seg is not None:
-                ref_c = seg.segment(step.image(geometry.ref_index).rgb).centroid
-            q = _joints(robot, step)
-            lv = step.logged
-            rows["t"].append(step.t_ns)
-            rows["p"].append(p)
-            rows["pu"].append(_unfiltered(lv, n))
-            if seg is not None:
-                uniform.update(uniform_cameras(step, p))
-            rows["q"].append(q)
-            rows["c"].append(ref_c if ref_c is not None else (math.nan, math.nan))
-            rows["wh"].append(_ref_size(step, geometry.ref_index))
-            rows["T"].append(step.ee_pose)
-            rows["lp"].append(lv.p_ref if lv and lv.p_ref is not None else math.nan)
-            rows["lg"].append(lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan))
-            rows["ld"].append(
-                lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan)
-            )
-            if single is not None:
-                rows["est"].append(_single_view(single, step, geometry.ref_index))
-            truth = step.ground_truth.true_gradient if step.ground_truth else None
-            rows["gt"].append(
-                np.full((2, 3), np.nan) if truth is None else [truth.grad_p, truth.grad_p_fine]
-            )
+        rows, uniform = _read_steps(src, seg, taus, geometry, robot, single, threads)
     finally:
         src.close()
     if not rows["t"]:  # a source that yields no step (the bag readers refuse one before)
@@ -282,30 +247,14 @@ def extract(
     notes = [str(n) for n in src.meta.get("notes", [])] + dropped + far
     p_measured = None if seg is not None else _measured(p_all, rows["pu"], src.meta, notes)
     source = _p_source(seg is None, p_measured is not None, src.meta, src.method, segmenter)
-    if geometry.spec != get_geometry(rig.geometry).spec:  # the recording names its own
-        notes.append(f"geometry {geometry.spec} as recorded, not rig {rig.name}'s {rig.geometry}")
-    if uniform:
-        per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
-        notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
-    import_notes = rep.check_notes()
-    if seg is None:  # p as logged: which topics the images came from does not matter
-        import_notes.pop("cameras")
-    notes += [note for kind in import_notes.values() for note in kind]
-    unlogged = rep.unlogged_steps
-    if unlogged:
-        notes.append(
-            f"{unlogged} of {len(rows['t'])} step(s) without the controller's logged "
-            "values (captures while the arm moved?): every capture is a step unless the "
-            'rig profile says steps = "logged"'
-        )
-    if lacking:
-        notes.append(f"{len(lacking)} of {len(rows['q'])} step(s) without m(q): {lacking[0]}")
+    notes += _trial_notes(rig, geometry, uniform, rep, seg is None, len(rows["t"]), lacking)
     if from_log.any():
         n_logged = int(np.all(np.isfinite(logged_grad[from_log]), axis=1).sum())
         notes.append(
             f"{int(from_log.sum())} step(s) without the other cameras' p: the gradient as "
             f"logged at {n_logged} of them"
         )
+    est = np.array(rows["est"]) if single else None
     return TrialData(
         src.trial_id,
         src.method,
@@ -328,14 +277,14 @@ def extract(
         dropped,
         far,
         dict(uniform),
-        unlogged,
+        rep.unlogged_steps,
         dict(rep.camera_offsets),
-        recorded,
+        recorded_params(src.meta),
         {**assumed_rig, **dict(src.meta.get("assumed") or {}), **_segmenter_assumed(seg, taus)},
         robot=robot,
         robot_assumed=rig.urdf is None,
-        est_dir=np.array(rows["est"])[:, :3].reshape(-1, 3) if single else None,
-        est_pitch_roll=np.array(rows["est"])[:, 3:].reshape(-1, 2) if single else None,
+        est_dir=None if est is None else est[:, :3].reshape(-1, 3),
+        est_pitch_roll=None if est is None else est[:, 3:].reshape(-1, 2),
         p_measured=p_measured,
         p_source=source,
         clock_offset_s=rep.clock_offset_s,
@@ -347,6 +296,94 @@ def extract(
         tolerance_share=rep.tolerance_share,
         fk_error_mm=fk_error_mm(robot, qs, rows["T"]),
     )
+
+
+ROW_KEYS = ("t", "p", "pu", "q", "c", "wh", "T", "lp", "lg", "ld", "gt", "est")
+
+
+def _read_steps(
+    src: Any,
+    seg: Any,
+    taus: tuple[float, ...],
+    geometry: ArrayGeometry,
+    robot: Robot,
+    single: Any,
+    threads: int,
+) -> tuple[dict[str, list[Any]], Counter[int]]:
+    """One pass over the trial's steps: per step its time, p (cameras x taus), unfiltered
+    logged p, joints (or why none), reference centroid and image size, pose, logged
+    p_ref, gradient and move, true gradient and the estimator's output (ROW_KEYS); and
+    per camera its images of one colour that score p = 0 (``seg`` None: p as logged)."""
+    sweeps = bool(taus) and isinstance(seg, SupportsSweep)  # a Protocol check: once, not per image
+    n, ref = geometry.n_cameras, geometry.ref_index
+    rows: dict[str, list[Any]] = {k: [] for k in ROW_KEYS}
+    uniform: Counter[int] = Counter()
+    for step in src.steps():
+        if seg is None:
+            p, cents = _logged_p(step, n, ref)
+        else:
+            p, cents = _camera_p(seg, step, taus, n, ref, sweeps, threads)
+            uniform.update(uniform_cameras(step, p))
+        ref_c = cents.get(ref)
+        if sweeps and ref_c is None:
+            ref_c = seg.segment(step.image(ref).rgb).centroid
+        lv, truth = step.logged, step.ground_truth
+        grad_true = truth.true_gradient if truth else None
+        row = {
+            "t": step.t_ns,
+            "p": p,
+            "pu": _unfiltered(lv, n),
+            "q": _joints(robot, step),
+            "c": ref_c if ref_c is not None else (math.nan, math.nan),
+            "wh": _ref_size(step, ref),
+            "T": step.ee_pose,
+            "lp": lv.p_ref if lv and lv.p_ref is not None else math.nan,
+            "lg": lv.gradient if lv and lv.gradient is not None else np.full(3, np.nan),
+            "ld": lv.pose_delta[:3] if lv and lv.pose_delta is not None else np.full(3, np.nan),
+            "gt": (
+                np.full((2, 3), np.nan)
+                if grad_true is None
+                else [grad_true.grad_p, grad_true.grad_p_fine]
+            ),
+        }
+        if single is not None:
+            row["est"] = _single_view(single, step, ref)
+        for key, value in row.items():
+            rows[key].append(value)
+    return rows, uniform
+
+
+def _trial_notes(
+    rig: RigProfile,
+    geometry: ArrayGeometry,
+    uniform: Counter[int],
+    rep: ImportReport,
+    logged: bool,
+    n_steps: int,
+    lacking: list[str],
+) -> list[str]:
+    """What the trial's reading says: a geometry of its own, one-colour images, the
+    import's checks (which topics the images came from does not matter for p as
+    ``logged``), steps without logged values or without m(q)."""
+    notes = []
+    if geometry.spec != get_geometry(rig.geometry).spec:  # the recording names its own
+        notes.append(f"geometry {geometry.spec} as recorded, not rig {rig.name}'s {rig.geometry}")
+    if uniform:
+        per_camera = ", ".join(f"camera {i}: {k}" for i, k in sorted(uniform.items()))
+        notes.append(f"images of one colour throughout, scored p = 0 ({per_camera})")
+    import_notes = rep.check_notes()
+    if logged:
+        import_notes.pop("cameras")
+    notes += [note for kind in import_notes.values() for note in kind]
+    if rep.unlogged_steps:
+        notes.append(
+            f"{rep.unlogged_steps} of {n_steps} step(s) without the controller's logged "
+            "values (captures while the arm moved?): every capture is a step unless the "
+            'rig profile says steps = "logged"'
+        )
+    if lacking:
+        notes.append(f"{len(lacking)} of {n_steps} step(s) without m(q): {lacking[0]}")
+    return notes
 
 
 def _odd_cameras(sources: dict[str, list[int]]) -> int:
