@@ -219,6 +219,24 @@ class _Stream:
     camera: int
 
 
+@dataclass
+class _Reading:
+    """The state of one pass over a recording (``RecordingTrial.steps``)."""
+
+    streams: dict[str, _Stream]  # synchronised topic -> what it carries
+    order: list[str]  # the synchronised topics, in the synchroniser's stream order
+    sync: ApproximateSync
+    index: dict[str, int] = field(default_factory=dict)  # topic -> its stream in ``sync``
+    tf: TfBuffer = field(default_factory=TfBuffer)
+    joints: JointStates = field(default_factory=JointStates)
+    clocks: Clocks = field(default_factory=Clocks)
+    logged: list[tuple[int, str, Any]] = field(default_factory=list)  # (stamp, topic, msg)
+    pending: list[Capture] = field(default_factory=list)  # captures not yet made steps
+    frames: dict[int, str] = field(default_factory=dict)  # camera -> its images' frame_id
+    frame_times: dict[int, list[int]] = field(default_factory=dict)  # camera -> image times
+    latest: dict[str, int] = field(default_factory=dict)  # topic -> latest stamp pushed
+
+
 def _frame_id(msg: Any) -> str:
     header = getattr(msg, "header", None)
     return str(getattr(header, "frame_id", "") or "")
@@ -316,6 +334,36 @@ class RecordingTrial(TrialSource):
 
     def steps(self) -> Iterator[Step]:
         """Stream the trial's Steps in time order."""
+        r = self._begin()
+        k, n_logged = 0, 0
+        for m in self.recording.messages(self._watched(r.order)):
+            try:  # a message of another type than the rig profile reads there: one line
+                self._take(r, m)
+            except (AttributeError, TypeError) as err:
+                raise MtsError(
+                    f"{_Where(self.path, m.topic, m.log_ns)}: a {m.msgtype} is not what the rig "
+                    f"profile reads there: {type(err).__name__}: {err}"
+                ) from None
+            while len(r.pending) > 1 and self._ready(r.pending[0], r.tf, r.joints):
+                step = self._step(k, r.pending.pop(0), r.pending[0].t_ns, r)
+                if step is not None:
+                    k, n_logged = k + 1, n_logged + (step.logged is not None)
+                    yield step
+        r.pending += r.sync.flush()
+        self.report.sync = r.sync.finish()
+        self.report.dropped_captures = self._incomplete(r.order, r.streams, self.report.sync)
+        while r.pending:
+            cap = r.pending.pop(0)
+            t_next = r.pending[0].t_ns if r.pending else NEVER
+            step = self._step(k, cap, t_next, r)
+            if step is not None:
+                k, n_logged = k + 1, n_logged + (step.logged is not None)
+                yield step
+        self._finish(r, k, n_logged)
+
+    def _begin(self) -> _Reading:
+        """A fresh pass: the streams synchronised (cameras, then label images) and the
+        report it fills."""
         streams = self._streams()
         order = list(streams)
         cameras = [t for t in order if streams[t].kind == "camera"]
@@ -325,104 +373,80 @@ class RecordingTrial(TrialSource):
             sync_tolerance_s=self.rig.sync_tolerance,
         )
         sync = ApproximateSync(len(order), int(self.rig.sync_tolerance * 1e9))
-        tf, joints = TfBuffer(), JointStates()
-        logged: list[tuple[int, str, Any]] = []
-        pending: list[Capture] = []
-        pose = self.rig.pose
-        watch = (
-            set(order)
-            | {"/tf", "/tf_static"}
-            | {
-                t
-                for t in (
-                    self.rig.joint_states,
-                    self.rig.logged_topic,
-                    self.rig.controller_topic,
-                    self.rig.truth_topic,
-                    pose.get("topic"),
-                )
-                if t
-            }
+        return _Reading(streams, order, sync, {topic: i for i, topic in enumerate(order)})
+
+    def _watched(self, order: list[str]) -> set[str]:
+        """The topics a pass reads: the synchronised ones, tf, and the rig's others."""
+        rig = self.rig
+        others = (rig.joint_states, rig.logged_topic, rig.controller_topic, rig.truth_topic)
+        return (
+            set(order) | {"/tf", "/tf_static"} | {t for t in (*others, rig.pose.get("topic")) if t}
         )
-        k, n_logged, index = 0, 0, {topic: i for i, topic in enumerate(order)}
-        frames: dict[int, str] = {}  # camera -> its images' frame_id
-        clocks = Clocks()
-        frame_times: dict[int, list[int]] = {}  # camera -> its images' times
-        latest: dict[str, int] = {}  # synchronised topic -> the latest stamp pushed
-        for m in self.recording.messages(watch):
-            try:  # a message of another type than the rig profile reads there: one line
-                if (s := streams.get(m.topic)) is not None:
-                    if s.kind == "camera" and s.camera not in frames:
-                        frames[s.camera] = _frame_id(m.msg)
-                    kind = "cameras" if s.kind == "camera" else s.kind
-                    t = clocks.stamp(kind, m.msg, m.log_ns)
-                    if s.kind == "camera":
-                        frame_times.setdefault(s.camera, []).append(t)
-                    if t < latest.get(m.topic, t):
-                        self.report.backward_stamps.append(
-                            f"{m.topic} stamped t={t / 1e9:.3f} s after t="
-                            f"{latest[m.topic] / 1e9:.3f} s (its stamps went back): not used"
-                        )
-                        continue
-                    latest[m.topic] = t
-                    pending += sync.push(index[m.topic], t, self._decode(s, m))
-                elif m.topic in ("/tf", "/tf_static"):
-                    if m.topic == "/tf":
-                        clocks.tf(m.msg, m.log_ns)
-                    tf.add_message(m.msg, m.topic == "/tf_static", m.log_ns)
-                elif m.topic == pose.get("topic"):
-                    p = m.msg.pose
-                    tf.add_transform(
-                        "pose_parent",
-                        "pose_child",
-                        clocks.stamp("pose topic", m.msg, m.log_ns),
-                        p.position,
-                        p.orientation,
-                        static=False,
-                        topic=m.topic,
-                    )
-                elif m.topic == self.rig.joint_states:
-                    self._add_joints(joints, m, clocks.stamp("joint states", m.msg, m.log_ns))
-                else:
-                    logged.append((clocks.stamp("logged", m.msg, m.log_ns), m.topic, m.msg))
-            except (AttributeError, TypeError) as err:
-                raise MtsError(
-                    f"{_Where(self.path, m.topic, m.log_ns)}: a {m.msgtype} is not what the rig "
-                    f"profile reads there: {type(err).__name__}: {err}"
-                ) from None
-            while len(pending) > 1 and self._ready(pending[0], tf, joints):
-                step = self._step(
-                    k, pending.pop(0), pending[0].t_ns, order, streams, tf, joints, logged
-                )
-                if step is not None:
-                    k, n_logged = k + 1, n_logged + (step.logged is not None)
-                    yield step
-        pending += sync.flush()
-        self.report.sync = sync.finish()
-        self.report.dropped_captures = self._incomplete(order, streams, self.report.sync)
-        while pending:
-            cap = pending.pop(0)
-            t_next = pending[0].t_ns if pending else NEVER
-            step = self._step(k, cap, t_next, order, streams, tf, joints, logged)
-            if step is not None:
-                k, n_logged = k + 1, n_logged + (step.logged is not None)
-                yield step
+
+    def _take(self, r: _Reading, m: Message) -> None:
+        """One message into the pass: an image to the synchroniser, a transform or pose
+        to tf, joint states, or a logged value kept for its capture."""
+        if (s := r.streams.get(m.topic)) is not None:
+            self._image(r, s, m)
+        elif m.topic in ("/tf", "/tf_static"):
+            if m.topic == "/tf":
+                r.clocks.tf(m.msg, m.log_ns)
+            r.tf.add_message(m.msg, m.topic == "/tf_static", m.log_ns)
+        elif m.topic == self.rig.pose.get("topic"):
+            pose = m.msg.pose
+            t = r.clocks.stamp("pose topic", m.msg, m.log_ns)
+            r.tf.add_transform(
+                "pose_parent",
+                "pose_child",
+                t,
+                pose.position,
+                pose.orientation,
+                static=False,
+                topic=m.topic,
+            )
+        elif m.topic == self.rig.joint_states:
+            self._add_joints(r.joints, m, r.clocks.stamp("joint states", m.msg, m.log_ns))
+        else:
+            r.logged.append((r.clocks.stamp("logged", m.msg, m.log_ns), m.topic, m.msg))
+
+    def _image(self, r: _Reading, s: _Stream, m: Message) -> None:
+        """A camera or label image to the synchroniser at its stamp; one stamped before
+        its topic's latest is counted and not used."""
+        if s.kind == "camera" and s.camera not in r.frames:
+            r.frames[s.camera] = _frame_id(m.msg)
+        t = r.clocks.stamp("cameras" if s.kind == "camera" else s.kind, m.msg, m.log_ns)
+        if s.kind == "camera":
+            r.frame_times.setdefault(s.camera, []).append(t)
+        if t < r.latest.get(m.topic, t):
+            self.report.backward_stamps.append(
+                f"{m.topic} stamped t={t / 1e9:.3f} s after t="
+                f"{r.latest[m.topic] / 1e9:.3f} s (its stamps went back): not used"
+            )
+            return
+        r.latest[m.topic] = t
+        r.pending += r.sync.push(r.index[m.topic], t, self._decode(s, m))
+
+    def _finish(self, r: _Reading, k: int, n_logged: int) -> None:
+        """The report of a finished pass (steps, timing, frames and offsets); a trial
+        without one complete capture is an error."""
         self.report.steps = k
         self.report.unlogged_steps = k - n_logged if n_logged else 0
-        self.report.joint_sets = len(joints.sets)
-        self.report.camera_offsets = self._camera_offsets(tf, frames)
-        self.report.stamp_delays_s = clocks.median_delays_s()
-        periods = [np.diff(sorted(v)) for v in frame_times.values() if len(v) > 1]
+        self.report.joint_sets = len(r.joints.sets)
+        self.report.camera_offsets = self._camera_offsets(r.tf, r.frames)
+        self.report.stamp_delays_s = r.clocks.median_delays_s()
+        periods = [np.diff(sorted(v)) for v in r.frame_times.values() if len(v) > 1]
         if periods:
             self.report.frame_period_ns = int(np.median(np.concatenate(periods)))
-        self.report.unstamped = dict(clocks.unstamped)
+        self.report.unstamped = dict(r.clocks.unstamped)
         if k == 0:
             raise MtsError(
                 f"{self.path}: no complete array capture (rig {self.rig.name}, "
                 f"tolerance {self.rig.sync_tolerance} s)"
             )
-        chain = self._pose_tf(tf.chain, *self._pose_frames()) or []
-        self.report.static_changes = [tf.static_changed[f] for f in chain if f in tf.static_changed]
+        chain = self._pose_tf(r.tf.chain, *self._pose_frames()) or []
+        self.report.static_changes = [
+            r.tf.static_changed[f] for f in chain if f in r.tf.static_changed
+        ]
 
     def _incomplete(
         self, order: list[str], streams: dict[str, _Stream], stats: SyncStats
@@ -497,13 +521,9 @@ class RecordingTrial(TrialSource):
         k: int,
         cap: Capture,
         t_next: int,
-        order: list[str],
-        streams: dict[str, _Stream],
-        tf: TfBuffer,
-        joints: JointStates,
-        logged: list[tuple[int, str, Any]],
+        r: _Reading,
     ) -> Step | None:
-        t = cap.t_ns
+        t, tf, joints, logged = cap.t_ns, r.tf, r.joints, r.logged
         tol = int(self.rig.sync_tolerance * 1e9)
         mine = [(tl, topic, msg) for tl, topic, msg in logged if t - tol <= tl < t_next - tol]
         logged[:] = [x for x in logged if x[0] >= t_next - tol]
@@ -534,7 +554,7 @@ class RecordingTrial(TrialSource):
             far |= {"joints": (method, gap)} if self._far(method, gap) else {}
         if far:
             self._note_far(t, far)
-        return self._assemble(k, cap, order, streams, lk.T, names, q, mine)
+        return self._assemble(k, cap, r.order, r.streams, lk.T, names, q, mine)
 
     def _far(self, method: str, gap_ns: int) -> bool:
         """A lookup of a pose or joint state of another moment: the nearest sample, or one
