@@ -1322,57 +1322,40 @@ def _rank_and_write(
     command that reproduces it, and write the output folder (``notes``: warnings of the
     batch, a worker's death)."""
     from mts_eval.replay import config_dict
-    from mts_eval.replay.config import derived_weight, setting_files
+    from mts_eval.replay.config import setting_files
     from mts_eval.report.runs import replay_warnings, write_sweep
-    from mts_eval.sweep import (
-        best_setting,
-        best_text,
-        compact,
-        inert_parameters,
-        inert_text,
-        replay_command,
-        setting_keys,
-        summarise,
-    )
+    from mts_eval.sweep import best_text, inert_text, rank, replay_command
 
-    held = rows.get("held_out")
-    summary = summarise(rows if held is None else rows[~held], grid, best_by)
-    best = best_setting(summary, best_by)
-    # which parameter changes nothing is read off a full grid, not off a tune's samples
-    inert = inert_parameters(rows, grid, best_by) if study is None else []
-    keys = setting_keys(rows, grid)
+    r = rank(rows, grid, best_by, full_grid=study is None)
+    best = r.best
     command = (
         None
         if best is None
-        else replay_command(best, keys, list(inputs), _config(kw), _reading_args(kw))
+        else replay_command(best, r.keys, list(inputs), _config(kw), _reading_args(kw))
     )
     params = {**params, **config_dict(_config(kw))}
     warnings = _warn(replay_warnings(rows) + list(notes or []))
-    if inert:
-        warnings += _warn([inert_text(inert, best_by)])
+    if r.inert:
+        warnings += _warn([inert_text(r.inert, best_by)])
     specs = [str(v) for k in ("segmenter", "geometry") for v in grid.values.get(k, [])]
     files = setting_files(_config(kw), [i.rig for i in trial_inputs], specs)
-    extra = {"inert": inert, "replay_command": command, "files": files, **(extra or {})}
-    fixed = [k for k in keys if len(summary) > 1 and summary[k].nunique(dropna=False) == 1]
-    shown = compact(summary, keys, best_by).drop(columns=fixed)
+    extra = {"inert": r.inert, "replay_command": command, "files": files, **(extra or {})}
     lines = (
         []
         if best is None
-        else [best_text(best, best_by, keys, summary), f"reproduce it: {command}"]
+        else [best_text(best, best_by, r.keys, r.summary), f"reproduce it: {command}"]
     )
     if best is not None:
-        lines.append(_held_out_line(rows, held, best, grid, best_by, extra))
-    if fixed:  # a NaN in every setting is no setting (log_tau of a segmenter without one)
-        first = summary.iloc[0]
-        same = ", ".join(f"{k}={first[k]!s}" for k in fixed if first[k] == first[k])
+        lines.append(_held_out_line(rows, rows.get("held_out"), best, grid, best_by, extra))
+    if r.fixed:  # a NaN in every setting is no setting (log_tau of a segmenter without one)
+        first = r.summary.iloc[0]
+        same = ", ".join(f"{k}={first[k]!s}" for k in r.fixed if first[k] == first[k])
         lines += [f"in every setting: {same}"] if same else []
-    derived = derived_weight(grid.values)  # 1 less the swept weight: shown with it
-    swept = [k for k in keys if summary[k].nunique(dropna=False) > 1 and k != derived]
-    page = (best_by, swept, lines, shown)
+    page = (best_by, r.swept, lines, r.shown)
     write_sweep(
         Path(out),
         rows,
-        summary,
+        r.summary,
         params,
         trial_inputs,
         failed,
@@ -1383,7 +1366,7 @@ def _rank_and_write(
         page,
         study,
     )
-    click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    click.echo(r.shown.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     for line in lines:
         click.echo(line)
     kind = "sweep" if study is None else "tune"

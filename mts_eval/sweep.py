@@ -298,6 +298,43 @@ def best_setting(summary: pd.DataFrame, by: str) -> pd.Series | None:
     return summary.iloc[0]
 
 
+@dataclass(frozen=True)
+class Ranking:
+    """A sweep's (or a tune's) settings ranked by one metric: ``summary`` per setting
+    (of the scenes not held out), the ``best`` row (None when no setting scores), the
+    parameters that change nothing (``inert``, read off a full grid only), the setting
+    ``keys``, those with one value in every setting (``fixed``), those swept (``swept``;
+    a weight set as 1 less the swept one is shown beside it, not as swept) and the table
+    as printed (``shown``: compact, without the fixed keys)."""
+
+    summary: pd.DataFrame
+    best: pd.Series | None
+    inert: list[str]
+    keys: list[str]
+    fixed: list[str]
+    swept: list[str]
+    shown: pd.DataFrame
+
+
+def rank(rows: pd.DataFrame, grid: SweepGrid, by: str, full_grid: bool = True) -> Ranking:
+    """The settings of ``rows`` (``run_sweep``'s, or a tune's with ``full_grid`` False:
+    samples of a space, where no parameter can be read as inert) ranked by ``by``."""
+    held = rows.get("held_out")
+    summary = summarise(rows if held is None else rows[~held], grid, by)
+    keys = setting_keys(rows, grid)
+    fixed = [k for k in keys if len(summary) > 1 and summary[k].nunique(dropna=False) == 1]
+    derived = derived_weight(grid.values)
+    return Ranking(
+        summary,
+        best_setting(summary, by),
+        inert_parameters(rows, grid, by) if full_grid else [],
+        keys,
+        fixed,
+        [k for k in keys if summary[k].nunique(dropna=False) > 1 and k != derived],
+        compact(summary, keys, by).drop(columns=fixed),
+    )
+
+
 def inert_text(inert: list[str], by: str) -> str:
     """One line naming the swept parameters that change nothing."""
     weights = {"w1", "w2"} & set(inert)

@@ -265,6 +265,28 @@ def test_weights_a_sweep_leaves_alone_do_not_split_its_settings():
     assert "--w2" not in command and "--eps 1.5" in command
 
 
+def test_a_sweep_is_ranked_with_what_changes_nothing_and_what_is_swept():
+    """rank: dA depends on w1 only, so w1 = 1 is best and eps changes nothing (inert, on a
+    full grid; a tune's samples say nothing of it); w2 = 1 - w1 goes with w1, not as a
+    parameter swept of its own, and the segmenter, one in every setting, is fixed."""
+    from mts_eval.sweep import SweepGrid, rank
+
+    rows = []
+    for eps in (1.0, 1.5):
+        for w1, base in ((1.0, 40), (0.8, 30)):
+            t = _trials([base, base + 1, base + 2, base + 3], [0] * 4)
+            rows.append(t.assign(eps=eps, w1=w1, w2=round(1 - w1, 12), segmenter="s"))
+    rows = pd.concat(rows, ignore_index=True)
+    grid = SweepGrid((), {"eps": [1.0, 1.5], "w1": [1.0, 0.8]})
+    r = rank(rows, grid, "delta_area_pct")
+    assert r.best is not None and r.best["w1"] == 1.0
+    assert r.best["3dmts_delta_area_pct"] == pytest.approx(41.5)
+    assert r.inert == ["eps"] and sorted(r.swept) == ["eps", "w1"] and "w2" in r.keys
+    assert "segmenter" in r.fixed and "segmenter" not in r.shown.columns
+    assert len(r.summary) == len(r.shown) == 4
+    assert rank(rows, grid, "delta_area_pct", full_grid=False).inert == []
+
+
 def test_the_replay_command_carries_each_number_exactly():
     """The best setting's numbers reach the replay command as the floats they are: a
     threshold rounded to 6 digits (as before) could fall on the other side of a colour's
