@@ -1061,8 +1061,9 @@ def report(
     run = _replayed(inputs, {**kw, "out": out})
     printed = len(run.failed)
     md = write_report(
-        Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots, raw_images
-    )
+        Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots, raw_images,
+        kw["jobs"],
+    )  # fmt: skip
     _print_failures(run.failed[printed:])  # those of the .rrd files
     click.echo(md)
     click.echo(summary_text(run.trials))
@@ -1471,7 +1472,7 @@ def view(
     run = _replayed(inputs, {**kw, "out": save})
     target = Path(save) if save else None
     printed = len(run.failed)
-    files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"], raw_images)
+    files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"], raw_images, kw["jobs"])
     _print_failures(failed[printed:])  # those of the .rrd files
     if target is not None:
         for f in files:

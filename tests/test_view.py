@@ -1,6 +1,9 @@
 """Rerun recordings read back with Rerun's own reader."""
 
+import os
+import signal
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -227,3 +230,71 @@ def test_the_pinholes_are_the_images_size(tmp_path):
     assert res.exit_code == 0, res.output
     widths = read_rrd(tmp_path / "t.rrd")[2]
     assert {widths[f"/world/array/cam_{i}:pinhole"] for i in range(9)} == {(64.0, 48.0)}
+
+
+def _rrd_contents(folder):
+    """Each .rrd of a folder read back: its entities' (step, time) rows, image kinds and
+    recording properties (NaN as text, so that equal files compare equal; without the
+    row id Rerun draws at random for each row)."""
+    out = {}
+    for f in sorted(folder.glob("*.rrd")):
+        _, rows, widths = read_rrd(f)
+        props = widths.pop("properties")
+        props = {
+            k: [repr(x) if x != x else x for x in v]
+            for k, v in props.items()
+            if k != "rerun.controls.RowId"
+        }
+        out[f.name] = ({k: sorted(v) for k, v in rows.items()}, widths, props)
+    return out
+
+
+def test_rrds_written_on_two_processes_are_those_written_on_one(small_dataset, tmp_path):
+    """view --save on --jobs 2 writes each trial's .rrd in a worker process, holding what
+    one process writes: every entity's rows, the images and the recording properties."""
+    args = ["view", str(small_dataset), "--segmenter", "logged", "--save"]
+    for jobs in ("1", "2"):
+        res = CliRunner().invoke(main, [*args, str(tmp_path / jobs), "--jobs", jobs])
+        assert res.exit_code == 0, res.output
+    one, two = _rrd_contents(tmp_path / "1"), _rrd_contents(tmp_path / "2")
+    assert len(one) == 4 and one == two
+
+
+def _kill_for(trial_id, real):
+    def write(src, *args):
+        if src.trial_id == trial_id:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(src, *args)
+
+    return write
+
+
+def test_an_rrd_whose_worker_or_recording_fails_is_listed_in_its_place(
+    small_dataset, tmp_path, monkeypatch
+):
+    """On two processes: a recording that cannot be opened any more is listed, a worker
+    killed while writing a trial's .rrd fails only that trial, and the others are written
+    (the failures in input order)."""
+    import shutil
+
+    import mts_eval.report.rerun_view as rerun_view
+    from mts_eval.replay import ReplayConfig, replay_batch
+
+    inputs = expand_inputs([str(small_dataset)])
+    config = ReplayConfig(segmenter="logged")
+    run = replay_batch(inputs, None, config)
+    steps, trials = pd.DataFrame(run.steps), pd.DataFrame(run.trials)
+    broken = tmp_path / "broken.bag"
+    shutil.copy(inputs[0].path, broken)
+    inputs[0] = replace(inputs[0], path=broken)
+    broken.write_bytes(broken.read_bytes()[:3000])
+    killed = str(trials["trial"].iloc[2])
+    monkeypatch.setattr(rerun_view, "_write_rrd", _kill_for(killed, rerun_view._write_rrd))
+    written, failed = rerun_view.trial_rrds(
+        inputs, None, steps, config, tmp_path / "rrd", trials=trials, jobs=2
+    )
+    assert [f["recording"] for f in failed] == [str(broken), str(inputs[2].path)]
+    assert failed[1]["stage"] == "rerun" and "SIGKILL" in failed[1]["error"]
+    assert sorted(p.name for p in written) == sorted(
+        f"{t}.rrd" for t in trials["trial"].iloc[[1, 3]]
+    )

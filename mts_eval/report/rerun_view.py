@@ -284,67 +284,157 @@ def trial_rrds(
     skip: frozenset[str] = frozenset(),
     trials: Any = None,
     raw_images: bool = False,
+    jobs: int = 1,
 ) -> tuple[list[Path], list[dict[str, str]]]:
     """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table;
     ``trials``: its per-trial table, for the recording properties), except the recordings
-    in ``skip`` (failed already). A trial that fails here is listed and the others go on:
-    returns the files written and the failures."""
-    from mts_eval.importers import open_input
-    from mts_eval.replay import LOGGED, failure
-    from mts_eval.segment import get_segmenter
-
-    # replayed from logged p there is no segmenter: masks come from ground truth if any
-    seg = None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
+    in ``skip`` (failed already), on ``jobs`` processes. A trial that fails here is listed
+    and the others go on: returns the files written and the failures, in input order."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    failed: list[dict[str, str]] = []
     records = [] if trials is None or not len(trials) else trials.to_dict("records")
     by_id = {str(r["trial"]): r for r in records}
-    for inp in inputs:
-        if str(inp.path) in skip:
-            continue
-        try:  # with one trial named, only its recording is verified (in _trial_rrd)
-            src = open_input(inp, rig, verify=only is None)
-            path = _trial_rrd(src, inp, steps, config, seg, out_dir, only, by_id, raw_images)
-        except MtsError as err:
-            failed.append(failure(inp.path, "rerun", err))
-            continue
-        if path is not None:
-            written.append(path)
-    return written, failed
+    todo = [inp for inp in inputs if str(inp.path) not in skip]
+    if only is None and jobs > 1 and len(todo) > 1:
+        results = _rrds_in_processes(todo, rig, steps, config, out_dir, by_id, raw_images, jobs)
+    else:
+        seg = _segmenter(config)
+        results = [
+            _one_rrd(inp, rig, steps, config, seg, out_dir, only, by_id, raw_images) for inp in todo
+        ]
+    written = [r for r in results if isinstance(r, Path)]
+    return written, [r for r in results if isinstance(r, dict)]
 
 
-def _trial_rrd(
-    src: Any,
+RrdResult = Path | dict[str, str] | None  # written, failed, or another trial than ``only``
+
+
+def _segmenter(config: Any) -> Segmenter | None:
+    """The replay's segmenter; none where p was logged (masks then come from ground truth
+    where the recording has it)."""
+    from mts_eval.replay import LOGGED
+    from mts_eval.segment import get_segmenter
+
+    return None if config.segmenter == LOGGED else get_segmenter(config.segmenter)
+
+
+def _one_rrd(
     inp: Any,
+    rig: Any,
     steps: Any,
     config: Any,
-    seg: Any,
+    seg: Segmenter | None,
     out_dir: Path,
     only: str | None,
     by_id: dict[str, dict[str, Any]],
     raw_images: bool,
-) -> Path | None:
-    """The .rrd of one opened trial (None when ``only`` names another trial)."""
+) -> RrdResult:
+    """One input's .rrd, or its failure (with one trial named, only its recording is
+    verified against the replay)."""
+    from mts_eval.importers import open_input, verify_replayed
+    from mts_eval.replay import failure
+
+    try:
+        src = open_input(inp, rig, verify=only is None)
+        try:
+            if only is not None:
+                if src.trial_id != only:
+                    return None
+                verify_replayed(inp)
+            mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
+            rows = {int(r["step"]): r for r in mine.to_dict("records")}
+            record = by_id.get(src.trial_id, {})
+            return _write_rrd(src, rows, record, config, seg, out_dir, raw_images)
+        finally:
+            src.close()
+    except MtsError as err:
+        return failure(inp.path, "rerun", err)
+
+
+def _rrds_in_processes(
+    todo: list[Any],
+    rig: Any,
+    steps: Any,
+    config: Any,
+    out_dir: Path,
+    by_id: dict[str, dict[str, Any]],
+    raw_images: bool,
+    jobs: int,
+) -> list[RrdResult]:
+    """``_one_rrd`` of each input on ``jobs`` processes. Each trial's id is read here first
+    (its recording opened, not read), so that a task carries only that trial's steps and
+    properties; a worker that dies fails only its trial."""
+    from mts_eval.importers import open_input
+    from mts_eval.parallel import parallel_map
+    from mts_eval.replay import failure
+
+    by_trial = dict(tuple(steps.groupby("trial", sort=False))) if len(steps) else {}
+    results: list[RrdResult] = []
+    tasks, where = [], []
+    for inp in todo:
+        try:
+            src = open_input(inp, rig, verify=False)
+            trial_id = src.trial_id
+            src.close()
+        except MtsError as err:
+            results.append(failure(inp.path, "rerun", err))
+            continue
+        mine = by_trial.get(trial_id)
+        rows = {} if mine is None else {int(r["step"]): r for r in mine.to_dict("records")}
+        record = by_id.get(trial_id, {})
+        tasks.append((inp, rig, trial_id, rows, record, config, out_dir, raw_images))
+        where.append(len(results))
+        results.append(None)
+    done = parallel_map(_rrd_task, tasks, jobs, died=_rrd_died)
+    for k, res in zip(where, done, strict=True):
+        results[k] = res
+    return results
+
+
+def _rrd_task(task: tuple[Any, ...]) -> RrdResult:
+    """A worker's .rrd of one trial: its recording verified against the replay, and read
+    as the trial the parent found there."""
+    from mts_eval.importers import open_input
+    from mts_eval.replay import failure
+
+    inp, rig, trial_id, rows, record, config, out_dir, raw_images = task
+    try:
+        src = open_input(inp, rig)
+        try:
+            if src.trial_id != trial_id:
+                raise MtsError(f"holds trial {src.trial_id!r}, not {trial_id!r} as a moment ago")
+            return _write_rrd(src, rows, record, config, _segmenter(config), out_dir, raw_images)
+        finally:
+            src.close()
+    except MtsError as err:
+        return failure(inp.path, "rerun", err)
+
+
+def _rrd_died(task: tuple[Any, ...], why: str) -> dict[str, str]:
+    from mts_eval.replay import failure
+
+    return failure(task[0].path, "rerun", MtsError(f"the process writing its .rrd died: {why}"))
+
+
+def _write_rrd(
+    src: Any,
+    rows: dict[int, dict[str, Any]],
+    record: dict[str, Any],
+    config: Any,
+    seg: Segmenter | None,
+    out_dir: Path,
+    raw_images: bool,
+) -> Path:
+    """The .rrd of one opened trial, with its replay ``rows`` per step and its trials.csv
+    ``record`` and the settings as recording properties."""
     from dataclasses import asdict
 
     from mts_eval.fileio import code_digest
-    from mts_eval.importers import verify_replayed
     from mts_eval.replay import trial_geometry
 
-    try:
-        if only is not None:
-            if src.trial_id != only:
-                return None
-            verify_replayed(inp)
-        geometry = trial_geometry(src.meta, src.rig, config.geometry)
-        mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
-        rows = {int(r["step"]): r for r in mine.to_dict("records")}
-        path = out_dir / rrd_name(src.trial_id)
-        settings = {f"setting_{k}": v for k, v in asdict(config).items() if v is not None}
-        properties = {**by_id.get(src.trial_id, {}), **settings, "mts_eval_code": code_digest()}
-        quality = None if raw_images else JPEG_QUALITY
-        save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows, properties, quality)
-        return path
-    finally:
-        src.close()
+    geometry = trial_geometry(src.meta, src.rig, config.geometry)
+    path = out_dir / rrd_name(src.trial_id)
+    settings = {f"setting_{k}": v for k, v in asdict(config).items() if v is not None}
+    properties = {**record, **settings, "mts_eval_code": code_digest()}
+    quality = None if raw_images else JPEG_QUALITY
+    save_rrd(path, src.trial_id, src.steps(), geometry, seg, rows, properties, quality)
+    return path

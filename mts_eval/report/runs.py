@@ -387,10 +387,12 @@ def write_report(
     with_rerun: bool = False,
     max_trial_plots: int = 40,
     raw_images: bool = False,
+    jobs: int = 1,
 ) -> str:
     """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
-    optionally one .rrd per trial, and run.json. Returns the table as Markdown (the files
-    also list the failed trials and the warnings below it)."""
+    optionally one .rrd per trial (written on ``jobs`` processes), and run.json. Returns
+    the table as Markdown (the files also list the failed trials and the warnings below
+    it)."""
     if run.trials.empty:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     if by in run.trials.columns:  # one type, so that equal values are one group
@@ -449,6 +451,7 @@ def write_report(
                 skip,
                 run.trials,
                 raw_images,
+                jobs,
             )[1]
         fail_md, fail_html, fail_tex = failure_sections(run.failed, run.warnings)
         made = made_by(meta)  # failures right below the table, how it was made at the end
@@ -648,11 +651,13 @@ def save_rrds(
     trial_id: str | None,
     force: bool,
     raw_images: bool = False,
+    jobs: int = 1,
 ) -> tuple[list[Path], list[dict[str, str]]]:
-    """The .rrd of every trial that replayed: into the folder ``save`` (written whole, then
-    renamed into place, with failures.csv when some failed), or into a new temporary folder
-    when None; when ``save`` ends in .rrd, the one trial's recording there. Returns the
-    files written and the failures (the replay's and the recordings')."""
+    """The .rrd of every trial that replayed (on ``jobs`` processes): into the folder
+    ``save`` (written whole, then renamed into place, with failures.csv when some failed),
+    or into a new temporary folder when None; when ``save`` ends in .rrd, the one trial's
+    recording there. Returns the files written and the failures (the replay's and the
+    recordings')."""
     one_file = save is not None and save.suffix == ".rrd"
     if save is not None and save.exists() and not force:
         raise OutputExistsError(save)
@@ -675,6 +680,7 @@ def save_rrds(
             failed_paths(failed),
             run.trials,
             raw_images,
+            jobs,
         )
         failed.extend(bad)
         if not files:
