@@ -1059,12 +1059,13 @@ def report(
     from mts_eval.report.runs import summary_text, write_report
 
     run = _replayed(inputs, {**kw, "out": out})
-    printed = len(run.failed)
+    printed, warned = len(run.failed), len(run.warnings)
     md = write_report(
         Path(out), run, _rig(kw), by, kw["force"], with_rerun, max_trial_plots, raw_images,
         kw["jobs"],
     )  # fmt: skip
     _print_failures(run.failed[printed:])  # those of the .rrd files
+    _warn(run.warnings[warned:])  # and a worker's death while writing them
     click.echo(md)
     click.echo(summary_text(run.trials))
     click.echo(
@@ -1471,9 +1472,10 @@ def view(
         return
     run = _replayed(inputs, {**kw, "out": save})
     target = Path(save) if save else None
-    printed = len(run.failed)
+    printed, warned = len(run.failed), len(run.warnings)
     files, failed = save_rrds(run, _rig(kw), target, trial_id, kw["force"], raw_images, kw["jobs"])
     _print_failures(failed[printed:])  # those of the .rrd files
+    _warn(run.warnings[warned:])
     if target is not None:
         for f in files:
             click.echo(f"wrote {f}")

@@ -274,7 +274,7 @@ def test_an_rrd_whose_worker_or_recording_fails_is_listed_in_its_place(
 ):
     """On two processes: a recording that cannot be opened any more is listed, a worker
     killed while writing a trial's .rrd fails only that trial, and the others are written
-    (the failures in input order)."""
+    (the failures in input order), and that tasks were run again is said."""
     import shutil
 
     import mts_eval.report.rerun_view as rerun_view
@@ -290,9 +290,11 @@ def test_an_rrd_whose_worker_or_recording_fails_is_listed_in_its_place(
     broken.write_bytes(broken.read_bytes()[:3000])
     killed = str(trials["trial"].iloc[2])
     monkeypatch.setattr(rerun_view, "_write_rrd", _kill_for(killed, rerun_view._write_rrd))
+    notes = []
     written, failed = rerun_view.trial_rrds(
-        inputs, None, steps, config, tmp_path / "rrd", trials=trials, jobs=2
+        inputs, None, steps, config, tmp_path / "rrd", trials=trials, jobs=2, said=notes.append
     )
+    assert len(notes) == 1 and notes[0].startswith("a worker process died with")
     assert [f["recording"] for f in failed] == [str(broken), str(inputs[2].path)]
     assert failed[1]["stage"] == "rerun" and "SIGKILL" in failed[1]["error"]
     assert sorted(p.name for p in written) == sorted(

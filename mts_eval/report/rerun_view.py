@@ -9,7 +9,7 @@ array is physically, beside a 3-D view and time-series plots.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -285,17 +285,21 @@ def trial_rrds(
     trials: Any = None,
     raw_images: bool = False,
     jobs: int = 1,
+    said: Callable[[str], None] | None = None,
 ) -> tuple[list[Path], list[dict[str, str]]]:
     """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table;
     ``trials``: its per-trial table, for the recording properties), except the recordings
-    in ``skip`` (failed already), on ``jobs`` processes. A trial that fails here is listed
-    and the others go on: returns the files written and the failures, in input order."""
+    in ``skip`` (failed already), on ``jobs`` processes (``said`` is told when a worker
+    died and its tasks were run again). A trial that fails here is listed and the others
+    go on: returns the files written and the failures, in input order."""
     out_dir.mkdir(parents=True, exist_ok=True)
     records = [] if trials is None or not len(trials) else trials.to_dict("records")
     by_id = {str(r["trial"]): r for r in records}
     todo = [inp for inp in inputs if str(inp.path) not in skip]
     if only is None and jobs > 1 and len(todo) > 1:
-        results = _rrds_in_processes(todo, rig, steps, config, out_dir, by_id, raw_images, jobs)
+        results = _rrds_in_processes(
+            todo, rig, steps, config, out_dir, by_id, raw_images, jobs, said
+        )
     else:
         seg = _segmenter(config)
         results = [
@@ -359,6 +363,7 @@ def _rrds_in_processes(
     by_id: dict[str, dict[str, Any]],
     raw_images: bool,
     jobs: int,
+    said: Callable[[str], None] | None,
 ) -> list[RrdResult]:
     """``_one_rrd`` of each input on ``jobs`` processes. Each trial's id is read here first
     (its recording opened, not read), so that a task carries only that trial's steps and
@@ -384,7 +389,7 @@ def _rrds_in_processes(
         tasks.append((inp, rig, trial_id, rows, record, config, out_dir, raw_images))
         where.append(len(results))
         results.append(None)
-    done = parallel_map(_rrd_task, tasks, jobs, died=_rrd_died)
+    done = parallel_map(_rrd_task, tasks, jobs, died=_rrd_died, said=said)
     for k, res in zip(where, done, strict=True):
         results[k] = res
     return results

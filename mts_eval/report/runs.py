@@ -452,6 +452,7 @@ def write_report(
                 run.trials,
                 raw_images,
                 jobs,
+                run.warnings.append,
             )[1]
         fail_md, fail_html, fail_tex = failure_sections(run.failed, run.warnings)
         made = made_by(meta)  # failures right below the table, how it was made at the end
@@ -681,6 +682,7 @@ def save_rrds(
             run.trials,
             raw_images,
             jobs,
+            run.warnings.append,
         )
         failed.extend(bad)
         if not files:
