@@ -49,3 +49,23 @@ def test_a_figure_drawing_beyond_its_edge_keeps_all_it_draws(tmp_path):
     ours = plt.imread(tmp_path / "b.png")
     assert ours.shape == _tight(_figure(-0.4)).shape
     assert ours.shape[1] > 4 * DPI  # wider than the figure itself
+
+
+def test_trial_plots_drawn_on_two_processes_are_those_drawn_on_one(small_dataset, tmp_path):
+    """A report's per-trial plots drawn by two worker processes: the same PNGs, byte for
+    byte, in the same order on the page."""
+    import pandas as pd
+
+    from mts_eval.importers import expand_inputs
+    from mts_eval.replay import ReplayConfig, replay_batch
+    from mts_eval.report.figures import write_figures
+
+    run = replay_batch(expand_inputs([str(small_dataset)]), None, ReplayConfig(segmenter="logged"))
+    steps, trials = pd.DataFrame(run.steps), pd.DataFrame(run.trials)
+    pages = {}
+    for jobs in (1, 2):
+        (tmp_path / str(jobs)).mkdir()
+        pages[jobs] = write_figures(tmp_path / str(jobs), trials, steps, "theta", 3, jobs=jobs)
+    assert pages[1] == pages[2] and sum(n.startswith("trial_") for n, _ in pages[1]) == 3
+    for name, _ in pages[1]:
+        assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes()

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from mts_eval.errors import MtsError
 from mts_eval.importers import TrialInput, open_input
+from mts_eval.parallel import Said, parallel_map
 from mts_eval.replay import trial_geometry
 from mts_eval.report.outputs import rrd_name
 from mts_eval.report.plots import condition_plot, overlay_plot, trial_plot
@@ -104,10 +105,13 @@ def write_figures(
     max_trial_plots: int,
     table: pd.DataFrame | None = None,
     errors: pd.DataFrame | None = None,
+    jobs: int = 1,
+    said: Said | None = None,
 ) -> list[tuple[str, str]]:
     """Write the PNGs into ``out`` (a fresh folder); returns (name, caption) in page
     order: the paper table and gradient error by condition (when ``table`` is given), the
-    trajectories and the per-trial plots (trials with at least one step)."""
+    trajectories and the per-trial plots (trials with at least one step; drawn on
+    ``jobs`` processes, ``said`` told when a worker died and its plots were drawn again)."""
     figures = [
         (
             f"overlay_by_{by}.png",
@@ -122,8 +126,15 @@ def write_figures(
         figures.insert(0, (f"summary_by_{by}.png", f"By {by}: {what}."))
         condition_plot(table, errors, by, out / figures[0][0])
     moved = trials[trials["steps"] > 0]
+    tasks = []
     for trial in list(moved["trial"].astype(str))[:max_trial_plots]:
         name = f"trial_{rrd_name(trial).removesuffix('.rrd')}.png"
-        trial_plot(steps, trial, out / name)
+        tasks.append((steps[steps["trial"] == trial], trial, out / name))
         figures.append((name, f"{trial}: trajectory and objective."))
+    parallel_map(_trial_plot, tasks, jobs, said=said)
     return figures
+
+
+def _trial_plot(task: tuple[pd.DataFrame, str, Path]) -> None:
+    """One trial's plot (``trial_plot``), from its own steps."""
+    trial_plot(*task)

@@ -390,9 +390,9 @@ def write_report(
     jobs: int = 1,
 ) -> str:
     """The paper-style table (md, csv, tex, html with the plots), trials.csv, plots,
-    optionally one .rrd per trial (written on ``jobs`` processes), and run.json. Returns
-    the table as Markdown (the files also list the failed trials and the warnings below
-    it)."""
+    optionally one .rrd per trial, and run.json; the per-trial plots and .rrd files are
+    made on ``jobs`` processes. Returns the table as Markdown (the files also list the
+    failed trials and the warnings below it)."""
     if run.trials.empty:
         raise MtsError(f"no trial could be replayed ({len(run.failed)} failed); nothing written")
     if by in run.trials.columns:  # one type, so that equal values are one group
@@ -416,7 +416,10 @@ def write_report(
         from mts_eval.report.figures import thumbnails, write_figures
         from mts_eval.report.rerun_view import trial_rrds
 
-        figures = write_figures(tmp, run.trials, run.steps, by, max_trial_plots, table, errors)
+        said = run.warnings.append  # a worker's death while plotting or writing .rrd files
+        figures = write_figures(
+            tmp, run.trials, run.steps, by, max_trial_plots, table, errors, jobs, said
+        )
         shown = [
             f"<figure><img src='{f}' style='max-width:100%'><figcaption>{html.escape(c)}"
             "</figcaption></figure>"
@@ -452,7 +455,7 @@ def write_report(
                 run.trials,
                 raw_images,
                 jobs,
-                run.warnings.append,
+                said,
             )[1]
         fail_md, fail_html, fail_tex = failure_sections(run.failed, run.warnings)
         made = made_by(meta)  # failures right below the table, how it was made at the end
