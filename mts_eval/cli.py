@@ -1065,7 +1065,7 @@ def report(
         kw["jobs"],
     )  # fmt: skip
     _print_failures(run.failed[printed:])  # those of the .rrd files
-    _warn(run.warnings[warned:])  # and a worker's death while writing them
+    _warn(run.warnings[warned:])  # and a worker's death while plotting or writing .rrd
     click.echo(md)
     click.echo(summary_text(run.trials))
     click.echo(

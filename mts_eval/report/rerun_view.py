@@ -9,7 +9,7 @@ array is physically, beside a 3-D view and time-series plots.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from mts_eval.errors import MtsError
 from mts_eval.geometry import ArrayGeometry, focal_lengths
 from mts_eval.images import contiguous_rgb
 from mts_eval.model import LABEL_OCCLUDER, LABEL_STEM, LABEL_TARGET, Step, leaf_frame
+from mts_eval.parallel import Said
 from mts_eval.report.outputs import rrd_name
 from mts_eval.segment import Segmenter
 from mts_eval.transforms import matrix_to_quat
@@ -285,7 +286,7 @@ def trial_rrds(
     trials: Any = None,
     raw_images: bool = False,
     jobs: int = 1,
-    said: Callable[[str], None] | None = None,
+    said: Said | None = None,
 ) -> tuple[list[Path], list[dict[str, str]]]:
     """One .rrd per trial into ``out_dir`` (``steps``: the replay's per-step table;
     ``trials``: its per-trial table, for the recording properties), except the recordings
@@ -344,8 +345,7 @@ def _one_rrd(
                 if src.trial_id != only:
                     return None
                 verify_replayed(inp)
-            mine = steps[steps["trial"] == src.trial_id] if len(steps) else steps
-            rows = {int(r["step"]): r for r in mine.to_dict("records")}
+            rows = _step_rows(steps[steps["trial"] == src.trial_id] if len(steps) else steps)
             record = by_id.get(src.trial_id, {})
             return _write_rrd(src, rows, record, config, seg, out_dir, raw_images)
         finally:
@@ -363,7 +363,7 @@ def _rrds_in_processes(
     by_id: dict[str, dict[str, Any]],
     raw_images: bool,
     jobs: int,
-    said: Callable[[str], None] | None,
+    said: Said | None,
 ) -> list[RrdResult]:
     """``_one_rrd`` of each input on ``jobs`` processes. Each trial's id is read here first
     (its recording opened, not read), so that a task carries only that trial's steps and
@@ -383,8 +383,7 @@ def _rrds_in_processes(
         except MtsError as err:
             results.append(failure(inp.path, "rerun", err))
             continue
-        mine = by_trial.get(trial_id)
-        rows = {} if mine is None else {int(r["step"]): r for r in mine.to_dict("records")}
+        rows = _step_rows(by_trial.get(trial_id))
         record = by_id.get(trial_id, {})
         tasks.append((inp, rig, trial_id, rows, record, config, out_dir, raw_images))
         where.append(len(results))
@@ -393,6 +392,11 @@ def _rrds_in_processes(
     for k, res in zip(where, done, strict=True):
         results[k] = res
     return results
+
+
+def _step_rows(steps: Any) -> dict[int, dict[str, Any]]:
+    """One trial's replay rows (its part of steps.parquet) by step; none for no table."""
+    return {} if steps is None else {int(r["step"]): r for r in steps.to_dict("records")}
 
 
 def _rrd_task(task: tuple[Any, ...]) -> RrdResult:
@@ -406,7 +410,7 @@ def _rrd_task(task: tuple[Any, ...]) -> RrdResult:
         src = open_input(inp, rig)
         try:
             if src.trial_id != trial_id:
-                raise MtsError(f"holds trial {src.trial_id!r}, not {trial_id!r} as a moment ago")
+                raise MtsError(f"now holds trial {src.trial_id!r}, not {trial_id!r}: it changed")
             return _write_rrd(src, rows, record, config, _segmenter(config), out_dir, raw_images)
         finally:
             src.close()
