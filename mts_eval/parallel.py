@@ -5,6 +5,7 @@ progress callback after each finished task."""
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -94,8 +95,8 @@ def _pool_map(
             progress(done, len(tasks))
 
     while todo:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-            futures = [(i, pool.submit(fn, tasks[i])) for i in todo]
+        with ProcessPoolExecutor(min(jobs, len(todo)), initializer=_worker_start) as pool:
+            futures = [(i, pool.submit(_run_task, fn, tasks[i])) for i in todo]
             broken = []
             try:
                 for i, fut in futures:
@@ -174,18 +175,64 @@ def _send(fn: Callable[[Any], Any], arg: Any, conn: Any) -> None:
     import faulthandler
 
     faulthandler.disable()
+    _worker_start()
     try:
-        out = (True, fn(arg))
+        out = (True, _run_task(fn, arg))
     except Exception as err:  # noqa: BLE001 - re-raised in the parent
         out = (False, err)
     conn.send(out)
     conn.close()
 
 
+class _Terminated(BaseException):
+    """SIGTERM in a worker process, raised in its task so that the task unwinds."""
+
+
+_task_running = _ending = False  # a worker process's state (``_run_task``)
+
+
+def _worker_start() -> None:
+    """A worker process ends on SIGTERM, sent by its pool (which ends the other workers
+    of a pool one of them broke) or to the whole process group (``timeout``, a batch
+    system): its running task unwinds first, so that its temporary files are removed; an
+    idle worker ends at once. The CLI's own handler, inherited by the fork, made it a
+    KeyboardInterrupt that the task gave back as its result (the batch stopped as on
+    Ctrl-C), and the worker lived on: on Python 3.12 a broken pool then waited for it
+    forever."""
+    signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    global _ending
+    if _ending:  # already unwinding
+        return
+    if _task_running:
+        _ending = True
+        raise _Terminated
+    _end_by_sigterm()
+
+
+def _run_task(fn: Callable[[Any], Any], task: Any) -> Any:
+    """``fn(task)`` in a worker process, which ends once it has unwound on SIGTERM."""
+    global _task_running
+    try:
+        _task_running = True
+        return fn(task)
+    except _Terminated:
+        _end_by_sigterm()
+        raise  # not reached: the process has ended
+    finally:
+        _task_running = False
+
+
+def _end_by_sigterm() -> None:
+    """End this process as SIGTERM does by default: its parent sees it killed by it."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _death(exitcode: int | None) -> str:
     """Why a process ended without its result: its signal or exit status."""
-    import signal
-
     if exitcode is not None and exitcode < 0:
         name = signal.Signals(-exitcode).name
         memory = " (the kernel's out-of-memory killer sends it)" if name == "SIGKILL" else ""

@@ -111,23 +111,32 @@ def test_two_replays_of_one_out(small_dataset, tmp_path):
 
 
 @pytest.mark.slow
-def test_sigterm_during_simulate_then_resume(sim_dataset, tmp_path):
+@pytest.mark.parametrize("to", ["process", "group"])
+def test_sigterm_during_simulate_then_resume(sim_dataset, tmp_path, to):
     """SIGTERM mid-run leaves finished recordings and no partial file; --resume finishes
     with the numbers of an uninterrupted run (the seed fixes every scene): those of the
-    shared dataset, simulated with the same settings."""
+    shared dataset, simulated with the same settings. Sent to the process group (as
+    ``timeout`` and batch systems send it), it reaches the worker processes too, which end
+    as the command does: no traceback (an idle worker printed one until session 23), no
+    partial file."""
     out = tmp_path / "s"
     args = ["simulate", str(out), "--grid", "real", "--trials", "4", "--seed", "3"]
+    jobs = ["--jobs", "2" if to == "group" else "1"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mts_eval", *args],
+        [sys.executable, "-m", "mts_eval", *args, *jobs],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
     )
     rec = out / "recordings"
     deadline = time.time() + 120
     while not (rec.exists() and len(list(rec.glob("t*"))) >= 2) and time.time() < deadline:
         time.sleep(0.1)
-    proc.send_signal(signal.SIGTERM)
+    if to == "group":
+        os.killpg(proc.pid, signal.SIGTERM)
+    else:
+        proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "--resume" in err and "Traceback" not in err, err
     assert not (out / "manifest.toml").exists()
@@ -475,6 +484,44 @@ def test_a_worker_process_that_dies_takes_no_other_task_with_it():
         parallel_map(_square_unless, [1, 3, 4], 2)
     with pytest.raises(ValueError, match="a bug in the task"):  # raised as a pool raises it
         parallel_map(_square_unless, [1, 3, 8], 2, died=lambda t, why: None)
+
+
+def _terminated_while_writing(task):
+    """Task 1 is sent SIGTERM (by a pool ending its workers, or by ``timeout`` or a batch
+    system to the process group) while it holds a temporary file, which it removes as it
+    unwinds; the others give their number."""
+    n, folder = task
+    if n == 1:
+        tmp = Path(folder) / f"partial-{os.getpid()}"
+        tmp.write_text("")
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)
+        finally:
+            tmp.unlink()
+    return n
+
+
+def test_a_worker_ended_by_sigterm_unwinds_and_fails_only_its_task(tmp_path, capfd):
+    """The CLI makes SIGTERM a KeyboardInterrupt (to remove its outputs), and forked
+    workers inherited it: a worker sent SIGTERM gave the interrupt back as its task's
+    result, so the whole batch stopped as on Ctrl-C, and the worker lived on (on Python
+    3.12 a broken pool then waited for it forever). Now the worker's task unwinds, the
+    worker ends, and only its task fails; nothing is left behind and nothing printed."""
+    from mts_eval.cli import _interrupt
+    from mts_eval.parallel import parallel_map
+
+    before = signal.signal(signal.SIGTERM, _interrupt)  # as every command runs
+    try:
+        tasks = [(n, str(tmp_path)) for n in range(4)]
+        got = parallel_map(_terminated_while_writing, tasks, 2, died=lambda t, why: why)
+    except KeyboardInterrupt:
+        pytest.fail("a worker's SIGTERM stopped the batch as a Ctrl-C")
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    assert got == [0, "its process was killed by SIGTERM", 2, 3]
+    assert list(tmp_path.iterdir()) == []
+    assert "Traceback" not in capfd.readouterr().err
 
 
 def test_a_replay_whose_worker_dies_lists_that_trial_and_writes_the_others(
