@@ -184,51 +184,54 @@ def _send(fn: Callable[[Any], Any], arg: Any, conn: Any) -> None:
     conn.close()
 
 
-class _Terminated(BaseException):
-    """SIGTERM in a worker process, raised in its task so that the task unwinds."""
+class _Ended(BaseException):
+    """SIGTERM or SIGINT in a worker process, raised in its task so that the task
+    unwinds."""
 
 
-_task_running = _ending = False  # a worker process's state (``_run_task``)
+_task_running = False  # a worker process's state (``_run_task``)
+_ending = 0  # the signal a worker process is unwinding for (``_on_signal``)
 
 
 def _worker_start() -> None:
-    """A worker process ends on SIGTERM, sent by its pool (which ends the other workers
-    of a pool one of them broke) or to the whole process group (``timeout``, a batch
-    system): its running task unwinds first, so that its temporary files are removed; an
-    idle worker ends at once. The CLI's own handler, inherited by the fork, made it a
-    KeyboardInterrupt that the task gave back as its result (the batch stopped as on
-    Ctrl-C), and the worker lived on: on Python 3.12 a broken pool then waited for it
-    forever."""
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    """A worker process ends on SIGTERM or SIGINT: sent by its pool (which ends the other
+    workers of a pool one of them broke), or to the whole process group (Ctrl-C,
+    ``timeout``, a batch system). Its running task unwinds first, so that its temporary
+    files are removed; an idle worker ends at once. The CLI's SIGTERM handler, inherited
+    by the fork, made SIGTERM a KeyboardInterrupt that the task gave back as its result
+    (the batch stopped as on Ctrl-C) and after which the worker lived on (on Python 3.12 a
+    broken pool then waited for it forever); an idle worker printed a traceback."""
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
 
 
-def _on_sigterm(signum: int, frame: Any) -> None:
+def _on_signal(signum: int, frame: Any) -> None:
     global _ending
     if _ending:  # already unwinding
         return
     if _task_running:
-        _ending = True
-        raise _Terminated
-    _end_by_sigterm()
+        _ending = signum
+        raise _Ended
+    _end_by(signum)
 
 
 def _run_task(fn: Callable[[Any], Any], task: Any) -> Any:
-    """``fn(task)`` in a worker process, which ends once it has unwound on SIGTERM."""
+    """``fn(task)`` in a worker process, which ends once it has unwound on a signal."""
     global _task_running
     try:
         _task_running = True
         return fn(task)
-    except _Terminated:
-        _end_by_sigterm()
+    except _Ended:
+        _end_by(_ending)
         raise  # not reached: the process has ended
     finally:
         _task_running = False
 
 
-def _end_by_sigterm() -> None:
-    """End this process as SIGTERM does by default: its parent sees it killed by it."""
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    os.kill(os.getpid(), signal.SIGTERM)
+def _end_by(signum: int) -> None:
+    """End this process as ``signum`` does by default: its parent sees it killed by it."""
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
 
 
 def _death(exitcode: int | None) -> str:

@@ -486,40 +486,42 @@ def test_a_worker_process_that_dies_takes_no_other_task_with_it():
         parallel_map(_square_unless, [1, 3, 8], 2, died=lambda t, why: None)
 
 
-def _terminated_while_writing(task):
-    """Task 1 is sent SIGTERM (by a pool ending its workers, or by ``timeout`` or a batch
-    system to the process group) while it holds a temporary file, which it removes as it
-    unwinds; the others give their number."""
-    n, folder = task
+def _signalled_while_writing(task):
+    """Task 1 is sent ``signum`` (SIGTERM by a pool ending its workers, or either signal
+    to the process group: Ctrl-C, ``timeout``, a batch system) while it holds a temporary
+    file, which it removes as it unwinds; the others give their number."""
+    n, folder, signum = task
     if n == 1:
         tmp = Path(folder) / f"partial-{os.getpid()}"
         tmp.write_text("")
         try:
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signum)
             time.sleep(10)
         finally:
             tmp.unlink()
     return n
 
 
-def test_a_worker_ended_by_sigterm_unwinds_and_fails_only_its_task(tmp_path, capfd):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_worker_ended_by_a_signal_unwinds_and_fails_only_its_task(tmp_path, capfd, signum):
     """The CLI makes SIGTERM a KeyboardInterrupt (to remove its outputs), and forked
     workers inherited it: a worker sent SIGTERM gave the interrupt back as its task's
     result, so the whole batch stopped as on Ctrl-C, and the worker lived on (on Python
     3.12 a broken pool then waited for it forever). Now the worker's task unwinds, the
-    worker ends, and only its task fails; nothing is left behind and nothing printed."""
+    worker ends, and only its task fails; nothing is left behind and nothing printed (an
+    idle worker printed a traceback on Ctrl-C)."""
     from mts_eval.cli import _interrupt
     from mts_eval.parallel import parallel_map
 
     before = signal.signal(signal.SIGTERM, _interrupt)  # as every command runs
     try:
-        tasks = [(n, str(tmp_path)) for n in range(4)]
-        got = parallel_map(_terminated_while_writing, tasks, 2, died=lambda t, why: why)
+        tasks = [(n, str(tmp_path), signum) for n in range(4)]
+        got = parallel_map(_signalled_while_writing, tasks, 2, died=lambda t, why: why)
     except KeyboardInterrupt:
-        pytest.fail("a worker's SIGTERM stopped the batch as a Ctrl-C")
+        pytest.fail("a worker's signal stopped the batch as a Ctrl-C")
     finally:
         signal.signal(signal.SIGTERM, before)
-    assert got == [0, "its process was killed by SIGTERM", 2, 3]
+    assert got == [0, f"its process was killed by {signal.Signals(signum).name}", 2, 3]
     assert list(tmp_path.iterdir()) == []
     assert "Traceback" not in capfd.readouterr().err
 
