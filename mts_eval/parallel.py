@@ -229,9 +229,12 @@ def _run_task(fn: Callable[[Any], Any], task: Any) -> Any:
 
 
 def _end_by(signum: int) -> None:
-    """End this process as ``signum`` does by default: its parent sees it killed by it."""
+    """End this process as ``signum`` does by default: its parent sees it killed by it.
+    (Raised in this thread, the signal ends the process before ``raise_signal`` returns;
+    sent to the process, another thread could take it a moment later.)"""
     signal.signal(signum, signal.SIG_DFL)
-    os.kill(os.getpid(), signum)
+    signal.raise_signal(signum)
+    os._exit(128 + signum)  # not reached
 
 
 def _death(exitcode: int | None) -> str:

@@ -523,7 +523,8 @@ def test_a_worker_ended_by_a_signal_unwinds_and_fails_only_its_task(tmp_path, ca
         signal.signal(signal.SIGTERM, before)
     assert got == [0, f"its process was killed by {signal.Signals(signum).name}", 2, 3]
     assert list(tmp_path.iterdir()) == []
-    assert "Traceback" not in capfd.readouterr().err
+    err = capfd.readouterr().err  # a worker's traceback begins "Process ForkProcess-1:"
+    assert "Process " not in err and "_Ended" not in err and "KeyboardInterrupt" not in err
 
 
 def test_a_replay_whose_worker_dies_lists_that_trial_and_writes_the_others(

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -27,6 +27,10 @@ def test_quaternion_and_matrix_agree_with_scipy(q):
 @given(quaternions, quaternions, st.floats(0, 1))
 def test_slerp_agrees_with_scipy(a, b, s):
     a, b = np.asarray(a) / np.linalg.norm(a), np.asarray(b) / np.linalg.norm(b)
+    # rotations 180 degrees apart (a . b = 0) have two shortest paths, one either way
+    # about the axis: each implementation may take either (hypothesis found a = identity,
+    # b = 180 degrees about z, s = 0.5: +90 against -90 degrees)
+    assume(abs(np.dot(a, b)) > 1e-6)
     ours = quat_to_matrix(*slerp(a, b, s))
     theirs = Slerp([0, 1], Rotation.from_quat([a, b]))([s]).as_matrix()[0]
     # nearly equal quaternions are blended linearly, then normalised: still within 1e-6
