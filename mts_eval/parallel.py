@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import signal
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, NoReturn
 
 from mts_eval.errors import MtsError
 
@@ -223,18 +223,17 @@ def _run_task(fn: Callable[[Any], Any], task: Any) -> Any:
         return fn(task)
     except _Ended:
         _end_by(_ending)
-        raise  # not reached: the process has ended
     finally:
         _task_running = False
 
 
-def _end_by(signum: int) -> None:
+def _end_by(signum: int) -> NoReturn:
     """End this process as ``signum`` does by default: its parent sees it killed by it.
     (Raised in this thread, the signal ends the process before ``raise_signal`` returns;
     sent to the process, another thread could take it a moment later.)"""
     signal.signal(signum, signal.SIG_DFL)
     signal.raise_signal(signum)
-    os._exit(128 + signum)  # not reached
+    os._exit(128 + signum)  # not reached: the signal has ended the process
 
 
 def _death(exitcode: int | None) -> str:
