@@ -339,3 +339,61 @@ def test_a_chunk_beyond_the_file_is_not_given_to_the_worker(tmp_path):
             zerocopy._unpacked(buf, info, True)
     far = SimpleNamespace(**{**vars(last), "chunk_start_offset": len(buf) - 20})
     assert zerocopy._stored(buf, far) == (0, 0, 0)
+
+
+def _zero_chunk_crcs(path, n):
+    """The first ``n`` chunks of an MCAP file as a writer that computes no CRC leaves them
+    (0: "not computed", what rosbags' rosbag2 MCAP writer and rosbags-convert write)."""
+    import struct
+
+    with path.open("rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    data = bytearray(path.read_bytes())
+    for chunk in chunks[:n]:
+        struct.pack_into("<I", data, chunk.chunk_start_offset + 9 + 24, 0)
+    path.write_bytes(bytes(data))
+    return len(chunks)
+
+
+@pytest.mark.parametrize(
+    ("fmt", "reader"),
+    [("mcap", "zero-copy"), ("mcap-ros1", "mcap"), ("ros2-mcap", "zero-copy"), ("mcap", "rosbags")],
+)
+def test_a_replay_says_which_mcap_chunks_it_could_not_verify(tmp_path, monkeypatch, fmt, reader):
+    """MCAP chunks whose writer computed no CRC cannot be verified: before, a replay read
+    them as silently as verified ones (only doctor said so). Now each trial counts them
+    (``unverified_chunks`` in trials.csv), notes them, and the replay warns in one line
+    (also in run.json), on every reading path: zero-copy, the mcap package (ROS 1
+    profile) and rosbags' own reader; an intact file says nothing."""
+    import json
+
+    import pandas as pd
+    from click.testing import CliRunner
+
+    from mts_eval.cli import main
+
+    if reader == "rosbags":  # the path of split bags, per-message compression and the like
+        monkeypatch.setattr(zerocopy, "messages", lambda *a, **k: None)
+    name = "t" if fmt == "ros2-mcap" else "t.mcap"
+    trial = make_trial(n_steps=3, size=(160, 120))  # two chunks
+    path = write_trial(tmp_path / name, fmt, trial, RIG, get_geometry("harvey-2019"), {})
+    file = path / "t.mcap" if path.is_dir() else path
+    for zeroed in (0, 1, 2):
+        assert _zero_chunk_crcs(file, zeroed) == 2
+        out = tmp_path / f"r{zeroed}"
+        args = ["replay", str(path), "--segmenter", "logged", "--out", str(out)]
+        res = CliRunner().invoke(main, args)
+        assert res.exit_code == 0, res.output
+        row = pd.read_csv(out / "trials.csv").iloc[0]
+        assert row["unverified_chunks"] == zeroed
+        said = [line for line in res.output.splitlines() if "carry no CRC" in line]
+        warned = [w for w in json.loads((out / "run.json").read_text())["warnings"] if "CRC" in w]
+        if zeroed:
+            assert said == [
+                f"warning: t: {zeroed} MCAP chunk(s) read carry no CRC (the writer "
+                "computed none): corrupted bytes in them cannot be detected; see "
+                "its notes"
+            ]
+            assert len(warned) == 1 and "carry no CRC" in str(row["notes"])
+        else:
+            assert said == warned == [] and "CRC" not in str(row["notes"])

@@ -56,9 +56,15 @@ class RecordingInfo:
 
 class Recording(Protocol):
     """A readable recording. ``messages`` yields in log-time order and must not hold the
-    recording in memory; ``times`` yields (topic, log_ns) without deserialising."""
+    recording in memory; ``times`` yields (topic, log_ns) without deserialising.
+    ``unverified_chunks``: after a whole ``messages`` pass, how many of the chunks it read
+    carry no checksum although their format has one (MCAP chunks whose writer computed
+    no CRC); those that carry one are verified."""
 
     info: RecordingInfo
+
+    @property
+    def unverified_chunks(self) -> int: ...
 
     def messages(self, topics: Collection[str]) -> Iterator[Message]: ...
 

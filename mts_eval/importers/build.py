@@ -44,6 +44,11 @@ T = TypeVar("T")
 CLOCK_TOLERANCE_S = 0.5
 # a sync tolerance above this share of the frame period can group images of two captures
 MIXABLE_SHARE = 0.5
+# what a trial's notes and a replay's warning say of MCAP chunks read without a CRC
+UNVERIFIED = (
+    "MCAP chunk(s) read carry no CRC (the writer computed none): corrupted bytes in them "
+    "cannot be detected"
+)
 
 
 def stamp_ns(msg: Any, fallback: int) -> int:
@@ -138,6 +143,8 @@ class ImportReport:
     # takes the value recorded last before it), said
     static_changes: list[str] = field(default_factory=list)
     sync_tolerance_s: float = 0.0  # the rig's
+    # MCAP chunks read without a CRC to verify them against (their writer computed none)
+    unverified_chunks: int = 0
 
     @property
     def tolerance_share(self) -> float:
@@ -430,6 +437,7 @@ class RecordingTrial(TrialSource):
         """The report of a finished pass (steps, timing, frames and offsets); a trial
         without one complete capture is an error."""
         self.report.steps = k
+        self.report.unverified_chunks = self.recording.unverified_chunks
         self.report.unlogged_steps = k - n_logged if n_logged else 0
         self.report.joint_sets = len(r.joints.sets)
         self.report.camera_offsets = self._camera_offsets(r.tf, r.frames)

@@ -14,7 +14,7 @@ from mts_eval.geometry import OFFSET_TOLERANCE_MM, get_geometry
 from mts_eval.importers.base import RecordingInfo
 from mts_eval.importers.build import ImportReport, RecordingTrial
 from mts_eval.importers.decode import compressed_rgb, raw_rgb
-from mts_eval.importers.mcap_reader import chunks_without_crc
+from mts_eval.importers.mcap_reader import chunks_without_crc, mcap_files
 from mts_eval.importers.open import open_recording
 from mts_eval.importers.tf import TfBuffer
 from mts_eval.layout.rig import DEFAULT_BGR, RigProfile, msg_texts
@@ -244,10 +244,8 @@ def _integrity(path: Path, storage: str) -> str | None:
             f"{storage} stores no checksums: corrupted image bytes cannot be detected "
             "(MCAP chunk CRCs are verified on every read)"
         )
-    folder = path if path.is_dir() else path.parent  # a bag folder, or a file inside it
-    files = [path] if path.suffix == ".mcap" else sorted(folder.glob("*.mcap"))
     try:
-        counts = [chunks_without_crc(f) for f in files]
+        counts = [chunks_without_crc(f) for f in mcap_files(path)]
     except MtsError as err:
         return f"the chunks' CRCs could not be read: {err}"
     chunks, missing = sum(c[0] for c in counts), sum(c[1] for c in counts)

@@ -65,13 +65,24 @@ def chunks_without_crc(path: Path) -> tuple[int, int]:
         raise MtsError(f"{path}: not a readable MCAP file: {err}") from None
 
 
+def mcap_files(path: Path) -> list[Path]:
+    """The MCAP files of a recording: the file itself, or those of a bag folder (or of the
+    folder of a file inside it)."""
+    if path.suffix == ".mcap":
+        return [path]
+    return sorted((path if path.is_dir() else path.parent).glob("*.mcap"))
+
+
 def _ros2_name(name: str) -> str:
     pkg, _, typ = name.rpartition("/")
     return name if "/msg/" in name else f"{pkg}/msg/{typ}"
 
 
 class McapRos1Recording:
-    """A ROS 1-profile MCAP file; types come from the schemas it embeds (ros1msg)."""
+    """A ROS 1-profile MCAP file; types come from the schemas it embeds (ros1msg).
+    ``unverified_chunks`` as RosbagsRecording's."""
+
+    unverified_chunks = 0
 
     def __init__(self, path: Path, metadata: dict[str, Any]) -> None:
         self.path = path
@@ -124,6 +135,10 @@ class McapRos1Recording:
     def messages(self, topics: Collection[str]) -> Iterator[Message]:
         if not topics:
             return
+        yield from self._messages(topics)
+        self.unverified_chunks = chunks_without_crc(self.path)[1]  # the others are checked
+
+    def _messages(self, topics: Collection[str]) -> Iterator[Message]:
         for _, channel, message in self._iter(topics):
             _, msgtype = self.channels[channel.id]
             try:

@@ -54,6 +54,10 @@ class _Guarded:
     def times(self) -> Iterator[tuple[str, int]]:
         return self._iterate(_guard(self._path, lambda: iter(self.recording.times())))
 
+    @property
+    def unverified_chunks(self) -> int:
+        return self.recording.unverified_chunks
+
     def close(self) -> None:
         _guard(self._path, self.recording.close)
 

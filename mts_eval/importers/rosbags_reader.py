@@ -17,7 +17,7 @@ from mts_eval.errors import MtsError
 from mts_eval.importers import zerocopy
 from mts_eval.importers.base import Message, RecordingInfo, TopicInfo
 from mts_eval.importers.fastmsg import FAST_TYPES, fast_parse
-from mts_eval.importers.mcap_reader import mcap_trial_metadata
+from mts_eval.importers.mcap_reader import chunks_without_crc, mcap_files, mcap_trial_metadata
 from mts_eval.layout import METADATA_NAME
 from mts_eval.layout.typestore import standard_digest, typestore_with
 
@@ -145,7 +145,10 @@ def _compression_ros1(reader: Any) -> str:
 
 
 class RosbagsRecording:
-    """A recording opened with AnyReader."""
+    """A recording opened with AnyReader. ``unverified_chunks``: how many MCAP chunks the
+    last full ``messages`` pass read without a CRC to check them against."""
+
+    unverified_chunks = 0
 
     def __init__(self, path: Path, msg_texts: dict[str, str], metadata: dict[str, Any]) -> None:
         self.path = path
@@ -197,6 +200,11 @@ class RosbagsRecording:
                 if msg is None:
                     msg = self.reader.deserialize(bytes(raw), conn.msgtype)
                 yield Message(conn.topic, conn.msgtype, t, msg)
+            self.unverified_chunks = (
+                source.unverified
+                if isinstance(source, zerocopy.McapMessages)
+                else self._unverified_files()
+            )
         except MtsError:
             raise
         except Exception as err:  # noqa: BLE001 - corrupt data of any kind is one clear line
@@ -204,6 +212,13 @@ class RosbagsRecording:
             raise MtsError(
                 f"{self.path}: {where}: cannot be decoded: {type(err).__name__}: {err}"
             ) from None
+
+    def _unverified_files(self) -> int:
+        """The MCAP chunks of the recording's files that carry no CRC (rosbags' own reader
+        checks those that do); 0 for a ROS 1 bag or sqlite3 storage, which carry none."""
+        if "mcap" not in self.info.storage:
+            return 0
+        return sum(chunks_without_crc(f)[1] for f in mcap_files(self.path))
 
     def times(self) -> Iterator[tuple[str, int]]:
         """Every message's (topic, log time), chunk checksums verified where there are."""

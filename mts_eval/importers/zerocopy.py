@@ -13,7 +13,7 @@ from __future__ import annotations
 import heapq
 import mmap
 import struct
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Generator, Iterator
 from itertools import chain
 from operator import itemgetter
 from pathlib import Path
@@ -50,7 +50,7 @@ def _slice(buf: memoryview, start: int, size: int, what: str) -> memoryview:
 
 def messages(
     reader: Any, connections: Collection[Any], verify: bool = False
-) -> Iterator[Raw] | None:
+) -> Iterator[Raw] | McapMessages | None:
     """Messages of ``connections`` in log-time order, from an open rosbags AnyReader, or
     None when the recording is not one this path reads. ``verify``: check each MCAP
     chunk's CRC (a pass over its bytes; ROS 1 bags carry none)."""
@@ -207,12 +207,14 @@ class _Chunks:
 
     def __init__(self, buf: memoryview, chunks: list[Any], verify: bool) -> None:
         self.buf, self.verify = buf, verify
+        self.unverified = 0  # chunks opened that carry no CRC (the writer computed none)
         order = sorted(chunks, key=lambda c: c.message_start_time)  # stable, as merge is
         self.slot = {c.chunk_start_offset: j for j, c in enumerate(order)}
         stored = verify and all(c.compression == "" for c in order)
         self.ahead = crc.checker(buf, [_stored(buf, c) for c in order]) if stored else None
 
     def records(self, info: Any) -> memoryview:
+        self.unverified += self.verify and _chunk_head(self.buf, info)[1] == 0
         if self.ahead is None:
             return _unpacked(self.buf, info, self.verify)
         verdict = self.ahead.good(self.slot[info.chunk_start_offset])
@@ -249,17 +251,39 @@ def _mcap_chunk(info: Any, chans: dict[int, Any], chunks: _Chunks) -> Iterator[R
         yield chans[channel], log_time, records[start:end]
 
 
-def _mcap(storage: McapReader, chans: dict[int, Any], verify: bool) -> Iterator[Raw] | None:
+def _mcap(storage: McapReader, chans: dict[int, Any], verify: bool) -> McapMessages | None:
     """MCAP storage: every chunk holding one of the channels, merged by log time."""
     if not storage.chunks or any(c.compression not in DECOMPRESSORS for c in storage.chunks):
         return None
     used = [c for c in storage.chunks if any(c.channel_count.get(i, 0) for i in chans)]
     chunks = _Chunks(_map(Path(str(storage.path))), used, verify)
     sources = [_keyed(c.message_start_time, _mcap_chunk(c, chans, chunks)) for c in used]
-    return _merged(heapq.merge(*sources, key=lambda m: m[0]), chunks)
+    return McapMessages(heapq.merge(*sources, key=lambda m: m[0]), chunks)
 
 
-def _merged(merge: Iterator[tuple[int, Raw | None]], chunks: _Chunks) -> Iterator[Raw]:
+class McapMessages(Iterator[Raw]):
+    """An MCAP file's messages in log-time order; ``unverified``: how many of the chunks
+    read so far carry no CRC to check them against (with ``verify``)."""
+
+    def __init__(self, merge: Iterator[tuple[int, Raw | None]], chunks: _Chunks) -> None:
+        self._chunks = chunks
+        self._it = _merged(merge, chunks)
+
+    def __iter__(self) -> Generator[Raw, None, None]:
+        return self._it  # a loop resumes the generator itself, not a method per message
+
+    def __next__(self) -> Raw:
+        return next(self._it)
+
+    def close(self) -> None:
+        self._it.close()
+
+    @property
+    def unverified(self) -> int:
+        return self._chunks.unverified
+
+
+def _merged(merge: Iterator[tuple[int, Raw | None]], chunks: _Chunks) -> Generator[Raw, None, None]:
     try:
         yield from (m[1] for m in merge if m[1] is not None)
     finally:

@@ -383,7 +383,8 @@ def _reading_counts(data: TrialData) -> dict[str, Any]:
     report where it is not 0): dropped captures, pose or joints of another time, images
     of one colour, steps without logged values, unstamped messages, extra logged values,
     changed static transforms, cameras of a mixed source, late logged values, the sync
-    tolerance over the frame period and the cameras' clock offset."""
+    tolerance over the frame period, the cameras' clock offset and MCAP chunks read without
+    a CRC."""
     return {
         "dropped_captures": len(data.dropped),
         "far_samples": len(data.far),
@@ -396,6 +397,7 @@ def _reading_counts(data: TrialData) -> dict[str, Any]:
         "logged_late_steps": data.logged_late,
         "sync_tolerance_share": data.tolerance_share,
         "clock_offset_s": data.clock_offset_s,
+        "unverified_chunks": data.unverified_chunks,
     }
 
 

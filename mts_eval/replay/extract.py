@@ -16,7 +16,7 @@ from mts_eval.errors import MtsError
 from mts_eval.estimators import get_estimator
 from mts_eval.geometry import ArrayGeometry, get_geometry
 from mts_eval.importers import RigProfile, TrialInput, open_input, rig_assumed
-from mts_eval.importers.build import ImportReport
+from mts_eval.importers.build import UNVERIFIED, ImportReport
 from mts_eval.kinematics import Robot, default_robot, load_robot
 from mts_eval.model import LoggedValues
 from mts_eval.replay.config import DEFAULTS, LOGGED
@@ -80,6 +80,7 @@ class TrialData:
     fk_error_mm: float = math.nan
     logged_late: int = 0  # steps whose logged values came later than the sync tolerance
     tolerance_share: float = math.nan  # the sync tolerance over the cameras' frame period
+    unverified_chunks: int = 0  # MCAP chunks read without a CRC to verify them against
 
 
 def rig_robot(rig: RigProfile) -> Robot:
@@ -294,6 +295,7 @@ def extract(
         mixed_sources=_odd_cameras(rep.camera_sources) if seg is not None else 0,
         logged_late=rep.logged_late,
         tolerance_share=rep.tolerance_share,
+        unverified_chunks=rep.unverified_chunks,
         fk_error_mm=fk_error_mm(robot, qs, rows["T"]),
     )
 
@@ -383,6 +385,8 @@ def _trial_notes(
         )
     if lacking:
         notes.append(f"{len(lacking)} of {n_steps} step(s) without m(q): {lacking[0]}")
+    if rep.unverified_chunks:
+        notes.append(f"{rep.unverified_chunks} {UNVERIFIED}")
     return notes
 
 

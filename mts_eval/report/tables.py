@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from mts_eval.errors import MtsError
-from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE
+from mts_eval.importers.build import CLOCK_TOLERANCE_S, MIXABLE_SHARE, UNVERIFIED
 from mts_eval.report.outputs import rrd_name
 from mts_eval.report.stats import counts_text, mean_ci, median_ci, method_means, pairs
 
@@ -44,6 +44,7 @@ COUNT_WARNINGS = {
     "the last)",
     "mixed_source_cameras": "camera(s) read from another kind of topic than the others of "
     "their trial (raw beside compressed): compression shifts p, which biases the gradient",
+    "unverified_chunks": UNVERIFIED,
 }
 
 # trials.csv measurements a replay must name per trial where their size exceeds a limit:
