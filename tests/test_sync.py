@@ -133,3 +133,14 @@ def test_jitter_up_to_a_quarter_period_loses_and_mixes_nothing(n, frames, seed):
     caps, stats = run_frames(streams, 25)
     assert [{k for _, k in c.items} for c in caps] == [{k} for k in range(frames)]
     assert sum(stats.dropped) == 0
+
+
+def test_a_spread_of_exactly_the_tolerance_groups():
+    """The tolerance is inclusive (spread <= tolerance, as the rig profile's
+    ``sync_tolerance`` is documented): images exactly that far apart are one capture, one
+    nanosecond further they are not."""
+    caps, stats = run([[0.0, 100.0], [10.0, 110.0]], 10)
+    assert stats.captures == 2 and stats.spreads_ns == [10 * MS, 10 * MS]
+    sync = ApproximateSync(2, 10 * MS)
+    got = [*sync.push(0, 0, "a"), *sync.push(1, 10 * MS + 1, "b"), *sync.flush()]
+    assert got == [] and sync.finish().dropped == [1, 1]
