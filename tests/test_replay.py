@@ -114,6 +114,10 @@ def test_counterfactual_stopping(dataset, tmp_path):
     row = strict.loc[tid]
     assert row["steps"] == k and row["stop_reason"] == "gradient" and not row["censored"]
     assert row["delta_area_pct"] == pytest.approx(100 * (p_ref[k] - p_ref[0]))
+    # f_N and the path are those of the step it stops at, not of the recorded end
+    assert row["f_N"] == pytest.approx(rows["f_ref"].to_numpy()[k])
+    xyz = rows[["x", "y", "z"]].to_numpy()[: k + 1]
+    assert row["path_length"] == pytest.approx(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
     loose, _ = _trial_rows(dataset, tmp_path, "loose", "--eps", "0", "--p-max", "0.99")
     assert loose.loc[tid, "censored"] and loose.loc[tid, "stop_reason"] == "censored"
     assert (

@@ -78,6 +78,16 @@ def test_pairs_are_scenes_and_censoring_drops_both_sides():
     assert (lo, hi) == pytest.approx(mean_ci([15.0, 20.0])[1:])
 
 
+def test_the_table_marks_the_higher_mean_of_each_metric_and_no_tie():
+    """Per row and metric the method with the higher mean is bold: here naive's f_N and
+    3DMTS's dA; a tie as printed marks neither."""
+    t = _trials([30.0, 20.0], [10.0, 5.0]).assign(f_N=[0.1, 0.3, 0.1, 0.3])
+    row = to_markdown(paper_table(t, "theta"), "theta").splitlines()[2]
+    assert row.startswith("| 0 | **0.300** | 7.5 | 0.100 | **25.0** |"), row
+    tied = _trials([10.0], [10.0])
+    assert "**" not in to_markdown(paper_table(tied, "theta"), "theta").splitlines()[2]
+
+
 def test_a_scene_run_by_one_method_only_is_counted_unpaired():
     """A naive trial that failed to read leaves its 3DMTS partner in the 3DMTS mean and in
     no pair: the table counts it as unpaired instead of saying nothing."""
