@@ -139,7 +139,7 @@ def test_a_spread_of_exactly_the_tolerance_groups():
     """The tolerance is inclusive (spread <= tolerance, as the rig profile's
     ``sync_tolerance`` is documented): images exactly that far apart are one capture, one
     nanosecond further they are not."""
-    caps, stats = run([[0.0, 100.0], [10.0, 110.0]], 10)
+    _, stats = run([[0.0, 100.0], [10.0, 110.0]], 10)
     assert stats.captures == 2 and stats.spreads_ns == [10 * MS, 10 * MS]
     sync = ApproximateSync(2, 10 * MS)
     got = [*sync.push(0, 0, "a"), *sync.push(1, 10 * MS + 1, "b"), *sync.flush()]
