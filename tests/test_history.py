@@ -56,6 +56,29 @@ def test_a_chain_reports_its_loosest_edge():
     assert tf.lookup("world", "base", 5).method == "static"
 
 
+def test_a_chain_composes_parent_to_child_in_order():
+    """T_world_cam = T_world_base T_base_arm T_arm_cam, each edge a rotation (about three
+    different axes) and a translation: composed in the other order (a mutant that did so
+    passed every test before, whose chains only translated) the camera lands elsewhere."""
+    from mts_eval.transforms import to_matrix
+
+    edges = [  # parent, child, translation, quaternion (x, y, z, w), static
+        ("world", "base", (1.0, 0.0, 0.0), (0.0, 0.0, math.sin(0.4), math.cos(0.4)), True),
+        ("base", "arm", (0.0, 2.0, 0.5), (math.sin(0.3), 0.0, 0.0, math.cos(0.3)), False),
+        ("arm", "cam", (0.1, 0.0, 0.3), (0.0, math.sin(-0.6), 0.0, math.cos(-0.6)), True),
+    ]
+    tf = TfBuffer()
+    want = np.eye(4)
+    for parent, child, t, q, static in edges:
+        tf.add_transform(parent, child, 0, _v(*t), _v(*q), static=static)
+        want = want @ to_matrix(np.array(t), np.array(q))
+    got = tf.lookup("world", "cam", 0)
+    assert got.method == "exact"
+    np.testing.assert_allclose(got.T, want, atol=1e-12)
+    base_cam = tf.lookup("base", "cam", 0).T
+    np.testing.assert_allclose(tf.lookup("world", "base", 0).T @ base_cam, want, atol=1e-12)
+
+
 def test_a_re_parented_frame_is_refused_not_mixed():
     """Before, samples of cam under a second parent joined the first parent's edge."""
     tf = TfBuffer()

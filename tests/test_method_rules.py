@@ -125,6 +125,9 @@ def test_moving_average_starts_from_zero_and_holds_on_miss():
     for _ in range(7):
         state, filt = state.push([0.25])
     assert filt[0] == pytest.approx(0.25)
+    for miss in (0.0, -1.0, math.nan):  # with the buffer full of readings, a miss holds it
+        state, filt = state.push([miss])
+        assert filt[0] == pytest.approx(0.25)
 
 
 def test_centring_angles():
