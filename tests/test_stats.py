@@ -254,6 +254,44 @@ def test_a_setting_that_scores_few_trials_ranks_after_those_that_score_most():
     assert summary.loc[1, "3dmts_delta_area_pct"] == 50 and summary.loc[1, "3dmts_n"] == 1
 
 
+def test_a_sweep_compares_each_setting_with_the_best_on_the_same_trials():
+    """Six scenes at three eps: 1.5 the best, 1.0 five points worse on every trial (its
+    paired difference's interval excludes 0: no tie, vs_best -5), 2.0 as good up to
+    noise (a tie). The ranking statistic's interval is over the scored trials only, and a
+    setting that scores a single trial is few_scored even where it has no other."""
+    from mts_eval.sweep import SweepGrid, inert_parameters, summarise
+
+    base = [30.0, 12.0, 25.0, 40.0, 18.0, 33.0]
+    noise = [0.3, -0.2, 0.1, -0.3, 0.2, -0.1]
+    rows = []
+    for eps, values in (
+        (1.5, base),
+        (1.0, [v - 5 for v in base]),
+        (2.0, [v + e for v, e in zip(base, noise, strict=True)]),
+    ):
+        t = _trials(values, [0.0] * 6, censored={(5, "3dmts")} if eps == 2.0 else ())
+        rows.append(t.assign(eps=eps, segmenter="s", geometry="g"))
+    rows = pd.concat(rows, ignore_index=True)
+    grid = SweepGrid((), {"eps": [1.0, 1.5, 2.0]})
+    summary = summarise(rows, grid).set_index("eps")
+    assert list(summary.index) == [1.5, 2.0, 1.0]
+    assert summary.loc[1.0, "vs_best"] == pytest.approx(-5.0) and summary.loc[1.0, "vs_best_n"] == 6
+    assert list(summary["tie_with_best"]) == [False, True, False]
+    scored = [v + e for v, e in zip(base[:5], noise[:5], strict=True)]  # the sixth censored
+    _, lo, hi = mean_ci(scored)
+    assert (
+        summary.loc[2.0, "3dmts_delta_area_pct_lo"],
+        summary.loc[2.0, "3dmts_delta_area_pct_hi"],
+    ) == pytest.approx((lo, hi))
+    assert summary.loc[2.0, "vs_best_n"] == 5
+    one = summarise(rows[rows["trial"].str.startswith("t0000")], grid)
+    assert one["few_scored"].all()  # one trial per setting: never enough to rank on
+    # eps changes no dA here but which trials are censored: it is not inert
+    same = pd.concat([rows[rows["eps"] == 1.5].assign(eps=e) for e in (1.5, 2.0)])
+    same.loc[(same["eps"] == 2.0) & (same["trial"] == "t0005-3dmts"), "censored"] = True
+    assert inert_parameters(same, SweepGrid((), {"eps": [1.5, 2.0]}), "delta_area_pct") == []
+
+
 def test_weights_a_sweep_leaves_alone_do_not_split_its_settings():
     """Trials recorded at two weights (w2 0 and 0.2, a condition) swept over eps only:
     each eps is one setting over all four trials. w2 was taken as a setting: each eps
