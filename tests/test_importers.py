@@ -1877,6 +1877,43 @@ def test_logged_values_are_the_nearest_and_late_ones_are_said(tmp_path):
     assert check.status == "WARN" and "median 300.0 ms" in check.detail
 
 
+def test_logged_values_stamped_just_before_their_capture_are_its(tmp_path):
+    """A capture's logged values may be stamped up to the sync tolerance (25 ms) before
+    it: 10 ms early they are still that capture's (a window that began at the capture
+    dropped them all, unsaid). Further back than the tolerance they belong to the
+    capture before."""
+
+    def early(shift):
+        def edit(topic, t, msg, t0):
+            if topic != "/move_to_see_data":
+                return [(t, msg)]
+            return [(t - shift, _shifted(msg, -shift))]
+
+        return edit
+
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "early.bag", early(10_000_000))
+    res, row = _replay_logged(bag, tmp_path / "a")
+    steps = pd.read_parquet(tmp_path / "a" / "steps.parquet")
+    assert steps["p_4"].tolist() == pytest.approx([s.logged.pixel_sizes[4] for s in trial.steps])
+    assert (row["unlogged_steps"], row["extra_logged"]) == (0, 0), res.output
+    edge = _rewrite(
+        write(tmp_path, "ros1", trial, name="b"),
+        tmp_path / "edge.bag",
+        early(int(RIG.sync_tolerance * 1e9)),
+    )
+    res, row = _replay_logged(edge, tmp_path / "b")  # exactly the tolerance early: still its own
+    steps = pd.read_parquet(tmp_path / "b" / "steps.parquet")
+    assert steps["p_4"].tolist() == pytest.approx([s.logged.pixel_sizes[4] for s in trial.steps])
+    assert row["extra_logged"] == 0, res.output
+    src = open_trial(_rewrite(bag, tmp_path / "e2.bag", early(20_000_000)), RIG)
+    steps = src.load().steps  # 30 ms early: each capture's values go to the one before
+    assert [s.logged.pixel_sizes[4] for s in steps[:2]] == pytest.approx(
+        [s.logged.pixel_sizes[4] for s in trial.steps[1:]]
+    )
+    assert steps[2].logged.pixel_sizes is None  # the last has only the controller's record
+
+
 def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
     """The authors' synchroniser had a slop of 0.4 s; as a rig's sync tolerance at 20 Hz,
     a capture camera 3 missed took camera 3's next image, and camera 3 stayed a capture

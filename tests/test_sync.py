@@ -144,3 +144,19 @@ def test_a_spread_of_exactly_the_tolerance_groups():
     sync = ApproximateSync(2, 10 * MS)
     got = [*sync.push(0, 0, "a"), *sync.push(1, 10 * MS + 1, "b"), *sync.flush()]
     assert got == [] and sync.finish().dropped == [1, 1]
+
+
+def test_ties_keep_the_heads_as_documented():
+    """The boundaries of the rules, each as the module says: a stream whose latest image
+    lies exactly the tolerance after the oldest head can still partner it (a third camera
+    exactly that late too makes the capture); a next image only as near the set's latest
+    time as the head is not taken instead of it; and a set the next images would make
+    only as tight (not tighter) stands."""
+    caps, stats = run([[0.0], [10.0], [10.0]], 10)
+    assert stats.captures == 1 and [t for t, _ in caps[0].items] == [0, 10 * MS, 10 * MS]
+    # 21 lies as near 11 as the head 1 does: with it (and 16 for 0) the set would be
+    # tighter, but it is not nearer, so the heads stand
+    caps, _ = run([[1.0, 21.0], [11.0], [0.0, 16.0]], 15)
+    assert [t for t, _ in caps[0].items] == [1 * MS, 11 * MS, 0]
+    caps, stats = run([[0.0, 11.0], [10.0], [1.0, 20.0]], 15)  # 11, 10, 1: spread 10 again
+    assert [t for t, _ in caps[0].items] == [0, 10 * MS, 1 * MS]
