@@ -1559,3 +1559,27 @@ def test_a_sweep_grid_name_given_twice_sweeps_both_and_a_value_twice_once(datase
     res = run(*args, "--out", tmp_path / "s")
     assert res.exit_code == 0, res.output
     assert pd.read_csv(tmp_path / "s" / "sweep.csv")["eps"].tolist() == [1.0]
+
+
+def test_a_step_holds_every_camera_the_reference_only_or_none():
+    """A step's images: all nine, the reference camera's alone (an end image: the others'
+    p are NaN), or none (p_ref from the log). Any other camera alone, or any other gap,
+    is one error naming the missing cameras (a lone camera 0 was let through as a lone
+    reference camera would be)."""
+    from mts_eval.errors import MtsError
+    from mts_eval.replay.extract import _camera_p
+    from mts_eval.segment import get_segmenter
+
+    seg = get_segmenter("rotated-hsv-gaussian")
+    step = make_trial(n_steps=1, labels=False).steps[0]
+    p, _ = _camera_p(seg, step, (), 9, 4)
+    assert np.isfinite(p).all()
+    ref_only = replace(step, images=(step.image(4),))
+    p, _ = _camera_p(seg, ref_only, (), 9, 4)
+    assert np.isfinite(p[4]).all() and np.isnan(np.delete(p, 4, axis=0)).all()
+    for kept in ((0,), (0, 4), tuple(range(8))):
+        gap = replace(step, images=tuple(step.image(i) for i in kept))
+        missing = sorted(set(range(9)) - set(kept))
+        with pytest.raises(MtsError) as err:
+            _camera_p(seg, gap, (), 9, 4)
+        assert str(err.value) == f"step 0: no image from camera(s) {missing}"

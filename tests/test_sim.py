@@ -429,3 +429,19 @@ def test_an_array_file_is_recorded_with_the_trial_and_read_beside_a_rig(tmp_path
     text = Path(get_rig("harvey-2019").source_file).read_text()
     rig.write_text(text.replace('geometry = "harvey-2019"', 'geometry = "arr.toml"'))
     assert get_rig(str(rig)).geometry == str(tmp_path / "a" / "arr.toml")
+
+
+def test_measured_p_adds_noise_as_each_noise_model_says():
+    """sigma's noise on p: clipped to [0, 1] (the default), or the authors' way, not
+    clipped and not added at all when the reference camera sees nothing (p_ref = 0)."""
+    from mts_eval.sim.controllers import ControllerParams, measured_p
+
+    p = np.array([0.0, 0.001, 0.5, 0.999, 0.3])
+    clipped = measured_p(p, ControllerParams(sigma=0.05), 4, np.random.default_rng(0))
+    assert ((clipped >= 0) & (clipped <= 1)).all() and not np.array_equal(clipped, p)
+    authors = ControllerParams(sigma=0.05, noise="authors")
+    noisy = measured_p(p, authors, 4, np.random.default_rng(0))
+    assert (noisy < 0).any() and (noisy > 1).any()  # unclipped (this seed's draws)
+    blind = np.array([0.2, 0.1, 0.0, 0.3, 0.0])  # p_ref = 0: the authors added none
+    assert np.array_equal(measured_p(blind, authors, 4, np.random.default_rng(0)), blind)
+    assert measured_p(p, ControllerParams(sigma=0.0), 4, np.random.default_rng(0)) is p
