@@ -498,3 +498,18 @@ def test_a_mask_file_of_any_depth_or_colour_gives_the_same_labels(tmp_path, kind
     }[kind]
     cv2.imwrite(str(tmp_path / "m.png"), mask)
     assert np.array_equal(read_labels(tmp_path / "m.png") == LABEL_TARGET, target)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(0.0, 6.0),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda u: math.hypot(*u) > 1e-3),
+)
+def test_log_tau_at_a_mahalanobis_distance_is_the_likelihood_there(d, u):
+    """Eq. 10's log-likelihood of a feature at Mahalanobis distance d from mu is
+    ``log_tau_at_mahalanobis(d)`` (the default threshold, d = 3, is that contour)."""
+    model = GaussianModel()
+    n = math.hypot(*u)
+    x = [m + d * c / n * math.sqrt(v) for m, c, v in zip(model.mu, u, model.var, strict=True)]
+    total = sum(float(model.channel_terms(c, np.array(x[c]))) for c in range(3))
+    assert total == pytest.approx(model.log_tau_at_mahalanobis(d), abs=1e-9)
