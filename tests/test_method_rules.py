@@ -156,3 +156,20 @@ def test_centring_angles_all_equals_one_at_a_time(cents, dead_band):
     got = centring_angles_all(arr, (640, 480), (62.2, 48.8), dead_band)
     want = [centring_angles(c, (640, 480), (62.2, 48.8), dead_band) for c in cents]
     assert [tuple(r) for r in got.tolist()] == want
+
+
+def test_a_replay_setting_turns_into_the_rule_it_names():
+    """queue_init 0 is the paper's window (the last min(W, k+1) norms), not a queue of
+    zeros, which would stop every trial at step 0 (a mean of 0 <= eps); any other value
+    is the authors' queue. Only what neither the setting nor the trial gives is assumed."""
+    from mts_eval.replay import ReplayConfig
+    from mts_eval.replay.config import DEFAULTS
+
+    norms, p_refs = [5.0, 4.0, 3.0, 0.1, 0.1, 0.1], [0.1] * 6
+    paper = ReplayConfig(eps=1.5, p_max=0.4, k_max=125, queue_init=0.0).rule()
+    assert paper.queue_init is None and first_stop(paper, norms, p_refs) == (5, "gradient")
+    authors = ReplayConfig(eps=1.5, p_max=0.4, k_max=125, queue_init=50.0).rule()
+    assert authors.queue_init == 50.0 and first_stop(authors, norms, p_refs) is None
+    recorded = {"eps": 1.0, "w1": 1.0, "w2": 0.0}
+    assumed = ReplayConfig(p_max=0.3).assumed(recorded)
+    assert set(assumed) == set(DEFAULTS) - {"eps", "w1", "w2", "p_max"}
