@@ -197,3 +197,21 @@ def test_single_view_study_end_to_end(tmp_path):
     assert doc["estimator"] == spec
     bad = run("simulate", tmp_path / "b", *common, "--method", "single-view")
     assert bad.exit_code == 2 and "an estimator goes with the single-view method" in bad.output
+
+
+def test_the_fit_is_scored_by_the_median_angle_of_its_directions():
+    """median_angle_deg: the angle between each predicted direction (of any length) and
+    the array's unit one, and their median: here 0, 30 and 90 degrees give 30."""
+    import math
+
+    from mts_eval.estimators.moments import median_angle_deg
+
+    coef = np.zeros((len(FEATURES), len(TARGETS)))
+    coef[1:4, :3] = 3.0 * np.eye(3)  # features u, v, sqrt_p become the direction, 3 x long
+    model = MomentsModel("rotated-hsv-gaussian", coef, {})
+    phi = np.zeros((3, len(FEATURES)))
+    phi[:, 3] = 1.0  # every prediction along z
+    a = math.radians(30)
+    y = np.array([[0.0, 0.0, 1.0, 0, 0], [math.sin(a), 0.0, math.cos(a), 0, 0], [1.0, 0, 0, 0, 0]])
+    assert median_angle_deg(model, phi, y) == pytest.approx(30.0)
+    assert math.isnan(median_angle_deg(model, phi[:0], y[:0]))
