@@ -142,3 +142,25 @@ def test_bad_urdf_and_frame(tmp_path, robot):
         Robot(default_urdf(), "nope")
     with pytest.raises(MtsError, match="lacks joint"):
         robot.joint_vector(("lift_joint",), [0.1])
+
+
+def test_ik_meets_the_whole_pose_within_the_joint_limits():
+    """A converged IK meets the orientation as well as the position (a goal turned 0.3
+    rad in place was 'converged' at once by position alone in a mutant), and never leaves
+    the joint limits: a goal 0.45 m down or 0.7 m up takes the lift to its end stop, where
+    an unclipped solve had it at -0.013 or 1.036 m and called that converged."""
+    robot = default_robot()
+    home = robot.frame_pose(HOME_Q)
+    turned = home.copy()
+    c, s = np.cos(0.3), np.sin(0.3)
+    turned[:3, :3] = home[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    res = robot.ik(turned, HOME_Q)
+    assert res.converged and res.rotation_error < 1e-6
+    np.testing.assert_allclose(robot.frame_pose(res.q), turned, atol=1e-6)
+    for dz in (-0.45, -0.5, 0.7):
+        goal = home.copy()
+        goal[2, 3] += dz
+        res = robot.ik(goal, HOME_Q)
+        assert np.all(res.q >= robot.lower) and np.all(res.q <= robot.upper), dz
+        if res.converged:
+            np.testing.assert_allclose(robot.frame_pose(res.q), goal, atol=1e-6)
