@@ -426,10 +426,14 @@ def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interva
                 rows[-1] |= {"true_noise_floor_deg": 1.0}
                 est = float(rng.uniform(0, 30)) if k % 3 else float("nan")  # some unknown
                 rows[-1] |= {"est_angle_to_true_deg": est}
+        naive = f"{tid}-naive"  # a naive trial's steps (angles it never aimed) are left out
+        trials.append({"trial": naive, "r": group, "sigma": 0.0})
+        rows += [{"trial": naive, "method": "naive", "step": 0, "angle_to_true_deg": 500.0}]
     steps, trials = pd.DataFrame(rows), pd.DataFrame(trials)
     errors = gradient_error_table(steps, trials, "r", {"segmenter": "ground-truth"})
     for _, row in errors.iterrows():
-        mine = steps[steps["trial"].str.startswith(f"r{row['r']}-")]
+        mine = steps[steps["trial"].str.startswith(f"r{row['r']}-") & (steps["method"] == "3dmts")]
+        assert row["angle_p90_deg"] == np.percentile(mine["angle_to_true_deg"], 90)
         per_trial = mine.groupby("trial")["angle_to_true_deg"].median().to_numpy()
         mid, lo, hi = median_ci(per_trial)
         assert row["n_trials"] == len(per_trial) and row["n_steps"] == len(mine)

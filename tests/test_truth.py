@@ -67,6 +67,22 @@ def test_linear_p_gives_zero_angle_to_the_truth(spec, gradient, g):
     assert np.allclose(ev.steps["grad_true_x"], g[0])
 
 
+def test_the_noise_floor_is_the_angle_between_the_two_step_sizes_truths():
+    """true_noise_floor_deg: the angle between the true gradients at h and at h_fine
+    (here 10 degrees apart), what quantisation and curvature alone cost."""
+    g = np.array([1.0, 0.5, 0.0])  # in the plane the turn about z keeps
+    data = _linear_trial("harvey-2019", 0.5, g)
+    a = math.radians(10)
+    turned = np.array(
+        [[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]]
+    )
+    truth = data.grad_true.copy()
+    truth[:, 1] = truth[:, 0] @ turned.T
+    ev = evaluate(replace(data, grad_true=truth), ReplayConfig(segmenter="logged", w1=1, w2=0))
+    np.testing.assert_allclose(ev.steps["true_noise_floor_deg"], 10.0, rtol=1e-9)
+    assert np.all(ev.steps["angle_to_true_deg"] < 1e-6)  # scored against the truth at h
+
+
 def test_no_truth_gives_no_truth_columns():
     data = replace(_linear_trial("harvey-2019", 0.5, np.array([0.1, 0.2, 0.3])), grad_true=None)
     ev = evaluate(data, ReplayConfig(segmenter="logged", gradient="paper", w1=1, w2=0))
