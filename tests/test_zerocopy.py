@@ -13,6 +13,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 
 from mts_eval.geometry import get_geometry
 from mts_eval.importers import get_rig, zerocopy
+from mts_eval.importers.mcap_reader import CHUNK_CRC_AT
 from mts_eval.sim.recorder import write_trial
 from tests.trials import make_trial
 
@@ -188,7 +189,7 @@ def _flip_first_chunk_crc(path):
     from mcap.reader import make_reader
 
     with path.open("rb") as fh:
-        crc_at = make_reader(fh).get_summary().chunk_indexes[0].chunk_start_offset + 9 + 24
+        crc_at = make_reader(fh).get_summary().chunk_indexes[0].chunk_start_offset + CHUNK_CRC_AT
     data = bytearray(path.read_bytes())
     (crc,) = struct.unpack_from("<I", data, crc_at)
     assert crc != 0, "the mcap writer stores chunk CRCs"
@@ -232,7 +233,7 @@ def test_mcap_chunk_checksums_are_verified_when_asked(recordings, tmp_path):
     path.write_bytes(recordings["mcap"].read_bytes())
     with AnyReader([path]) as reader:
         chunk = reader.readers[0].storage.chunks[0]
-        crc_at = chunk.chunk_start_offset + 9 + 24
+        crc_at = chunk.chunk_start_offset + CHUNK_CRC_AT
     data = bytearray(path.read_bytes())
     (crc,) = struct.unpack_from("<I", data, crc_at)
     assert crc != 0, "the mcap writer stores chunk CRCs"
@@ -310,7 +311,7 @@ def test_every_chunk_is_checked_before_its_messages(tmp_path, monkeypatch, compr
     clean = path.read_bytes()
     for k in (0, 1, len(chunks) // 2, len(chunks) - 1):
         data = bytearray(clean)
-        crc_at = chunks[k].chunk_start_offset + 9 + 24
+        crc_at = chunks[k].chunk_start_offset + CHUNK_CRC_AT
         struct.pack_into("<I", data, crc_at, struct.unpack_from("<I", data, crc_at)[0] ^ 1)
         path.write_bytes(bytes(data))
         seen = []
@@ -350,7 +351,7 @@ def _zero_chunk_crcs(path, n):
         chunks = make_reader(fh).get_summary().chunk_indexes
     data = bytearray(path.read_bytes())
     for chunk in chunks[:n]:
-        struct.pack_into("<I", data, chunk.chunk_start_offset + 9 + 24, 0)
+        struct.pack_into("<I", data, chunk.chunk_start_offset + CHUNK_CRC_AT, 0)
     path.write_bytes(bytes(data))
     return len(chunks)
 

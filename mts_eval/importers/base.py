@@ -59,7 +59,8 @@ class Recording(Protocol):
     recording in memory; ``times`` yields (topic, log_ns) without deserialising.
     ``unverified_chunks``: after a whole ``messages`` pass, how many of the chunks it read
     carry no checksum although their format has one (MCAP chunks whose writer computed
-    no CRC); those that carry one are verified."""
+    no CRC; where a reader cannot tell which chunks it read, those of all the files);
+    those that carry one are verified."""
 
     info: RecordingInfo
 

@@ -275,9 +275,6 @@ class McapMessages(Iterator[Raw]):
     def __next__(self) -> Raw:
         return next(self._it)
 
-    def close(self) -> None:
-        self._it.close()
-
     @property
     def unverified(self) -> int:
         return self._chunks.unverified
