@@ -6,8 +6,9 @@ import numpy as np
 from mts_eval.model import LABEL_TARGET
 
 
-def pepper_image(seed: int, size=(224, 224), noise=12.0):
-    """(rgb, labels): a red ellipse at a random place, optionally half hidden by a leaf."""
+def pepper_image(seed: int, size=(224, 224), noise=12.0, red=(190.0, 25.0, 30.0)):
+    """(rgb, labels): an ellipse of colour ``red`` (scaled by a random brightness) at a
+    random place on a green background, with Gaussian noise."""
     rng = np.random.default_rng(seed)
     h, w = size[1], size[0]
     labels = np.zeros((h, w), np.uint8)
@@ -16,7 +17,6 @@ def pepper_image(seed: int, size=(224, 224), noise=12.0):
     cv2.ellipse(labels, centre, axes, float(rng.uniform(0, 180)), 0, 360, LABEL_TARGET, -1)
     rgb = np.empty((h, w, 3), np.float64)
     rgb[:] = (40, 110, 35)
-    red = np.array([190.0, 25.0, 30.0]) * rng.uniform(0.7, 1.1)
-    rgb[labels == LABEL_TARGET] = red
+    rgb[labels == LABEL_TARGET] = np.array(red) * rng.uniform(0.7, 1.1)
     rgb += rng.normal(0, noise, rgb.shape)
     return np.clip(rgb, 0, 255).astype(np.uint8), labels

@@ -92,6 +92,35 @@ def test_compressed_images_decode_close_and_keep_bytes(tmp_path):
     assert np.abs(img.rgb.astype(int) - smooth[0]).mean() < 3
 
 
+def test_rotation_is_counter_clockwise_and_labels_and_formats_are_checked():
+    """A rig's ``rotate`` turns images counter-clockwise; a label image may hold only the
+    model's labels (0-3); a PNG CompressedImage keeps its format (Rerun is told which
+    codec its bytes are in)."""
+    from types import SimpleNamespace
+
+    import cv2
+
+    from mts_eval.importers.decode import compressed_rgb, label_image, rotate
+
+    img = np.arange(6).reshape(2, 3)  # [[0 1 2] [3 4 5]]
+    assert rotate(img, 90).tolist() == [[2, 5], [1, 4], [0, 3]]  # its right column on top
+    assert rotate(img, 270).tolist() == [[3, 0], [4, 1], [5, 2]]
+    assert rotate(img, 180).tolist() == [[5, 4, 3], [2, 1, 0]]
+    mono = SimpleNamespace(encoding="mono8", height=2, width=3, step=3)
+    labels = np.uint8([0, 1, 2, 3, 0, 1])
+    assert label_image(SimpleNamespace(**vars(mono), data=labels), "x").tolist() == [
+        [0, 1, 2],
+        [3, 0, 1],
+    ]
+    with pytest.raises(MtsError, match="label image holds 4"):
+        label_image(SimpleNamespace(**vars(mono), data=np.full(6, 4, np.uint8)), "x")
+    colour = np.indices((8, 8)).sum(0).astype(np.uint8)[..., None] * np.uint8([9, 3, 1])
+    for ext, fmt in ((".png", "png"), (".jpg", "jpeg")):
+        data = np.frombuffer(cv2.imencode(ext, colour)[1].tobytes(), np.uint8)
+        msg = SimpleNamespace(format=f"rgb8; {fmt} compressed bgr8", data=data)
+        assert compressed_rgb(msg, "x")[2] == fmt
+
+
 def test_same_input_gives_byte_identical_files(tmp_path):
     trial = make_trial(n_steps=2)
     for fmt in ("ros1", "mcap"):
@@ -447,6 +476,37 @@ def test_authors_mat_and_pickle(tmp_path):
     assert "step 3: no logged pixel sizes for 9 cameras (segmenter 'logged'); it has 1 " in (
         res.output
     )
+
+
+def test_an_authors_file_gives_each_step_its_own_row(tmp_path):
+    """Poses as the file's conventions say (xyz + quaternion x, y, z, w; xyz + Euler
+    angles as Rx(a) Ry(b) Rz(c), V-REP's), each step its own gradient, the end image at
+    the pose after the last move where the file has one, and a naive file by its name in
+    any case."""
+    from scipy.io import savemat
+    from scipy.spatial.transform import Rotation
+
+    trial = make_trial(n_steps=3, labels=False)
+    fields = authors_fields(trial)
+    rng = np.random.default_rng(4)
+    quats = Rotation.random(4, random_state=5).as_quat()  # x, y, z, w
+    euler = rng.uniform(-1.2, 1.2, (4, 3))
+    fields["gradient"] = rng.normal(size=(3, 3))
+    for name, rows, want in (
+        ("quat", quats, Rotation.from_quat(quats).as_matrix()),
+        ("euler", euler, Rotation.from_euler("XYZ", euler).as_matrix()),  # intrinsic x-y-z
+    ):
+        xyz = rng.uniform(-1, 1, (4, 3))
+        savemat(tmp_path / f"{name}.mat", {**fields, "ee_pose": np.c_[xyz, rows]})
+        steps = open_trial(tmp_path / f"{name}.mat", RIG).load().steps
+        assert len(steps) == 4  # three measured, then the end image after the last move
+        for k, step in enumerate(steps):
+            assert np.allclose(step.ee_pose[:3, :3], want[k], atol=1e-12)
+            assert np.allclose(step.ee_pose[:3, 3], xyz[k], atol=1e-12)
+        for k in range(3):
+            assert np.allclose(steps[k].logged.gradient, fields["gradient"][k])
+    savemat(tmp_path / "Trial_NAIVE_1.mat", fields)
+    assert open_trial(tmp_path / "Trial_NAIVE_1.mat", RIG).method == "naive"
 
 
 @pytest.mark.parametrize(

@@ -135,6 +135,11 @@ def test_centring_angles():
     roll, pitch = centring_angles((112.0, 56.0), (224, 224), (62.2, 48.8))
     assert roll == 0.0 and pitch == pytest.approx(math.radians(-48.8 / 4))
     assert centring_angles((113.0, 112.0), (224, 224), (60, 60), dead_band=0.01) == (0.0, 0.0)
+    # an angle of exactly the dead band is not below it: kept, one at a time and in a batch
+    at = math.radians(60 * (134.4 - 112) / 224)
+    assert centring_angles((134.4, 134.4), (224, 224), (60, 60), dead_band=at) == (at, at)
+    got = centring_angles_all(np.array([[134.4, 134.4]]), (224, 224), (60, 60), dead_band=at)
+    assert got.tolist() == [[at, at]]
 
 
 def test_objective_and_ascent():

@@ -1,6 +1,7 @@
 """Replay, report and sweep end to end through the CLI on simulated recordings."""
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -924,6 +925,69 @@ def test_export_training_data(dataset, tmp_path):
     said = f"direction in {no_dir} example(s) (a zero gradient), pitch and roll in {no_turn} ("
     assert said in card
     assert "mts-eval export" in card
+
+
+def test_export_takes_the_image_of_the_geometrys_reference_camera(tmp_path):
+    """An array whose reference is camera 0 exports camera 0's images (camera 4 was the
+    harvey-2019 rig's reference, and the only one the tests' arrays had)."""
+    import cv2
+
+    from mts_eval.geometry import definition, get_geometry
+
+    doc = definition(get_geometry("harvey-2019"))
+    offsets = doc["offsets"]
+    offsets[0], offsets[4] = offsets[4], offsets[0]
+    text = f"offsets = {offsets}\nreference_index = 0\n"
+    text += f"image_size = {list(doc['image_size'])}\nfov_deg = {list(doc['fov_deg'])}\n"
+    (tmp_path / "ref0.toml").write_text(text)
+    sim = tmp_path / "s"
+    args = ["--grid", "real", "--trials", "1", "--method", "3dmts", "--seed", "2"]
+    res = run("simulate", sim, *args, "--geometry", tmp_path / "ref0.toml")
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "x"
+    res = run("export", sim, "--segmenter", "logged", "--format", "parquet", "--out", out)
+    assert res.exit_code == 0, res.output
+    frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+    (inp,) = expand_inputs([str(sim)])
+    trial = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides).load()
+    for ex in frame.itertuples():
+        png = np.frombuffer(ex.image["bytes"], np.uint8)
+        rgb = cv2.imdecode(png, cv2.IMREAD_COLOR)[..., ::-1]
+        assert np.array_equal(rgb, trial.steps[ex.step].image(0).rgb)
+
+
+@pytest.mark.parametrize(
+    ("n", "fractions", "sizes"),
+    [
+        (10, (0.75, 0.15, 0.1), [8, 1, 1]),
+        (4, (0.5, 0.25, 0.25), [2, 1, 1]),
+        (3, (1, 0, 0), [3, 0, 0]),
+    ],
+)
+def test_scenes_split_by_the_nearest_counts_and_the_seed(n, fractions, sizes):
+    """Each split takes the scenes its cumulative fraction rounds to (7.5 of 10 is 8), no
+    scene in two; the seed alone decides which."""
+    from mts_eval.report.export import SPLITS, split_scenes
+
+    scenes = [f"s{i}" for i in range(n)]
+    split = split_scenes(scenes * 2, fractions, seed=3)  # a scene of two trials is one scene
+    assert sorted(split) == sorted(scenes)
+    assert [sum(v == s for v in split.values()) for s in SPLITS] == sizes
+    assert split_scenes(scenes[::-1], fractions, seed=3) == split
+
+
+def test_an_example_of_a_zero_gradient_has_no_direction():
+    """A zero gradient points nowhere: its direction is NaN (the card counts it and a fit
+    leaves it out), not (0, 0, 0), which a loss would learn as a direction."""
+    from mts_eval.report.export import _example
+
+    row = {"grad_x": 0.0, "grad_y": 0.0, "grad_z": 0.0, "d_pitch": 0.1, "d_roll": -0.2}
+    row |= {"p_ref": 0.1, "x": 0, "y": 0, "z": 0, "trial": "t", "method": "3dmts", "step": 0}
+    row |= {"scene": "s", "p_4": 0.1}
+    ex = _example(row, b"", "train")
+    assert all(math.isnan(ex[f"grad_dir_{a}"]) for a in "xyz") and ex["grad_norm"] == 0
+    ex = _example({**row, "grad_x": -3.0, "grad_z": 4.0}, b"", "train")
+    assert [ex[f"grad_dir_{a}"] for a in "xyz"] == [-0.6, 0.0, 0.8] and ex["grad_norm"] == 5
 
 
 def test_a_geometry_override_is_the_condition_r(tmp_path):

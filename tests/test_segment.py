@@ -249,33 +249,86 @@ def test_non_rgb_images_are_refused(spec, bad):
         get_segmenter(spec).segment(bad)
 
 
-def authors_pipeline(rgb):
-    """The authors' detect_objects, call for call (BGR input there; RGB2HSV here)."""
+def authors_pipeline(rgb, s_hi=255):
+    """The authors' detect_objects, call for call (BGR input there; RGB2HSV here), with
+    the mask of the contour they keep, filled; ``s_hi`` caps S in both bands."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     hsv = cv2.GaussianBlur(hsv, (5, 5), 0)
-    mask1 = cv2.inRange(hsv, np.array([0, 120, 50]), np.array([12, 255, 255]))
-    mask2 = cv2.inRange(hsv, np.array([168, 120, 50]), np.array([180, 255, 255]))
+    mask1 = cv2.inRange(hsv, np.array([0, 120, 50]), np.array([12, s_hi, 255]))
+    mask2 = cv2.inRange(hsv, np.array([168, 120, 50]), np.array([180, s_hi, 255]))
     mask = cv2.bitwise_or(mask1, mask2)
     erode = cv2.erode(mask, np.ones((5, 5)))
     mask = cv2.dilate(erode, np.ones((5, 5)))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    filled = np.zeros(mask.shape, np.uint8)
     if not contours:
-        return 0.0, None
+        return 0.0, None, filled
     cnt = max(contours, key=cv2.contourArea)
     size = cv2.contourArea(cnt)
     if size <= 500:
-        return 0.0, None
+        return 0.0, None, filled
     M = cv2.moments(cnt)
-    return size / (rgb.shape[0] * rgb.shape[1]), (M["m10"] / M["m00"], M["m01"] / M["m00"])
+    cv2.drawContours(filled, [cnt], 0, 255, cv2.FILLED)
+    centroid = (M["m10"] / M["m00"], M["m01"] / M["m00"])
+    return size / (rgb.shape[0] * rgb.shape[1]), centroid, filled
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_hsv_threshold_equals_authors_opencv_calls(seed):
-    rgb, _ = pepper_image(seed)
-    res = get_segmenter("hsv-threshold").segment(rgb)
-    p, centroid = authors_pipeline(rgb)
+# an orange red (OpenCV hue about 7, in the band 0-12, its blurred edges beyond 12) and a
+# crimson (about 168, on the edge of the band 168-180); S spans 215-240 in both (s_hi
+# 234 drops part of each band)
+REDS = {"orange-red": (200.0, 60.0, 20.0), "crimson": (200.0, 20.0, 90.0)}
+
+
+@pytest.mark.parametrize("s_hi", [255, 234])
+@pytest.mark.parametrize("red", REDS)
+@pytest.mark.parametrize("seed", range(4))
+def test_hsv_threshold_equals_authors_opencv_calls(seed, red, s_hi):
+    """p, centroid and mask as the authors' calls give them, on images where those calls
+    find the target (the test's images of the hue-0 red found nothing: blurring the HSV
+    image averages hues across the wrap at 0/180, and every p compared was 0 = 0)."""
+    rgb, labels = pepper_image(seed, noise=8.0, red=REDS[red])
+    res = get_segmenter(f"hsv-threshold:s_hi={s_hi}").segment(rgb)
+    p, centroid, filled = authors_pipeline(rgb, s_hi)
+    assert p > 0.5 * np.mean(labels == LABEL_TARGET) or (s_hi < 255 and p > 0)  # found
     assert res.p == p and res.centroid == centroid
-    assert (res.p > 0) == (centroid is not None)
+    assert np.array_equal(res.mask8, filled)
+
+
+def test_hsv_threshold_loses_a_red_that_straddles_hue_0_as_the_authors_did():
+    """The authors blur the HSV image, so a target whose hues lie on both sides of 0/180
+    averages to hues of no band: p = 0 where the Gaussian finds it."""
+    rgb, labels = pepper_image(0, noise=8.0, red=(200.0, 22.0, 22.0))
+    assert get_segmenter("hsv-threshold").segment(rgb).p == authors_pipeline(rgb)[0] == 0.0
+    share = np.mean(labels == LABEL_TARGET)
+    assert get_segmenter("rotated-hsv-gaussian").segment(rgb).p > 0.5 * share
+
+
+def test_hsv_threshold_keeps_a_contour_only_above_min_area():
+    """The authors keep the largest contour if its area is above 500 px: one of exactly
+    min_area is dropped."""
+    rgb = np.full((120, 120, 3), (40, 110, 35), np.uint8)
+    rgb[40:70, 30:62] = (200, 60, 20)
+    area = get_segmenter("hsv-threshold:min_area=0").segment(rgb).p * rgb[..., 0].size
+    assert area > 500
+    at = get_segmenter(f"hsv-threshold:min_area={area}").segment(rgb)
+    below = get_segmenter(f"hsv-threshold:min_area={area - 0.5}").segment(rgb)
+    assert (at.p, at.centroid) == (0.0, None)
+    assert below.p * rgb[..., 0].size == area and below.centroid is not None
+
+
+def test_a_mask_share_is_of_the_whole_image_and_largest_keeps_one_blob():
+    """p of a mask is its pixels over width x height (a 40 x 60 image, not 40 x 40), and
+    the largest-blob filter keeps the larger of two blobs only."""
+    from mts_eval.segment.base import from_mask, keep_largest
+
+    mask = np.zeros((40, 60), np.uint8)
+    mask[2:6, 2:8] = 255  # 24 px
+    mask[20:30, 30:40] = 255  # 100 px
+    assert from_mask(mask).p == 124 / 2400
+    kept = keep_largest(mask)
+    assert np.count_nonzero(kept) == 100 and kept[25, 35] == 255 and kept[3, 3] == 0
+    one = np.where(kept > 0, np.uint8(255), np.uint8(0))
+    assert np.array_equal(keep_largest(one), one)
 
 
 def test_fit_recovers_known_gaussian():
@@ -401,21 +454,38 @@ def test_unknown_segmenter_and_plugin(monkeypatch):
     assert get_segmenter("always-gt").spec == "always-gt"
 
 
-def test_evaluate_grid_matches_direct_counts():
-    pairs = [pepper_image(s, size=(80, 80)) for s in range(4)]
+def _with_distractor(seed):
+    """A pepper image with a red patch that is not target: false positives to count."""
+    rgb, labels = pepper_image(seed, size=(80, 80), noise=20.0)
+    rgb[2:12, 2:14] = (185, 30, 35)
+    labels[2:12, 2:14] = 0
+    return rgb, labels
+
+
+@pytest.mark.parametrize("post", [{}, {"largest": True}, {"morph": 3}])
+def test_evaluate_grid_matches_direct_counts(post):
+    pairs = [_with_distractor(s) for s in range(4)]
     m = MODELS[0]
     taus = np.linspace(m.log_tau_at_mahalanobis(5), m.log_tau_at_mahalanobis(1), 5)
-    table = evaluate_tau_grid(RotatedHsvGaussian(m), taus, pairs)
+    table = evaluate_tau_grid(RotatedHsvGaussian(m, **post), taus, pairs)
+    wrong = 0
     for j, t in enumerate(taus):
-        seg = RotatedHsvGaussian(m, log_tau=t)
         tp = fp = fn = 0
+        errs = []
+        one = RotatedHsvGaussian(m, log_tau=t, **post)
         for rgb, lab in pairs:
-            mask, gt = seg.segment(rgb).mask, lab == LABEL_TARGET
+            mask, gt = one.segment(rgb).mask, lab == LABEL_TARGET
             tp += np.sum(mask & gt)
             fp += np.sum(mask & ~gt)
             fn += np.sum(~mask & gt)
+            errs.append(abs(mask.sum() - gt.sum()) / gt.size)
+        wrong += fp > 0 and fn > 0
         assert table["iou"][j] == pytest.approx(tp / (tp + fp + fn))
         assert table["precision"][j] == pytest.approx(tp / (tp + fp))
+        assert table["recall"][j] == pytest.approx(tp / (tp + fn))
+        assert table["p_error_mean"][j] == pytest.approx(np.mean(errs))
+        assert table["p_error_max"][j] == pytest.approx(np.max(errs))
+    assert wrong  # some threshold both misses target and takes background
 
 
 def test_cli_fit_and_eval(tmp_path):

@@ -191,3 +191,28 @@ def test_simulated_trials_carry_the_truth_through_replay_and_report(sim_dataset,
     errors = pd.read_csv(out / "gradient_error.csv")
     assert {"angle_median_deg", "angle_p90_deg", "length_ratio_median"} <= set(errors.columns)
     assert "angle to the true gradient" in (out / "table.md").read_text()
+
+
+VEC = st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3).filter(
+    lambda v: np.linalg.norm(v) > 1e-3
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(a=VEC, b=VEC, s=st.floats(1e-3, 1e3))
+def test_the_angle_and_length_ratio_of_two_gradients(a, b, s):
+    """The angle is symmetric, in [0, 180], blind to length and 180 for opposite vectors;
+    the length ratio scales with a; a zero or NaN gradient has neither (an estimate of
+    zero scored 0 degrees would be a perfect score it did not earn)."""
+    from mts_eval.method.accuracy import angle_deg, length_ratio
+
+    a, b = np.array(a), np.array(b)
+    angle = float(angle_deg(a, b))
+    assert 0.0 <= angle <= 180.0
+    assert float(angle_deg(b, a)) == pytest.approx(angle, abs=1e-9)
+    assert float(angle_deg(s * a, b)) == pytest.approx(angle, abs=1e-6)
+    assert float(angle_deg(a, -a)) == pytest.approx(180.0)
+    assert float(length_ratio(s * a, a)) == pytest.approx(s)
+    rows = angle_deg([a, np.zeros(3), a], [b, b, [np.nan, 0.0, 0.0]])
+    assert rows[0] == pytest.approx(angle) and np.isnan(rows[1:]).all()
+    assert np.isnan(length_ratio([a, a], [np.zeros(3), [np.nan, 0.0, 0.0]])).all()

@@ -1,7 +1,8 @@
 """``hsv-threshold``: the authors' OpenCV pipeline (their ROS ``detect_objects``).
 
 HSV (H in 0..180) of the image, 5x5 Gaussian blur of the HSV image, two-band ``inRange``
-around red ([h_lo, s_lo, v_lo]-[h_hi, s_hi, v_hi] or [180-h_hi, s_lo, v_lo]-[180, 255, 255]),
+around red ([h_lo, s_lo, v_lo]-[h_hi, s_hi, v_hi] or [180-h_hi, s_lo, v_lo]-[180, s_hi, v_hi];
+the authors' upper S and V are 255, and ``s_hi``/``v_hi`` cap both bands),
 erode then dilate with a 5x5 kernel, the largest external contour kept if its area exceeds
 ``min_area``; p = contour area / image area, centroid from the contour's moments.
 """
@@ -36,7 +37,7 @@ class HsvThreshold:
         self.lower1 = np.array([h_lo, s_lo, v_lo], np.uint8)
         self.upper1 = np.array([h_hi, s_hi, v_hi], np.uint8)
         self.lower2 = np.array([180 - h_hi, s_lo, v_lo], np.uint8)
-        self.upper2 = np.array([180, 255, 255], np.uint8)
+        self.upper2 = np.array([180, s_hi, v_hi], np.uint8)
         self.min_area, self.blur, self.spec = float(min_area), int(blur), spec
         self.kernel = np.ones((int(kernel), int(kernel)), np.uint8)
 
