@@ -121,6 +121,22 @@ def test_rotation_is_counter_clockwise_and_labels_and_formats_are_checked():
         assert compressed_rgb(msg, "x")[2] == fmt
 
 
+def test_each_camera_reads_its_first_topic_present_and_none_shares_one():
+    """Where no one pattern carries every camera, each camera reads its first candidate
+    present (raw before compressed, as the rig lists them); two cameras on one topic are
+    named."""
+    from mts_eval.layout.rig import RigProfile
+
+    raw, jpeg = RIG.camera_topics[:2]
+    topics = {raw.format(i=i) for i in range(9) if i != 5} | {jpeg.format(i=i) for i in (3, 5)}
+    chosen, missing = RIG.find_cameras(topics)
+    assert missing == [] and chosen[3] == raw.format(i=3) and chosen[5] == jpeg.format(i=5)
+    assert RigProfile.shared_topics({0: "/a", 1: "/b", 2: "/b"}) == (
+        "cameras [1, 2] all read /b (a camera_topics entry without {i})"
+    )
+    assert RigProfile.shared_topics({0: "/a", 1: "/b"}) is None
+
+
 def test_same_input_gives_byte_identical_files(tmp_path):
     trial = make_trial(n_steps=2)
     for fmt in ("ros1", "mcap"):
@@ -1753,12 +1769,15 @@ def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):
     assert "as recorded, not rig" not in str(row["notes"])
 
 
-def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path):
+@pytest.mark.parametrize("params", [None, {"eps": 1.5}])
+def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path, params):
     """The authors' ROS controller logged ``pixel_sizes`` through its moving average (the
     first value of a camera is p / 5) and the measurement as ``pixel_sizes_unfiltered``.
     A view that never changed (p_ref 0.3 throughout) scored delta-A +24 points from the
     filtered values. Now the trial is scored on the unfiltered ones, and says so; the
-    gradient and the stop still come from the controller's filtered values."""
+    gradient and the stop still come from the controller's filtered values. Recorded
+    params that do not say whether the controller filtered are no answer (they were
+    taken as "not filtered", and the trial scored on p / 5)."""
     from mts_eval.method import moving_average
 
     trial = make_trial(n_steps=5)
@@ -1772,7 +1791,8 @@ def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path):
         )
         for s, f in zip(trial.steps, filtered, strict=True)
     )
-    path = write(tmp_path, "ros1", replace(trial, steps=steps))
+    meta = META if params is None else {**META, "params": params}
+    path = write_trial(tmp_path / "t.bag", "ros1", replace(trial, steps=steps), RIG, GEOM, meta)
     res, row = _replay_logged(path, tmp_path / "a", "--p-max", "0.25")
     assert row["stop_reason"] == "p_max" and row["steps"] == 4  # filtered p_ref 0.06 .. 0.3
     assert row["p_0"] == row["p_N"] == 0.3 and row["delta_area_pct"] == 0.0

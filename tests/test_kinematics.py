@@ -164,3 +164,38 @@ def test_ik_meets_the_whole_pose_within_the_joint_limits():
         assert np.all(res.q >= robot.lower) and np.all(res.q <= robot.upper), dz
         if res.converged:
             np.testing.assert_allclose(robot.frame_pose(res.q), goal, atol=1e-6)
+
+
+def test_fk_error_is_the_move_each_gives_in_its_first_frame():
+    """fk_error_mm compares moves from the first step, each in its own first frame: FK in
+    another base frame (turned and shifted) agrees exactly; an FK that moves the camera
+    5 mm further along its own x at one step is 5 mm off."""
+    from scipy.spatial.transform import Rotation
+
+    from mts_eval.replay.extract import fk_error_mm
+
+    rng = np.random.default_rng(3)
+    poses = []
+    for _ in range(4):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.4, 3)).as_matrix()
+        T[:3, 3] = rng.uniform(-0.5, 0.5, 3)
+        poses.append(T)
+    base = np.eye(4)
+    base[:3, :3] = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
+    base[:3, 3] = [2.0, -1.0, 0.5]
+
+    class Fake:
+        def __init__(self, shift_at: int) -> None:
+            self.shift_at = shift_at
+
+        def frame_pose(self, q):
+            k = int(q[0])
+            T = base @ poses[k]
+            if k == self.shift_at:
+                T = T @ np.array([[1, 0, 0, 0.005], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+            return T
+
+    qs = np.arange(4.0)[:, None]
+    assert fk_error_mm(Fake(-1), qs, poses) == pytest.approx(0.0, abs=1e-9)
+    assert fk_error_mm(Fake(2), qs, poses) == pytest.approx(5.0, abs=1e-9)

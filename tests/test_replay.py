@@ -1625,6 +1625,21 @@ def test_a_sweep_grid_name_given_twice_sweeps_both_and_a_value_twice_once(datase
     assert pd.read_csv(tmp_path / "s" / "sweep.csv")["eps"].tolist() == [1.0]
 
 
+def test_logged_values_give_the_reference_cameras_centroid():
+    """Segmenter 'logged': p of every camera and the reference camera's logged centroid
+    (camera 4's of nine), or none where it logged NaN."""
+    from mts_eval.model import LoggedValues
+    from mts_eval.replay.extract import _logged_p
+
+    step = make_trial(n_steps=1, labels=False).steps[0]
+    sizes = np.linspace(0.1, 0.5, 9)
+    lv = LoggedValues(pixel_sizes=sizes, centre_x=np.arange(9) * 10.0, centre_y=np.arange(9) + 0.5)
+    p, cents = _logged_p(replace(step, logged=lv), 9, 4)
+    assert p[:, 0].tolist() == sizes.tolist() and cents == {4: (40.0, 4.5)}
+    lv = replace(lv, centre_x=np.where(np.arange(9) == 4, np.nan, 1.0))
+    assert _logged_p(replace(step, logged=lv), 9, 4)[1] == {4: None}
+
+
 def test_a_step_holds_every_camera_the_reference_only_or_none():
     """A step's images: all nine, the reference camera's alone (an end image: the others'
     p are NaN), or none (p_ref from the log). Any other camera alone, or any other gap,
@@ -1636,8 +1651,11 @@ def test_a_step_holds_every_camera_the_reference_only_or_none():
 
     seg = get_segmenter("rotated-hsv-gaussian")
     step = make_trial(n_steps=1, labels=False).steps[0]
-    p, _ = _camera_p(seg, step, (), 9, 4)
+    p, cents = _camera_p(seg, step, (), 9, 4)
     assert np.isfinite(p).all()
+    # the centroid is the reference camera's, not the last segmented camera's
+    want, last = (seg.segment(step.image(i).rgb).centroid for i in (4, 8))
+    assert cents == {4: want} and want != last
     ref_only = replace(step, images=(step.image(4),))
     p, _ = _camera_p(seg, ref_only, (), 9, 4)
     assert np.isfinite(p[4]).all() and np.isnan(np.delete(p, 4, axis=0)).all()

@@ -132,13 +132,14 @@ def test_true_gradient_of_an_unoccluded_target_matches_perspective():
     assert abs(grad[0]) < 0.1 * grad[2] and abs(grad[1]) < 0.1 * grad[2]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_target_share_equals_the_rendered_labels(seed):
+@pytest.mark.parametrize(("seed", "size"), [(0, (224, 224)), (1, (240, 160)), (2, (160, 240))])
+def test_target_share_equals_the_rendered_labels(seed, size):
     scene = make_scene(occluder_yz=(0.02 * seed, 0.01), theta_deg=30.0 * seed, seed=seed)
-    geom = get_geometry("harvey-2019")
+    fov = (62.2, 48.8)
     pose = default_robot().frame_pose(HOME_Q)
-    _, labels, _ = render(scene, pose, *geom.image_size, geom.fov_deg)
-    share = target_share(scene, pose, *geom.image_size, geom.fov_deg)
+    _, labels, _ = render(scene, pose, *size, fov)
+    assert labels.shape == size[::-1]
+    share = target_share(scene, pose, *size, fov)
     assert share == np.count_nonzero(labels == LABEL_TARGET) / labels.size > 0
 
 

@@ -447,7 +447,7 @@ def _measured(
     The simulator records whether its controller filtered; a recording that does not say
     is taken as filtered where the two differ."""
     params = meta.get("params")
-    if isinstance(params, dict) and not params.get("moving_average"):
+    if isinstance(params, dict) and params.get("moving_average") is False:
         return None
     u, p0 = np.array(unfiltered, float), p[:, :, 0]
     logged, both = np.isfinite(p0), np.isfinite(p0) & np.isfinite(u)
