@@ -947,6 +947,49 @@ def _rewrite(path, out, edit):
     return out
 
 
+def test_doctor_warns_of_a_dropped_capture_a_gap_and_a_camera_a_few_mm_off(tmp_path):
+    """An image missing from one camera (its capture's other 8 cannot be matched), captures
+    missing for 200 ms (4 periods of 50 ms), and a camera whose tf frame lies 3 mm from the
+    geometry's offset each make doctor warn; 0.9 mm (under the 1 mm tolerance) passes."""
+    from dataclasses import replace as copy
+
+    path = write(tmp_path, "ros1", make_trial(n_steps=10, labels=False))
+    period = 50_000_000
+
+    def broken(topic, t, msg, t0):
+        k = round((t - t0) / period)
+        if 3 <= k <= 5 or (k == 8 and topic == "/pi_camera_2/rgb_image"):
+            return []
+        return [(t, msg)]
+
+    checks = {c.name: c for c in doctor(_rewrite(path, tmp_path / "b.bag", broken), RIG)}
+    assert checks["sync"].status == "WARN" and "8 unmatched images" in checks["sync"].detail
+    assert checks["gaps"].status == "WARN" and "longest 200.0 ms" in checks["gaps"].detail
+    plain = {c.name: c for c in doctor(path, RIG)}
+    assert plain["sync"].status == plain["gaps"].status == "PASS"
+    for shift_mm, status in ((3.0, "WARN"), (0.9, "PASS")):
+        offsets = GEOM.offsets.copy()
+        offsets[7, 0] += shift_mm / 1e3
+        moved = copy(GEOM, offsets=offsets)
+        bag = write_trial(
+            tmp_path / f"{shift_mm}.bag", "ros1", make_trial(n_steps=2), RIG, moved, {}
+        )
+        frames = {c.name: c for c in doctor(bag, RIG)}["camera-frames"]
+        assert frames.status == status, frames.detail
+
+
+def test_doctor_imports_only_a_recording_whose_checks_pass(tmp_path):
+    """Without tf the pose check fails, and the import (which would fail on it too) is not
+    tried: one FAIL, not two."""
+    path = write(tmp_path, "ros1", make_trial(n_steps=3))
+    no_tf = _rewrite(
+        path, tmp_path / "n.bag", lambda topic, t, msg, t0: [] if "tf" in topic else [(t, msg)]
+    )
+    checks = doctor(no_tf, RIG)
+    assert [c.name for c in checks if c.status == "FAIL"] == ["pose"]
+    assert "import" not in {c.name for c in checks}
+
+
 def test_the_depth_cameras_own_clock_size_and_gaps_leave_the_captures_alone(tmp_path):
     """The naive baseline's depth topic comes from the RGB-D camera: its own rate, size
     and clock. Before, it was one more stream of every capture: a depth frame it missed
@@ -1135,6 +1178,7 @@ def test_a_pose_from_outside_tf_span_is_said_and_strict_refuses_it(tmp_path):
     )
     checks = {c.name: c for c in doctor(late, RIG)}
     assert checks["pose-sync"].status == "WARN" and checks["joint-sync"].status == "WARN"
+    assert "1 capture(s) from a sample further than the tolerance" in checks["pose-sync"].detail
     assert {c.name: c for c in doctor(path, RIG)}["pose-sync"].status == "PASS"
     res, row = _replay_logged(late, tmp_path / "a")
     assert "1 capture(s) took their pose or joints from a sample further" in res.output
