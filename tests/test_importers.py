@@ -976,6 +976,9 @@ def test_doctor_warns_of_a_dropped_capture_a_gap_and_a_camera_a_few_mm_off(tmp_p
         )
         frames = {c.name: c for c in doctor(bag, RIG)}["camera-frames"]
         assert frames.status == status, frames.detail
+        res = _replay_logged(bag, tmp_path / f"r{shift_mm}")[0]  # and replay says it too
+        said = f"the recordings' tf puts the cameras up to {shift_mm:.1f} mm from" in res.output
+        assert said == (status == "WARN")
 
 
 def test_doctor_imports_only_a_recording_whose_checks_pass(tmp_path):

@@ -132,8 +132,30 @@ def test_eps_warning_only_when_the_rule_never_fired():
     assert "stopped none of 1 3DMTS trial(s) (their 2 runs at the settings ended: p_max 2)" in (
         eps_never_fired(t)
     )
+    t.loc[2, "stop_reason"] = "k_max"  # any stop but the eps rule's
+    said = eps_never_fired(t)
+    assert "stopped none of 1 3DMTS trial(s)" in said and "k_max 1" in said and "p_max 1" in said
     t.loc[2, "stop_reason"] = "gradient"
     assert eps_never_fired(t) is None
+
+
+def test_other_weights_are_said_only_against_recorded_ones():
+    """f scored with weights other than the trial's recorded condition is one line; a
+    trial that recorded no weights has none to differ from."""
+    from mts_eval.report.runs import reweighted_lines
+
+    t = pd.DataFrame(
+        {
+            "trial": ["a", "b", "c"],
+            "w1": [1.0, 0.8, float("nan")],
+            "w2": [0.0, 0.2, float("nan")],
+            "f_w1": [0.8, 0.8, 0.8],
+            "f_w2": [0.2, 0.2, 0.2],
+        }
+    )
+    (line,) = reweighted_lines(t)
+    assert line.startswith("1 trial(s) scored f with w1, w2 = 0.8, 0.2, not their recorded")
+    assert reweighted_lines(t.iloc[1:]) == []
 
 
 @pytest.mark.slow
@@ -357,6 +379,11 @@ def test_the_replay_command_carries_each_number_exactly():
     args = shlex.split(replay_command(best, ["eps"], ["d"], base, ("--rig", "r.toml")))
     assert args[args.index("--queue-init") + 1] == "0" and "--moving-average" in args
     assert args[args.index("--rig") + 1] == "r.toml" and "--p-max" not in args
+    # the geometry the sweep ran with, where the best setting is the trials' recorded one
+    base = ReplayConfig(geometry="sphere:r=0.06")
+    args = shlex.split(replay_command(best, ["eps"], ["d"], base))
+    assert args[args.index("--geometry") + 1] == "sphere:r=0.06"
+    assert "--geometry" not in shlex.split(replay_command(best, ["eps"], ["d"]))
 
 
 def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
@@ -385,6 +412,23 @@ def test_a_held_out_best_is_not_the_best_of_many_noisy_ones():
     assert in_sample > 31.2 and abs(out["3dmts_delta_area_pct"] - 30) < 2.5
     with pytest.raises(MtsError, match="40 scene"):
         held_out(rows, 0.001)
+    held = held_out(rows, 0.32)  # 12.8 scenes: the nearest count, 13
+    assert rows[held]["trial"].str[:5].nunique() == 13
+
+
+def test_a_sweep_of_one_setting_still_shows_it():
+    """A key with one value in every setting is left out of the printed table (it is in
+    the header) only when there are several settings: one setting alone keeps its columns."""
+    from mts_eval.sweep import SweepGrid, rank
+
+    rows = _trials([30.0, 31.0, 29.0], [10.0, 11.0, 9.0]).assign(
+        log_tau=-20.0, segmenter="s", geometry="g"
+    )
+    one = rank(rows, SweepGrid((-20.0,), {}), "delta_area_pct")
+    assert one.fixed == [] and {"segmenter", "geometry", "log_tau"} <= set(one.shown.columns)
+    two = pd.concat([rows, rows.assign(log_tau=-10.0)], ignore_index=True)
+    both = rank(two, SweepGrid((-20.0, -10.0), {}), "delta_area_pct")
+    assert both.fixed == ["segmenter", "geometry"] and "segmenter" not in both.shown.columns
 
 
 def test_the_tables_escape_a_conditions_name_and_values():
