@@ -1625,6 +1625,18 @@ def test_a_sweep_grid_name_given_twice_sweeps_both_and_a_value_twice_once(datase
     assert pd.read_csv(tmp_path / "s" / "sweep.csv")["eps"].tolist() == [1.0]
 
 
+def test_a_trial_records_its_replay_settings_weights_and_stop():
+    """What a trial's metadata gives replay: the simulator's params that are replay
+    settings (others left out), both weights of its condition as recorded (w2 0.3 beside
+    w1 0.5 is not 1 - w1), and the recorded run's stop reason."""
+    from mts_eval.replay.extract import recorded_params
+
+    meta = {"params": {"eps": 2.0, "sigma": 0.01}, "condition": {"w1": 0.5, "w2": 0.3, "r": 0.06}}
+    got = recorded_params({**meta, "stop_reason": "p_max"})
+    assert got == {"eps": 2.0, "w1": 0.5, "w2": 0.3, "stop_reason": "p_max"}
+    assert recorded_params({"condition": {"w1": None}}) == {}
+
+
 def test_logged_values_give_the_reference_cameras_centroid():
     """Segmenter 'logged': p of every camera and the reference camera's logged centroid
     (camera 4's of nine), or none where it logged NaN."""
