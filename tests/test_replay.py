@@ -927,6 +927,22 @@ def test_export_training_data(dataset, tmp_path):
     assert "mts-eval export" in card
 
 
+def test_export_with_a_camera_subset_of_the_trials_own_array(small_dataset, tmp_path):
+    """``--geometry cameras=plus`` names a subset of each trial's own array: the export
+    takes the same reference images, with the subset's gradient targets."""
+    counts = []
+    for name, extra in (("all", []), ("plus", ["--geometry", "cameras=plus"])):
+        out = tmp_path / name
+        args = ["export", small_dataset, "--segmenter", "logged", "--format", "parquet"]
+        res = run(*args, *extra, "--out", out)
+        assert res.exit_code == 0, res.output
+        frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+        counts.append(frame.sort_values(["trial", "step"]).reset_index(drop=True))
+    whole, plus = counts
+    assert len(whole) == len(plus) and (whole["image"] == plus["image"]).all()
+    assert not np.allclose(whole["grad_dir_x"], plus["grad_dir_x"], equal_nan=True)
+
+
 def test_export_takes_the_image_of_the_geometrys_reference_camera(tmp_path):
     """An array whose reference is camera 0 exports camera 0's images (camera 4 was the
     harvey-2019 rig's reference, and the only one the tests' arrays had)."""
