@@ -444,8 +444,9 @@ def _measured(
 
     The authors' ROS controller logged ``pixel_sizes`` through its moving average (the
     first value of a camera is p / 5) and the measurement as ``pixel_sizes_unfiltered``.
-    The simulator records whether its controller filtered; a recording that does not say
-    is taken as filtered where the two differ."""
+    The simulator records whether its controller filtered (``moving_average`` in its
+    params); a recording that does not say (no params, or params without that key) is
+    taken as filtered where the two differ."""
     params = meta.get("params")
     if isinstance(params, dict) and params.get("moving_average") is False:
         return None

@@ -5,6 +5,8 @@ around red ([h_lo, s_lo, v_lo]-[h_hi, s_hi, v_hi] or [180-h_hi, s_lo, v_lo]-[180
 the authors' upper S and V are 255, and ``s_hi``/``v_hi`` cap both bands),
 erode then dilate with a 5x5 kernel, the largest external contour kept if its area exceeds
 ``min_area``; p = contour area / image area, centroid from the contour's moments.
+Blurring the HSV image averages hues across the wrap at 0/180: a red whose hues lie on
+both sides of 0 falls in neither band and is lost, as it was in the authors' code.
 """
 
 from __future__ import annotations
