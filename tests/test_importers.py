@@ -659,6 +659,8 @@ def test_fast_image_parser_equals_rosbags(h, w, extra, enc, frame, sec, nsec, ro
     )
     assert np.array_equal(got.data, ref.data)
     assert parse_image(raw[: len(raw) // 2], cdr=not ros1) is None or len(raw) < 40
+    # bytes beyond the message (and CDR's padding) are another layout: rosbags reads it
+    assert parse_image(bytes(raw) + bytes(1 if ros1 else 4), cdr=not ros1) is None
 
 
 @settings(max_examples=40, deadline=None)
@@ -716,6 +718,7 @@ def test_fast_tf_joint_state_and_string_parsers_equal_rosbags(
         ref = store.deserialize_ros1(raw, typ) if ros1 else store.deserialize_cdr(raw, typ)
         got = fast_parse(typ, raw, cdr=not ros1)
         assert got is not None and fast_parse(typ, raw[:-1], cdr=not ros1) is None
+        assert fast_parse(typ, bytes(raw) + bytes(1 if ros1 else 4), cdr=not ros1) is None
         if typ.startswith("tf2"):
             assert len(got.transforms) == len(ref.transforms)
             for g, r in zip(got.transforms, ref.transforms, strict=True):

@@ -260,9 +260,10 @@ def test_info_reads_the_messages_rosbags_misses():
     assert rates["/topic"] == pytest.approx(2.0, abs=0.05)
 
 
-def _chunked_mcap(path: Path, compression: str) -> list:
+def _chunked_mcap(path: Path, compression: str, times: list[int] | None = None) -> list:
     """An MCAP file of 60 String messages in chunks of about 4 messages (the mcap
-    package's writer, ``compression`` 'none' or 'zstd'); its chunk indexes."""
+    package's writer, ``compression`` 'none' or 'zstd'), written at log ``times`` (in
+    that order; 1000 + k by default); its chunk indexes."""
     from mcap.writer import CompressionType, Writer
 
     with path.open("wb") as fh:
@@ -270,13 +271,26 @@ def _chunked_mcap(path: Path, compression: str) -> list:
         w.start("ros2", "test")
         schema = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
         chan = w.register_channel("/s", "cdr", schema)
-        for k in range(60):
+        for k, t in enumerate(times or [1000 + k for k in range(60)]):
             text = f"message {k:02d}".encode() + b"\x00"
             data = b"\x00\x01\x00\x00" + len(text).to_bytes(4, "little") + text
-            w.add_message(chan, log_time=1000 + k, data=data, publish_time=1000 + k)
+            w.add_message(chan, log_time=t, data=data, publish_time=t)
         w.finish()
     with path.open("rb") as fh:
         return list(make_reader(fh).get_summary().chunk_indexes)
+
+
+def test_messages_written_out_of_time_order_are_read_in_it(tmp_path):
+    """MCAP lets a writer put messages in any log-time order, within a chunk and across
+    chunks whose time ranges overlap: the zero-copy reader yields them by log time, as
+    the mcap package does."""
+    import random
+
+    times = list(range(1000, 1060))
+    random.Random(3).shuffle(times)
+    _chunked_mcap(tmp_path / "s.mcap", "none", times)
+    ref, got = _both(tmp_path / "s.mcap")
+    assert got == ref and [t for _, t, _ in got] == sorted(times)
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
