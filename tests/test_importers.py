@@ -1819,6 +1819,20 @@ def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):
     assert "as recorded, not rig" not in str(row["notes"])
 
 
+def test_logged_pixel_sizes_a_little_off_the_unfiltered_ones_are_filtered_ones(tmp_path):
+    """Any difference between the logged and the unfiltered pixel sizes makes the logged
+    ones the controller's (filtered): 5e-4 apart, p_0 and p_N are the unfiltered 0.3."""
+    trial = make_trial(n_steps=3)
+    raw = np.full(9, 0.3)
+    steps = tuple(
+        replace(s, logged=replace(s.logged, pixel_sizes=raw + 5e-4, pixel_sizes_unfiltered=raw))
+        for s in trial.steps
+    )
+    path = write_trial(tmp_path / "t.bag", "ros1", replace(trial, steps=steps), RIG, GEOM, META)
+    row = _replay_logged(path, tmp_path / "a")[1]
+    assert row["p_0"] == row["p_N"] == 0.3 and row["p_source"].startswith("log, unfiltered")
+
+
 @pytest.mark.parametrize("params", [None, {"eps": 1.5}])
 def test_a_controllers_filtered_pixel_sizes_do_not_score_the_trial(tmp_path, params):
     """The authors' ROS controller logged ``pixel_sizes`` through its moving average (the
