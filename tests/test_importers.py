@@ -954,8 +954,6 @@ def test_doctor_warns_of_a_dropped_capture_a_gap_and_a_camera_a_few_mm_off(tmp_p
     """An image missing from one camera (its capture's other 8 cannot be matched), captures
     missing for 200 ms (4 periods of 50 ms), and a camera whose tf frame lies 3 mm from the
     geometry's offset each make doctor warn; 0.9 mm (under the 1 mm tolerance) passes."""
-    from dataclasses import replace as copy
-
     path = write(tmp_path, "ros1", make_trial(n_steps=10, labels=False))
     period = 50_000_000
 
@@ -973,7 +971,7 @@ def test_doctor_warns_of_a_dropped_capture_a_gap_and_a_camera_a_few_mm_off(tmp_p
     for shift_mm, status in ((3.0, "WARN"), (0.9, "PASS")):
         offsets = GEOM.offsets.copy()
         offsets[7, 0] += shift_mm / 1e3
-        moved = copy(GEOM, offsets=offsets)
+        moved = replace(GEOM, offsets=offsets)
         bag = write_trial(
             tmp_path / f"{shift_mm}.bag", "ros1", make_trial(n_steps=2), RIG, moved, {}
         )

@@ -880,6 +880,11 @@ def test_export_with_a_corrupt_recording_exports_the_others(dataset, tmp_path):
 
 
 @pytest.mark.slow
+def _exported(out):
+    """Every split of an export's Parquet data, as one frame."""
+    return pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+
+
 def test_export_training_data(dataset, tmp_path):
     """One example per step: the reference image as replayed, the replay's gradient
     direction and centring corrections; split by scene (none in two splits); the Parquet
@@ -920,7 +925,7 @@ def test_export_training_data(dataset, tmp_path):
     assert np.allclose(mat["Ytrain"][0], [*got, ex["d_pitch"], ex["d_roll"]])
     card = (out / "README.md").read_text()
     assert all(f"`{c}`" in card for c in loaded["train"].column_names)
-    frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+    frame = _exported(out)
     no_dir, no_turn = frame["grad_dir_x"].isna().sum(), frame["d_pitch"].isna().sum()
     said = f"direction in {no_dir} example(s) (a zero gradient), pitch and roll in {no_turn} ("
     assert said in card
@@ -930,15 +935,15 @@ def test_export_training_data(dataset, tmp_path):
 def test_export_with_a_camera_subset_of_the_trials_own_array(small_dataset, tmp_path):
     """``--geometry cameras=plus`` names a subset of each trial's own array: the export
     takes the same reference images, with the subset's gradient targets."""
-    counts = []
+    frames = []
     for name, extra in (("all", []), ("plus", ["--geometry", "cameras=plus"])):
         out = tmp_path / name
         args = ["export", small_dataset, "--segmenter", "logged", "--format", "parquet"]
         res = run(*args, *extra, "--out", out)
         assert res.exit_code == 0, res.output
-        frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
-        counts.append(frame.sort_values(["trial", "step"]).reset_index(drop=True))
-    whole, plus = counts
+        frame = _exported(out)
+        frames.append(frame.sort_values(["trial", "step"]).reset_index(drop=True))
+    whole, plus = frames
     assert len(whole) == len(plus) and (whole["image"] == plus["image"]).all()
     assert not np.allclose(whole["grad_dir_x"], plus["grad_dir_x"], equal_nan=True)
 
@@ -963,7 +968,7 @@ def test_export_takes_the_image_of_the_geometrys_reference_camera(tmp_path):
     out = tmp_path / "x"
     res = run("export", sim, "--segmenter", "logged", "--format", "parquet", "--out", out)
     assert res.exit_code == 0, res.output
-    frame = pd.concat([pd.read_parquet(f) for f in (out / "data").glob("*.parquet")])
+    frame = _exported(out)
     (inp,) = expand_inputs([str(sim)])
     trial = open_trial(inp.path, get_rig("harvey-2019"), inp.overrides).load()
     for ex in frame.itertuples():
