@@ -49,6 +49,9 @@ def test_sphere_radius(r):
         ([[0.01, 0, 0], [-0.01, 0, 0], [0.03, 0, 0], [0, 0, 0]], "span only 1-D"),
         ([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [0.0, 0, 0]], "sit on the reference"),
         ([[30.0, 0, 0], [0, 30, 0], [0, 0, 15], [0, 0, 0]], "30 m from the reference; offsets are"),
+        ([[1.5, 0, 0], [0, 0.03, 0], [0, 0, 0.03], [0, 0, 0]], "1.5 m from the reference"),
+        ([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0]], r"n x 3 with n >= 4, got \(3, 3\)"),
+        ([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01], [0.005, 0, 0]], r"must be \(0, 0, 0\)"),
     ],
 )
 def test_degenerate_geometry_refused(offsets, message):
