@@ -184,6 +184,8 @@ def test_fk_error_is_the_move_each_gives_in_its_first_frame():
     base = np.eye(4)
     base[:3, :3] = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
     base[:3, 3] = [2.0, -1.0, 0.5]
+    shift = np.eye(4)
+    shift[0, 3] = 0.005  # 5 mm along the camera's own x
 
     class Fake:
         def __init__(self, shift_at: int) -> None:
@@ -191,10 +193,7 @@ def test_fk_error_is_the_move_each_gives_in_its_first_frame():
 
         def frame_pose(self, q):
             k = int(q[0])
-            T = base @ poses[k]
-            if k == self.shift_at:
-                T = T @ np.array([[1, 0, 0, 0.005], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-            return T
+            return base @ poses[k] @ (shift if k == self.shift_at else np.eye(4))
 
     qs = np.arange(4.0)[:, None]
     assert fk_error_mm(Fake(-1), qs, poses) == pytest.approx(0.0, abs=1e-9)

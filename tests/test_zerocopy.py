@@ -271,7 +271,7 @@ def _chunked_mcap(path: Path, compression: str, times: list[int] | None = None) 
         w.start("ros2", "test")
         schema = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
         chan = w.register_channel("/s", "cdr", schema)
-        for k, t in enumerate(times or [1000 + k for k in range(60)]):
+        for k, t in enumerate(times or range(1000, 1060)):
             text = f"message {k:02d}".encode() + b"\x00"
             data = b"\x00\x01\x00\x00" + len(text).to_bytes(4, "little") + text
             w.add_message(chan, log_time=t, data=data, publish_time=t)
