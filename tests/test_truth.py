@@ -67,20 +67,28 @@ def test_linear_p_gives_zero_angle_to_the_truth(spec, gradient, g):
     assert np.allclose(ev.steps["grad_true_x"], g[0])
 
 
+def _turn_z(degrees):
+    a = math.radians(degrees)
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]])
+
+
 def test_the_noise_floor_is_the_angle_between_the_two_step_sizes_truths():
     """true_noise_floor_deg: the angle between the true gradients at h and at h_fine
-    (here 10 degrees apart), what quantisation and curvature alone cost."""
-    g = np.array([1.0, 0.5, 0.0])  # in the plane the turn about z keeps
+    (10 degrees apart), what quantisation and curvature alone cost; the array's estimate
+    (30 degrees off the truth at h) and a single-view estimator's direction (50 degrees
+    off it) are scored against the truth at h, not at h_fine."""
+    g = np.array([1.0, 0.5, 0.0])  # in the plane the turns about z keep
     data = _linear_trial("harvey-2019", 0.5, g)
-    a = math.radians(10)
-    turned = np.array(
-        [[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]]
-    )
     truth = data.grad_true.copy()
-    truth[:, 1] = truth[:, 0] @ turned.T
-    ev = evaluate(replace(data, grad_true=truth), ReplayConfig(segmenter="logged", w1=1, w2=0))
+    truth[:, 0] = g @ _turn_z(30).T
+    truth[:, 1] = truth[:, 0] @ _turn_z(10).T
+    n = len(truth)
+    est = np.repeat((truth[0, 0] @ _turn_z(-50).T)[None], n, axis=0)
+    data = replace(data, grad_true=truth, est_dir=est, est_pitch_roll=np.zeros((n, 2)))
+    ev = evaluate(data, ReplayConfig(segmenter="logged", w1=1, w2=0))
     np.testing.assert_allclose(ev.steps["true_noise_floor_deg"], 10.0, rtol=1e-9)
-    assert np.all(ev.steps["angle_to_true_deg"] < 1e-6)  # scored against the truth at h
+    np.testing.assert_allclose(ev.steps["angle_to_true_deg"], 30.0, rtol=1e-9)
+    np.testing.assert_allclose(ev.steps["est_angle_to_true_deg"], 50.0, rtol=1e-9)
 
 
 def test_no_truth_gives_no_truth_columns():
