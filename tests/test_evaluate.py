@@ -81,11 +81,11 @@ def test_a_run_the_arm_could_not_continue_is_scored_at_its_end():
 class CrossedRobot:
     """A robot whose camera poses at step 1 are partly out of reach (m = 0 there)."""
 
-    M = {0.0: np.full(9, 0.1), 1.0: np.r_[np.full(8, 0.1), 0.0], 2.0: np.full(9, 0.1)}
-
     def camera_manipulabilities(self, q, offsets, unreachable="raise"):
         assert unreachable == "zero"
-        return self.M[float(q[0])]
+        m = np.full(9, 0.1)
+        m[8] = 0.0 if q[0] == 1 else 0.1
+        return m
 
 
 def test_a_step_with_one_camera_out_of_reach_is_counted_and_said():
