@@ -156,3 +156,39 @@ def test_steps_without_images_take_the_logged_gradient():
     grad = np.stack([s["grad_x"], s["grad_y"], s["grad_z"]], axis=1)
     np.testing.assert_allclose(grad[1:3], logged[1:3])
     np.testing.assert_allclose(grad[[0, 3]], [[0, 0, 1]] * 2, atol=1e-12)
+
+
+def test_the_angle_to_the_logged_move_falls_back_on_the_logged_pose_delta():
+    """Where the controller logged no gradient, its estimate is compared with the move it
+    logged (here 90 degrees off at step 1, 0 degrees at step 0 where both are logged)."""
+    p = linear_p([[0.0, 0.0, 1.0]] * 2)
+    grad = np.array([[0.0, 0.0, 2.0], [np.nan] * 3])
+    delta = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    s = run(trial_data(p, logged_grad=grad, logged_delta=delta), k_max=1).steps
+    np.testing.assert_allclose(s["angle_to_logged_deg"], [0.0, 90.0], atol=1e-9)
+
+
+def test_the_offset_error_is_the_largest_of_the_cameras_used():
+    """Camera 0 recorded 2 mm off and camera 1 5 mm off: the trial's offset error is
+    5 mm; with a subset that leaves camera 1 out (the plus cameras do not hold 0 either),
+    no camera it uses is placed, so NaN."""
+    placed = {0: tuple(GEOM.offsets[0] + [0.002, 0, 0]), 1: tuple(GEOM.offsets[1] + [0, 0.005, 0])}
+    data = trial_data(linear_p([[0.0, 0.0, 1.0]] * 2), camera_offsets=placed)
+    assert run(data, k_max=1).metrics["offset_error_mm"] == pytest.approx(5.0)
+    del placed[1]
+    subset = run(data, k_max=1, geometry="harvey-2019:cameras=plus").metrics
+    assert math.isnan(subset["offset_error_mm"])
+
+
+def test_a_condition_named_like_a_metric_does_not_replace_it():
+    data = trial_data(linear_p([[0.0, 0.0, 1.0]] * 3), condition={"steps": 7, "theta": 45})
+    m = run(data, eps=0, k_max=2).metrics
+    assert (m["steps"], m["condition_steps"], m["theta"]) == (2, 7, 45)
+
+
+def test_m_without_joints_is_zero_and_said():
+    """w2 > 0 on a trial without joints: f = w1 p + w2 * 0, assumed and noted."""
+    m = run(trial_data(linear_p([[0.0, 0.0, 1.0]] * 2)), w1=0.8, w2=0.2, k_max=1).metrics
+    assert "m 0 (the joint states lack the rig's robot's joints)" in m["assumed"]
+    assert "m = 0 at every step: its joint vector is missing" in m["notes"]
+    assert m["f_N"] == pytest.approx(0.8 * 0.2)
