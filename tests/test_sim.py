@@ -445,3 +445,123 @@ def test_measured_p_adds_noise_as_each_noise_model_says():
     blind = np.array([0.2, 0.1, 0.0, 0.3, 0.0])  # p_ref = 0: the authors added none
     assert np.array_equal(measured_p(blind, authors, 4, np.random.default_rng(0)), blind)
     assert measured_p(p, ControllerParams(sigma=0.0), 4, np.random.default_rng(0)) is p
+
+
+class _Fenced:
+    """The default robot, whose IK fails beyond ``reach`` metres from where the camera
+    started, or after ``solves`` solves."""
+
+    def __init__(self, reach=np.inf, solves=np.inf):
+        from mts_eval.kinematics import HOME_Q, default_robot
+
+        self.robot, self.reach, self.solves = default_robot(), reach, solves
+        self.start = self.robot.frame_pose(HOME_Q)[:3, 3]
+
+    def __getattr__(self, name):
+        return getattr(self.robot, name)
+
+    def ik(self, target, q0, **kw):
+        from dataclasses import replace
+
+        res = self.robot.ik(target, q0, **kw)
+        self.solves -= 1
+        fenced = np.linalg.norm(target[:3, 3] - self.start) > self.reach or self.solves < 0
+        return replace(res, converged=False) if fenced else res
+
+
+def _closed_loop(method="3dmts", robot=None, **params):
+    """A run of a few steps on a target off the optical axis (below and to the side, so
+    that both centring angles are not 0), on harvey-2019 (whose focal lengths differ)."""
+    from mts_eval.geometry import get_geometry
+    from mts_eval.kinematics import HOME_Q
+    from mts_eval.segment import get_segmenter
+    from mts_eval.sim.controllers import ControllerParams, SimRig, run_3dmts, run_naive
+
+    robot = robot or _Fenced()
+    geom = get_geometry("harvey-2019")
+    scene = make_scene((0.03, -0.04), None, 0.0, seed=3)
+    rig = SimRig(scene, geom, robot, get_segmenter("ground-truth"), 3)
+    loop = ControllerParams(truth_h=0.0, **{"k_max": 3, "p_max": 1.0, **params})
+    run = run_3dmts if method == "3dmts" else run_naive
+    return run(rig, robot.frame_pose(HOME_Q), HOME_Q.copy(), 0, loop), geom
+
+
+@pytest.mark.parametrize("centring", ["full", "half"])
+def test_the_loop_turns_by_the_centring_angles_it_measured(centring):
+    """Between steps 0 and 1 the camera turns by R_y(d_roll) R_x(-d_pitch) of the target's
+    centroid at step 0, both angles halved with the authors' half centring."""
+    from mts_eval.method import centring_angles
+
+    (steps, _), geom = _closed_loop(centring=centring)
+    lv = steps[0].logged
+    centroid = (lv.centre_x[geom.ref_index], lv.centre_y[geom.ref_index])
+    d_roll, d_pitch = centring_angles(centroid, geom.image_size, geom.fov_deg, 0.01)
+    assert abs(d_roll) > 0.02 and abs(d_pitch) > 0.02
+    share = 0.5 if centring == "half" else 1.0
+    a, b = share * d_roll, -share * d_pitch
+    r_y = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    r_x = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    turn = steps[0].ee_pose[:3, :3].T @ steps[1].ee_pose[:3, :3]
+    np.testing.assert_allclose(turn, r_y @ r_x, atol=1e-5)
+
+
+@pytest.mark.parametrize("final_move", [False, True])
+def test_the_step_that_stops_logs_a_move_only_when_one_follows(final_move):
+    """k_max 2 stops at step 2: without the authors' final move it logs no move and is
+    the last step; with it, step 2 logs the move it made and step 3, the last, none."""
+    (steps, reason), _ = _closed_loop(k_max=2, final_move=final_move)
+    deltas = [np.linalg.norm(s.logged.pose_delta) for s in steps]
+    assert reason == "k_max" and len(steps) == (4 if final_move else 3)
+    assert all(d > 0 for d in deltas[: 3 if final_move else 2]) and deltas[-1] == 0
+
+
+def test_a_filtering_controller_logs_both_p_as_the_rig_does():
+    """With the moving average the controller logs the filtered p as pixel_sizes (its
+    first value p / 5) and the measurement as pixel_sizes_unfiltered."""
+    (steps, _), _ = _closed_loop(moving_average=True)
+    first = steps[0].logged
+    assert np.all(first.pixel_sizes_unfiltered > 0)
+    np.testing.assert_allclose(first.pixel_sizes, first.pixel_sizes_unfiltered / 5)
+    second = steps[1].logged
+    np.testing.assert_allclose(
+        second.pixel_sizes, (first.pixel_sizes_unfiltered + second.pixel_sizes_unfiltered) / 5
+    )
+
+
+def test_a_final_move_out_of_reach_keeps_the_stops_reason():
+    """The move after the stop that the arm cannot make ends the run with the reason of
+    the stop; a move out of reach before any stop ends it unreachable."""
+    (steps, reason), _ = _closed_loop(k_max=1, final_move=True, robot=_Fenced(solves=1))
+    assert (reason, len(steps)) == ("k_max", 2)
+    (steps, reason), _ = _closed_loop(k_max=5, robot=_Fenced(solves=1))
+    assert (reason, len(steps)) == ("unreachable", 2)
+
+
+def test_the_naive_move_goes_to_the_depth_of_the_target_centroid():
+    """The authors' naive move (to (x, y, z - 0.15) of the target's 3-D point): the point
+    lies on the ray through the reference camera's target centroid, at the depth image's
+    value at that pixel (focal lengths 185.7 and 246.9 px: each axis its own)."""
+    from mts_eval.segment import get_segmenter
+
+    (steps, reason), geom = _closed_loop("naive", naive_move="axis")
+    ref = geom.ref_index
+    start = steps[0]
+    seg = get_segmenter("ground-truth").segment(
+        start.image(ref).rgb, start.ground_truth.labels[ref]
+    )
+    (cx, cy), (w, h), (fx, fy) = seg.centroid, geom.image_size, geom.focal_px
+    x, y, z = steps[1].logged.pose_delta + np.array([0.0, 0.0, 0.15])
+    assert reason == "moved" and abs(cx - w / 2) > 10 and abs(cy - h / 2) > 10
+    assert z == pytest.approx(float(start.image(ref).depth[int(cy), int(cx)]), abs=1e-12)
+    assert (fx * x / z + w / 2, fy * y / z + h / 2) == pytest.approx((cx, cy), abs=1e-9)
+
+
+def test_a_naive_move_out_of_reach_is_shortened_by_quarters():
+    """Where the whole move is out of reach, the arm moves the longest of 3/4, 1/2 and
+    1/4 of it that it can, and the reason says so."""
+    (steps, _), _ = _closed_loop("naive")
+    move = steps[1].logged.pose_delta
+    fence = _Fenced(reach=0.8 * np.linalg.norm(move))
+    (steps, reason), _ = _closed_loop("naive", robot=fence)
+    assert reason == "moved 75% (workspace)"
+    np.testing.assert_allclose(steps[1].logged.pose_delta, 0.75 * move)
