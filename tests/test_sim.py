@@ -186,9 +186,10 @@ def test_pixel_boxes_leave_out_what_a_primitive_cannot_cover():
     assert (_camera(scene, behind, 224, 224, (60.0, 60.0))[4][0] == [0, 223, 0, 223]).all()
 
 
-def _single_view(direction, p_max=0.4, k_max=30, pitch_roll=(None, None)):
+def _single_view(direction, p_max=0.4, k_max=30, pitch_roll=(None, None), target=(0.0, 0.0)):
     """The single-view loop in this process, with an estimator that always gives
-    ``direction`` (array frame) and ``pitch_roll`` (None: the mask's centroid centres)."""
+    ``direction`` (array frame) and ``pitch_roll`` (None: the mask's centroid centres),
+    on a scene whose target is offset by ``target`` (y, z)."""
     from mts_eval.estimators import Estimate
     from mts_eval.geometry import get_geometry
     from mts_eval.kinematics import HOME_Q, default_robot
@@ -202,7 +203,7 @@ def _single_view(direction, p_max=0.4, k_max=30, pitch_roll=(None, None)):
             return Estimate(np.asarray(direction, float), *pitch_roll)
 
     robot = default_robot()
-    scene = make_scene((0.0, 0.0), None, 0.0, seed=2)
+    scene = make_scene(target, None, 0.0, seed=2)
     rig = SimRig(scene, get_geometry("harvey-2019"), robot, get_segmenter("ground-truth"), 2)
     params = ControllerParams(p_max=p_max, k_max=k_max, truth_h=0.0)
     return run_single_view(rig, robot.frame_pose(HOME_Q), HOME_Q.copy(), 0, params, Fixed())
@@ -224,6 +225,10 @@ def test_the_single_view_loop_stops_by_its_own_rules():
     assert reason == "no_direction" and len(steps) == 1
     steps, reason = _single_view([0.0, 0.0, 1.0], p_max=1.0, k_max=3)
     assert reason == "k_max" and len(steps) == 4
+    # a target never in view: p_ref 0 equals its best and does not pass it
+    steps, reason = _single_view([1.0, 0.0, 0.0], target=(2.0, 0.0))
+    assert reason == "no_gain" and len(steps) == 6
+    assert all(s.logged.p_ref == 0 for s in steps)
 
 
 def test_a_pitch_or_roll_not_finite_stops_the_single_view_loop_with_one_line():
@@ -565,3 +570,11 @@ def test_a_naive_move_out_of_reach_is_shortened_by_quarters():
     (steps, reason), _ = _closed_loop("naive", robot=fence)
     assert reason == "moved 75% (workspace)"
     np.testing.assert_allclose(steps[1].logged.pose_delta, 0.75 * move)
+
+
+def test_the_stand_off_move_stops_short_along_the_ray_and_never_backs_off():
+    from mts_eval.sim.controllers import ControllerParams, naive_move
+
+    params = ControllerParams(standoff=0.15)
+    np.testing.assert_allclose(naive_move(np.array([0.3, 0.0, 0.4]), params), [0.21, 0.0, 0.28])
+    assert not np.any(naive_move(np.array([0.0, 0.06, 0.08]), params))  # 0.1 m: nearer
