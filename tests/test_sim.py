@@ -578,3 +578,26 @@ def test_the_stand_off_move_stops_short_along_the_ray_and_never_backs_off():
     params = ControllerParams(standoff=0.15)
     np.testing.assert_allclose(naive_move(np.array([0.3, 0.0, 0.4]), params), [0.21, 0.0, 0.28])
     assert not np.any(naive_move(np.array([0.0, 0.06, 0.08]), params))  # 0.1 m: nearer
+
+
+def test_the_simulated_trials_p_and_f_n_are_the_measured_ones_at_the_reference():
+    """p_0, p_N and f_N of a simulated trial: the measured p of the reference camera
+    (before a moving average), and m of the reference camera."""
+    from dataclasses import replace
+
+    from mts_eval.model import LoggedValues
+    from mts_eval.sim.controllers import ControllerParams, final_objective, measured_p_ref
+    from tests.trials import make_trial
+
+    step = make_trial(n_steps=1).steps[0]
+    unfiltered = np.linspace(0.1, 0.9, 9)
+    m = np.linspace(0.01, 0.09, 9)
+    lv = LoggedValues(
+        pixel_sizes=unfiltered / 5, pixel_sizes_unfiltered=unfiltered, p_ref=0.1,
+        manipulability=m,
+    )  # fmt: skip
+    step = replace(step, logged=lv)
+    assert measured_p_ref(step, 4) == pytest.approx(0.5)
+    assert measured_p_ref(replace(step, logged=replace(lv, pixel_sizes_unfiltered=None)), 4) == 0.1
+    f_n = final_objective([step], ControllerParams(w1=0.8, w2=0.2), 4)
+    assert f_n == pytest.approx(0.8 * 0.5 + 0.2 * 0.05)
