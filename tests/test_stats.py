@@ -11,7 +11,7 @@ from mts_eval.cli import main
 from mts_eval.errors import MtsError
 from mts_eval.report.runs import eps_never_fired
 from mts_eval.report.stats import mean_ci, median_ci, pairs
-from mts_eval.report.tables import paper_table, to_markdown
+from mts_eval.report.tables import paper_table, single_view_table, to_markdown
 
 
 def _trials(d_mts, d_naive, censored=()):
@@ -112,6 +112,44 @@ def test_repeated_trials_of_a_scene_are_averaged_and_counted():
     # the repeat that is censored does not count; the scene still pairs on the other run
     t.loc[len(t) - 1, "censored"] = True
     assert sorted(pairs(t, "delta_area_pct").diffs.tolist()) == [15.0, 20.0]
+
+
+def test_the_single_view_table_leaves_censored_trials_out_of_its_mean():
+    """Single-view dA 30 and 10 on two scenes, the second censored: its mean is 30, its
+    n 1 (1 censored), and its pairs with 3DMTS (dA 20, 5) are one."""
+    t = _trials([20.0, 5.0], [0.0, 0.0])
+    sv = t[t["method"] == "3dmts"].assign(
+        method="single-view",
+        trial=["t0000-single-view", "t0001-single-view"],
+        delta_area_pct=[30.0, 10.0],
+        censored=[False, True],
+    )
+    row = single_view_table(pd.concat([t, sv], ignore_index=True), "theta").iloc[0]
+    assert row["single_view_n"] == "1 (1)" and row["single_view_delta_area_pct"] == 30.0
+    assert row["3dmts_delta_area_pct"] == 12.5
+    assert row["vs_3dmts"] == "+10.0 no interval 1 (1 dropped)"
+
+
+def test_the_method_details_leave_censored_trials_out_of_their_means():
+    """p_N, steps and path length are means over the scored trials; the stop reasons
+    count every trial."""
+    from mts_eval.report.tables import method_details
+
+    t = _trials([20.0, 5.0], [0.0, 0.0], censored={(1, "3dmts")}).assign(
+        p_N=[0.3, 0.1, 0.9, 0.2], steps=[10, 1, 125, 1], path_length=[0.1, 0.2, 0.9, 0.2],
+        stop_reason=["gradient", "moved", "censored", "moved"],
+    )  # fmt: skip
+    mts = method_details(t, "theta").set_index("method").loc["3dmts"]
+    assert (mts["n"], mts["p_N"], mts["steps"], mts["path_length_m"]) == (1, 0.3, 10, 0.1)
+    assert mts["stop_reasons"] == "censored 1, gradient 1"
+
+
+def test_a_condition_is_numbers_only_where_every_value_is_one():
+    from mts_eval.report.tables import condition_values
+
+    assert condition_values(pd.Series([0.06, "0.06", None])).tolist()[:2] == [0.06, 0.06]
+    mixed = condition_values(pd.Series([45, "leafy", None])).tolist()
+    assert mixed[:2] == ["45", "leafy"] and pd.isna(mixed[2])
 
 
 def test_a_metric_that_is_not_finite_drops_its_pair_and_says_so():
@@ -469,12 +507,14 @@ def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interva
                 rows[-1] |= {"angle_to_true_deg": angle, "length_ratio_true": 1.0}
                 rows[-1] |= {"true_noise_floor_deg": 1.0}
                 est = float(rng.uniform(0, 30)) if k % 3 else float("nan")  # some unknown
+                est = float("nan") if (group, t) == (0.06, 0) else est  # none known
                 rows[-1] |= {"est_angle_to_true_deg": est}
         naive = f"{tid}-naive"  # a naive trial's steps (angles it never aimed) are left out
         trials.append({"trial": naive, "r": group, "sigma": 0.0})
         rows += [{"trial": naive, "method": "naive", "step": 0, "angle_to_true_deg": 500.0}]
     steps, trials = pd.DataFrame(rows), pd.DataFrame(trials)
-    errors = gradient_error_table(steps, trials, "r", {"segmenter": "ground-truth"})
+    twice = pd.concat([trials, trials.iloc[:1]], ignore_index=True)  # a trial listed twice
+    errors = gradient_error_table(steps, twice, "r", {"segmenter": "ground-truth"})
     for _, row in errors.iterrows():
         mine = steps[steps["trial"].str.startswith(f"r{row['r']}-") & (steps["method"] == "3dmts")]
         assert row["angle_p90_deg"] == np.percentile(mine["angle_to_true_deg"], 90)
@@ -486,8 +526,10 @@ def test_the_gradient_error_table_gives_the_trials_median_angle_with_its_interva
         assert (row["angle_trial_lo_deg"], row["angle_trial_hi_deg"]) == pytest.approx(
             (lo, hi), nan_ok=True
         )
-        # the estimator's, each trial over its known angles only
-        per_trial = mine.groupby("trial")["est_angle_to_true_deg"].median().to_numpy()
+        # the estimator's, each trial over its known angles only (a trial with none is
+        # not one of its trials)
+        per_trial = mine.groupby("trial")["est_angle_to_true_deg"].median().dropna().to_numpy()
+        assert row["est_n_trials"] == len(per_trial) == (6 if row["r"] == 0.06 else 2)
         est = [row[f"est_angle_trial_{k}_deg"] for k in ("median", "lo", "hi")]
         assert est == pytest.approx(list(median_ci(per_trial)), nan_ok=True)
     shown = error_display(errors)["angle_trial_median"].tolist()
