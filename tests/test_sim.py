@@ -272,6 +272,7 @@ def test_every_kind_of_grid_orbits_and_jitters_its_leaf(kind):
     from mts_eval.sim.run import grid_specs, load_grid, orbit
 
     base = {**load_grid("real"), "occluder_orbit": False, "jitter": 0.0}
+    base |= {"target_y": [0.01, -0.01], "target_z": [0.02]}  # off the nominal point
     if kind == "factorial":
         base["factorial"] = True
     if kind == "random":
@@ -283,10 +284,29 @@ def test_every_kind_of_grid_orbits_and_jitters_its_leaf(kind):
         assert a.theta == b.theta and a.target_yz == b.target_yz
         assert b.occluder_yz == pytest.approx(orbit(a.target_yz, a.occluder_yz, a.theta))
     jittered = grid_specs({**base, "jitter": 0.01}, 8, 3)
-    assert any(a.target_yz != b.target_yz for a, b in zip(plain, jittered, strict=True))
+    assert all(a.target_yz != b.target_yz for a, b in zip(plain, jittered, strict=True))
+    assert all(a.occluder_yz != b.occluder_yz for a, b in zip(plain, jittered, strict=True))
     relative = grid_specs({**base, "occluder_relative": True}, 8, 3)  # random ignored it
     for a, b in zip(plain, relative, strict=True):
         assert b.occluder_yz == pytest.approx(np.add(a.occluder_yz, a.target_yz))
+
+
+def test_a_grids_trials_are_seeded_draws_each_with_its_own_seed():
+    """Trial j is seeded base seed + j. A cycled grid draws its positions without
+    replacement in a seeded order; a factorial grid asked for fewer trials than it has
+    runs a seeded subset of them, not the first ones (which share a condition)."""
+    from mts_eval.sim.run import grid_specs, load_grid
+
+    cycled = load_grid("table2")
+    a, b = grid_specs(cycled, 20, 0), grid_specs(cycled, 20, 1)
+    assert [s.seed for s in a] == list(range(20)) and [s.seed for s in b] == list(range(1, 21))
+    where = [[(s.target_yz, s.occluder_yz) for s in specs] for specs in (a, b)]
+    assert where[0] != where[1] and len(set(where[0])) == 20  # 81 positions: none twice
+    vrep = load_grid("authors-vrep")
+    first = grid_specs(vrep, 25, 0)
+    conditions = {(s.theta, s.w1, s.r, s.sigma) for s in first}
+    assert len(conditions) > 15  # the first 25 runs of the product share 3 conditions
+    assert [s.condition() for s in grid_specs(vrep, 25, 1)] != [s.condition() for s in first]
 
 
 def test_the_real_grid_has_eight_occlusions_and_shows_the_target_in_each():
