@@ -182,6 +182,9 @@ def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkey
     sim_run._start(out, settings, resume=True)  # the same code: it goes on
     with pytest.raises(MtsError, match=r"code has changed since .* simulate into a new folder"):
         sim_run._start(out, {**settings, "code": "0" * 64}, resume=True)
+    for key, other in (("grid", "table2"), ("seed", 1)):  # every setting, each one
+        with pytest.raises(MtsError, match=f"resuming: {key} was .* now {other!r}"):
+            sim_run._start(out, {**settings, key: other}, resume=True)
 
 
 def test_a_simulation_is_resumed_only_with_the_grid_that_began_it(tmp_path):

@@ -245,6 +245,13 @@ def test_calibration_pairs_each_scene_across_sigma(tmp_path):
     table = pd.read_csv(out / "calibration.csv").set_index("option")
     mts = runs[runs["method"] == "3dmts"].set_index("sigma")
     assert len(runs) == 4 and sorted(mts.index) == [0.001, 0.01]
+    # the pair is one scene with one seed: its noise draws are common to both sigmas
+    from mts_eval.sim.calibrate import calibration_specs
+    from mts_eval.sim.run import load_grid
+
+    specs = calibration_specs(load_grid("authors-vrep"), 3, 0)
+    assert [s.sigma for s in specs[:2]] == [0.001, 0.01] and specs[0].seed == specs[1].seed
+    assert len({s.seed for s in specs}) == 3 and specs[0].condition()["scene"] == 0
     row = table.loc["authors"]
     effect = mts.loc[0.001, "delta_area_pct"] - mts.loc[0.01, "delta_area_pct"]
     assert row["sigma_effect"] == pytest.approx(effect)
@@ -253,6 +260,52 @@ def test_calibration_pairs_each_scene_across_sigma(tmp_path):
     assert sum(shares) == pytest.approx(1.0)
     res = CliRunner().invoke(main, ["calibrate", str(out), "--scenes", "1", "--option", "x"])
     assert res.exit_code == 2 and "exists" in res.output
+
+
+def test_the_calibration_table_is_of_each_options_own_runs():
+    """Per option, the 3DMTS means are over its 3DMTS runs only (p_N 0.3 and 0.5, not the
+    naive runs' 0.1), and the sigma effect pairs each scene's two runs."""
+    from mts_eval.sim.calibrate import calibration_table
+
+    runs = pd.DataFrame(
+        {
+            "option": ["authors"] * 4 + ["eps-5"] * 4,
+            "method": ["3dmts", "3dmts", "naive", "naive"] * 2,
+            "scene": [0, 1, 0, 1] * 2,
+            "sigma": [0.001, 0.01] * 4,
+            "delta_area_pct": [30.0, 20.0, 5.0, 5.0, 10.0, 16.0, 0.0, 0.0],
+            "p_N": [0.3, 0.5, 0.1, 0.1, 0.2, 0.2, 0.0, 0.0],
+            "steps": [10, 20, 1, 1, 5, 5, 1, 1],
+            "stop_reason": ["gradient", "p_max", "moved", "moved"] * 2,
+        }
+    )
+    table = calibration_table(runs).set_index("option")
+    assert table.loc["authors", "3dmts_p_N"] == 0.4 and table.loc["authors", "3dmts_steps"] == 15
+    assert table.loc["authors", "sigma_effect"] == 10.0 and table.loc["eps-5", "sigma_effect"] == -6
+    assert table.loc["eps-5", "naive_dA"] == 0 and table.loc["authors", "stop_p_max"] == 0.5
+
+
+def test_each_calibration_option_changes_what_it_names(monkeypatch):
+    """Each option's runs are of the authors-vrep grid with its own overrides."""
+    from mts_eval.sim import calibrate
+
+    seen = []
+
+    def record(fn, tasks, *args, **kw):
+        seen.extend(tasks)
+        return [{} for _ in tasks]
+
+    monkeypatch.setattr(calibrate, "parallel_map", record)
+    calibrate.run_calibration(1, 0, 1, ["authors", "eps-5", "no-final-move", "hsv-threshold"])
+    by = {}
+    for spec, method, segmenter in seen:
+        by.setdefault((spec.eps, spec.loop["final_move"], segmenter), set()).add(method)
+    assert set(by) == {
+        (1.5, True, "ground-truth"),
+        (5.0, True, "ground-truth"),
+        (1.5, False, "ground-truth"),
+        (1.5, True, "hsv-threshold"),
+    }
 
 
 def test_a_calibration_whose_worker_is_killed_says_so_and_gives_the_same_runs(
