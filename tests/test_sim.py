@@ -1,5 +1,6 @@
 """Simulator: deterministic recordings in the rig layout, and closed-loop behaviour."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -486,8 +487,6 @@ class _Fenced:
         return getattr(self.robot, name)
 
     def ik(self, target, q0, **kw):
-        from dataclasses import replace
-
         res = self.robot.ik(target, q0, **kw)
         self.solves -= 1
         fenced = np.linalg.norm(target[:3, 3] - self.start) > self.reach or self.solves < 0
@@ -603,8 +602,6 @@ def test_the_stand_off_move_stops_short_along_the_ray_and_never_backs_off():
 def test_the_simulated_trials_p_and_f_n_are_the_measured_ones_at_the_reference():
     """p_0, p_N and f_N of a simulated trial: the measured p of the reference camera
     (before a moving average), and m of the reference camera."""
-    from dataclasses import replace
-
     from mts_eval.model import LoggedValues
     from mts_eval.sim.controllers import ControllerParams, final_objective, measured_p_ref
     from tests.trials import make_trial
