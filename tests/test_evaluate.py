@@ -7,34 +7,11 @@ import numpy as np
 import pytest
 
 from mts_eval.geometry import get_geometry
-from mts_eval.replay import ReplayConfig, TrialData, evaluate
+from mts_eval.replay import ReplayConfig, evaluate
+from tests.trials import linear_p, trial_data
 
 GEOM = get_geometry("harvey-2019")
 LOGGED = {"segmenter": "logged", "gradient": "paper", "w1": 1, "w2": 0}
-
-
-def linear_p(g_per_step, a=0.2):
-    """(steps, cameras, 1) p exactly linear in the camera offset at each step,
-    p_i = a + g_k . v_i: the paper form's gradient at step k is g_k."""
-    g = np.atleast_2d(np.asarray(g_per_step, float))
-    return (a + g @ GEOM.offsets.T)[:, :, None]
-
-
-def trial_data(p, method="3dmts", **fields):
-    """TrialData of per-step p (steps, cameras, 1) on the harvey-2019 array, the arm moving
-    1 cm along x per step."""
-    n = p.shape[0]
-    nan3 = np.full((n, 3), np.nan)
-    position = np.zeros((n, 3))
-    position[:, 0] = 0.01 * np.arange(n)
-    base = TrialData(
-        "t", method, {}, "", GEOM, np.arange(n, dtype=np.int64), p, None,
-        np.full((n, 2), np.nan), np.full((n, 2), np.nan), position, np.full(n, np.nan),
-        nan3.copy(), nan3.copy(),
-    )  # fmt: skip
-    for k, v in fields.items():
-        setattr(base, k, v)
-    return base
 
 
 def run(data, **config):

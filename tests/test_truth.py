@@ -15,40 +15,21 @@ from mts_eval.geometry import get_geometry
 from mts_eval.importers import get_rig, open_trial
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import LABEL_TARGET, GroundTruth, Step, Trial, TrueGradient
-from mts_eval.replay import ReplayConfig, TrialData, evaluate
+from mts_eval.replay import ReplayConfig, evaluate
 from mts_eval.sim.recorder import FORMATS, write_trial
 from mts_eval.sim.render import render, target_share
 from mts_eval.sim.scene import NOMINAL, make_scene
 from mts_eval.sim.truth import true_grad_p
-from tests.trials import make_trial
+from tests.trials import linear_p, make_trial, trial_data
 
 GEOMETRIES = ["harvey-2019", "sphere:r=0.06,polar=30", "sphere:r=0.12,polar=30"]
 
 
 def _linear_trial(spec, a, g, n_steps=4):
-    """TrialData whose p is exactly linear in the camera position: p_i = a + g . v_i."""
-    geom = get_geometry(spec)
-    p = a + geom.offsets @ g  # (cameras,)
-    steps = np.repeat(p[None, :, None], n_steps, axis=0)
-    nan3 = np.full((n_steps, 3), np.nan)
+    """TrialData whose p is exactly linear in the camera position: p_i = a + g . v_i, and
+    whose true gradient is g at both step sizes."""
     truth = np.repeat(np.stack([g, g])[None], n_steps, axis=0)
-    return TrialData(
-        "linear",
-        "3dmts",
-        {},
-        "",
-        geom,
-        np.arange(n_steps, dtype=np.int64),
-        steps,
-        None,
-        np.full((n_steps, 2), np.nan),
-        np.full((n_steps, 2), np.nan),
-        np.zeros((n_steps, 3)),
-        np.full(n_steps, np.nan),
-        nan3,
-        nan3,
-        truth,
-    )
+    return trial_data(linear_p([g] * n_steps, a, spec), spec, grad_true=truth)
 
 
 @settings(max_examples=40, deadline=None)

@@ -1,10 +1,14 @@
-"""Model trials made by the tests (random images, a straight trajectory, logged values)."""
+"""Model trials made by the tests (random images, a straight trajectory, logged values),
+and replay's extracted trials of exactly linear p."""
+
+from dataclasses import replace
 
 import numpy as np
 
 from mts_eval.geometry import get_geometry
 from mts_eval.kinematics import HOME_Q, default_robot
 from mts_eval.model import CameraImage, GroundTruth, LoggedValues, Step, Trial
+from mts_eval.replay import TrialData
 
 T0 = 1_600_000_000_123_456_789
 
@@ -74,3 +78,25 @@ def authors_fields(trial):
         "weights": np.array([0.8, 0.2]),
         "occlusion_angle": 45.0,
     }
+
+
+def linear_p(g_per_step, a=0.2, geometry="harvey-2019"):
+    """(steps, cameras, 1) p exactly linear in the camera offset at each step,
+    p_i = a + g_k . v_i: the paper form's gradient at step k is g_k."""
+    g = np.atleast_2d(np.asarray(g_per_step, float))
+    return (a + g @ get_geometry(geometry).offsets.T)[:, :, None]
+
+
+def trial_data(p, geometry="harvey-2019", method="3dmts", **fields):
+    """Replay's TrialData of per-step p (steps, cameras, 1), the arm moving 1 cm along x
+    per step; ``fields`` set any other of its fields."""
+    n = p.shape[0]
+    nan3 = np.full((n, 3), np.nan)
+    position = np.zeros((n, 3))
+    position[:, 0] = 0.01 * np.arange(n)
+    base = TrialData(
+        "t", method, {}, "", get_geometry(geometry), np.arange(n, dtype=np.int64), p, None,
+        np.full((n, 2), np.nan), np.full((n, 2), np.nan), position, np.full(n, np.nan),
+        nan3.copy(), nan3.copy(),
+    )  # fmt: skip
+    return replace(base, **fields)
