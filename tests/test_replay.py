@@ -902,6 +902,7 @@ def test_export_training_data(dataset, tmp_path):
     loaded = datasets.load_dataset(
         "parquet",
         data_files={s: str(out / "data" / f"{s}.parquet") for s in ("train", "val", "test")},
+        cache_dir=str(tmp_path / "hf"),  # not the user's ~/.cache, which each run would grow
     )
     assert isinstance(loaded["train"].features["image"], datasets.Image)
     scenes = {s: set(loaded[s]["scene"]) for s in loaded}
