@@ -168,6 +168,23 @@ def test_report_tables(small_dataset, tmp_path):
             assert f"- {line.removeprefix('warning: ')}" in md
 
 
+def test_a_renamed_recording_keeps_its_thumbnails(small_dataset, tmp_path):
+    """The thumbnails are found by the recording's own trial id, not its file name: two
+    recordings copied under other names, with no manifest, each get both views."""
+    import shutil
+
+    bags = [tmp_path / f"renamed{k}.bag" for k in range(2)]
+    for bag, inp in zip(bags, _inputs(small_dataset), strict=False):
+        shutil.copy(inp.path, bag)
+    res = run("report", *bags, "--by", "theta", "--segmenter", "logged",
+              "--max-trial-plots", "0", "--out", tmp_path / "rep")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    trials = pd.read_csv(tmp_path / "rep" / "trials.csv")["trial"]
+    assert len(trials) == 2 and not any(t.startswith("renamed") for t in trials)
+    thumbs = sorted(p.name for p in (tmp_path / "rep" / "thumbs").iterdir())
+    assert len(thumbs) == 4 and all(any(p.startswith(t) for t in trials) for p in thumbs)
+
+
 BATCH_COMMANDS = {
     "replay": [],
     "report": ["--by", "theta", "--max-trial-plots", "0", "--rerun"],

@@ -24,16 +24,23 @@ MAX_THUMBNAILS = 24  # trials whose start and end views the page shows
 THUMB_WIDTH = 112  # pixels
 
 
-def _start_end(inp: TrialInput, rig: Any, config: Any, n_final: int) -> tuple[str, Any, Any]:
-    """The trial's id and its reference camera's first and final (step N) images."""
+def _start_end(
+    inp: TrialInput, rig: Any, config: Any, by_id: dict[str, dict[Any, Any]]
+) -> tuple[str, Any, Any] | None:
+    """The trial's id and its reference camera's first and final (step N) images; None
+    for a trial the replay has no row of. The id is the recording's own (its metadata or
+    the manifest), not its file name: a recording renamed keeps its thumbnails."""
     src = open_input(inp, rig)
     try:
+        t = by_id.get(src.trial_id)
+        if t is None:
+            return None
         ref = trial_geometry(src.meta, src.rig, config.geometry).ref_index
         start = end = None
         for step in src.steps():
             if step.index == 0:
                 start = step.image(ref).rgb
-            if step.index == n_final:
+            if step.index == int(t["steps"]):
                 end = step.image(ref).rgb
                 break
         return src.trial_id, start, end
@@ -52,12 +59,18 @@ def _jpeg(rgb: NDArray[np.uint8], path: Path) -> None:
 
 
 def thumbnails(
-    out: Path, inputs: list[TrialInput], rig: Any, config: Any, trials: pd.DataFrame
+    out: Path,
+    inputs: list[TrialInput],
+    rig: Any,
+    config: Any,
+    trials: pd.DataFrame,
+    skip: frozenset[str] = frozenset(),
 ) -> tuple[str, list[dict[str, str]]]:
     """thumbs/<trial>_start.jpg and _end.jpg for the first MAX_THUMBNAILS trials (in input
     order: both methods of a scene side by side), and their grid as HTML, each captioned
     with the trial's method, dA and stop reason ("" when no trial has both images); and
-    the trials that could not be read again (listed: the others go on)."""
+    the trials that could not be read again (listed: the others go on). The recordings in
+    ``skip`` (failed already) are not opened again."""
     from mts_eval.replay import failure
 
     by_id = {str(t["trial"]): t for t in trials.to_dict("records")}
@@ -66,17 +79,17 @@ def thumbnails(
     for inp in inputs:
         if len(cards) == MAX_THUMBNAILS:
             break
-        stem = str(inp.overrides.get("trial_id", inp.path.stem))
-        if stem not in by_id:
+        if str(inp.path) in skip:
             continue
-        t = by_id[stem]
         try:
-            trial, start, end = _start_end(inp, rig, config, int(t["steps"]))
+            got = _start_end(inp, rig, config, by_id)
         except MtsError as err:
             failed.append(failure(inp.path, "thumbnails", err))
             continue
-        if start is None or end is None:
+        if got is None or got[1] is None or got[2] is None:
             continue
+        trial, start, end = got
+        t = by_id[trial]
         (out / "thumbs").mkdir(exist_ok=True)
         name = rrd_name(trial).removesuffix(".rrd")
         for kind, rgb in (("start", start), ("end", end)):

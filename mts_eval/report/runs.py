@@ -428,7 +428,8 @@ def write_report(
         per_trial = sum(f.startswith("trial_") for f, _ in figures)
         imgs = "<h2>Figures</h2>" + "".join(shown[: len(shown) - per_trial])
         trial_imgs = "<h2>Per trial</h2>" + "".join(shown[len(shown) - per_trial :])
-        thumbs, unread = thumbnails(tmp, run.inputs, rig, run.config, run.trials)
+        skip = failed_paths(run.failed)
+        thumbs, unread = thumbnails(tmp, run.inputs, rig, run.config, run.trials, skip)
         run.failed += unread
         meta = provenance({**config_dict(run.config), "by": by}, run.sources)
         extra = f"<p>{DEFINITIONS}</p>" + "".join(
@@ -443,7 +444,7 @@ def write_report(
         )
         run.trials.to_csv(tmp / "trials.csv", index=False)
         if with_rerun:
-            skip = failed_paths(run.failed)
+            skip = failed_paths(run.failed)  # and where thumbnails failed
             run.failed += trial_rrds(
                 run.inputs,
                 rig,
