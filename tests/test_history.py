@@ -54,6 +54,68 @@ def test_a_chain_reports_its_loosest_edge():
     assert exact_and_blend.T[:3, 3] == pytest.approx([1, 1, 1])
     assert tf.lookup("world", "cam", 40).method == "nearest"
     assert tf.lookup("world", "base", 5).method == "static"
+    # the loosest edge first in the chain: arm -> cam past its one sample, base -> arm exact
+    loose_first = tf.lookup("world", "cam", 30)
+    assert (loose_first.method, loose_first.gap_ns) == ("nearest", 10)
+
+
+def test_a_chain_is_ready_when_its_slowest_edge_has_reached_a_time():
+    tf = TfBuffer()
+    for t in (0, 50, 100):
+        tf.add_transform("base", "arm", t, _v(0, 0, 0), _yaw(0.0), static=False)
+    for t in (0, 50):
+        tf.add_transform("arm", "cam", t, _v(0, 0, 0), _yaw(0.0), static=False)
+    assert tf.latest_ns("base", "cam") == 50 and tf.latest_ns("base", "arm") == 100
+
+
+def test_a_near_unit_quaternion_is_normalised_and_a_far_one_refused():
+    """Within tf2's tolerance of unit length (|x² + y² + z² + w² - 1| <= 0.01) a quaternion
+    is normalised before it is interpolated: the pose equals the unit quaternion's. Beyond
+    it (1.02) it is no rotation, and a lookup through it is refused."""
+
+    def q(angle, scale):
+        return _v(*(scale * c for c in (0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))))
+
+    poses = []
+    for scale in (1.0, math.sqrt(1.008)):
+        tf = TfBuffer()
+        tf.add_transform("base", "cam", 0, _v(0, 0, 0), q(0.2, scale), static=False)
+        tf.add_transform("base", "cam", 10, _v(0, 0, 0), q(1.4, scale), static=False)
+        poses.append(tf.lookup("base", "cam", 3).T)
+    assert np.allclose(poses[0], poses[1], rtol=0, atol=1e-12)
+    tf = TfBuffer()
+    tf.add_transform("base", "cam", 0, _v(0, 0, 0), q(0.2, math.sqrt(1.02)), static=False)
+    with pytest.raises(MtsError, match="not a rotation"):
+        tf.lookup("base", "cam", 0)
+
+
+def test_a_repeated_time_keeps_the_first_sample_and_counts_another_value():
+    """A second sample at a time already held is ignored, as tf2 does (TF_REPEATED_DATA):
+    both kept, a lookup at that time took the first and one just after it blended from
+    the second. One with another value is counted (the import says it); a duplicate not."""
+    h = History()
+    assert h.add(10, 1.0) is None and h.add(20, 2.0) is None
+    assert h.add(10, 5.0) == 1.0
+    blend = lambda a, b, s: a + s * (b - a)  # noqa: E731
+    assert h.at(10, blend)[0] == 1.0 and h.at(15, blend)[0] == pytest.approx(1.5)
+    tf = TfBuffer()
+    for x in (1, 1, 5):
+        tf.add_transform("base", "cam", 10, _v(x, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("base", "cam", 20, _v(3, 0, 0), _yaw(0.0), static=False)
+    assert tf.repeated == {"cam": 1}
+    assert tf.lookup("base", "cam", 15).T[0, 3] == pytest.approx(2.0)
+    js = JointStates()
+    for q in (0.0, 0.0, 9.0):
+        js.add(10, ("a",), np.array([q]))
+    assert js.repeated == 1 and js.at(10)[0][1].tolist() == [0.0]
+
+
+def test_a_full_history_drops_its_oldest_sample():
+    h = History(cap=3)
+    for t in range(5):
+        h.add(t, float(t))
+    assert h.times == [2, 3, 4]
+    assert h.at(4, lambda a, b, s: a)[:2] == (4.0, "exact")
 
 
 def test_a_chain_composes_parent_to_child_in_order():
@@ -135,6 +197,13 @@ def test_a_joint_in_two_sets_takes_the_nearer_and_a_one_off_set_is_constant():
     fresh.add(100, ("a",), np.array([1.0]))
     assert not fresh.reached(50)  # g may still publish: not yet known to be constant
     assert fresh.at(50)[1:] == ("nearest", 50)
+    nearer = JointStates()  # g from a set sampled at the lookup's time, and one 500 ns off
+    for t in (0, 1000):
+        nearer.add(t, ("a", "g"), np.array([0.0, 1.0]))
+    for t in (500, 600):
+        nearer.add(t, ("g",), np.array([9.0]))
+    (names, q), _, _ = nearer.at(500)
+    assert dict(zip(names, q.tolist(), strict=True)) == {"a": 0.0, "g": 9.0}
 
 
 @settings(max_examples=50, deadline=None)

@@ -73,6 +73,19 @@ def test_roundtrip_every_format(tmp_path, fmt):
     assert src.report.sync.dropped == [0] * 18 and src.report.pose_method == {"exact"}
 
 
+@pytest.mark.parametrize("degrees", [0, 90, 270])
+def test_a_rig_of_any_rotation_records_what_it_reads_back(tmp_path, degrees):
+    """The recorder turns images back by the rig's rotation, so that the importer's turn
+    gives the scene's images again (wide images: a quarter turn swaps their axes)."""
+    rig = replace(RIG, rotate=degrees)
+    trial = make_trial(n_steps=2, size=(12, 8))
+    path = write_trial(tmp_path / "t.bag", "ros1", trial, rig, GEOM, META)
+    for a, b in zip(trial.steps, open_trial(path, rig).steps(), strict=True):
+        for i in range(9):
+            assert np.array_equal(a.image(i).rgb, b.image(i).rgb)
+            assert np.array_equal(a.ground_truth.labels[i], b.ground_truth.labels[i])
+
+
 def test_compressed_images_decode_close_and_keep_bytes(tmp_path):
     trial = make_trial(n_steps=2, size=(64, 48), labels=False)
     smooth = [np.clip(np.indices((48, 64)).sum(0)[..., None] * [2, 1, 3], 0, 255).astype(np.uint8)]
@@ -2086,6 +2099,36 @@ def test_a_sync_tolerance_wider_than_half_the_frame_period_is_said(tmp_path):
     assert check.status == "WARN" and "8 of the cameras' frame period (50.0 ms)" in check.detail
     plain = {c.name: c for c in doctor(write(tmp_path, "ros1", trial, name="p"), RIG)}
     assert plain["sync"].status == "PASS"
+
+
+def test_a_pose_published_twice_at_one_time_keeps_the_first_and_is_said(tmp_path):
+    """Each /tf message is recorded again 1 ms later with the same stamp: at step 1 with
+    the pose moved 1 cm, elsewhere unchanged. Both kept, the capture at that time took the
+    first and a lookup just after it blended from the second; now the second is ignored, as
+    tf2 does (TF_REPEATED_DATA), and one with another value is counted and said."""
+
+    def twice(topic, t, msg, t0):
+        if topic != "/tf":
+            return [(t, msg)]
+        shift = 0.01 if t == t0 + 50_000_000 else 0.0
+        ts = msg.transforms[0]
+        tr = replace(ts.transform.translation, x=ts.transform.translation.x + shift)
+        moved = replace(ts, transform=replace(ts.transform, translation=tr))
+        again = replace(msg, transforms=[moved])
+        return [(t, msg), (t + 1_000_000, again)]
+
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    assert trial.steps[1].t_ns - trial.steps[0].t_ns == 50_000_000
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "twice.bag", twice)
+    for read, s in zip(open_trial(bag, RIG).steps(), trial.steps, strict=True):
+        assert np.allclose(read.ee_pose, s.ee_pose, atol=1e-9)
+    res = CliRunner().invoke(main, ["replay", str(bag), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    row = pd.read_csv(tmp_path / "o" / "trials.csv").iloc[0]
+    assert row["repeated_stamps"] == 1
+    assert "1 tf (pose chain) or joint-state sample(s) at a time already held" in res.output
+    check = {c.name: c for c in doctor(bag, RIG)}["pose-sync"]
+    assert check.status == "WARN" and "the first kept (as tf2 does)" in check.detail
 
 
 def test_a_static_transform_of_the_pose_chain_that_changes_is_said(tmp_path):

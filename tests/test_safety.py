@@ -675,3 +675,27 @@ def test_an_interrupted_pool_runs_no_more_tasks(tmp_path):
     time.sleep(1.0)  # any task still going would have written its marker by now
     # the two first, those running and those queued for a worker (7 here), not all 20
     assert len(list(tmp_path.glob("*.done"))) <= 12
+
+
+def test_a_file_written_meanwhile_by_another_process_is_not_replaced(tmp_path, monkeypatch):
+    """Between the check that the output is absent and the write, another process writes
+    it: without force the write refuses (the link does not replace), keeping the other's
+    bytes and leaving no temporary file; with force it replaces."""
+    import tempfile
+
+    from mts_eval import fileio
+    from mts_eval.errors import OutputExistsError
+
+    out = tmp_path / "table.csv"
+    real = tempfile.mkstemp
+
+    def racing(*args, **kwargs):
+        out.write_bytes(b"theirs")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fileio.tempfile, "mkstemp", racing)
+    with pytest.raises(OutputExistsError, match="written meanwhile by another process"):
+        fileio.atomic_write_bytes(out, b"ours")
+    assert out.read_bytes() == b"theirs" and sorted(tmp_path.iterdir()) == [out]
+    fileio.atomic_write_bytes(out, b"ours", force=True)
+    assert out.read_bytes() == b"ours" and sorted(tmp_path.iterdir()) == [out]

@@ -19,7 +19,7 @@ from mts_eval.replay import ReplayConfig, evaluate
 from mts_eval.sim.recorder import FORMATS, write_trial
 from mts_eval.sim.render import render, target_share
 from mts_eval.sim.scene import NOMINAL, make_scene
-from mts_eval.sim.truth import true_grad_p
+from mts_eval.sim.truth import TRUTH_H, TRUTH_H_FINE, true_grad_p, true_gradient
 from tests.trials import linear_p, make_trial, trial_data
 
 GEOMETRIES = ["harvey-2019", "sphere:r=0.06,polar=30", "sphere:r=0.12,polar=30"]
@@ -130,6 +130,34 @@ def test_target_share_equals_the_rendered_labels(seed, size):
     assert labels.shape == size[::-1]
     share = target_share(scene, pose, *size, fov)
     assert share == np.count_nonzero(labels == LABEL_TARGET) / labels.size > 0
+
+
+@pytest.mark.parametrize(("axis", "sign"), [(0, 1), (0, -1), (1, 1), (1, -1)])
+def test_target_share_counts_a_target_cut_by_the_image_border(axis, sign):
+    """The camera moved sideways until the target's centre lies on an image border: the
+    target's pixels reach the border row or column, and every one of them is counted."""
+    scene = make_scene(occluder_yz=None, seed=4)
+    fov, size = (62.2, 48.8), (160, 120)
+    pose = default_robot().frame_pose(HOME_Q)
+    depth = float((np.asarray(NOMINAL) - pose[:3, 3]) @ pose[:3, 2])
+    moved = pose.copy()
+    moved[:3, 3] -= sign * depth * math.tan(math.radians(fov[axis] / 2)) * pose[:3, axis]
+    _, labels, _ = render(scene, moved, *size, fov)
+    target = labels == LABEL_TARGET
+    border = target[:, -1 if sign > 0 else 0] if axis == 0 else target[-1 if sign > 0 else 0]
+    assert border.any()
+    assert target_share(scene, moved, *size, fov) == np.count_nonzero(target) / target.size
+
+
+def test_the_noise_floor_compares_the_truth_at_two_step_sizes():
+    scene = make_scene(occluder_yz=(0.02, 0.01), theta_deg=30.0, seed=1)
+    geom = get_geometry("harvey-2019")
+    pose = default_robot().frame_pose(HOME_Q)
+    truth = true_gradient(scene, pose, geom)
+    assert (truth.h, truth.h_fine) == (TRUTH_H, TRUTH_H_FINE)
+    assert np.array_equal(truth.grad_p, true_grad_p(scene, pose, geom, TRUTH_H))
+    assert np.array_equal(truth.grad_p_fine, true_grad_p(scene, pose, geom, TRUTH_H_FINE))
+    assert not np.array_equal(truth.grad_p, truth.grad_p_fine)
 
 
 def _with_truth(trial: Trial) -> Trial:

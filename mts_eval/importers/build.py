@@ -145,6 +145,9 @@ class ImportReport:
     sync_tolerance_s: float = 0.0  # the rig's
     # MCAP chunks read without a CRC to verify them against (their writer computed none)
     unverified_chunks: int = 0
+    # tf samples of the pose chain, or joint states, at a time already held with another
+    # value: ignored, the first kept (as tf2 does), said
+    repeated_stamps: int = 0
 
     @property
     def tolerance_share(self) -> float:
@@ -198,6 +201,11 @@ class ImportReport:
             said = ", ".join(f"{k} {n}" for k, n in sorted(self.unstamped.items()))
             notes["clocks"].append(
                 f"message(s) without a header stamp, placed at their receive time: {said}"
+            )
+        if self.repeated_stamps:
+            notes["pose-sync"].append(
+                f"{self.repeated_stamps} tf or joint-state sample(s) at a time already held, "
+                "with another value: ignored, the first kept (as tf2 does)"
             )
         if self.extra_logged:
             notes["logged-timing"].append(
@@ -455,6 +463,8 @@ class RecordingTrial(TrialSource):
         self.report.static_changes = [
             r.tf.static_changed[f] for f in chain if f in r.tf.static_changed
         ]
+        tf_repeated = sum(r.tf.repeated.get(f, 0) for f in chain[:-1])
+        self.report.repeated_stamps = tf_repeated + r.joints.repeated
 
     def _incomplete(
         self, order: list[str], streams: dict[str, _Stream], stats: SyncStats

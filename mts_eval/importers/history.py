@@ -1,6 +1,9 @@
 """Time-stamped samples kept in time order, looked up at any time: the one buffer behind
 tf's dynamic edges and the joint states (``JointStates``: one buffer per set of names).
 
+A sample at a time already held is ignored, the first kept, as tf2's cache does
+(TF_REPEATED_DATA): one instant has one value.
+
 A lookup at a sample's own time is ``exact``; between two samples it is ``interpolated``
 by the caller's blend, or ``bridged`` where the two lie more than ``HOLE`` times the mean
 sample spacing apart (a hole in the samples: the stream stalled, and the blend is a
@@ -32,12 +35,17 @@ class History(Generic[V]):
         self.times: list[int] = []
         self.values: list[V] = []
 
-    def add(self, t_ns: int, value: V) -> None:
-        i = bisect.bisect_right(self.times, t_ns)
+    def add(self, t_ns: int, value: V) -> V | None:
+        """Keep ``value`` at ``t_ns``: None, or the value already held at that time (the
+        new one is then ignored)."""
+        i = bisect.bisect_left(self.times, t_ns)
+        if i < len(self.times) and self.times[i] == t_ns:
+            return self.values[i]
         self.times.insert(i, t_ns)
         self.values.insert(i, value)
         if len(self.times) > self.cap:
             del self.times[0], self.values[0]
+        return None
 
     def at(self, t_ns: int, blend: Callable[[V, V, float], V]) -> tuple[V, str, int]:
         """The value at ``t_ns``, how it was obtained and its gap (see the module).
@@ -77,12 +85,15 @@ class JointStates:
     def __init__(self) -> None:
         self.sets: dict[tuple[str, ...], History[NDArray[np.float64]]] = {}
         self.newest = -(2**63)
+        self.repeated = 0  # samples at a time their set held, with other positions: ignored
 
     def __bool__(self) -> bool:
         return bool(self.sets)
 
     def add(self, t_ns: int, names: tuple[str, ...], positions: NDArray[np.float64]) -> None:
-        self.sets.setdefault(names, History()).add(t_ns, positions)
+        held = self.sets.setdefault(names, History()).add(t_ns, positions)
+        if held is not None and not np.array_equal(held, positions):
+            self.repeated += 1
         self.newest = max(self.newest, t_ns)
 
     def reached(self, t_ns: int) -> bool:

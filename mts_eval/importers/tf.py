@@ -45,8 +45,13 @@ class _Edge:
         self.parent = parent
         self.samples: History[Sample] = History(MAX_SAMPLES)
 
-    def add(self, t_ns: int, trans: NDArray[np.float64], quat: NDArray[np.float64]) -> None:
-        self.samples.add(t_ns, (trans, quat))
+    def add(self, t_ns: int, trans: NDArray[np.float64], quat: NDArray[np.float64]) -> bool:
+        """Keep a sample; True when one was held at ``t_ns`` already with another value
+        (this one is then ignored, as tf2 does)."""
+        held = self.samples.add(t_ns, (trans, quat))
+        return held is not None and not (
+            np.array_equal(held[0], trans) and abs(float(held[1] @ quat)) >= 1 - 1e-12
+        )
 
     def at(self, t_ns: int) -> Lookup:
         (trans, quat), method, gap = self.samples.at(t_ns, _blend)
@@ -75,6 +80,8 @@ class TfBuffer:
         self.bad: dict[str, str] = {}  # child frame -> its first refused transform
         # child frame -> how its static transform first changed when published again
         self.static_changed: dict[str, str] = {}
+        # child frame -> its dynamic samples at a time already held, with another value
+        self.repeated: dict[str, int] = {}
 
     def add_transform(
         self,
@@ -105,7 +112,8 @@ class TfBuffer:
             return
         edge = self.dynamic.setdefault(child, _Edge(parent))
         if edge.parent == parent:
-            edge.add(t_ns, tr, q)
+            if edge.add(t_ns, tr, q):
+                self.repeated[child] = self.repeated.get(child, 0) + 1
         else:  # tf2 follows a frame to another parent in time; this buffer does not
             where = topic or "/tf"
             self.bad.setdefault(

@@ -382,9 +382,9 @@ def _reading_counts(data: TrialData) -> dict[str, Any]:
     """What reading the trial counted, as trials.csv columns (each a warning of the
     report where it is not 0): dropped captures, pose or joints of another time, images
     of one colour, steps without logged values, unstamped messages, extra logged values,
-    changed static transforms, cameras of a mixed source, late logged values, the sync
-    tolerance over the frame period, the cameras' clock offset and MCAP chunks read without
-    a CRC."""
+    changed static transforms, repeated tf or joint stamps, cameras of a mixed source,
+    late logged values, the sync tolerance over the frame period, the cameras' clock offset
+    and MCAP chunks read without a CRC."""
     return {
         "dropped_captures": len(data.dropped),
         "far_samples": len(data.far),
@@ -393,6 +393,7 @@ def _reading_counts(data: TrialData) -> dict[str, Any]:
         "unstamped_messages": data.unstamped,
         "extra_logged": data.extra_logged,
         "static_changes": data.static_changes,
+        "repeated_stamps": data.repeated_stamps,
         "mixed_source_cameras": data.mixed_sources,
         "logged_late_steps": data.logged_late,
         "sync_tolerance_share": data.tolerance_share,

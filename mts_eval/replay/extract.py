@@ -74,6 +74,7 @@ class TrialData:
     unstamped: int = 0  # messages without a header stamp, placed at their receive time
     extra_logged: int = 0  # logged messages beside another for one capture, not used
     static_changes: int = 0  # static transforms of the pose chain that changed value
+    repeated_stamps: int = 0  # tf or joint samples at a held time with another value
     mixed_sources: int = 0  # cameras read from another kind of topic than most (segmented)
     # how far the robot's forward kinematics at the recorded joints moves the reference
     # camera from where the recorded pose moves it (``fk_error_mm``); NaN without joints
@@ -292,6 +293,7 @@ def extract(
         unstamped=sum(rep.unstamped.values()),
         extra_logged=rep.extra_logged,
         static_changes=len(rep.static_changes),
+        repeated_stamps=rep.repeated_stamps,
         mixed_sources=_odd_cameras(rep.camera_sources) if seg is not None else 0,
         logged_late=rep.logged_late,
         tolerance_share=rep.tolerance_share,

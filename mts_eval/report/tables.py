@@ -42,6 +42,8 @@ COUNT_WARNINGS = {
     "static_changes": "static transform(s) of the pose chain published again with another "
     "value: each capture took the value recorded last before it (from another parent frame, "
     "the last)",
+    "repeated_stamps": "tf (pose chain) or joint-state sample(s) at a time already held, with "
+    "another value: ignored, the first kept (as tf2 does)",
     "mixed_source_cameras": "camera(s) read from another kind of topic than the others of "
     "their trial (raw beside compressed): compression shifts p, which biases the gradient",
     "unverified_chunks": UNVERIFIED,
