@@ -101,8 +101,10 @@ def test_a_repeated_time_keeps_the_first_sample_and_counts_another_value():
     tf = TfBuffer()
     for x in (1, 1, 5):
         tf.add_transform("base", "cam", 10, _v(x, 0, 0), _yaw(0.0), static=False)
+    tf.add_transform("base", "cam", 10, _v(1, 0, 0), _yaw(0.3), static=False)  # turned
+    tf.add_transform("base", "cam", 10, _v(1, 0, 0), _v(0, 0, 0, -1.0), static=False)  # -q
     tf.add_transform("base", "cam", 20, _v(3, 0, 0), _yaw(0.0), static=False)
-    assert tf.repeated == {"cam": 1}
+    assert tf.repeated == {"cam": 2}
     assert tf.lookup("base", "cam", 15).T[0, 3] == pytest.approx(2.0)
     js = JointStates()
     for q in (0.0, 0.0, 9.0):
