@@ -169,3 +169,20 @@ def test_m_without_joints_is_zero_and_said():
     assert "m 0 (the joint states lack the rig's robot's joints)" in m["assumed"]
     assert "m = 0 at every step: its joint vector is missing" in m["notes"]
     assert m["f_N"] == pytest.approx(0.8 * 0.2)
+
+
+def test_a_weight_follows_the_other_only_when_that_one_is_given_alone():
+    """w1 + w2 = 1 fills a weight given alone (in a setting, over the base); with both
+    swept neither is derived, and a sweep then ranks and judges each on its own."""
+    from mts_eval.replay.config import complete_weights, derived_weight, with_weights
+
+    assert derived_weight({"w1"}) == "w2" and derived_weight({"w2", "eps"}) == "w1"
+    assert derived_weight({"w1", "w2"}) is None and derived_weight({"eps"}) is None
+    assert complete_weights(None, 0.25) == (0.75, 0.25) and complete_weights(None, None) == (
+        None,
+        None,
+    )
+    base = ReplayConfig(segmenter="logged", w2=0.3)
+    assert with_weights({"w1": 0.5}, base) == {"w1": 0.5, "w2": 0.3}
+    assert with_weights({"w1": 0.6}, ReplayConfig(segmenter="logged")) == {"w1": 0.6, "w2": 0.4}
+    assert with_weights({"eps": 1.0}, base) == {"eps": 1.0}

@@ -342,6 +342,25 @@ def test_fit_recovers_known_gaussian():
     assert model.n_pixels == 40_000
     assert np.allclose(model.mu, mu, atol=1.0)
     assert np.allclose(np.sqrt(model.var), sd, rtol=0.1)
+    # maximum likelihood: the features' own mean and (population, not sample) variance
+    from mts_eval.segment.gaussian import rotated_hsv
+
+    x = rotated_hsv(rgb).reshape(-1, 3).astype(np.float64)
+    assert model.mu == tuple(x.mean(axis=0)) and model.var == tuple(x.var(axis=0))
+
+
+def test_the_default_threshold_is_mahalanobis_distance_3_and_opening_removes_specks():
+    """Without tau, a colour is target within Mahalanobis distance 3 of mu. ``morph`` is an
+    opening: a lone target pixel is removed, and a one-pixel hole in a blob stays."""
+    seg = RotatedHsvGaussian()
+    assert seg.log_tau == seg.model.log_tau_at_mahalanobis(3.0)
+    opened = RotatedHsvGaussian(morph=3)
+    mask = np.zeros((20, 20), np.uint8)
+    mask[2, 2] = 255  # a speck
+    mask[8:16, 8:16] = 255
+    mask[12, 12] = 0  # a hole
+    out = opened.postprocess(mask)
+    assert out[2, 2] == 0 and out[12, 12] == 0 and out[9, 9] == 255
 
 
 def test_model_roundtrip_and_spec(tmp_path):
@@ -583,3 +602,21 @@ def test_log_tau_at_a_mahalanobis_distance_is_the_likelihood_there(d, u):
     x = [m + d * c / n * math.sqrt(v) for m, c, v in zip(model.mu, u, model.var, strict=True)]
     total = sum(float(model.channel_terms(c, np.array(x[c]))) for c in range(3))
     assert total == pytest.approx(model.log_tau_at_mahalanobis(d), abs=1e-9)
+
+
+def test_labelled_images_count_only_the_trials_that_gave_some(tmp_path):
+    """Of a labelled and an unlabelled recording, one trial gave images (9 cameras x 2
+    steps) and the other's 18 camera images are counted as unlabelled."""
+    from mts_eval.geometry import get_geometry
+    from mts_eval.importers import expand_inputs, get_rig
+    from mts_eval.importers.labelled import LabelledCount, labelled_images
+    from mts_eval.sim.recorder import write_trial
+    from tests.trials import make_trial
+
+    rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
+    for name, labels in (("with", True), ("without", False)):
+        write_trial(tmp_path / f"{name}.bag", "ros1", make_trial(2, labels=labels), rig, geom, {})
+    count = LabelledCount()
+    inputs = expand_inputs([str(tmp_path / "with.bag"), str(tmp_path / "without.bag")])
+    pairs = list(labelled_images(inputs, rig, count))
+    assert (len(pairs), count.images, count.trials, count.unlabelled) == (18, 18, 1, 18)

@@ -160,3 +160,42 @@ def test_ties_keep_the_heads_as_documented():
     assert [t for t, _ in caps[0].items] == [1 * MS, 11 * MS, 0]
     caps, stats = run([[0.0, 11.0], [10.0], [1.0, 20.0]], 15)  # 11, 10, 1: spread 10 again
     assert [t for t, _ in caps[0].items] == [0, 10 * MS, 1 * MS]
+
+
+def test_a_capture_is_at_its_earliest_image_and_drops_group_per_capture():
+    """A capture's time is its earliest image's (the time its pose is looked up at); the
+    dropped images are grouped into the captures they would have formed, one image per
+    camera each: two drops of one camera within the tolerance are two captures."""
+    caps, stats = run([[0.0, 100.0], [4.0, 103.0], [2.0]], 10)
+    assert [c.t_ns for c in caps] == [0] and caps[0].spread_ns == 4 * MS
+    assert stats.incomplete(10 * MS) == [(100 * MS, {0, 1})]
+    from mts_eval.importers.sync import SyncStats
+
+    two = SyncStats(dropped_at=[(0, 0), (0, 5 * MS), (1, 6 * MS)])
+    assert two.incomplete(10 * MS) == [(0, {0}), (5 * MS, {0, 1})]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(2, 5),
+    frames=st.integers(1, 20),
+    seed=st.integers(0, 10**6),
+    p_drop=st.floats(0, 0.5),
+    jitter=st.floats(0, 25),
+    tol=st.floats(1, 45),
+)
+def test_streaming_groups_as_if_every_message_were_known(n, frames, seed, p_drop, jitter, tol):
+    """The synchroniser decides a set as messages arrive; it waits until no later message
+    could change the decision, so the captures equal those made with all messages queued
+    first (a law, for any jitter and tolerance)."""
+    rng = np.random.default_rng(seed)
+    streams = []
+    for _ in range(n):
+        t = np.arange(frames) * 50.0 + rng.uniform(-jitter, jitter, frames)
+        streams.append(np.sort(np.round(t[rng.random(frames) >= p_drop], 3)))
+    streamed, _ = run(streams, tol)
+    known = ApproximateSync(n, int(tol * MS))
+    for s, ts in enumerate(streams):
+        known.queues[s].extend((int(t * MS), (s, t)) for t in ts)
+        known.last_seen[s] = int(ts[-1] * MS) if len(ts) else None
+    assert [c.items for c in streamed] == [c.items for c in known.flush()]
