@@ -942,9 +942,10 @@ def _replay_logged(path, out, *options):
     return res, (pd.read_csv(out / "trials.csv").iloc[0] if res.exit_code == 0 else None)
 
 
-def _rewrite(path, out, edit):
+def _rewrite(path, out, edit, without=()):
     """A copy of the ROS 1 bag ``path`` with each message replaced by what
-    ``edit(topic, t, msg, start_ns)`` returns: (t, msg) pairs (msg deserialised)."""
+    ``edit(topic, t, msg, start_ns)`` returns: (t, msg) pairs (msg deserialised); the
+    topics ``without`` are left out whole (no connection)."""
     from rosbags.rosbag1 import Reader, Writer
 
     from mts_eval.layout.rig import msg_texts
@@ -955,8 +956,11 @@ def _rewrite(path, out, edit):
         conns = {
             c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
             for c in r.connections
+            if c.topic not in without
         }
         for c, t, raw in r.messages():
+            if c.topic in without:
+                continue
             msg = store.deserialize_ros1(raw, c.msgtype)
             for t_out, m in edit(c.topic, t, msg, r.start_time):
                 w.write(conns[c.id], t_out, store.serialize_ros1(m, c.msgtype))
@@ -1811,6 +1815,117 @@ def test_a_pose_bridged_across_a_hole_in_tf_is_said(tmp_path):
         "(tolerance 25 ms)" in row["notes"]
     )
     assert _replay_logged(bag, tmp_path / "b", "--strict")[0].exit_code == 2
+    src = open_trial(bag, RIG)
+    src.load()  # the largest gap of the trial, though the captures after the hole are exact
+    assert src.report.pose_gap_ns == src.report.joint_gap_ns == 200_000_000
+
+
+def _late(topics, dt_ns):
+    """An edit that logs the messages of ``topics`` ``dt_ns`` after the others (their
+    stamps unchanged): a publisher whose messages reach the recorder late."""
+    return lambda topic, t, msg, t0: [(t + dt_ns if topic in topics else t, msg)]
+
+
+@pytest.mark.parametrize("late", [("/tf",), ("/joint_states",)])
+def test_a_capture_waits_for_a_late_pose_or_joint_state(tmp_path, late):
+    """tf or the joint states reach the recorder 60 ms after the images they belong to
+    (more than a frame period): a capture is read only once the stream has passed its
+    time, so each pose and joint state is the capture's own sample ("exact"), not the
+    previous capture's."""
+    trial = make_trial(n_steps=5, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "late.bag", _late(late, 60_000_000))
+    src = open_trial(bag, RIG)
+    back = src.load()
+    for got, want in zip(back.steps, trial.steps, strict=True):
+        assert np.allclose(got.ee_pose, want.ee_pose, atol=1e-12)
+        assert np.array_equal(got.joint_positions, want.joint_positions)
+    assert src.report.pose_method == src.report.joint_method == {"exact"}
+
+
+def test_each_image_keeps_its_stamp_and_a_capture_is_at_the_earliest(tmp_path):
+    """Camera i stamps i ms after the trigger (within the 25 ms tolerance): each image
+    keeps its own stamp, the step is at the earliest (camera 0's)."""
+
+    def edit(topic, t, msg, t0):
+        if topic.startswith("/pi_camera_") and not topic.startswith("/pi_camera_0/"):
+            return [(t, _shifted(msg, int(topic.split("/")[1][-1]) * 1_000_000))]
+        return [(t, msg)]
+
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "spread.bag", edit)
+    for got, want in zip(open_trial(bag, RIG).steps(), trial.steps, strict=True):
+        assert got.t_ns == want.t_ns
+        assert [im.t_ns - want.t_ns for im in got.images] == [i * 1_000_000 for i in range(9)]
+
+
+def test_the_clock_offset_is_the_cameras_against_the_farther_clock(tmp_path):
+    """Cameras stamp 0.6 s ahead, tf 0.2 s ahead, the joints on time (receive delays
+    -0.6, -0.2 and 0 s): the cameras' offset is taken against the clock it differs from
+    more, the joints' (-0.6 s), and each delay is log time less stamp."""
+
+    def edit(topic, t, msg, t0):
+        if topic.startswith("/pi_camera_"):
+            return [(t, _shifted(msg, 600_000_000))]
+        if topic == "/tf":
+            return [
+                (t, replace(msg, transforms=[_shifted(ts, 200_000_000) for ts in msg.transforms]))
+            ]
+        return [(t, msg)]
+
+    bag = _rewrite(write(tmp_path, "ros1", make_trial(n_steps=12, size=(8, 6), labels=False)),
+                   tmp_path / "clocks.bag", edit)  # fmt: skip
+    src = open_trial(bag, RIG)
+    src.load()
+    delays = src.report.stamp_delays_s
+    assert delays["cameras"] == pytest.approx(-0.6) and delays["tf"] == pytest.approx(-0.2)
+    assert delays["joint states"] == pytest.approx(0.0)
+    assert src.report.clock_offset_s == pytest.approx(-0.6)
+
+
+@pytest.mark.parametrize("how", ["empty", "absent"])
+def test_labels_are_read_only_where_every_camera_has_them(tmp_path, how):
+    """Camera 3's label topic holds no messages, or is not in the recording: the images
+    are read without labels (before, an empty label topic dropped every capture, and the
+    trial failed as having no complete capture), and an empty one is noted."""
+
+    def edit(topic, t, msg, t0):
+        return [] if topic == "/pi_camera_3/labels" else [(t, msg)]
+
+    without = ("/pi_camera_3/labels",) if how == "absent" else ()
+    trial = make_trial(n_steps=3)
+    bag = _rewrite(write(tmp_path, "ros1", trial), tmp_path / "l.bag", edit, without)
+    src = open_trial(bag, RIG)
+    back = src.load()
+    assert len(back.steps) == 3 and all(s.ground_truth is None for s in back.steps)
+    noted = "label topic(s) /pi_camera_3/labels hold no messages: labels not read"
+    assert (noted in src.meta.get("notes", [])) == (how == "empty")
+    assert open_trial(write(tmp_path, "ros1", trial, name="all"), RIG).load().steps[0].ground_truth
+
+
+def test_a_recording_without_logged_values_has_no_unlogged_steps(tmp_path):
+    """Steps without the controller's logged values are counted only where other steps of
+    the trial have them: a recording that logs none (the real rig's naive runs, say) has
+    none to miss."""
+    trial = make_trial(n_steps=3, size=(8, 6), labels=False)
+    for logged_at in ((), (0, 2)):
+        steps = tuple(s if s.index in logged_at else replace(s, logged=None) for s in trial.steps)
+        src = open_trial(
+            write(tmp_path, "ros1", replace(trial, steps=steps), name=f"l{len(logged_at)}"), RIG
+        )
+        src.load()
+        assert src.report.unlogged_steps == (1 if logged_at else 0)
+
+
+def test_a_sync_tolerance_over_half_the_frame_period_is_noted_from_there():
+    from mts_eval.importers.build import ImportReport
+
+    def said(tolerance_s):
+        return ImportReport(sync_tolerance_s=tolerance_s, frame_period_ns=50_000_000).check_notes()[
+            "sync"
+        ]
+
+    assert said(0.025) == [] and said(0.0125) == []
+    assert said(0.03) and "0.6 of the cameras' frame period (50.0 ms)" in said(0.03)[0]
 
 
 def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):
@@ -2114,8 +2229,13 @@ def test_a_pose_published_twice_at_one_time_keeps_the_first_and_is_said(tmp_path
         ts = msg.transforms[0]
         tr = replace(ts.transform.translation, x=ts.transform.translation.x + shift)
         moved = replace(ts, transform=replace(ts.transform, translation=tr))
-        again = replace(msg, transforms=[moved])
-        return [(t, msg), (t + 1_000_000, again)]
+        # a frame off the pose chain, repeated with another value each time: not counted
+        hand = replace(ts, child_frame_id="gripper")
+        off = replace(hand, transform=replace(hand.transform, translation=replace(tr, z=9.0)))
+        return [
+            (t, replace(msg, transforms=[ts, hand])),
+            (t + 1_000_000, replace(msg, transforms=[moved, off])),
+        ]
 
     trial = make_trial(n_steps=3, size=(8, 6), labels=False)
     assert trial.steps[1].t_ns - trial.steps[0].t_ns == 50_000_000

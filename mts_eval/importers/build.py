@@ -320,11 +320,22 @@ class RecordingTrial(TrialSource):
         return list(chosen.values())
 
     def _streams(self) -> dict[str, _Stream]:
+        """The synchronised topics: the cameras, and their label images where every camera
+        has a label topic with messages (a label topic without any would drop every
+        capture: its labels are then not read, and the notes say so)."""
         streams = {t: _Stream("camera", i) for i, t in enumerate(self.camera_topics())}
-        topics = self.recording.info.topics
-        labels = [self.rig.topic("label_topic", i) for i in range(self.rig.n_cameras)]
-        if labels[0] and all(t in topics for t in labels):
-            streams.update({t: _Stream("label", i) for i, t in enumerate(labels) if t})
+        info = self.recording.info
+        topics = [self.rig.topic("label_topic", i) for i in range(self.rig.n_cameras)]
+        labels = [t for t in topics if t is not None and t in info.topics]
+        if len(labels) < len(topics):
+            return streams
+        counted = info.message_count > 0  # else the container keeps no message counts
+        if empty := [t for t in labels if counted and info.topics[t].count == 0]:
+            note = f"label topic(s) {', '.join(empty)} hold no messages: labels not read"
+            if note not in self.meta.get("notes", []):
+                self.meta["notes"] = [*self.meta.get("notes", []), note]
+            return streams
+        streams.update({t: _Stream("label", i) for i, t in enumerate(labels)})
         return streams
 
     def _decode(self, s: _Stream, m: Message) -> Any:
