@@ -942,10 +942,11 @@ def _replay_logged(path, out, *options):
     return res, (pd.read_csv(out / "trials.csv").iloc[0] if res.exit_code == 0 else None)
 
 
-def _rewrite(path, out, edit, without=()):
+def _rewrite(path, out, edit, without=(), empty=()):
     """A copy of the ROS 1 bag ``path`` with each message replaced by what
     ``edit(topic, t, msg, start_ns)`` returns: (t, msg) pairs (msg deserialised); the
-    topics ``without`` are left out whole (no connection)."""
+    topics ``without`` are left out whole (no connection), and the (topic, type) pairs
+    ``empty`` added as connections without messages."""
     from rosbags.rosbag1 import Reader, Writer
 
     from mts_eval.layout.rig import msg_texts
@@ -958,6 +959,8 @@ def _rewrite(path, out, edit, without=()):
             for c in r.connections
             if c.topic not in without
         }
+        for topic, msgtype in empty:
+            w.add_connection(topic, msgtype, typestore=store)
         for c, t, raw in r.messages():
             if c.topic in without:
                 continue
@@ -1926,6 +1929,29 @@ def test_a_sync_tolerance_over_half_the_frame_period_is_noted_from_there():
 
     assert said(0.025) == [] and said(0.0125) == []
     assert said(0.03) and "0.6 of the cameras' frame period (50.0 ms)" in said(0.03)[0]
+
+
+def test_a_camera_topic_without_messages_is_not_chosen(tmp_path):
+    """The raw image topics are in the recording but hold no messages (subscribed, never
+    published); the compressed ones hold the images. Before, the raw topics were chosen
+    (present for every camera) and every capture was lost; now the compressed ones are
+    read, and where a camera has nothing else the error says its topic is empty."""
+    trial = make_trial(n_steps=2, size=(8, 6), labels=False)
+    raw = [(f"/pi_camera_{i}/rgb_image", "sensor_msgs/msg/Image") for i in range(9)]
+
+    def keep(topic, t, msg, t0):
+        return [(t, msg)]
+
+    bag = _rewrite(write(tmp_path, "ros1", trial, compressed=True), tmp_path / "e.bag", keep,
+                   empty=raw)  # fmt: skip
+    src = open_trial(bag, RIG)
+    assert src.camera_topics()[0] == "/pi_camera_0/image_raw/compressed"
+    assert len(src.load().steps) == 2
+    assert {c.name: c for c in doctor(bag, RIG)}["cameras"].status == "PASS"
+    one = _rewrite(write(tmp_path, "ros1", trial, name="raw"), tmp_path / "one.bag", keep,
+                   without=("/pi_camera_3/rgb_image",), empty=raw[3:4])  # fmt: skip
+    with pytest.raises(MtsError, match=r"camera\(s\) \[3\] missing: .* with messages"):
+        open_trial(one, RIG).camera_topics()
 
 
 def test_a_recorded_geometry_that_is_not_the_rigs_is_noted(tmp_path):

@@ -49,6 +49,14 @@ class RecordingInfo:
     def message_count(self) -> int:
         return sum(t.count for t in self.topics.values())
 
+    def published(self) -> dict[str, TopicInfo]:
+        """The topics that hold messages (all of them where the container keeps no
+        counts): a topic recorded without any (ros2 bag lists every topic it subscribed
+        to) has nothing to read, and is not chosen over one that has."""
+        if not self.message_count:
+            return self.topics
+        return {name: t for name, t in self.topics.items() if t.count}
+
     @property
     def duration_s(self) -> float:
         return max(self.end_ns - self.start_ns, 0) / 1e9 if self.message_count else 0.0

@@ -308,11 +308,14 @@ class RecordingTrial(TrialSource):
 
     def camera_topics(self) -> list[str]:
         """The topic carrying each camera (first candidate present); MtsError if missing."""
-        chosen, missing = self.rig.find_cameras(self.recording.info.topics)
+        info = self.recording.info
+        chosen, missing = self.rig.find_cameras(info.published())
         if missing:
-            cands = " or ".join(self.rig.camera_candidates(missing[0]))
+            found = self.rig.camera_candidates(missing[0])
+            empty = " with messages" if any(t in info.topics for t in found) else ""
             raise MtsError(
-                f"{self.path}: camera(s) {missing} missing: no {cands} (rig {self.rig.name})"
+                f"{self.path}: camera(s) {missing} missing: no {' or '.join(found)}{empty} "
+                f"(rig {self.rig.name})"
             )
         shared = self.rig.shared_topics(chosen)
         if shared:
@@ -329,8 +332,8 @@ class RecordingTrial(TrialSource):
         labels = [t for t in topics if t is not None and t in info.topics]
         if len(labels) < len(topics):
             return streams
-        counted = info.message_count > 0  # else the container keeps no message counts
-        if empty := [t for t in labels if counted and info.topics[t].count == 0]:
+        published = info.published()
+        if empty := [t for t in labels if t not in published]:
             note = f"label topic(s) {', '.join(empty)} hold no messages: labels not read"
             if note not in self.meta.get("notes", []):
                 self.meta["notes"] = [*self.meta.get("notes", []), note]

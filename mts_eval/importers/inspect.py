@@ -147,7 +147,7 @@ def joint_suggestion(topics: dict[str, Any]) -> str:
 
 def _camera_checks(rec: Any, rig: RigProfile) -> tuple[list[Check], bool]:
     topics = rec.info.topics
-    chosen, missing = rig.find_cameras(topics)
+    chosen, missing = rig.find_cameras(rec.info.published())
     checks = []
     if missing:
         cands = " or ".join(rig.camera_candidates(missing[0]))
