@@ -307,14 +307,15 @@ class RecordingTrial(TrialSource):
         return meta
 
     def camera_topics(self) -> list[str]:
-        """The topic carrying each camera (first candidate present); MtsError if missing."""
+        """The topic carrying each camera (first candidate with messages); MtsError if
+        missing."""
         info = self.recording.info
         chosen, missing = self.rig.find_cameras(info.published())
         if missing:
-            found = self.rig.camera_candidates(missing[0])
-            empty = " with messages" if any(t in info.topics for t in found) else ""
+            cands = self.rig.camera_candidates(missing[0])
+            empty = " with messages" if any(t in info.topics for t in cands) else ""
             raise MtsError(
-                f"{self.path}: camera(s) {missing} missing: no {' or '.join(found)}{empty} "
+                f"{self.path}: camera(s) {missing} missing: no {' or '.join(cands)}{empty} "
                 f"(rig {self.rig.name})"
             )
         shared = self.rig.shared_topics(chosen)
