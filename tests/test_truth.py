@@ -189,6 +189,30 @@ def test_true_gradient_round_trips_in_every_format(tmp_path, fmt):
         )
 
 
+def test_a_capture_takes_the_true_gradient_nearest_it(tmp_path):
+    """Another true-gradient record 20 ms before each capture (inside its window): the
+    capture takes the one recorded with it, as it takes its logged values, not the first."""
+    import json
+
+    from tests.test_importers import _rewrite
+
+    trial = _with_truth(make_trial(n_steps=3, size=(16, 12)))
+    rig, geom = get_rig("harvey-2019"), get_geometry("harvey-2019")
+    path = write_trial(tmp_path / "t.bag", "ros1", trial, rig, geom, {"method": "3dmts"})
+
+    def early(topic, t, msg, t0):
+        if topic != rig.truth_topic:
+            return [(t, msg)]
+        other = {**json.loads(msg.data), "grad_p": [9.0, 9.0, 9.0]}
+        return [(t - 20_000_000, replace(msg, data=json.dumps(other))), (t, msg)]
+
+    back = open_trial(_rewrite(path, tmp_path / "early.bag", early), rig).load()
+    for a, b in zip(trial.steps, back.steps, strict=True):
+        assert np.array_equal(
+            a.ground_truth.true_gradient.grad_p, b.ground_truth.true_gradient.grad_p
+        )
+
+
 def test_simulated_trials_carry_the_truth_through_replay_and_report(sim_dataset, tmp_path):
     sim, rep, out = sim_dataset, tmp_path / "replay", tmp_path / "report"
     runner = CliRunner()

@@ -633,12 +633,14 @@ class RecordingTrial(TrialSource):
             CameraImage(i, rgb, ti, None, data, fmt)
             for i, (ti, (rgb, data, fmt)) in sorted(images.items())
         ]
+        mine = self._nearest(cap.t_ns, mine)
         truth = self._truth(mine)
         gt = GroundTruth(labels, self.meta.get("scene"), truth) if labels or truth else None
-        return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(cap.t_ns, mine), gt)
+        return Step(k, cap.t_ns, tuple(cams), pose, names, q, self._logged(mine), gt)
 
     def _truth(self, mine: list[tuple[int, str, Any]]) -> TrueGradient | None:
-        """The step's true gradient of p from the ground-truth topic (simulation)."""
+        """The step's true gradient of p from the ground-truth topic (simulation), of
+        ``mine``: the capture's messages, one per topic (``_nearest``)."""
         for t, topic, msg in mine:
             if topic == self.rig.truth_topic:
                 try:
@@ -667,12 +669,12 @@ class RecordingTrial(TrialSource):
             self.report.logged_lag_ns.append(log[0] - t_ns)
         return list(chosen.values())
 
-    def _logged(self, t_ns: int, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
+    def _logged(self, mine: list[tuple[int, str, Any]]) -> LoggedValues | None:
         """The controller's logged values of a step (the rig's logged topic, a moveToSee,
-        and its controller topic, JSON), each the message nearest the capture; one that is
-        not of that form is an error line."""
+        and its controller topic, JSON), of ``mine``: each the message nearest the capture
+        (``_nearest``); one that is not of that form is an error line."""
         values: dict[str, Any] = {}
-        for t, topic, msg in self._nearest(t_ns, mine):
+        for t, topic, msg in mine:
             where = f"{self.path}: {topic} at t={t / 1e9:.3f} s"
             if topic == self.rig.logged_topic:
                 try:
