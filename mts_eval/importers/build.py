@@ -269,7 +269,7 @@ class RecordingTrial(TrialSource):
         self.meta = self._metadata(overrides or {})
         self.trial_id = str(self.meta.get("trial_id") or self.path.stem)
         if "method" not in self.meta:  # said in the trial's notes and by replay's warning
-            self.meta["notes"] = [*self.meta.get("notes", []), "method 3dmts assumed"]
+            self._note("method 3dmts assumed")
             self.meta.setdefault("assumed", {})["method"] = "3dmts"
         self.method = str(self.meta.get("method", "3dmts"))
         if self.method not in METHODS:
@@ -335,9 +335,7 @@ class RecordingTrial(TrialSource):
             return streams
         published = info.published()
         if empty := [t for t in labels if t not in published]:
-            note = f"label topic(s) {', '.join(empty)} hold no messages: labels not read"
-            if note not in self.meta.get("notes", []):
-                self.meta["notes"] = [*self.meta.get("notes", []), note]
+            self._note(f"label topic(s) {', '.join(empty)} hold no messages: labels not read")
             return streams
         streams.update({t: _Stream("label", i) for i, t in enumerate(labels)})
         return streams
@@ -354,13 +352,19 @@ class RecordingTrial(TrialSource):
             self._assume_bgr(str(m.msg.encoding))
         return raw_rgb(m.msg, self.rig.bgr, where, self.rig.rotate), None, None
 
+    def _note(self, text: str) -> None:
+        """Add ``text`` to the trial's notes, once (a pass may come upon it again)."""
+        notes = self.meta.get("notes", [])
+        if text not in notes:
+            self.meta["notes"] = [*notes, text]
+
     def _assume_bgr(self, encoding: str) -> None:
         """Say once that images of an encoding without a channel order were read as BGR."""
         assumed = self.meta.setdefault("assumed", {})
         key = f"{encoding} channel order"
         if key not in assumed:
             assumed[key] = "BGR (the rig profile does not say: bgr_encodings)"
-            self.meta["notes"] = [*self.meta.get("notes", []), f"{encoding} images read as BGR"]
+            self._note(f"{encoding} images read as BGR")
 
     def steps(self) -> Iterator[Step]:
         """Stream the trial's Steps in time order."""

@@ -28,8 +28,9 @@ def _start_end(
     inp: TrialInput, rig: Any, config: Any, by_id: dict[str, dict[Any, Any]]
 ) -> tuple[str, Any, Any] | None:
     """The trial's id and its reference camera's first and final (step N) images; None
-    for a trial the replay has no row of. The id is the recording's own (its metadata or
-    the manifest), not its file name: a recording renamed keeps its thumbnails."""
+    for a trial the replay has no row of, or without both images. The id is the
+    recording's own (its metadata or the manifest), not its file name: a recording
+    renamed keeps its thumbnails."""
     src = open_input(inp, rig)
     try:
         t = by_id.get(src.trial_id)
@@ -43,7 +44,7 @@ def _start_end(
             if step.index == int(t["steps"]):
                 end = step.image(ref).rgb
                 break
-        return src.trial_id, start, end
+        return None if start is None or end is None else (src.trial_id, start, end)
     finally:
         src.close()
 
@@ -86,7 +87,7 @@ def thumbnails(
         except MtsError as err:
             failed.append(failure(inp.path, "thumbnails", err))
             continue
-        if got is None or got[1] is None or got[2] is None:
+        if got is None:
             continue
         trial, start, end = got
         t = by_id[trial]
