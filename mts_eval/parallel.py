@@ -101,7 +101,7 @@ def _pool_map(
             try:
                 for i, fut in futures:
                     try:
-                        finished(i, fut.result())
+                        finished(i, _result(fut, pool))
                     except BrokenProcessPool:
                         broken.append(i)
             except BaseException:  # Ctrl-C, SIGTERM, a task's error: run nothing more
@@ -116,6 +116,21 @@ def _pool_map(
         for i in suspects:
             finished(i, _alone(fn, tasks[i], died))
     return results
+
+
+def _result(fut: Any, pool: Any, poll_s: float = 1.0) -> Any:
+    """``fut.result()``, or BrokenProcessPool where the pool's manager thread has ended
+    and left the future unsettled: on CPython 3.11 a pool that lost a worker once did so,
+    and the suite waited 25 minutes on a result that could not come."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    while True:
+        try:
+            return fut.result(timeout=poll_s)
+        except TimeoutError:
+            manager = getattr(pool, "_executor_manager_thread", None)
+            if manager is not None and not manager.is_alive() and not fut.done():
+                raise BrokenProcessPool("the pool ended without this task's result") from None
 
 
 def _alone(fn: Callable[[Any], Any], task: Any, died: Died | None) -> Any:

@@ -699,3 +699,30 @@ def test_a_file_written_meanwhile_by_another_process_is_not_replaced(tmp_path, m
     assert out.read_bytes() == b"theirs" and sorted(tmp_path.iterdir()) == [out]
     fileio.atomic_write_bytes(out, b"ours", force=True)
     assert out.read_bytes() == b"ours" and sorted(tmp_path.iterdir()) == [out]
+
+
+def test_a_result_the_pool_can_no_longer_give_is_a_broken_pool():
+    """A pool whose manager thread ended without settling a task's future (CPython 3.11
+    once left a pool so after a worker died, and the suite hung): the wait ends as a
+    broken pool, whose tasks are run again alone; a settled future gives its result."""
+    import threading
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+    from types import SimpleNamespace
+
+    from mts_eval.parallel import _result
+
+    ended = threading.Thread(target=lambda: None)
+    ended.start()
+    ended.join()
+    pool = SimpleNamespace(_executor_manager_thread=ended)
+    with pytest.raises(BrokenProcessPool):
+        _result(Future(), pool, poll_s=0.01)
+    done = Future()
+    done.set_result(4)
+    assert _result(done, pool, poll_s=0.01) == 4
+    running = threading.Thread(target=time.sleep, args=(0.3,))
+    running.start()
+    late = Future()
+    threading.Timer(0.1, late.set_result, (9,)).start()
+    assert _result(late, SimpleNamespace(_executor_manager_thread=running), poll_s=0.01) == 9
