@@ -19,7 +19,7 @@ from mts_eval.cli import main
 from mts_eval.errors import MtsError, UntrustedPickleError
 from mts_eval.geometry import get_geometry
 from mts_eval.images import contiguous_rgb
-from mts_eval.importers import expand_inputs, get_rig, open_trial
+from mts_eval.importers import expand_inputs, get_rig, open_trial, zerocopy
 from mts_eval.importers.inspect import doctor, recording_info
 from mts_eval.layout.manifest import write_manifest
 from mts_eval.sim.recorder import FORMATS, write_trial
@@ -276,14 +276,22 @@ def test_a_bag_without_its_index_says_why(tmp_path):
     index_pos = int.from_bytes(data[at : at + 8], "little")
     unindexed = tmp_path / "unindexed.bag"
     unindexed.write_bytes(bytes(data[:at]) + bytes(8) + bytes(data[at + 8 :]))
-    cut = tmp_path / "cut.bag"
+    cut, at_index = tmp_path / "cut.bag", tmp_path / "at_index.bag"
     cut.write_bytes(bytes(data[: index_pos - 100]))
+    at_index.write_bytes(bytes(data[:index_pos]))  # cut where the index begins
+    gone = "without the index that begins at byte"
     for bad, said in (
         (unindexed, "it has no index: its rosbag record was stopped before it closed the file"),
-        (cut, f"it ends at byte {index_pos - 100}, before its index at byte {index_pos}"),
+        (cut, f"it ends at byte {index_pos - 100}, {gone} {index_pos}"),
+        (at_index, f"it ends at byte {index_pos}, {gone} {index_pos}"),
     ):
         res = CliRunner().invoke(main, ["replay", str(bad), "--out", str(tmp_path / "o")])
         assert res.exit_code == 2 and said in res.output and "rosbag reindex" in res.output
+    # a header that names no index position is not said to have none
+    no_field = tmp_path / "no_field.bag"
+    op_only = (8).to_bytes(4, "little") + (4).to_bytes(4, "little") + b"op=\x03"
+    no_field.write_bytes(zerocopy.ROS1_MAGIC + op_only + bytes(64))
+    assert zerocopy.ros1_index_gap(no_field) is None
 
 
 def test_custom_rig_hits_malformed_images(tmp_path):

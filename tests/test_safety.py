@@ -476,7 +476,15 @@ def test_a_worker_process_that_dies_takes_no_other_task_with_it():
     task with a traceback (BrokenProcessPool): a 12-trial replay --jobs 2 wrote nothing."""
     from mts_eval.parallel import parallel_map
 
-    got = parallel_map(_square_unless, list(range(8)), 2, died=lambda t, why: (t, why))
+    told = []  # what the progress callback is told: each finished task, out of all
+    got = parallel_map(
+        _square_unless,
+        list(range(8)),
+        2,
+        died=lambda t, why: (t, why),
+        progress=lambda *a: told.append(a),
+    )
+    assert told == [(k, 8) for k in range(1, 9)]
     assert [g for k, g in enumerate(got) if k not in (3, 5)] == [0, 1, 4, 16, 36, 49]
     assert got[3] == (
         3,
@@ -487,6 +495,13 @@ def test_a_worker_process_that_dies_takes_no_other_task_with_it():
         parallel_map(_square_unless, [1, 3, 4], 2)
     with pytest.raises(ValueError, match="a bug in the task"):  # raised as a pool raises it
         parallel_map(_square_unless, [1, 3, 8], 2, died=lambda t, why: None)
+    told.clear()
+    assert parallel_map(_square_unless, [1, 2, 4], 1, progress=lambda *a: told.append(a)) == [
+        1,
+        4,
+        16,
+    ]
+    assert told == [(1, 3), (2, 3), (3, 3)]
 
 
 def _signalled_while_writing(task):

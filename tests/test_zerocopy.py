@@ -412,3 +412,109 @@ def test_a_replay_says_which_mcap_chunks_it_could_not_verify(tmp_path, monkeypat
             assert len(warned) == 1 and "carry no CRC" in str(row["notes"])
         else:
             assert said == warned == [] and "CRC" not in str(row["notes"])
+
+
+def _string_bag(path: Path, texts: list[str], t0: int) -> Path:
+    """A ROS 2 MCAP bag of std_msgs/String messages, 1 ns apart from ``t0``."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    string = store.types["std_msgs/msg/String"]
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/s", "std_msgs/msg/String", typestore=store)
+        for k, text in enumerate(texts):
+            w.write(conn, t0 + k, store.serialize_cdr(string(data=text), "std_msgs/msg/String"))
+    return path
+
+
+def test_a_split_bag_is_read_from_all_its_files(tmp_path):
+    """A bag split into several MCAP files (``ros2 bag record --max-bag-size``) is read
+    whole, by rosbags' reader: the zero-copy path reads a folder of one file only."""
+    from ruamel.yaml import YAML
+
+    from mts_eval.importers.open import open_recording
+
+    bag = _string_bag(tmp_path / "bag", ["a", "b", "c"], 100)
+    second = _string_bag(tmp_path / "second", ["d", "e"], 200)
+    (second / "second.mcap").rename(bag / "bag_1.mcap")
+    yaml = YAML()
+    meta = yaml.load((bag / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["relative_file_paths"].append("bag_1.mcap")
+    info["files"].append({**info["files"][0], "path": "bag_1.mcap", "message_count": 2})
+    info["message_count"] = 5
+    info["topics_with_message_count"][0]["message_count"] = 5
+    with (bag / "metadata.yaml").open("w") as fh:
+        yaml.dump(meta, fh)
+    with AnyReader([bag]) as reader:
+        assert zerocopy.messages(reader, reader.connections) is None
+    got = [(m.log_ns, m.msg.data) for m in open_recording(bag).messages({"/s"})]
+    assert got == [(100, "a"), (101, "b"), (102, "c"), (200, "d"), (201, "e")]
+
+
+def test_an_mcap_chunk_that_ends_inside_a_record_is_refused(tmp_path):
+    """A chunk whose last record runs past the chunk's end (its writer computed no CRC,
+    so no check finds it) is refused in one line: read, that message would silently lose
+    its last bytes."""
+    import struct
+
+    path = tmp_path / "c.mcap"
+    first = _chunked_mcap(path, "none")[0]
+    _zero_chunk_crcs(path, 1)
+    data = bytearray(path.read_bytes())
+    start = zerocopy._chunk_head(memoryview(data), first)[0]
+    pos, end, last = start, start + first.uncompressed_size, start
+    while pos < end:  # the chunk's records: opcode, length, content
+        last, pos = pos, pos + 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    assert data[last] == 0x05  # a message
+    struct.pack_into("<Q", data, last + 1, struct.unpack_from("<Q", data, last + 1)[0] + 3)
+    path.write_bytes(bytes(data))
+    with AnyReader([path]) as reader, pytest.raises(ValueError, match="ends inside a record"):
+        list(zerocopy.messages(reader, reader.connections, verify=True))
+
+
+def _ros1_entries(path: Path):
+    """A ROS 1 bag's reader (open) and its messages as rosbags reads them."""
+    reader = AnyReader([path])
+    reader.open()
+    return reader, [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+
+
+def test_a_ros1_index_entry_at_a_connection_record_reads_the_message_after_it(recordings):
+    """An index offset may point at connection records written into the chunk just
+    before the message (rosbags steps over them): the zero-copy reader steps over them
+    too, to the same message."""
+    from rosbags.rosbag1.reader import IndexData
+
+    reader, ref = _ros1_entries(recordings["ros1"])
+    try:
+        sub = reader.readers[0]
+        entries = [e for idx in sub.indexes.values() for e in idx]
+        chunk = min(e.chunk_pos for e in entries)
+        first = min((e for e in entries if e.chunk_pos == chunk), key=lambda e: e.offset)
+        assert first.offset > 0  # only connection records lie before it
+        for idx in sub.indexes.values():
+            idx[:] = [IndexData(e.time, e.chunk_pos, 0) if e is first else e for e in idx]
+        zc = [
+            (c.topic, t, bytes(raw)) for c, t, raw in zerocopy.messages(reader, reader.connections)
+        ]
+        again = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+        # the same messages (the moved entry may now sort before another of its time)
+        assert sorted(zc) == sorted(again) == sorted(ref)
+    finally:
+        reader.close()
+
+
+def test_a_ros1_index_entry_at_another_connections_message_is_refused(recordings):
+    """An index entry of one topic pointing at a message of another (a corrupt index)
+    is refused, not read as that topic's message."""
+    reader, _ = _ros1_entries(recordings["ros1"])
+    try:
+        sub = reader.readers[0]
+        cam = next(c for c in reader.connections if c.msgtype.endswith("/Image"))
+        other = next(c for c in reader.connections if c.topic == "/tf")
+        sub.indexes[cam.id][0] = sub.indexes[other.id][0]._replace(time=sub.indexes[cam.id][0].time)
+        with pytest.raises(ValueError, match="unknown connection"):
+            list(zerocopy.messages(reader, [cam]))
+    finally:
+        reader.close()

@@ -110,10 +110,10 @@ def ros1_index_gap(path: Path) -> str | None:
             "it has no index: its rosbag record was stopped before it closed the file "
             "(`rosbag reindex` rebuilds the index from what was written)"
         )
-    if index_pos > size:
+    if index_pos >= size:
         return (
-            f"it ends at byte {size}, before its index at byte {index_pos}: the file is cut "
-            "short (copy it again; `rosbag reindex` recovers what is left)"
+            f"it ends at byte {size}, without the index that begins at byte {index_pos}: the "
+            "file is cut short (copy it again; `rosbag reindex` recovers what is left)"
         )
     return None
 
