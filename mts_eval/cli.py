@@ -942,13 +942,14 @@ def _replayed(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
             if p.name in REPLAY_SETTINGS
             and ctx.get_parameter_source(str(p.name)) == click.core.ParameterSource.COMMANDLINE
         ]
-        if ignored:
-            click.echo(
-                f"warning: {inputs[0]} is a replay folder, reported as it was replayed: "
-                f"{', '.join(ignored)} ignored (replay the recordings to apply them)",
-                err=True,
-            )
-        return load_replay_dir(Path(inputs[0]), kw["trust_pickle"], _warn_line)
+        line = (
+            f"{inputs[0]} is a replay folder, reported as it was replayed: "
+            f"{', '.join(ignored)} ignored (replay the recordings to apply them)"
+        )
+        said = _warn([line]) if ignored else []
+        run = load_replay_dir(Path(inputs[0]), kw["trust_pickle"], _warn_line)
+        run.warnings[:0] = said  # and run.json with them
+        return run
     return _run_replay(inputs, kw)
 
 

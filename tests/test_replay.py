@@ -472,8 +472,12 @@ def test_report_from_a_replay_folder(dataset, tmp_path):
     args = ["report", tmp_path / "r", "--by", "theta", "--eps", "9", "--segmenter", "logged"]
     again = run(*args, "--max-trial-plots", "0", "--out", tmp_path / "c")
     assert again.exit_code == 0, again.output
-    assert "--segmenter, --eps ignored" in again.output
-    assert tables(tmp_path / "c") == tables(tmp_path / "b")
+    ignored = f"- {tmp_path / 'r'} is a replay folder, reported as it was replayed: "
+    ignored += "--segmenter, --eps ignored (replay the recordings to apply them)\n"
+    assert ignored[2:-1] in again.output
+    warned = json.loads((tmp_path / "c" / "run.json").read_text())["warnings"]
+    assert warned[0] == ignored[2:-1]  # recorded, not only said, and on the page
+    assert tables(tmp_path / "c").replace(ignored, "") == tables(tmp_path / "b")
     # a replay folder beside other inputs is refused in one line, naming it
     both = run("report", tmp_path / "r", dataset, "--by", "theta", "--out", tmp_path / "d")
     assert both.exit_code == 2 and not (tmp_path / "d").exists()
@@ -778,7 +782,10 @@ def test_a_recording_given_twice_is_refused(dataset, tmp_path):
     write_manifest(tmp_path / "m" / "manifest.toml", {"name": "twice"}, [first, first])
     cases = {
         "dataset twice": ([dataset, dataset], "both times"),
-        "file twice": ([one, Path(str(one).replace("/recordings/", "/recordings/./"))], "both"),
+        "file twice": (
+            [one, Path(str(one).replace("/recordings/", "/recordings/../recordings/"))],
+            "both",
+        ),
         "file and its dataset": ([one, dataset], "the command line and manifest"),
         "manifest listing it twice": ([tmp_path / "m"], "both times"),
         "a copy": ([one, tmp_path / "copy.bag"], "hold the same bytes"),
@@ -1716,3 +1723,25 @@ def test_a_step_holds_every_camera_the_reference_only_or_none():
         with pytest.raises(MtsError) as err:
             _camera_p(seg, gap, (), 9, 4)
         assert str(err.value) == f"step 0: no image from camera(s) {missing}"
+
+
+def test_a_failed_trial_names_the_stage_it_failed_in(small_dataset, tmp_path):
+    """A batch lists each failed trial with the stage that failed: ``read`` (reading and
+    segmenting) or ``evaluate`` (the method, here a geometry of other cameras than the
+    recording's), its error naming the recording once."""
+    from mts_eval.replay.batch import replay_batch
+    from mts_eval.replay.config import ReplayConfig
+
+    four = tmp_path / "four.toml"
+    four.write_text(
+        "reference_index = 0\nimage_size = [224, 224]\nfov_deg = [60, 60]\n"
+        "offsets = [[0,0,0],[0.02,0,0],[0,0.02,0],[0,0,0.02]]\n"
+    )
+    inputs = expand_inputs([str(small_dataset)])[:2]
+    missing = replace(inputs[1], path=tmp_path / "gone.bag")
+    config = ReplayConfig(segmenter="ground-truth", geometry=str(four))
+    out = replay_batch([inputs[0], missing], None, config)
+    assert [f["stage"] for f in out.failed] == ["evaluate", "read"] and out.trials == []
+    for f, inp in zip(out.failed, (inputs[0], missing), strict=True):
+        assert f["recording"] == str(inp.path) and f["error"].count(str(inp.path)) == 1
+    assert "has 4 cameras with reference 0" in out.failed[0]["error"]
