@@ -804,9 +804,10 @@ def _estimator_option(fn: Any) -> Any:
 
 def _check_settings(
     config: ReplayConfig, kw: dict[str, Any], inputs: tuple[str, ...]
-) -> list[TrialInput]:
-    """The trials to read; fails once, before any trial is read, on settings that would
-    fail every trial (and on an --out that would replace an input)."""
+) -> tuple[list[TrialInput], list[str]]:
+    """The trials to read, and the warnings said about them (for run.json); fails once,
+    before any trial is read, on settings that would fail every trial (and on an --out
+    that would replace an input)."""
     from mts_eval.fileio import refuse_overlap
     from mts_eval.geometry import get_geometry
     from mts_eval.importers import expand_inputs, get_rig, refuse_same_content
@@ -867,27 +868,29 @@ def _check_threads(threads: int | None, seg: Any) -> None:
         click.echo(f"warning: --threads {threads}: each capture on one thread: {why}", err=True)
 
 
-def _with_chosen_rig(trial_inputs: list[TrialInput], rig_name: str | None) -> list[TrialInput]:
-    """With --rig every trial is read with that rig, and says so (run.json's trial inputs
-    name the rig used); one warning per manifest rig it replaces."""
+def _with_chosen_rig(
+    trial_inputs: list[TrialInput], rig_name: str | None
+) -> tuple[list[TrialInput], list[str]]:
+    """With --rig every trial is read with that rig (run.json's trial inputs name the rig
+    used), and one warning per manifest rig it replaces says so."""
     from collections import Counter
     from dataclasses import replace
 
     from mts_eval.importers import get_rig
 
     if not rig_name:
-        return trial_inputs
+        return trial_inputs, []
     chosen = get_rig(rig_name).name
     named = Counter(get_rig(i.rig).name for i in trial_inputs if i.rig)
-    replaced = {rig: n for rig, n in named.items() if rig != chosen}
-    for rig, n in replaced.items():
-        click.echo(
-            f"warning: --rig {rig_name} replaces rig {rig}, which the manifest names for "
-            f"{n} trial(s)",
-            err=True,
-        )
+    said = _warn(
+        [
+            f"--rig {rig_name} replaces rig {rig}, which the manifest names for {n} trial(s)"
+            for rig, n in named.items()
+            if rig != chosen
+        ]
+    )
     used = str(Path(rig_name).resolve()) if rig_name.endswith(".toml") else rig_name
-    return [replace(i, rig=used) for i in trial_inputs]
+    return [replace(i, rig=used) for i in trial_inputs], said
 
 
 def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
@@ -899,7 +902,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     from mts_eval.report.runs import ReplayRun, replay_warnings
 
     config = _config(kw)
-    trial_inputs = _check_settings(config, kw, inputs)
+    trial_inputs, said = _check_settings(config, kw, inputs)
     _default_threads(kw, len(trial_inputs))
     files = setting_files(config, [i.rig for i in trial_inputs])  # as they are replayed
     with _progress("replaying") as progress:
@@ -916,7 +919,7 @@ def _run_replay(inputs: tuple[str, ...], kw: dict[str, Any]) -> ReplayRun:
     _print_failures(result.failed)
     steps, trials = pd.DataFrame(result.steps), pd.DataFrame(result.trials)
     paths = [i.path for i in trial_inputs]
-    warnings = _warn(replay_warnings(trials, steps) + result.notes)
+    warnings = said + _warn(replay_warnings(trials, steps) + result.notes)
     return ReplayRun(config, trial_inputs, steps, trials, result.failed, paths, warnings, files)
 
 
@@ -1138,7 +1141,7 @@ def sweep(
 
     grid = parse_sweep_grid(list(grid_items))
     _given_once(grid.values, "--grid")
-    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)
+    trial_inputs, said = _check_settings(_config(kw), {**kw, "out": out}, inputs)
     _default_threads(kw, len(trial_inputs))
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("sweeping") as progress:
@@ -1155,7 +1158,9 @@ def sweep(
 
         params |= {"holdout": holdout, "holdout_seed": holdout_seed}
         rows = rows.assign(held_out=held_out(rows, holdout, holdout_seed).to_numpy())
-    _rank_and_write(rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw, notes=notes)
+    _rank_and_write(
+        rows, grid, best_by, inputs, trial_inputs, failed, params, out, kw, said=said, notes=notes
+    )
 
 
 @main.command()
@@ -1248,7 +1253,7 @@ def tune(
     require_optuna()  # the extra is installed, before any trial is read
     space = parse_space(list(space_items), tau_levels)
     _given_once(space.names(), "--space")
-    trial_inputs = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
+    trial_inputs, said = _check_settings(_config(kw), {**kw, "out": out}, inputs)  # refuses --out
     _default_threads(kw, len(trial_inputs))
     notes: list[str] = []  # tasks run again after a worker died
     with _progress("reading") as progress:
@@ -1286,7 +1291,7 @@ def tune(
     table = study_table(study)
     _rank_and_write(
         rows, grid_of(space), best_by, inputs, trial_inputs, failed, params, out, kw, table, extra,
-        notes,
+        said, notes,
     )  # fmt: skip
 
 
@@ -1319,11 +1324,12 @@ def _rank_and_write(
     kw: dict[str, Any],
     study: Any = None,
     extra: dict[str, Any] | None = None,
+    said: list[str] | None = None,
     notes: list[str] | None = None,
 ) -> None:
     """Rank the settings of a sweep (or a tune's ``study``), print the best with the
-    command that reproduces it, and write the output folder (``notes``: warnings of the
-    batch, a worker's death)."""
+    command that reproduces it, and write the output folder (``said``: warnings printed
+    before the trials were read; ``notes``: warnings of the batch, a worker's death)."""
     from mts_eval.replay import config_dict
     from mts_eval.replay.config import setting_files
     from mts_eval.report.runs import replay_warnings, write_sweep
@@ -1337,7 +1343,7 @@ def _rank_and_write(
         else replay_command(best, r.keys, list(inputs), _config(kw), _reading_args(kw))
     )
     params = {**params, **config_dict(_config(kw))}
-    warnings = _warn(replay_warnings(rows) + list(notes or []))
+    warnings = [*(said or []), *_warn(replay_warnings(rows) + list(notes or []))]
     if r.inert:
         warnings += _warn([inert_text(r.inert, best_by)])
     specs = [str(v) for k in ("segmenter", "geometry") for v in grid.values.get(k, [])]

@@ -441,11 +441,18 @@ def test_doctor_checks_a_dataset_with_its_manifests_rig(tmp_path):
         "warning: --rig harvey-2019 replaces rig other, which the manifest names for 1 "
         in res.output
     )
-    assert [d["rig"] for d in json.loads((out / "run.json").read_text())["trial_inputs"]] == [
-        "harvey-2019"
-    ]
+    doc = json.loads((out / "run.json").read_text())
+    assert [d["rig"] for d in doc["trial_inputs"]] == ["harvey-2019"]
+    assert [w for w in doc["warnings"] if "replaces rig" in w] == [
+        "--rig harvey-2019 replaces rig other, which the manifest names for 1 trial(s)"
+    ]  # recorded as well as said
     res = CliRunner().invoke(main, [*args, "--force"])
     assert res.exit_code == 0 and "replaces rig" not in res.output
+    sweep = ["sweep", str(tmp_path), "--segmenter", "logged", "--grid", "w1=1,0.8"]
+    res = CliRunner().invoke(main, [*sweep, "--rig", "harvey-2019", "--out", f"{out}-sweep"])
+    assert res.exit_code == 0, res.output
+    warned = json.loads(Path(f"{out}-sweep", "run.json").read_text())["warnings"]
+    assert any("replaces rig other" in w for w in warned)
 
 
 def test_segment_fit_reads_a_dataset_with_its_manifests_rig(tmp_path):
