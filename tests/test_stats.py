@@ -152,11 +152,22 @@ def test_a_condition_is_numbers_only_where_every_value_is_one():
     assert mixed[:2] == ["45", "leafy"] and pd.isna(mixed[2])
 
 
-def test_a_metric_that_is_not_finite_drops_its_pair_and_says_so():
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_metric_that_is_not_finite_drops_its_pair_and_says_so(value):
     t = _trials([30.0, 20.0], [10.0, 5.0])
-    t.loc[t["trial"] == "t0001-naive", "delta_area_pct"] = np.nan
+    t.loc[t["trial"] == "t0001-naive", "delta_area_pct"] = value
     paired = pairs(t, "delta_area_pct")
     assert paired.diffs.tolist() == [20.0] and paired.dropped == 1
+
+
+def test_only_a_paired_scene_run_twice_counts_as_repeated():
+    """A scene one method ran twice and the other never is unpaired, not repeated: the
+    pairs cell counts repeats among the pairs it averages."""
+    t = _trials([30.0, 20.0], [10.0, 5.0])
+    t = pd.concat([t, t.iloc[[2]]], ignore_index=True)  # scene 1's 3DMTS run twice
+    t = t[t["trial"] != "t0001-naive"]
+    paired = pairs(t, "delta_area_pct")
+    assert (len(paired.diffs), paired.dropped, paired.unpaired, paired.repeated) == (1, 0, 1, 0)
 
 
 def test_eps_warning_only_when_the_rule_never_fired():
