@@ -119,10 +119,16 @@ def test_colour_log_likelihood_is_the_numpy_expression_bit_for_bit():
 
 @pytest.mark.parametrize("log_tau", [math.inf, -math.inf])
 def test_a_table_of_no_colour_or_every_colour(log_tau):
+    """The decision table at its extremes (a segmenter refuses an infinite threshold;
+    its table and its sweep hold both)."""
+    from mts_eval.segment.colour_table import decide
+    from mts_eval.segment.gaussian import decision_table
+
     rgb = np.random.default_rng(0).integers(0, 256, (31, 17, 3), np.uint8)
-    seg = RotatedHsvGaussian(log_tau=log_tau)
-    assert seg.segment(rgb).p == (0.0 if log_tau > 0 else 1.0)
-    assert seg.sweep(rgb, [log_tau]).tolist() == [seg.segment(rgb).p]
+    seg = RotatedHsvGaussian()
+    mask8, count = decide(decision_table(seg.model, log_tau), rgb, "test")
+    assert count / mask8.size == (0.0 if log_tau > 0 else 1.0)
+    assert seg.sweep(rgb, [log_tau]).tolist() == [count / mask8.size]
 
 
 @settings(max_examples=60, deadline=None)
@@ -620,3 +626,56 @@ def test_labelled_images_count_only_the_trials_that_gave_some(tmp_path):
     inputs = expand_inputs([str(tmp_path / "with.bag"), str(tmp_path / "without.bag")])
     pairs = list(labelled_images(inputs, rig, count))
     assert (len(pairs), count.images, count.trials, count.unlabelled) == (18, 18, 1, 18)
+
+
+@pytest.mark.parametrize(
+    ("spec", "said"),
+    [
+        ("rotated-hsv-gaussian:log_tau=nan", "log_tau must be a finite number, got nan"),
+        ("rotated-hsv-gaussian:log_tau=-inf", "log_tau must be a finite number"),
+        ("rotated-hsv-gaussian:tau=inf", "tau must be a finite number"),
+        ("rotated-hsv-gaussian:tau=abc", "tau must be a finite number, got 'abc'"),
+        ("rotated-hsv-gaussian:morph=-1", "morph must be a whole number >= 0, got -1"),
+        ("rotated-hsv-gaussian:morph=2.5", "morph must be a whole number >= 0, got 2.5"),
+        ("rotated-hsv-gaussian:largest=maybe", "largest must be true or false"),
+        ("hsv-threshold:h_lo=-5", "h_lo must be a whole number from 0 to 180, got -5"),
+        ("hsv-threshold:h_hi=181", "h_hi must be a whole number from 0 to 180"),
+        ("hsv-threshold:s_lo=300", "s_lo must be a whole number from 0 to 255"),
+        ("hsv-threshold:v_hi=1.5", "v_hi must be a whole number from 0 to 255, got 1.5"),
+        ("hsv-threshold:s_lo=200,s_hi=100", "s_lo 200 is above s_hi 100"),
+        ("hsv-threshold:min_area=nan", "min_area must be a finite number >= 0, got nan"),
+        ("hsv-threshold:min_area=-1", "min_area must be a finite number >= 0"),
+        ("hsv-threshold:blur=4", "blur must be odd, got 4"),
+        ("hsv-threshold:blur=0", "blur must be a whole number >= 1"),
+        ("hsv-threshold:kernel=0", "kernel must be a whole number >= 1, got 0"),
+    ],
+)
+def test_a_segmenter_parameter_out_of_its_range_is_one_error_line(spec, said):
+    """Unchecked, ``log_tau=nan`` scored every image p = 0, ``kernel=0`` opened with
+    OpenCV's default 3 x 3 kernel instead, ``s_lo=1.5`` was truncated to 1, and
+    ``h_lo=-5`` or ``blur=4`` ended the command with a traceback."""
+    with pytest.raises(MtsError, match=f"^{spec}: {said}"):
+        get_segmenter(spec)
+
+
+def test_a_bad_segmenter_parameter_stops_a_replay_before_any_trial(tmp_path):
+    res = CliRunner().invoke(
+        main, ["replay", str(tmp_path), "--segmenter", "hsv-threshold:blur=4", "--out", "o"]
+    )
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert (
+        res.output.strip().splitlines()[-1]
+        == "error: hsv-threshold:blur=4: blur must be odd, got 4"
+    )
+
+
+def test_whole_and_finite_parameters_read_as_given():
+    """The defaults and whole numbers written as 5.0 give the segmenter they did."""
+    from mts_eval.segment.hsv_threshold import HsvThreshold
+
+    assert get_segmenter("hsv-threshold:blur=3.0,kernel=5").blur == 3
+    seg = HsvThreshold()
+    assert (seg.lower1.tolist(), seg.upper1.tolist()) == ([0, 120, 50], [12, 255, 255])
+    assert (seg.lower2.tolist(), seg.upper2.tolist()) == ([168, 120, 50], [180, 255, 255])
+    gauss = get_segmenter("rotated-hsv-gaussian:log_tau=-20,morph=3,largest=yes")
+    assert (gauss.log_tau, gauss.morph, gauss.largest) == (-20.0, 3, True)

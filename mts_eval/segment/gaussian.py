@@ -39,6 +39,7 @@ from mts_eval.segment.colour_table import (
     shares_above,
     shares_above_many,
 )
+from mts_eval.segment.params import flag, number, whole
 
 HUE_ROTATION_STEPS = 64  # 90 degrees in OpenCV's 256-step full-range hue
 
@@ -179,17 +180,18 @@ class RotatedHsvGaussian:
         self._defaults = (model is None, tau is None and log_tau is None)
         if tau is not None and log_tau is not None:
             raise MtsError(f"{spec}: give tau or log_tau, not both")
-        if tau is not None and tau <= 0:
+        if tau is not None and number(spec, "tau", tau) <= 0:
             raise MtsError(f"{spec}: tau must be > 0, got {tau}")
         # default: accept colours within Mahalanobis distance 3 of mu
         self.log_tau = (
             math.log(tau)
             if tau is not None
-            else log_tau
+            else number(spec, "log_tau", log_tau)
             if log_tau is not None
             else self.model.log_tau_at_mahalanobis(3.0)
         )
-        self.morph, self.largest, self.spec = int(morph), bool(largest), spec
+        self.morph, self.spec = whole(spec, "morph", morph, 0), spec
+        self.largest = flag(spec, "largest", largest)
         self._table: DecisionTable | None = None
 
     def assumed(self, swept: bool = False) -> dict[str, str]:

@@ -15,7 +15,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from mts_eval.errors import MtsError
 from mts_eval.segment.base import Segmentation, check_rgb
+from mts_eval.segment.params import number, whole
 
 
 class HsvThreshold:
@@ -36,12 +38,18 @@ class HsvThreshold:
         kernel: int = 5,
         spec: str = "hsv-threshold",
     ) -> None:
-        self.lower1 = np.array([h_lo, s_lo, v_lo], np.uint8)
-        self.upper1 = np.array([h_hi, s_hi, v_hi], np.uint8)
-        self.lower2 = np.array([180 - h_hi, s_lo, v_lo], np.uint8)
-        self.upper2 = np.array([180, s_hi, v_hi], np.uint8)
-        self.min_area, self.blur, self.spec = float(min_area), int(blur), spec
-        self.kernel = np.ones((int(kernel), int(kernel)), np.uint8)
+        (h0, h1), (s0, s1) = _range(spec, "h", h_lo, h_hi, 180), _range(spec, "s", s_lo, s_hi)
+        v0, v1 = _range(spec, "v", v_lo, v_hi)
+        self.lower1 = np.array([h0, s0, v0], np.uint8)
+        self.upper1 = np.array([h1, s1, v1], np.uint8)
+        self.lower2 = np.array([180 - h1, s0, v0], np.uint8)
+        self.upper2 = np.array([180, s1, v1], np.uint8)
+        self.min_area, self.spec = number(spec, "min_area", min_area, 0.0), spec
+        self.blur = whole(spec, "blur", blur, 1)
+        if self.blur % 2 == 0:  # OpenCV's Gaussian kernel has a centre pixel
+            raise MtsError(f"{spec}: blur must be odd, got {blur!r}")
+        size = whole(spec, "kernel", kernel, 1)
+        self.kernel = np.ones((size, size), np.uint8)
 
     def segment(
         self, rgb: NDArray[np.uint8], labels: NDArray[np.uint8] | None = None
@@ -63,3 +71,12 @@ class HsvThreshold:
                 centroid = (mom["m10"] / mom["m00"], mom["m01"] / mom["m00"])
                 return Segmentation(out, area / mask.size, centroid)
         return Segmentation(out, 0.0, None)
+
+
+def _range(spec: str, channel: str, lo: object, hi: object, top: int = 255) -> tuple[int, int]:
+    """A channel's bounds, whole numbers from 0 to ``top`` (H: 180), the lower not above
+    the upper (where it is, no colour passes and every image scores p = 0)."""
+    a, b = whole(spec, f"{channel}_lo", lo, 0, top), whole(spec, f"{channel}_hi", hi, 0, top)
+    if a > b:
+        raise MtsError(f"{spec}: {channel}_lo {a} is above {channel}_hi {b}")
+    return a, b
