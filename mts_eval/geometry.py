@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from mts_eval.errors import MtsError
 from mts_eval.method.gradient import directions
 from mts_eval.registry import float_params, number_text, parse_spec
+from mts_eval.schema import check_keys, matches
 
 # A direction set with a condition number above this is treated as not spanning 3-D.
 MAX_CONDITION = 1e8
@@ -265,12 +266,19 @@ def from_definition(doc: dict[str, Any], where: str) -> ArrayGeometry:
     """The array a geometry file's fields define (``definition``). Each of FILE_FIELDS is
     required: the cameras' image size and field of view decide what the simulator renders
     and how replay centres, and a default for them (harvey-2019's, before) went unsaid."""
+    check_keys(where, doc, ("name", *FILE_FIELDS))  # a misspelt key is not left unread
     missing = [k for k in FILE_FIELDS if k not in doc]
     if missing:
         raise MtsError(
             f"{where}: no {', '.join(missing)} (a geometry file gives offsets = [[x, y, z], "
             "...] in metres, reference_index, image_size = [w, h] in pixels and fov_deg = "
             "[x, y])"
+        )
+    ref, size = doc["reference_index"], doc["image_size"]
+    if not (matches(ref, int) and matches(size, tuple[int, ...])):  # int() cuts 1.7 to 1
+        raise MtsError(
+            f"{where}: reference_index and image_size must be whole numbers, got "
+            f"{ref!r} and {size!r}"
         )
     try:
         w, h = (int(x) for x in doc["image_size"])

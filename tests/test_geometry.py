@@ -108,6 +108,19 @@ def test_toml_geometry(tmp_path):
     path.write_text(path.read_text().replace("fov_deg = [0, 45]", "fov_deg = [1.09, 0.85]"))
     with pytest.raises(MtsError, match=r"under 5 degrees: degrees, not radians"):
         get_geometry(str(path))
+    # a misspelt or unknown key is refused (it was left unread), and so is a fractional
+    # index or size (int() cut reference_index = 4.6 to 4)
+    good = path.read_text().replace("fov_deg = [1.09, 0.85]", "fov_deg = [60, 45]")
+    for edit, said in (
+        (("fov_deg", "fov"), "unknown key 'fov'; did you mean 'fov_deg'?"),
+        (("reference_index = 0", "reference_index = 0\nplanar = true"), "unknown key 'planar'"),
+        (("reference_index = 0", "reference_index = 0.6"), "must be whole numbers, got 0.6"),
+        (("[640, 480]", "[640.5, 480]"), "must be whole numbers, got 0 and [640.5, 480]"),
+        (("[640, 480]", "640"), "must be whole numbers, got 0 and 640"),
+    ):
+        path.write_text(good.replace(*edit))
+        with pytest.raises(MtsError, match=re.escape(said)):
+            get_geometry(str(path))
 
 
 def test_cli_list_and_show():
