@@ -165,6 +165,22 @@ def test_simulate_refuses_a_used_folder(tmp_path):
     assert sorted(p.name for p in (tmp_path / "x").iterdir()) == ["mine.txt"]
 
 
+@pytest.mark.parametrize(
+    ("option", "said"),
+    [
+        (("--segmenter", "hsv-threshold:blur=4"), "blur must be odd"),
+        (("--segmenter", "nope"), "unknown segmenter 'nope'"),
+        (("--geometry", "nope"), "unknown geometry 'nope'"),
+        (("--method", "single-view"), "an estimator goes with the single-view method"),
+    ],
+)
+def test_a_simulation_with_a_bad_setting_begins_nothing(tmp_path, option, said):
+    """A bad segmenter left OUT begun (recordings/, simulation.json): the same command,
+    corrected, then found the folder used."""
+    res = run("simulate", tmp_path / "x", "--grid", "real", "--trials", "1", *option)
+    assert res.exit_code == 2 and said in res.output and not (tmp_path / "x").exists()
+
+
 def test_a_simulation_is_resumed_only_by_the_code_that_began_it(tmp_path, monkeypatch):
     """--resume kept the recordings made so far whatever code made them (the version
     number does not change with the code): a dataset could mix two simulators, unsaid.

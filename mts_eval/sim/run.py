@@ -496,6 +496,7 @@ def simulate_dataset(
         raise MtsError("an estimator goes with the single-view method (and it needs one)")
     if estimator is not None:
         get_estimator(estimator)  # a bad spec is one line before anything starts
+    get_segmenter(segmenter)  # and so is a bad segmenter, before OUT is begun
     settings |= {"segmenter": segmenter, "compressed": compressed, "methods": list(methods)}
     named = (settings[k] for k in ("grid", "geometry", "segmenter", "estimator"))
     settings |= {"code": code_digest(), "files": spec_files(named)}
