@@ -85,7 +85,8 @@ def parse_grid(text: str) -> NDArray[np.float64]:
     try:
         if ":" in text:
             start, stop, count = text.split(":")
-            values = np.linspace(float(start), float(stop), int(count))
+            with np.errstate(invalid="ignore"):  # an infinite end: refused below
+                values = np.linspace(float(start), float(stop), int(count))
         else:
             values = np.array([float(v) for v in text.split(",")])
     except ValueError:

@@ -359,10 +359,17 @@ def test_a_bad_grid_file_is_one_line_and_nothing_is_made(tmp_path, text, message
     assert res.output.count("error:") == 1 and not (tmp_path / "out").exists()
 
 
-def test_sweep_refuses_an_empty_grid(dataset, tmp_path):
-    """log_tau=-10:-5:0 swept nothing and ranked a setting with log_tau NaN."""
-    res = run("sweep", dataset, "--grid", "log_tau=-10:-5:0", "--out", tmp_path / "s")
-    assert res.exit_code == 2 and "no values" in res.output and not (tmp_path / "s").exists()
+@pytest.mark.parametrize(
+    ("grid", "said"),
+    [
+        ("log_tau=-10:-5:0", "no values"),  # swept nothing, ranked a setting of log_tau NaN
+        ("log_tau=nan,-20", "a value is not finite"),  # a threshold no pixel passes
+        ("log_tau=-20:inf:3", "a value is not finite"),
+    ],
+)
+def test_sweep_refuses_an_empty_or_not_finite_grid(dataset, tmp_path, grid, said):
+    res = run("sweep", dataset, "--grid", grid, "--out", tmp_path / "s")
+    assert res.exit_code == 2 and said in res.output and not (tmp_path / "s").exists()
 
 
 @pytest.mark.parametrize("content", ["", "trial,method\n"])

@@ -679,3 +679,7 @@ def test_whole_and_finite_parameters_read_as_given():
     assert (seg.lower2.tolist(), seg.upper2.tolist()) == ([168, 120, 50], [180, 255, 255])
     gauss = get_segmenter("rotated-hsv-gaussian:log_tau=-20,morph=3,largest=yes")
     assert (gauss.log_tau, gauss.morph, gauss.largest) == (-20.0, 3, True)
+    for word, value in (("true", True), ("on", True), ("1", True), ("false", False)):
+        assert get_segmenter(f"rotated-hsv-gaussian:largest={word}").largest is value
+    for word in ("no", "off", "0", "False"):  # bool("no") was True
+        assert get_segmenter(f"rotated-hsv-gaussian:largest={word}").largest is False
