@@ -247,6 +247,9 @@ child = "b"
         (("n_cameras = 9", "n_cameras = 9\nsync_tolerance = -1"), "sync_tolerance must be >= 0"),
         (('"harvey-2019"', '"harvy-2019"'), "harvy-2019"),
         (("n_cameras = 9\n", ""), "'n_cameras' is missing"),
+        (('child = "b"\n', ""), "a tf pose source needs parent and child frames"),
+        (('parent = "a"\n', ""), "a tf pose source needs parent and child frames"),
+        (('source = "tf"', 'source = "topic"'), "a topic pose source needs topic"),
     ],
 )
 def test_rig_profile_errors_name_the_key(tmp_path, edit, message):
