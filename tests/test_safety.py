@@ -250,6 +250,11 @@ child = "b"
         (('child = "b"\n', ""), "a tf pose source needs parent and child frames"),
         (('parent = "a"\n', ""), "a tf pose source needs parent and child frames"),
         (('source = "tf"', 'source = "topic"'), "a topic pose source needs topic"),
+        (
+            ("n_cameras = 9", "n_cameras = 9\nsync_tolerance = true"),
+            "'sync_tolerance' must be a number",
+        ),
+        (('["/cam_{i}/image"]', "[1]"), "'camera_topics' must be a list of strings, got [1]"),
     ],
 )
 def test_rig_profile_errors_name_the_key(tmp_path, edit, message):
