@@ -205,6 +205,33 @@ def test_other_weights_are_said_only_against_recorded_ones():
     (line,) = reweighted_lines(t)
     assert line.startswith("1 trial(s) scored f with w1, w2 = 0.8, 0.2, not their recorded")
     assert reweighted_lines(t.iloc[1:]) == []
+    # one weight as recorded, the other not, is other weights too
+    one = t.iloc[[0]].assign(f_w1=1.0, f_w2=0.5)
+    (line,) = reweighted_lines(one)
+    assert line.startswith("1 trial(s) scored f with w1, w2 = 1, 0.5, not their recorded")
+
+
+def test_each_set_of_assumed_values_and_each_offset_error_is_said():
+    """Every distinct set of assumed values is its own line with its count, and a camera
+    offset error is said from just above the tolerance (1 mm)."""
+    from mts_eval.geometry import OFFSET_TOLERANCE_MM
+    from mts_eval.report.runs import assumed_lines, offset_lines
+
+    t = pd.DataFrame({"trial": ["a", "b", "c", "d"], "assumed": ["x 1", "y 2", "x 1", None]})
+    assert assumed_lines(t) == [
+        "2 trial(s): assumed x 1 (recorded nowhere; set them in the manifest, the recording "
+        "or by option)",
+        "1 trial(s): assumed y 2 (recorded nowhere; set them in the manifest, the recording "
+        "or by option)",
+    ]
+    near = OFFSET_TOLERANCE_MM * 1.5
+    t = pd.DataFrame(
+        {"trial": ["a", "b", "c"], "array": ["g", "g", "h"], "offset_error_mm": [near, 0.2, 0.9]}
+    )
+    assert offset_lines(t) == [
+        "1 trial(s): the recordings' tf puts the cameras up to 1.5 mm from the offsets of "
+        "array g, which the gradient uses (offset_error_mm)"
+    ]
 
 
 @pytest.mark.slow
