@@ -211,6 +211,31 @@ def test_other_weights_are_said_only_against_recorded_ones():
     assert line.startswith("1 trial(s) scored f with w1, w2 = 1, 0.5, not their recorded")
 
 
+def test_a_sweeps_rows_are_not_said_to_use_other_weights():
+    """A sweep's rows (a trial at each setting) use other weights than recorded by
+    design: replay's lines on other weights and blind starts are not the sweep's."""
+    from mts_eval.report.runs import replay_warnings
+
+    rows = pd.DataFrame(
+        {
+            "trial": ["a", "a"],
+            "method": ["3dmts", "3dmts"],
+            "stop_reason": ["gradient", "gradient"],
+            "w1": [1.0, 1.0],
+            "w2": [0.0, 0.0],
+            "f_w1": [1.0, 0.5],
+            "f_w2": [0.0, 0.5],
+            "p_0": [0.0, 0.0],
+        }
+    )
+    assert replay_warnings(rows) == []
+    one = replay_warnings(rows.iloc[[1]])  # replayed once with other weights: said
+    assert [w.split(" (")[0][:30] for w in one] == [
+        "1 trial(s) scored f with w1, w",
+        "1 trial(s) show no target in t",
+    ]
+
+
 def test_each_set_of_assumed_values_and_each_offset_error_is_said():
     """Every distinct set of assumed values is its own line with its count, and a camera
     offset error is said from just above the tolerance (1 mm)."""
