@@ -229,6 +229,9 @@ def test_a_sweeps_rows_are_not_said_to_use_other_weights():
         }
     )
     assert replay_warnings(rows) == []
+    # a count of the trial's recording is said once, not once per setting
+    (line,) = replay_warnings(rows.assign(dropped_captures=2))
+    assert line.startswith("a: 2 capture(s) dropped by the synchroniser")
     one = replay_warnings(rows.iloc[[1]])  # replayed once with other weights: said
     assert [w.split(" (")[0][:30] for w in one] == [
         "1 trial(s) scored f with w1, w",
