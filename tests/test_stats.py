@@ -181,6 +181,10 @@ def test_eps_warning_only_when_the_rule_never_fired():
     assert "stopped none of 1 3DMTS trial(s) (their 2 runs at the settings ended: p_max 2)" in (
         eps_never_fired(t)
     )
+    steps = pd.DataFrame({"method": ["3dmts", "3dmts", "naive"], "grad_norm": [1.0, 3.0, 90.0]})
+    assert eps_never_fired(t, steps).endswith(
+        "; median |grad f| 2: eps may be far below the gradient scale"
+    )
     t.loc[2, "stop_reason"] = "k_max"  # any stop but the eps rule's
     said = eps_never_fired(t)
     assert "stopped none of 1 3DMTS trial(s)" in said and "k_max 1" in said and "p_max 1" in said
@@ -229,9 +233,12 @@ def test_a_sweeps_rows_are_not_said_to_use_other_weights():
         }
     )
     assert replay_warnings(rows) == []
-    # a count of the trial's recording is said once, not once per setting
+    # a count of the trial's recording, or a value it assumed, is said once, not once per
+    # setting
     (line,) = replay_warnings(rows.assign(dropped_captures=2))
     assert line.startswith("a: 2 capture(s) dropped by the synchroniser")
+    (line,) = replay_warnings(rows.assign(assumed="method 3dmts"))
+    assert line.startswith("1 trial(s): assumed method 3dmts")
     one = replay_warnings(rows.iloc[[1]])  # replayed once with other weights: said
     assert [w.split(" (")[0][:30] for w in one] == [
         "1 trial(s) scored f with w1, w",
