@@ -769,15 +769,17 @@ def test_fast_tf_joint_state_and_string_parsers_equal_rosbags(
 IMAGE_FIELDS = "string encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data"
 
 
-def _one_image_bag(path, definition, extra=b""):
-    """A ROS 1 bag of one 2 x 3 rgb8 image whose sensor_msgs/Image has ``definition``."""
-    from rosbags.rosbag1 import Writer
+def image_store(definition, more=()):
+    """A ROS 1 typestore whose sensor_msgs/Image has ``definition`` (and the ``more``
+    (text, name) definitions), and a 2 x 3 rgb8 image of it."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.EMPTY)
     header = "uint32 seq\ntime stamp\nstring frame_id"
     types = dict(get_types_from_msg(header, "std_msgs/msg/Header"))
     types.update(get_types_from_msg(definition, "sensor_msgs/msg/Image"))
+    for text, name in more:
+        types.update(get_types_from_msg(text, name))
     store.register(types)
     T = store.types
     stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
@@ -790,6 +792,14 @@ def _one_image_bag(path, definition, extra=b""):
         step=9,
         data=np.arange(18, dtype=np.uint8),
     )
+    return store, msg
+
+
+def _one_image_bag(path, definition, extra=b""):
+    """A ROS 1 bag of one 2 x 3 rgb8 image whose sensor_msgs/Image has ``definition``."""
+    from rosbags.rosbag1 import Writer
+
+    store, msg = image_store(definition)
     with Writer(path) as w:
         conn = w.add_connection("/cam", "sensor_msgs/msg/Image", typestore=store)
         w.write(

@@ -8,31 +8,24 @@ from pathlib import Path
 
 import numpy as np
 from mcap.writer import Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mts_eval.importers.fastmsg import ImageMsg
 from mts_eval.importers.mcap_reader import McapRos1Recording, mcap_trial_metadata
 from mts_eval.layout import METADATA_NAME
-
-HEADER = "uint32 seq\ntime stamp\nstring frame_id"
-IMAGE = "std_msgs/Header header\nuint32 {}\nuint32 {}\n" + (
-    "string encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data"
-)
+from tests.test_importers import IMAGE_FIELDS, image_store
 
 
-def _store(image_definition: str = IMAGE.format("height", "width")):
-    store = get_typestore(Stores.EMPTY)
-    types = dict(get_types_from_msg(HEADER, "std_msgs/msg/Header"))
-    types.update(get_types_from_msg(image_definition, "sensor_msgs/msg/Image"))
-    types.update(get_types_from_msg("string data", "std_msgs/msg/String"))
-    store.register(types)
-    return store
+def _store(order=("height", "width")):
+    """The typestore (sensor_msgs/Image with its two sizes in ``order``, std_msgs/String)
+    and a 2 x 3 image of it."""
+    fields = f"std_msgs/Header header\nuint32 {order[0]}\nuint32 {order[1]}\n{IMAGE_FIELDS}"
+    return image_store(fields, [("string data", "std_msgs/msg/String")])
 
 
 def _write(path: Path, store, messages, metadata=()) -> Path:
-    """A ROS 1-profile MCAP file of ``messages`` ((topic, msgtype, log time, message),
-    one channel per (topic, channel key) pair: a key other than 0 makes a second channel
-    on the topic), in the order given, with ``metadata`` records (name, dict)."""
+    """A ROS 1-profile MCAP file of ``messages`` ((topic, key, msgtype, log time,
+    message), one channel per (topic, key): another key makes a second channel on the
+    topic), in the order given, with ``metadata`` records (name, dict)."""
     with path.open("wb") as fh:
         w = Writer(fh, chunk_size=256)
         w.start(profile="ros1", library="test")
@@ -51,20 +44,6 @@ def _write(path: Path, store, messages, metadata=()) -> Path:
     return path
 
 
-def _image(store):
-    T = store.types
-    stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
-    return T["sensor_msgs/msg/Image"](
-        header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="c"),
-        height=2,
-        width=3,
-        encoding="rgb8",
-        is_bigendian=0,
-        step=9,
-        data=np.arange(18, dtype=np.uint8),
-    )
-
-
 def _string(store, text: str):
     return store.types["std_msgs/msg/String"](data=text)
 
@@ -74,11 +53,9 @@ def test_an_image_defined_otherwise_than_the_standard_is_read_by_its_schema(tmp_
     Image whose schema lists width before height is read by its schema, 2 x 3 as written
     (the direct parser would read it 3 x 2)."""
     for order, direct in ((("width", "height"), False), (("height", "width"), True)):
-        store = _store(IMAGE.format(*order))
+        store, image = _store(order)
         path = _write(
-            tmp_path / f"{order[0]}.mcap",
-            store,
-            [("/cam", 0, "sensor_msgs/msg/Image", 5, _image(store))],
+            tmp_path / f"{order[0]}.mcap", store, [("/cam", 0, "sensor_msgs/msg/Image", 5, image)]
         )
         (m,) = McapRos1Recording(path, {}).messages({"/cam"})
         assert isinstance(m.msg, ImageMsg) == direct and (m.msg.height, m.msg.width) == (2, 3)
@@ -89,7 +66,7 @@ def test_a_topic_on_two_channels_counts_the_messages_of_both(tmp_path):
     """Two publishers of one topic are two channels: the topic's count is theirs
     together (a topic counted by its last channel alone, here with none of its own
     messages, would look unpublished, and a camera on it would not be chosen)."""
-    store = _store()
+    store, _ = _store()
     msgs = [("/s", 0, "std_msgs/msg/String", 10 + k, _string(store, f"a{k}")) for k in range(3)]
     msgs.append(("/s", 1, "std_msgs/msg/String", 20, _string(store, "b")))
     rec = McapRos1Recording(_write(tmp_path / "two.mcap", store, msgs), {})
@@ -98,7 +75,7 @@ def test_a_topic_on_two_channels_counts_the_messages_of_both(tmp_path):
 
 
 def test_messages_written_out_of_log_time_order_are_read_in_it(tmp_path):
-    store = _store()
+    store, _ = _store()
     times = list(range(100, 140))
     random.Random(5).shuffle(times)
     msgs = [("/s", 0, "std_msgs/msg/String", t, _string(store, str(t))) for t in times]
@@ -109,7 +86,7 @@ def test_messages_written_out_of_log_time_order_are_read_in_it(tmp_path):
 
 def test_only_the_trials_own_metadata_record_is_its_metadata(tmp_path):
     """Another tool's metadata record with a ``json`` key is not the trial's metadata."""
-    store = _store()
+    store, _ = _store()
     msg = [("/s", 0, "std_msgs/msg/String", 1, _string(store, "x"))]
     other = ("other_tool", {"json": json.dumps({"trial_id": "not-mine", "method": "naive"})})
     path = _write(tmp_path / "a.mcap", store, msg, [other])
