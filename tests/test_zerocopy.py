@@ -473,11 +473,9 @@ def test_an_mcap_chunk_that_ends_inside_a_record_is_refused(tmp_path):
         list(zerocopy.messages(reader, reader.connections, verify=True))
 
 
-def _ros1_entries(path: Path):
-    """A ROS 1 bag's reader (open) and its messages as rosbags reads them."""
-    reader = AnyReader([path])
-    reader.open()
-    return reader, [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+def _triples(messages) -> list:
+    """(topic, log time, bytes) of each (connection, log time, raw) message."""
+    return [(c.topic, t, bytes(raw)) for c, t, raw in messages]
 
 
 def test_a_ros1_index_entry_at_a_connection_record_reads_the_message_after_it(recordings):
@@ -486,35 +484,27 @@ def test_a_ros1_index_entry_at_a_connection_record_reads_the_message_after_it(re
     too, to the same message."""
     from rosbags.rosbag1.reader import IndexData
 
-    reader, ref = _ros1_entries(recordings["ros1"])
-    try:
-        sub = reader.readers[0]
+    with AnyReader([recordings["ros1"]]) as reader:
+        ref, sub = _triples(reader.messages()), reader.readers[0]
         entries = [e for idx in sub.indexes.values() for e in idx]
         chunk = min(e.chunk_pos for e in entries)
         first = min((e for e in entries if e.chunk_pos == chunk), key=lambda e: e.offset)
         assert first.offset > 0  # only connection records lie before it
         for idx in sub.indexes.values():
             idx[:] = [IndexData(e.time, e.chunk_pos, 0) if e is first else e for e in idx]
-        zc = [
-            (c.topic, t, bytes(raw)) for c, t, raw in zerocopy.messages(reader, reader.connections)
-        ]
-        again = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+        zc = _triples(zerocopy.messages(reader, reader.connections))
+        again = _triples(reader.messages())
         # the same messages (the moved entry may now sort before another of its time)
         assert sorted(zc) == sorted(again) == sorted(ref)
-    finally:
-        reader.close()
 
 
 def test_a_ros1_index_entry_at_another_connections_message_is_refused(recordings):
     """An index entry of one topic pointing at a message of another (a corrupt index)
     is refused, not read as that topic's message."""
-    reader, _ = _ros1_entries(recordings["ros1"])
-    try:
+    with AnyReader([recordings["ros1"]]) as reader:
         sub = reader.readers[0]
         cam = next(c for c in reader.connections if c.msgtype.endswith("/Image"))
         other = next(c for c in reader.connections if c.topic == "/tf")
         sub.indexes[cam.id][0] = sub.indexes[other.id][0]._replace(time=sub.indexes[cam.id][0].time)
         with pytest.raises(ValueError, match="unknown connection"):
             list(zerocopy.messages(reader, [cam]))
-    finally:
-        reader.close()
